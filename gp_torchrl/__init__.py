@@ -1,0 +1,42 @@
+"""gp_torchrl: interpretable reinforcement learning by genetic programming on TorchRL.
+
+A population of small symbolic programs (DEAP syntax trees) is compiled into one batched,
+differentiable torch module, the :class:`Forest`, whose numeric constants are trainable.
+"""
+
+from gp_torchrl.actors import ArgmaxAction, make_policy_actor, make_q_actor
+from gp_torchrl.export import (
+    TreeParseError,
+    formula_strings,
+    individual_from_dict,
+    individual_to_dict,
+    load_individuals,
+    parse_tree,
+    save_individuals,
+    to_string,
+    to_sympy,
+)
+from gp_torchrl.forest import Forest
+from gp_torchrl.primitives import PRIMITIVE_SETS, PRIMITIVES, complexity, make_pset
+
+__all__ = [
+    "PRIMITIVES",
+    "PRIMITIVE_SETS",
+    "ArgmaxAction",
+    "Forest",
+    "TreeParseError",
+    "complexity",
+    "formula_strings",
+    "individual_from_dict",
+    "individual_to_dict",
+    "load_individuals",
+    "make_policy_actor",
+    "make_pset",
+    "make_q_actor",
+    "parse_tree",
+    "save_individuals",
+    "to_string",
+    "to_sympy",
+]
+
+__version__ = "0.1.0"
