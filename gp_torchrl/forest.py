@@ -358,7 +358,7 @@ class _Program:
             grads = torch.empty_like(values)
             scatter = grads.index_copy_
         scatter(0, self.roots, grad_roots)
-        for group, children in zip(reversed(self.groups), reversed(gathered)):
+        for group, children in zip(reversed(self.groups), reversed(gathered), strict=True):
             n = group.end - group.start if all_rows else group.n_grad
             if n == 0:
                 continue
@@ -367,7 +367,8 @@ class _Program:
             if children is not None:
                 children = children[:, :n]  # the first n nodes' children (argument-major)
             dst = values.new_empty((group.arity, n, width))
-            _BACKWARD[group.op](children, values[group.start : stop], grads[group.start : stop], dst)
+            own, grad = values[group.start : stop], grads[group.start : stop]
+            _BACKWARD[group.op](children, own, grad, dst)
             scatter(0, rows, dst.view(-1, width))
         return grads
 
@@ -530,7 +531,7 @@ def _layout(raw, n_individuals: int, n_inputs: int, c_max: int, dtype, device) -
 
     n_ops = len(_OPS)
     groups = []
-    for start, end in zip(starts.tolist(), ends.tolist()):
+    for start, end in zip(starts.tolist(), ends.tolist(), strict=True):
         if start == end:
             continue
         op = _OPS[(int(sorted_key[start]) - _N_LEAF_KINDS) % n_ops]
@@ -621,7 +622,7 @@ class Forest(nn.Module):
     Bool-valued trees output 0.0 / 1.0.
     """
 
-    chunk_elements: int = 1 << 20
+    chunk_elements: int = 1 << 21
     """Size (in elements) of the value buffer of one column chunk in no-grad evaluation."""
 
     def __init__(
@@ -726,9 +727,9 @@ class Forest(nn.Module):
         """
         values = self.constants.detach().cpu().to(torch.float64).tolist()
         for individual, positions, row in zip(
-            self.individuals, self._const_positions, values
+            self.individuals, self._const_positions, values, strict=True
         ):
-            for (a, pos), value in zip(positions, row):
+            for (a, pos), value in zip(positions, row[: len(positions)], strict=True):
                 tree = individual[a]
                 node = copy.copy(tree[pos])
                 node.value = value

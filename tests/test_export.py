@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import builtins
 import json
 import random
 import time
@@ -132,6 +133,24 @@ def test_parser_accepts_whitespace_and_signs():
 def test_to_string_rejects_non_trees():
     with pytest.raises(TypeError, match="item 1"):
         to_string([parse_tree("x0", GPDQN), "x1"])
+
+
+def test_parse_and_load_never_evaluate(tmp_path, monkeypatch):
+    individuals = random_individuals(PSETS["small"], 10, seed=2)
+    path = tmp_path / "pareto.json"
+    save_individuals(path, [{"trees": to_string(ind)} for ind in individuals])
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("evaluation called")
+
+    for name in ("eval", "exec", "compile"):
+        monkeypatch.setattr(builtins, name, forbidden)
+    monkeypatch.setattr(gp, "compile", forbidden)
+    monkeypatch.setattr(gp.PrimitiveTree, "from_string", forbidden)
+    loaded = load_individuals(path, PSETS["small"])
+    monkeypatch.undo()
+    for got, want in zip(loaded, individuals, strict=True):
+        assert to_string(got) == to_string(want)
 
 
 # --- bad input ------------------------------------------------------------------------------------

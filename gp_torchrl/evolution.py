@@ -1,0 +1,165 @@
+"""Evolution shared by every algorithm: individuals, initialisation, variation, selection.
+
+An individual is a list of A DEAP trees (one per action or output) with a two-objective fitness
+(mean return, maximised; complexity, minimised). Variation is DEAP's: ``varOr`` over per-tree
+``cxOnePoint``, subtree mutation (``mutUniform``) and Gaussian constant mutation, all under
+``staticLimit`` on the height; survivors are chosen by ``selNSGA2``.
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Sequence
+from functools import partial
+
+from deap import algorithms, base, gp, tools
+
+from gp_torchrl.primitives import complexity
+
+__all__ = [
+    "Individual",
+    "ReturnComplexityFitness",
+    "gaussian_constant_mutation",
+    "init_population",
+    "make_toolbox",
+    "max_height",
+    "select_nsga2",
+    "vary",
+]
+
+
+class ReturnComplexityFitness(base.Fitness):
+    """(mean return, complexity): return maximised, complexity minimised."""
+
+    weights = (1.0, -1.0)
+
+
+class Individual(list):
+    """A list of A ``gp.PrimitiveTree`` with a :class:`ReturnComplexityFitness`.
+
+    ``trained`` marks an individual whose constants have been trained (Lamarckian write-back
+    keeps them in the trees); ``returns`` holds the episode returns of its assessment.
+    """
+
+    def __init__(self, trees: Sequence[gp.PrimitiveTree] = ()):
+        super().__init__(trees)
+        self.fitness = ReturnComplexityFitness()
+        self.returns: list[float] = []
+
+    @property
+    def complexity(self) -> int:
+        return complexity(self)
+
+
+def max_height(individual: Sequence[gp.PrimitiveTree]) -> int:
+    """The height of the tallest tree of an individual."""
+    return max(tree.height for tree in individual)
+
+
+def init_population(
+    pset, n: int, n_outputs: int, *, min_depth: int, max_depth: int
+) -> list[Individual]:
+    """``n`` individuals of ``n_outputs`` ramped half-and-half trees (``gp.genHalfAndHalf``)."""
+    return [
+        Individual(
+            gp.PrimitiveTree(gp.genHalfAndHalf(pset, min_depth, max_depth))
+            for _ in range(n_outputs)
+        )
+        for _ in range(n)
+    ]
+
+
+def gaussian_constant_mutation(
+    individual: Individual, *, sigma: float, relative: bool = False, rate: float = 1.0
+) -> tuple[Individual]:
+    """Add N(0, sigma) (or N(0, sigma * |c|) when ``relative``) to each constant with
+    probability ``rate``; the node is replaced by a copy, as DEAP's ephemerals are immutable."""
+    for tree in individual:
+        for i, node in enumerate(tree):
+            if isinstance(type(node), gp.MetaEphemeral) and random.random() < rate:
+                scale = sigma * abs(node.value) if relative else sigma
+                new = type(node).__new__(type(node))
+                new.value = float(node.value + random.gauss(0.0, scale))
+                tree[i] = new
+    return (individual,)
+
+
+def _crossover(ind1: Individual, ind2: Individual) -> tuple[Individual, Individual]:
+    """One-point crossover (``gp.cxOnePoint``) between the trees of one random output."""
+    a = random.randrange(len(ind1))
+    ind1[a], ind2[a] = gp.cxOnePoint(ind1[a], ind2[a])
+    return ind1, ind2
+
+
+def _mutation(
+    individual: Individual, *, pset, subtree_expr, constant_rate: float, constant_sigma: float,
+    constant_relative: bool,
+) -> tuple[Individual]:
+    """With probability ``constant_rate`` Gaussian constant mutation (when the individual has
+    constants), else subtree mutation (``gp.mutUniform``) of one random tree."""
+    has_constants = any(isinstance(type(n), gp.MetaEphemeral) for tree in individual for n in tree)
+    if has_constants and random.random() < constant_rate:
+        return gaussian_constant_mutation(
+            individual, sigma=constant_sigma, relative=constant_relative
+        )
+    a = random.randrange(len(individual))
+    (individual[a],) = gp.mutUniform(individual[a], expr=subtree_expr, pset=pset)
+    return (individual,)
+
+
+def make_toolbox(
+    pset,
+    *,
+    height_limit: int = 17,
+    mutation_min_depth: int = 0,
+    mutation_max_depth: int = 2,
+    constant_mutation_rate: float = 0.2,
+    constant_sigma: float = 0.1,
+    constant_relative: bool = True,
+) -> base.Toolbox:
+    """A DEAP toolbox with ``clone``, ``mate`` and ``mutate`` under a static height limit."""
+    toolbox = base.Toolbox()
+    toolbox.register(
+        "mate",
+        _crossover,
+    )
+    toolbox.register(
+        "mutate",
+        _mutation,
+        pset=pset,
+        subtree_expr=partial(gp.genFull, min_=mutation_min_depth, max_=mutation_max_depth),
+        constant_rate=constant_mutation_rate,
+        constant_sigma=constant_sigma,
+        constant_relative=constant_relative,
+    )
+    limit = gp.staticLimit(key=max_height, max_value=height_limit)
+    toolbox.decorate("mate", limit)
+    toolbox.decorate("mutate", limit)
+    return toolbox
+
+
+def vary(
+    population: Sequence[Individual], toolbox: base.Toolbox, lambda_: int, cxpb: float,
+    mutpb: float,
+) -> list[Individual]:
+    """``lambda_`` offspring by DEAP's ``varOr`` (crossover, mutation or reproduction).
+
+    DEAP 1.4's ``varOr`` appends reproduced parents themselves (not clones, despite its
+    docstring): they are cloned here, so offspring never alias the population. Reproduced
+    offspring are new work too (trained and assessed again), so their fitness is invalidated.
+    """
+    parents = {id(ind) for ind in population}
+    offspring = [
+        toolbox.clone(child) if id(child) in parents else child
+        for child in algorithms.varOr(list(population), toolbox, lambda_, cxpb, mutpb)
+    ]
+    for child in offspring:
+        if child.fitness.valid:
+            del child.fitness.values
+        child.returns = []
+    return offspring
+
+
+def select_nsga2(individuals: Sequence[Individual], k: int) -> list[Individual]:
+    """``k`` survivors by NSGA-II on (mean return, complexity) (``tools.selNSGA2``)."""
+    return tools.selNSGA2(list(individuals), k)

@@ -1,0 +1,75 @@
+"""Variation and NSGA-II selection shared by the algorithms."""
+
+import random
+
+from deap import gp
+
+from gp_torchrl.evolution import (
+    Individual,
+    gaussian_constant_mutation,
+    init_population,
+    make_toolbox,
+    max_height,
+    select_nsga2,
+    vary,
+)
+from gp_torchrl.export import parse_tree
+from gp_torchrl.primitives import make_pset
+
+
+def hand_made(fitnesses):
+    pset = make_pset(2)
+    population = []
+    for ret, comp in fitnesses:
+        ind = Individual([gp.PrimitiveTree.from_string("add(x0, x1)", pset)])
+        ind.fitness.values = (ret, comp)
+        population.append(ind)
+    return population
+
+
+def test_nsga2_keeps_the_pareto_front_of_return_and_complexity():
+    # (return, complexity): front = {(100, 10), (50, 3), (10, 1)}; dominated: (40, 5), (5, 9), (90, 12)
+    fitnesses = [(100, 10), (40, 5), (50, 3), (5, 9), (10, 1), (90, 12)]
+    population = hand_made(fitnesses)
+    survivors = select_nsga2(population, 3)
+    assert sorted(ind.fitness.values for ind in survivors) == [(10, 1), (50, 3), (100, 10)]
+
+
+def test_nsga2_fills_from_the_next_front_by_crowding():
+    fitnesses = [(100, 10), (50, 3), (10, 1), (90, 12), (40, 5), (30, 6)]
+    population = hand_made(fitnesses)
+    survivors = select_nsga2(population, 4)
+    values = {ind.fitness.values for ind in survivors}
+    assert {(10, 1), (50, 3), (100, 10)} <= values
+    # second front is {(90, 12), (40, 5)} ((30, 6) is dominated by (40, 5)): one of those
+    (fourth,) = values - {(10, 1), (50, 3), (100, 10)}
+    assert fourth in [(40, 5), (90, 12)]
+
+
+def test_vary_makes_lambda_new_individuals_within_the_height_limit():
+    random.seed(0)
+    pset = make_pset(4)
+    population = init_population(pset, 10, 3, min_depth=2, max_depth=6)
+    for ind in population:
+        ind.fitness.values = (0.0, ind.complexity)
+    toolbox = make_toolbox(pset, height_limit=7)
+    offspring = vary(population, toolbox, 40, cxpb=0.4, mutpb=0.5)
+    assert len(offspring) == 40
+    assert all(len(child) == 3 for child in offspring)
+    assert all(not child.fitness.valid for child in offspring)
+    assert all(max_height(child) <= 7 for child in offspring)
+    # the parents are untouched: offspring are clones, never the parents themselves
+    assert all(ind.fitness.valid for ind in population)
+    assert not {id(child) for child in offspring} & {id(ind) for ind in population}
+
+
+def test_gaussian_constant_mutation_moves_only_constants():
+    random.seed(1)
+    pset = make_pset(2)
+    ind = Individual([parse_tree("add(mul(x0, 2.0), sub(x1, -1.5))", pset)])
+    (ind,) = gaussian_constant_mutation(ind, sigma=0.1)
+    names = [node.name for node in ind[0]]
+    assert names == ["add", "mul", "x0", "const", "sub", "x1", "const"]
+    values = [node.value for node in ind[0] if node.name == "const"]
+    assert values[0] != 2.0 and abs(values[0] - 2.0) < 1.0
+    assert values[1] != -1.5 and abs(values[1] + 1.5) < 1.0
