@@ -59,10 +59,9 @@ def _fwd_sin(ch, out):
 
 def _fwd_dif(ch, out):
     a, b, c = ch[0], ch[1], ch[2]
-    # sigmoid(a) * b + (1 - sigmoid(a)) * c, written as c + sigmoid(a) * (b - c)
-    torch.sub(b, c, out=out)
-    out.mul_(torch.sigmoid(a))
-    out.add_(c)
+    # sigmoid(a) * b + (1 - sigmoid(a)) * c, i.e. lerp(c, b, sigmoid(a))
+    torch.sigmoid(a, out=out)
+    torch.lerp(c, b, out, out=out)
 
 
 def _fwd_exp(ch, out):

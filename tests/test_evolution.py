@@ -28,7 +28,8 @@ def hand_made(fitnesses):
 
 
 def test_nsga2_keeps_the_pareto_front_of_return_and_complexity():
-    # (return, complexity): front = {(100, 10), (50, 3), (10, 1)}; dominated: (40, 5), (5, 9), (90, 12)
+    # (return, complexity): front = {(100, 10), (50, 3), (10, 1)};
+    # dominated: (40, 5), (5, 9), (90, 12)
     fitnesses = [(100, 10), (40, 5), (50, 3), (5, 9), (10, 1), (90, 12)]
     population = hand_made(fitnesses)
     survivors = select_nsga2(population, 3)
