@@ -1,0 +1,21 @@
+# GP-DQN (Algorithm 3 of the thesis): Q-trees trained by DQN, selected by NSGA-II
+name: gpdqn
+primitives: gpdqn            # add sub mul div sin dif (Table 5.2)
+constant_range: [-1.0, 1.0]  # initial constants ~ U(low, high)
+train_episodes: 10           # M: DQN episodes per new individual
+eval_episodes: 5             # E: greedy episodes that measure fitness
+lanes_per_individual: 4      # N: env lanes each individual runs in parallel
+train_survivors: false       # also keep training the survivors each generation
+lamarckian: true             # write trained constants back into the trees
+constant_mutation_rate: 0.2  # share of mutations that perturb constants (else subtree mutation)
+constant_sigma: 0.1          # relative Gaussian constant mutation: N(0, sigma * |c|)
+dqn:
+  gamma: 0.99
+  lr: 0.01                   # Adam
+  batch_size: 64             # transitions per individual per update (replay buffers)
+  updates_per_step: 1        # gradient updates per environment step
+  loss: l2                   # l2 | smooth_l1 (Huber)
+  grad_clip: 10.0            # per-individual gradient-norm clipping
+  eps_start: 1.0             # epsilon-greedy schedule, annealed over eps_decay_frames
+  eps_end: 0.05
+  eps_decay_frames: 2000     # per lane-step of a generation's training

@@ -1,0 +1,3 @@
+# LunarLander-v3: GP-DQN is best without a buffer (thesis, section 5.3)
+defaults:
+  - none

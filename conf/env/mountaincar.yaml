@@ -1,0 +1,3 @@
+name: mountaincar
+id: MountainCar-v0
+max_episode_steps: 200

@@ -1,0 +1,3 @@
+# copy the online constants into the target trees every `interval` updates
+mode: hard
+interval: 200
