@@ -1,0 +1,409 @@
+"""Env lanes: K individuals x N lanes each as one TorchRL env, exact episode accounting, assessment.
+
+"The population is the batch": :func:`make_lanes` builds one TorchRL env of batch size ``[K, N]``
+(individual k owns lanes ``[k, :]``) around one in-process gymnasium ``SyncVectorEnv`` of K*N
+sub-envs. Lane ``(k, j)`` is sub-env ``i = k * N + j`` (row-major), so the ``[K, N]`` view and the
+flat ``[K*N]`` view are the same memory order.
+
+Autoreset, termination and truncation (torchrl 0.14.1, gymnasium >= 1.1)
+------------------------------------------------------------------------
+* gymnasium's default vector autoreset mode, ``NEXT_STEP``, resets a finished sub-env on the *next*
+  ``step`` call and returns a bogus transition there (reset observation, reward 0, action ignored).
+  torchrl's ``GymWrapper`` refuses it (``RuntimeError: The auto-reset mode must be one of
+  SAME_STEP or DISABLED``).
+* ``SAME_STEP`` is accepted: gymnasium resets inside ``step`` and puts the true last observation in
+  ``info["final_obs"]``; torchrl then adds a ``VecGymEnvTransform`` (plus an info reader looping
+  over lanes) that swaps it back into ``("next", "observation")``. It is slower and breaks under a
+  ``BatchSizeTransform`` reshape (batch-size mismatch in ``_complete_done``).
+* ``DISABLED`` (used here; torchrl calls it "preferred") makes torchrl's own partial-reset
+  mechanism do the work: ``env.step`` returns the true transition with per-lane
+  ``("next", "terminated")``, ``("next", "truncated")`` (``TimeLimit``) and
+  ``("next", "done") = terminated | truncated``; ``env.step_and_maybe_reset`` (used by
+  ``env.rollout`` and the collectors) then calls ``reset`` with a ``"_reset"`` mask, which
+  ``GymWrapper`` hands to ``SyncVectorEnv.reset(options={"reset_mask": ...})``, so only the done
+  lanes are reset and the *next* root tensordict starts their new episode. No transition is ever
+  a reset transition. Calling ``env.step`` twice without a reset in between on a done lane is an
+  error in gymnasium (an assertion), as it should be.
+
+Seeds
+-----
+Lane i gets the seed ``seed * LANE_SEED_STRIDE + i`` (:func:`lane_seeds`), applied at its first
+reset (a small gymnasium wrapper), later resets continue each lane's own generator, as a plain
+gymnasium loop ``env.reset(seed=s); env.reset(); ...`` would. Distinct seeds give disjoint lane
+seeds as long as K*N < ``LANE_SEED_STRIDE``. (``env.set_seed(s)`` still works the torchrl way: it
+reseeds the vector env with ``s + i`` for sub-env i.)
+"""
+
+from __future__ import annotations
+
+from copy import deepcopy
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from gymnasium.vector.utils import concatenate
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor
+from torchrl.envs import BatchSizeTransform, EnvBase, GymWrapper, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+__all__ = [
+    "LANE_SEED_STRIDE",
+    "Assessment",
+    "EpisodeTracker",
+    "assess",
+    "lane_seeds",
+    "make_lanes",
+]
+
+LANE_SEED_STRIDE = 1_000_003  # a prime; lane seeds of different base seeds never overlap
+
+
+# --- building the lanes ---------------------------------------------------------------------------
+def lane_seeds(seed: int, n_lanes: int) -> list[int]:
+    """The seeds of ``n_lanes`` lanes built with base ``seed``: ``seed * LANE_SEED_STRIDE + i``."""
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    if not 0 < n_lanes < LANE_SEED_STRIDE:
+        raise ValueError(f"need 0 < number of lanes < {LANE_SEED_STRIDE}, got {n_lanes}")
+    return [seed * LANE_SEED_STRIDE + i for i in range(n_lanes)]
+
+
+class _SeedFirstReset(gym.Wrapper):
+    """Uses ``seed`` for the first ``reset()`` that is called without one."""
+
+    def __init__(self, env: gym.Env, seed: int):
+        super().__init__(env)
+        self._pending_seed: int | None = seed
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is None:
+            seed = self._pending_seed
+        self._pending_seed = None
+        return self.env.reset(seed=seed, options=options)
+
+
+class _MakeLane:
+    """A picklable factory for one seeded lane (``SyncVectorEnv`` wants callables)."""
+
+    def __init__(self, env_id: str, seed: int, max_episode_steps: int | None):
+        self.env_id, self.seed, self.max_episode_steps = env_id, seed, max_episode_steps
+
+    def __call__(self) -> gym.Env:
+        env = gym.make(self.env_id, max_episode_steps=self.max_episode_steps)
+        return _SeedFirstReset(env, self.seed)
+
+
+class _LaneSyncVectorEnv(SyncVectorEnv):
+    """A ``SyncVectorEnv`` (autoreset ``DISABLED``) that can pause lanes.
+
+    While ``step_mask`` (``[n_lanes]`` bool numpy array) is set, ``step`` only steps the lanes where
+    it is True; a paused lane keeps its observation and returns reward 0, not terminated, not
+    truncated. This is what keeps frozen lanes (individuals past their episode quota) from
+    costing simulator time.
+    """
+
+    step_mask: np.ndarray | None = None
+
+    def step(self, actions):
+        mask = self.step_mask
+        if mask is None or mask.all():
+            return super().step(actions)
+        infos: dict[str, Any] = {}
+        for i in np.flatnonzero(mask):
+            assert not self._autoreset_envs[i], "step on a done lane without a reset"
+            (
+                self._env_obs[i],
+                self._rewards[i],
+                self._terminations[i],
+                self._truncations[i],
+                env_info,
+            ) = self.envs[i].step(actions[i])
+            infos = self._add_info(infos, env_info, i)
+        paused = ~mask
+        self._rewards[paused] = 0.0
+        self._terminations[paused] = False
+        self._truncations[paused] = False
+        self._observations = concatenate(
+            self.single_observation_space, self._env_obs, self._observations
+        )
+        self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
+        return (
+            deepcopy(self._observations) if self.copy else self._observations,
+            np.copy(self._rewards),
+            np.copy(self._terminations),
+            np.copy(self._truncations),
+            infos,
+        )
+
+
+class _LaneGymWrapper(GymWrapper):
+    """``GymWrapper`` honouring torchrl's partial-step key ``"_step"`` (``[*batch]`` bool).
+
+    ``EnvBase.step`` leaves ``"_step"`` to batch-locked envs; here it becomes the vector env's
+    ``step_mask``: lanes where it is False are paused (not simulated) for that step.
+    """
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        mask = tensordict.get("_step", None)
+        self._env.step_mask = None if mask is None else mask.reshape(-1).cpu().numpy()
+        try:
+            return super()._step(tensordict)
+        finally:
+            self._env.step_mask = None
+
+
+class _Unflatten:
+    """``BatchSizeTransform`` reshape: ``[K*N] -> [K, N]`` (a class, so the env stays picklable)."""
+
+    def __init__(self, k: int, n: int):
+        self.k, self.n = k, n
+
+    def __call__(self, data: TensorDictBase) -> TensorDictBase:
+        return data.reshape(self.k, self.n)
+
+
+def _check_spaces(env_id: str, max_episode_steps: int | None) -> None:
+    """One-line ``ValueError`` for an unknown id, a non-discrete action or a non-vector observation."""
+    try:
+        probe = gym.make(env_id, max_episode_steps=max_episode_steps)
+    except gym.error.Error as err:
+        raise ValueError(f"unknown Gymnasium environment {env_id!r}: {err}") from None
+    action_space, obs_space = probe.action_space, probe.observation_space
+    probe.close()
+    if not isinstance(action_space, gym.spaces.Discrete):
+        raise ValueError(
+            f"{env_id} has the action space {action_space}: only discrete (Discrete) action spaces "
+            f"are supported"
+        )
+    if int(action_space.start) != 0:
+        raise ValueError(f"{env_id}: Discrete action space must start at 0, got {action_space}")
+    if not (isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1):
+        raise ValueError(
+            f"{env_id} has the observation space {obs_space}: only flat Box observations are "
+            f"supported"
+        )
+
+
+def make_lanes(
+    env_id: str,
+    n_individuals: int,
+    lanes_per_individual: int,
+    *,
+    seed: int,
+    max_episode_steps: int | None = None,
+    device: str | torch.device = "cpu",
+) -> EnvBase:
+    """One TorchRL env of batch size ``[K, N]`` = (``n_individuals``, ``lanes_per_individual``).
+
+    A ``GymWrapper`` around a gymnasium ``SyncVectorEnv`` of K*N ``gymnasium.make(env_id,
+    max_episode_steps=...)`` envs in autoreset mode ``DISABLED`` (see the module docstring),
+    reshaped by a ``BatchSizeTransform``. Keys: ``"observation"`` ``[K, N, n]`` float32,
+    ``"action"`` ``[K, N]`` int64 (categorical), ``("next", "reward")`` ``[K, N, 1]``,
+    ``"done"``/``"terminated"``/``"truncated"`` ``[K, N, 1]`` bool. Lane ``(k, j)`` is seeded with
+    ``lane_seeds(seed, K*N)[k * N + j]``; the same seed gives identical trajectories.
+
+    Raises ``ValueError`` (one line) for an unknown id, a non-discrete action space, a non-flat
+    observation space or impossible sizes.
+    """
+    if n_individuals < 1 or lanes_per_individual < 1:
+        raise ValueError(
+            f"need n_individuals >= 1 and lanes_per_individual >= 1, got {n_individuals} and "
+            f"{lanes_per_individual}"
+        )
+    if max_episode_steps is not None and max_episode_steps < 1:
+        raise ValueError(f"max_episode_steps must be >= 1 or None, got {max_episode_steps}")
+    _check_spaces(env_id, max_episode_steps)
+    n_lanes = n_individuals * lanes_per_individual
+    seeds = lane_seeds(seed, n_lanes)
+    vec = _LaneSyncVectorEnv(
+        [_MakeLane(env_id, s, max_episode_steps) for s in seeds],
+        autoreset_mode=AutoresetMode.DISABLED,
+    )
+    base = _LaneGymWrapper(vec, categorical_action_encoding=True, device=device)
+    return TransformedEnv(
+        base, BatchSizeTransform(reshape_fn=_Unflatten(n_individuals, lanes_per_individual))
+    )
+
+
+# --- exact episode accounting ---------------------------------------------------------------------
+class EpisodeTracker:
+    """Per-individual episode accounting over ``[K, N]`` lanes, each individual to an exact quota.
+
+    Individual k must complete exactly ``quota[k]`` episodes, spread over its N lanes. At the
+    start, its first ``min(N, quota[k])`` lanes are active (each starts an episode); when an active
+    lane finishes an episode, it starts a new one only while the individual has started fewer than
+    ``quota[k]`` episodes (ties between lanes finishing on the same step: lowest lane first), else
+    it is frozen: its later steps are ignored and not counted. Every started episode is run to its
+    end, so which episodes count is decided when they start, never by their outcome.
+
+    Call :meth:`update` once per env step with that step's rewards and dones (all lanes, frozen
+    ones included); everything is tensor ops over ``[K, N]``, no Python loop over lanes.
+
+    Attributes (after updates):
+        returns: ``[K, E_max]`` float64, episode returns in start order (slot s = the s-th
+            episode the individual started); NaN where not (yet) complete or beyond the quota.
+        lengths: ``[K, E_max]`` int64 episode lengths (0 where not complete).
+        completed: ``[K]`` episodes completed.  started: ``[K]`` episodes started.
+        active: ``[K, N]`` bool, lanes whose next transition counts.
+        frames: ``[]`` int64, env steps counted on active lanes (= the sum of the lengths of the
+            completed episodes once :attr:`finished`).
+    """
+
+    def __init__(
+        self,
+        n_individuals: int,
+        lanes_per_individual: int,
+        quota: int | Tensor,
+        *,
+        device: str | torch.device = "cpu",
+    ):
+        k, n = n_individuals, lanes_per_individual
+        quota = torch.as_tensor(quota, dtype=torch.long, device=device).expand(k).clone()
+        if (quota < 0).any():
+            raise ValueError(f"episode quotas must be >= 0, got {quota.tolist()}")
+        self.quota = quota  # [K]
+        self.n_slots = int(quota.max())
+        lane = torch.arange(n, device=device).expand(k, n)
+        self.active = lane < quota[:, None]  # [K, N]
+        self.slot = torch.where(self.active, lane, self.n_slots)  # [K, N]; n_slots = dump column
+        self.started = self.active.sum(1)  # [K]
+        self.completed = torch.zeros(k, dtype=torch.long, device=device)
+        self.lane_return = torch.zeros(k, n, dtype=torch.float64, device=device)
+        self.lane_length = torch.zeros(k, n, dtype=torch.long, device=device)
+        # one extra dump column receives the writes of lanes that did not finish an episode
+        self._returns = torch.full((k, self.n_slots + 1), float("nan"), dtype=torch.float64,
+                                   device=device)
+        self._lengths = torch.zeros(k, self.n_slots + 1, dtype=torch.long, device=device)
+        self.frames = torch.zeros((), dtype=torch.long, device=device)
+
+    @property
+    def returns(self) -> Tensor:
+        """``[K, E_max]`` float64 returns in start order (NaN: not complete / beyond the quota)."""
+        return self._returns[:, : self.n_slots]
+
+    @property
+    def lengths(self) -> Tensor:
+        """``[K, E_max]`` int64 episode lengths in start order (0: not complete)."""
+        return self._lengths[:, : self.n_slots]
+
+    @property
+    def finished(self) -> bool:
+        """True once every individual has completed its quota (no lane is active)."""
+        return not bool(self.active.any())
+
+    @property
+    def episodes(self) -> int:
+        """Episodes completed so far, all individuals together."""
+        return int(self.completed.sum())
+
+    def update(self, reward: Tensor, done: Tensor) -> Tensor:
+        """Account one env step. ``reward``, ``done``: ``[K, N]`` or ``[K, N, 1]``.
+
+        Returns the ``[K, N]`` bool mask of the lanes whose transition counted this step (the
+        active lanes before the update): a trainer keeps only those transitions.
+        """
+        counted = self.active
+        reward = reward.reshape(counted.shape)
+        done = done.reshape(counted.shape)
+        self.lane_return += torch.where(counted, reward.to(torch.float64), 0.0)
+        self.lane_length += counted
+        self.frames += counted.sum()
+        ended = done & counted
+        self._record(ended)
+        self._restart(ended)
+        return counted
+
+    def _record(self, ended: Tensor) -> None:
+        """Write the episodes that ended this step into their slots; clear those lanes."""
+        slot = torch.where(ended, self.slot, self.n_slots)
+        self._returns.scatter_(1, slot, self.lane_return)
+        self._lengths.scatter_(1, slot, self.lane_length)
+        self._returns[:, self.n_slots] = float("nan")  # the dump column stays unused
+        self.completed += ended.sum(1)
+        self.lane_return.masked_fill_(ended, 0.0)
+        self.lane_length.masked_fill_(ended, 0)
+
+    def _restart(self, ended: Tensor) -> None:
+        """Lanes that ended start a new episode while their individual is under quota."""
+        rank = ended.cumsum(1) - 1  # [K, N]: rank of an ended lane among its individual's
+        room = (self.quota - self.started)[:, None]
+        restart = ended & (rank < room)
+        self.slot = torch.where(restart, self.started[:, None] + rank, self.slot)
+        self.started += restart.sum(1)
+        self.active = (self.active & ~ended) | restart
+
+
+# --- assessment -----------------------------------------------------------------------------------
+@dataclass
+class Assessment:
+    """Greedy episodes of K individuals.
+
+    returns: ``[K, E]`` float64 episode returns (start order; NaN beyond an individual's quota
+        when quotas differ). lengths: ``[K, E]`` int64. frames: env steps on active lanes.
+    """
+
+    returns: Tensor
+    lengths: Tensor
+    frames: int
+
+    @property
+    def episodes(self) -> int:
+        """Episodes completed, all individuals together."""
+        return int((~self.returns.isnan()).sum())
+
+    @property
+    def mean(self) -> Tensor:
+        """``[K]`` mean return (over each individual's own episodes)."""
+        return self.returns.nanmean(dim=1)
+
+    @property
+    def std(self) -> Tensor:
+        """``[K]`` standard deviation of the return (population std, ddof 0)."""
+        centred = self.returns - self.mean[:, None]
+        return centred.pow(2).nanmean(dim=1).sqrt()
+
+
+def _lane_shape(env: EnvBase) -> tuple[int, int]:
+    if len(env.batch_size) != 2:
+        raise ValueError(f"expected an env of batch size [K, N], got {list(env.batch_size)}")
+    return int(env.batch_size[0]), int(env.batch_size[1])
+
+
+def assess(
+    env: EnvBase,
+    policy: TensorDictModuleBase,
+    n_episodes: int | Tensor,
+    *,
+    max_steps: int | None = None,
+) -> Assessment:
+    """Run ``policy`` greedily on ``env`` until each individual has exactly its episodes.
+
+    ``env``: batch size ``[K, N]`` (:func:`make_lanes`); it is fully reset first. ``policy``: reads
+    ``"observation"`` ``[K, N, n]``, writes ``"action"`` ``[K, N]``; run under ``torch.no_grad()``
+    and ``ExplorationType.DETERMINISTIC``. ``n_episodes``: an int, or a ``[K]`` tensor of per-
+    individual quotas (e.g. 0 for individuals that need no more episodes). N may be smaller or
+    larger than the quota (see :class:`EpisodeTracker`). ``max_steps`` (optional) guards against
+    envs without a time limit: ``RuntimeError`` if the quotas are not met within that many steps.
+    """
+    k, n = _lane_shape(env)
+    tracker = EpisodeTracker(k, n, n_episodes, device=env.device or "cpu")
+    steps = 0
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.reset()
+        while not tracker.finished:
+            if max_steps is not None and steps >= max_steps:
+                raise RuntimeError(f"assess: quotas not met after {max_steps} steps")
+            td = policy(td)
+            td.set("_step", tracker.active)  # frozen lanes are paused, not simulated
+            td, td_next = env.step_and_maybe_reset(td)
+            tracker.update(td["next", "reward"], td["next", "done"])
+            td = td_next
+            steps += 1
+    return Assessment(
+        returns=tracker.returns.cpu(), lengths=tracker.lengths.cpu(), frames=int(tracker.frames)
+    )

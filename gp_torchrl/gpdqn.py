@@ -1,0 +1,276 @@
+"""GP-DQN: Algorithm 3 of the thesis, batched over the population on TorchRL.
+
+A (mu + lambda) population of Q-individuals (A trees each, one per action). Every new individual
+is trained for ``train_episodes`` episodes with DQN (target trees, hard or soft updates, replay
+buffer none / individual / shared), assessed greedily for ``eval_episodes`` episodes, and mu
+survivors of mu + lambda are chosen by NSGA-II on (mean return, complexity).
+
+All individuals of a generation train at once: one Forest holds them all, one env of ``[K, N]``
+lanes steps them all (individual k owns lanes ``[k, :]``), and one ``DQNLoss`` call with
+``reduction="none"`` gives the ``[K, B]`` losses, summed over individuals after a mean over each
+individual's own samples, so every individual's gradient has its own scale.
+
+The order of this file is the order of the algorithm: settings, replay, one generation's
+training (:func:`train_population`), then the evolutionary loop lives in ``experiment.py``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import EnvBase
+from torchrl.modules import EGreedyModule
+from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
+
+from gp_torchrl.actors import make_q_actor
+from gp_torchrl.envs import EpisodeTracker
+from gp_torchrl.forest import Forest
+
+__all__ = ["DQNSettings", "ReplaySettings", "TargetSettings", "TrainResult", "train_population"]
+
+_TRANSITION_KEYS = (
+    "observation",
+    "action",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+)
+
+
+@dataclass
+class DQNSettings:
+    """DQN hyperparameters shared by every individual (``algo.dqn`` in the config)."""
+
+    gamma: float = 0.99
+    lr: float = 0.01  # Adam learning rate
+    batch_size: int = 64  # transitions per individual per update (replay buffers)
+    updates_per_step: int = 1  # gradient updates per env step (all lanes)
+    loss: str = "l2"  # "l2" (MSE) or "smooth_l1" (Huber)
+    grad_clip: float = 10.0  # per-individual gradient-norm clipping
+    eps_start: float = 1.0  # epsilon-greedy: linear from eps_start ...
+    eps_end: float = 0.05  # ... to eps_end ...
+    eps_decay_steps: int = 2000  # ... over this many env steps of a generation's training
+
+
+@dataclass
+class ReplaySettings:
+    """``buffer`` config group: none (online), individual (one per individual) or shared."""
+
+    mode: str = "none"
+    capacity: int = 20000  # individual: transitions per individual; shared: in all
+    warmup: int = 256  # transitions (per individual, or in the shared buffer) before updates
+
+
+@dataclass
+class TargetSettings:
+    """``target`` config group: hard (copy every ``interval`` updates) or soft (Polyak ``tau``)."""
+
+    mode: str = "hard"
+    interval: int = 200
+    tau: float = 0.01
+
+
+@dataclass
+class TrainResult:
+    """What one generation's DQN training used and produced."""
+
+    frames: int  # env steps on counted lanes
+    episodes: int  # completed training episodes, all individuals together
+    updates: int  # gradient updates
+    diverged: torch.Tensor  # [K] bool: NaN/inf loss or constants; stopped training
+    returns: torch.Tensor  # [K, train_episodes] training episode returns (epsilon-greedy)
+
+
+# --- replay ---------------------------------------------------------------------------------------
+class _Replay:
+    """The three buffer modes behind one interface: ``add`` a step, ``sample`` a [K, B] batch.
+
+    * none: the batch is the step just collected (``[K, N]``), weights = counted lanes.
+    * individual: storage of steps ``[K, N]`` (individual k's slice holds only its own lanes);
+      a sample of S steps gives individual k the ``[S * N]`` transitions of its own lanes,
+      weighted by whether they counted. Individuals never mix.
+    * shared: storage of single transitions from every individual's counted lanes; every
+      individual draws its own ``batch_size`` transitions from all of them.
+    """
+
+    def __init__(self, settings: ReplaySettings, n_individuals: int, lanes: int, batch_size: int):
+        self.mode = settings.mode
+        self.k, self.n = n_individuals, lanes
+        self.batch_size = batch_size
+        self.warmup = settings.warmup
+        self.last: TensorDictBase | None = None
+        if self.mode == "none":
+            self.buffer = None
+        elif self.mode == "individual":
+            steps = max(1, settings.capacity // lanes)
+            self.steps_per_sample = max(1, math.ceil(batch_size / lanes))
+            self.buffer = TensorDictReplayBuffer(
+                storage=LazyTensorStorage(steps), batch_size=self.steps_per_sample
+            )
+        elif self.mode == "shared":
+            self.buffer = TensorDictReplayBuffer(
+                storage=LazyTensorStorage(settings.capacity),
+                batch_size=n_individuals * batch_size,
+            )
+        else:
+            raise ValueError(f"unknown buffer mode {self.mode!r}: use none, individual or shared")
+
+    def add(self, step: TensorDictBase, counted: torch.Tensor) -> None:
+        """``step``: one env step ``[K, N]`` of transitions; ``counted``: ``[K, N]`` bool."""
+        step = step.select(*_TRANSITION_KEYS)
+        step["weight"] = counted.to(torch.float32)
+        if self.mode == "none":
+            self.last = step
+        elif self.mode == "individual":
+            self.buffer.add(step)
+        elif counted.any():
+            self.buffer.extend(step[counted])
+
+    def ready(self) -> bool:
+        if self.mode == "none":
+            return self.last is not None
+        stored = len(self.buffer) * (self.n if self.mode == "individual" else 1)
+        return stored >= self.warmup
+
+    def sample(self) -> TensorDictBase:
+        """A ``[K, B]`` batch with a ``"weight"`` entry (0 for transitions that do not count)."""
+        if self.mode == "none":
+            return self.last
+        batch = self.buffer.sample()
+        if self.mode == "individual":  # [S, K, N] -> [K, S * N]
+            return batch.permute(1, 0, 2).reshape(self.k, -1)
+        return batch.reshape(self.k, self.batch_size)
+
+
+# --- one generation's training --------------------------------------------------------------------
+def _target_updater(loss: DQNLoss, target: TargetSettings):
+    if target.mode == "soft":
+        return SoftUpdate(loss, tau=target.tau)
+    if target.mode == "hard":
+        # torchrl's HardUpdate copies when its counter reaches the interval, then restarts at 0:
+        # once every interval + 1 calls.
+        return HardUpdate(loss, value_network_update_interval=target.interval - 1)
+    raise ValueError(f"unknown target mode {target.mode!r}: use hard or soft")
+
+
+def _clip_per_individual(grad: torch.Tensor, max_norm: float) -> None:
+    """Scale each row (individual) of ``grad [K, C]`` to norm at most ``max_norm``, in place."""
+    norms = grad.norm(dim=1, keepdim=True)
+    grad.mul_((max_norm / (norms + 1e-6)).clamp(max=1.0))
+
+
+def train_population(
+    individuals,
+    pset,
+    env: EnvBase,
+    *,
+    train_episodes: int,
+    dqn: DQNSettings,
+    replay: ReplaySettings,
+    target: TargetSettings,
+    device: str | torch.device = "cpu",
+) -> TrainResult:
+    """Train K individuals with DQN for exactly ``train_episodes`` episodes each (in place).
+
+    ``env`` has batch size ``[K, N]`` (``gp_torchrl.envs.make_lanes``). The trained constants
+    stay in the returned Forest's parameter; call ``forest.write_back()`` for Lamarckian
+    inheritance (done here). Bootstrapping stops on termination, not on truncation (torchrl's
+    TD(0) estimator reads ``("next", "terminated")``).
+    """
+    k, n = env.batch_size
+    forest = Forest(individuals, pset, device=device)
+    actor = make_q_actor(forest, action_space="categorical")
+    explore = EGreedyModule(
+        env.full_action_spec["action"],
+        eps_init=dqn.eps_start,
+        eps_end=dqn.eps_end,
+        annealing_num_steps=max(1, dqn.eps_decay_steps),
+    )
+    policy = TensorDictSequential(actor, explore)
+    loss_module = DQNLoss(
+        actor,
+        delay_value=True,
+        loss_function=dqn.loss,
+        reduction="none",
+        action_space="categorical",
+    )
+    loss_module.make_value_estimator(gamma=dqn.gamma)
+    updater = _target_updater(loss_module, target)
+    optimizer = torch.optim.Adam([forest.constants], lr=dqn.lr)
+    buffer = _Replay(replay, k, n, dqn.batch_size)
+    tracker = EpisodeTracker(k, n, train_episodes, device=device)
+    diverged = torch.zeros(k, dtype=torch.bool, device=device)
+    updates = 0
+
+    def update() -> None:
+        nonlocal updates
+        batch = buffer.sample()
+        weight = batch["weight"] * (~diverged)[:, None]
+        per_sample = loss_module(batch)["loss"]  # [K, B]
+        per_individual = (per_sample * weight).sum(1) / weight.sum(1).clamp(min=1.0)
+        bad = ~torch.isfinite(per_individual)
+        if bad.any():  # the deadly triad: mark, stop training, keep the others going
+            diverged.logical_or_(bad)
+            per_individual = torch.where(bad, 0.0, per_individual)
+        optimizer.zero_grad(set_to_none=False)
+        per_individual.sum().backward()
+        grad = forest.constants.grad
+        grad.masked_fill_(diverged[:, None] | ~torch.isfinite(grad), 0.0)
+        _clip_per_individual(grad, dqn.grad_clip)
+        optimizer.step()
+        updater.step()
+        updates += 1
+
+    # One env step of all K x N lanes per collector batch: the episode quotas are checked
+    # after every step, so each individual trains on exactly its episodes.
+    collector = Collector(
+        env, policy, frames_per_batch=k * n, total_frames=-1,
+        auto_register_policy_transforms=False,
+    )
+    try:
+        for data in collector:
+            step = data[..., 0] if data.batch_dims == 3 else data
+            counted = tracker.update(step["next", "reward"], step["next", "done"])
+            explore.step()
+            buffer.add(step, counted)
+            if buffer.ready():
+                for _ in range(dqn.updates_per_step):
+                    update()
+            if tracker.finished:
+                break
+    finally:
+        collector.shutdown()
+    with torch.no_grad():
+        diverged |= ~torch.isfinite(forest.constants).all(dim=1)
+    forest.write_back()
+    return TrainResult(
+        frames=int(tracker.frames),
+        episodes=tracker.episodes,
+        updates=updates,
+        diverged=diverged.cpu(),
+        returns=tracker.returns.cpu(),
+    )
+
+
+def transitions_td(k: int, b: int, n_inputs: int, n_actions: int) -> TensorDict:
+    """An empty ``[K, B]`` transition batch with the keys :class:`_Replay` stores (for tests)."""
+    return TensorDict(
+        {
+            "observation": torch.zeros(k, b, n_inputs),
+            "action": torch.zeros(k, b, dtype=torch.long),
+            "next": {
+                "observation": torch.zeros(k, b, n_inputs),
+                "reward": torch.zeros(k, b, 1),
+                "done": torch.zeros(k, b, 1, dtype=torch.bool),
+                "terminated": torch.zeros(k, b, 1, dtype=torch.bool),
+            },
+        },
+        [k, b],
+    )

@@ -1,0 +1,48 @@
+"""Train one run from the Hydra config: `python scripts/train.py env=lunar algo=gpdqn seed=0`.
+
+Sweeps: `python scripts/train.py -m env=cartpole seed=0,1,2,3,4`. Outputs (stats.csv, pareto.json,
+best.json, checkpoint.json, the resolved config in .hydra/) land in the Hydra run folder.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+from tqdm import tqdm
+
+from gp_torchrl.experiment import ConfigError, run, validate
+
+CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+
+
+@hydra.main(config_path=CONFIG_DIR, config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        validate(cfg)
+    except ConfigError as error:
+        # nothing half-written: the run folder Hydra made for this job goes away
+        shutil.rmtree(out_dir, ignore_errors=True)
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)
+    total = cfg.evolution.generations + 1
+    with tqdm(total=total, desc=f"{cfg.algo.name} {cfg.env.id} seed {cfg.seed}",
+              disable=not cfg.progress, unit="gen") as bar:
+        def progress(row: dict) -> None:
+            bar.set_postfix(episodes=row["episodes"], best=f"{row['best_return']:.1f}",
+                            complexity=row["best_complexity"])
+            bar.update(1)
+
+        result = run(cfg, out_dir, progress)
+    best = result["best"]
+    print(f"best: return {best['return_mean']:.2f} +- {best['return_std']:.2f} over "
+          f"{best['episodes']} episodes, complexity {best['complexity']}: {best['formula']}")
+
+
+if __name__ == "__main__":
+    main()
