@@ -1,0 +1,220 @@
+"""GP-DQN pieces: replay modes, target modes, bootstrapping, one generation, an end-to-end run."""
+
+import json
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.objectives import DQNLoss
+
+from gp_torchrl import Forest, make_pset, make_q_actor, parse_tree
+from gp_torchrl.envs import make_lanes
+from gp_torchrl.evolution import Individual, init_population
+from gp_torchrl.gpdqn import (
+    DQNSettings,
+    ReplaySettings,
+    TargetSettings,
+    _Replay,
+    _target_updater,
+    train_population,
+    transitions_td,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+K, N, N_INPUTS, A = 3, 2, 4, 2
+
+
+def tagged_step(step: int) -> TensorDict:
+    """One env step of [K, N] lanes whose observations carry (individual, lane, step) tags."""
+    td = transitions_td(K, N, N_INPUTS, A)
+    individual = torch.arange(K, dtype=torch.float32)[:, None].expand(K, N)
+    lane = torch.arange(N, dtype=torch.float32)[None, :].expand(K, N)
+    td["observation"][..., 0] = individual
+    td["observation"][..., 1] = lane
+    td["observation"][..., 2] = float(step)
+    return td
+
+
+def fill(replay: _Replay, steps: int, counted=None) -> None:
+    for s in range(steps):
+        mask = torch.ones(K, N, dtype=torch.bool) if counted is None else counted(s)
+        replay.add(tagged_step(s), mask)
+
+
+def test_individual_buffers_never_mix_individuals():
+    torch.manual_seed(0)
+    replay = _Replay(ReplaySettings("individual", capacity=100, warmup=4), K, N, batch_size=8)
+    fill(replay, 30)
+    assert replay.ready()
+    for _ in range(5):
+        batch = replay.sample()
+        assert batch.batch_size == (K, 8)
+        owner = batch["observation"][..., 0]
+        assert torch.equal(owner, torch.arange(K, dtype=torch.float32)[:, None].expand_as(owner))
+        assert batch["weight"].eq(1).all()
+        assert len(set(batch["observation"][..., 2].flatten().tolist())) > 1  # different steps
+
+
+def test_individual_buffers_weigh_out_frozen_lanes():
+    torch.manual_seed(0)
+    replay = _Replay(ReplaySettings("individual", capacity=100, warmup=1), K, N, batch_size=8)
+
+    def counted(step):  # lane 1 of individual 0 stops counting after step 4
+        mask = torch.ones(K, N, dtype=torch.bool)
+        mask[0, 1] = step < 5
+        return mask
+
+    fill(replay, 20, counted)
+    batch = replay.sample()
+    frozen = (batch["observation"][0, :, 1] == 1) & (batch["observation"][0, :, 2] >= 5)
+    assert torch.equal(batch["weight"][0], (~frozen).float())
+    assert batch["weight"][1:].eq(1).all()
+
+
+def test_shared_buffer_mixes_individuals_and_keeps_only_counted_transitions():
+    torch.manual_seed(0)
+    replay = _Replay(ReplaySettings("shared", capacity=1000, warmup=10), K, N, batch_size=64)
+
+    def counted(step):  # individual 2 never counts
+        mask = torch.ones(K, N, dtype=torch.bool)
+        mask[2] = False
+        return mask
+
+    fill(replay, 30, counted)
+    assert len(replay.buffer) == 30 * (K - 1) * N
+    batch = replay.sample()
+    assert batch.batch_size == (K, 64)
+    for k in range(K):  # every individual draws from everybody's (counted) experience
+        owners = set(batch["observation"][k, :, 0].tolist())
+        assert owners == {0.0, 1.0}
+
+
+def test_no_buffer_trains_on_the_step_just_collected():
+    replay = _Replay(ReplaySettings("none"), K, N, batch_size=8)
+    assert not replay.ready()
+    fill(replay, 3)
+    batch = replay.sample()
+    assert batch.batch_size == (K, N)
+    assert batch["observation"][..., 2].eq(2).all()
+
+
+def small_loss(seed=0):
+    random.seed(seed)
+    pset = make_pset(N_INPUTS)
+    population = [[parse_tree("add(mul(x0, 0.5), 0.25)", pset), parse_tree("sub(x1, 0.75)", pset)]
+                  for _ in range(K)]
+    forest = Forest(population, pset)
+    loss = DQNLoss(make_q_actor(forest), delay_value=True, loss_function="l2",
+                   reduction="none", action_space="categorical")
+    loss.make_value_estimator(gamma=0.9)
+    return forest, loss
+
+
+def target_constants(loss):
+    return loss.target_value_network_params["module", "0", "module", "constants"]
+
+
+def test_soft_target_moves_by_tau_every_update():
+    forest, loss = small_loss()
+    updater = _target_updater(loss, TargetSettings("soft", tau=0.25))
+    for _ in range(3):
+        before = target_constants(loss).detach().clone()
+        with torch.no_grad():
+            forest.constants.add_(1.0)
+        updater.step()
+        torch.testing.assert_close(
+            target_constants(loss), 0.75 * before + 0.25 * forest.constants.detach()
+        )
+
+
+def test_hard_target_copies_every_interval_updates():
+    forest, loss = small_loss()
+    updater = _target_updater(loss, TargetSettings("hard", interval=4))
+    initial = target_constants(loss).detach().clone()
+    copies = []
+    for update in range(1, 13):
+        with torch.no_grad():
+            forest.constants.add_(1.0)
+        updater.step()
+        if torch.equal(target_constants(loss), forest.constants.detach()):
+            copies.append(update)
+        elif not copies:
+            assert torch.equal(target_constants(loss), initial)
+    assert copies == [4, 8, 12]
+
+
+def test_td_target_bootstraps_on_truncation_not_on_termination():
+    forest, loss = small_loss()
+    td = transitions_td(K, 1, N_INPUTS, A)
+    td["next", "observation"][..., 1] = 2.0  # next Q = max(0.25, 2 - 0.75) = 1.25
+    td["next", "reward"][:] = 1.0
+    td["next", "done"][:] = True
+    td["next", "terminated"][0] = True  # individual 0 terminates; 1 and 2 are truncated
+    td["action"][:] = 0
+    loss(td)
+    target = loss.value_estimator.value_estimate(td.clone())  # r + gamma * (1 - term) * max Q'
+    expected = torch.tensor([1.0, 1.0 + 0.9 * 1.25, 1.0 + 0.9 * 1.25])
+    torch.testing.assert_close(target[:, 0, 0], expected)
+
+
+@pytest.mark.parametrize("mode", ["none", "individual", "shared"])
+def test_one_generation_trains_exactly_its_episodes(mode):
+    random.seed(0)
+    torch.manual_seed(0)
+    env = make_lanes("CartPole-v1", 4, 2, seed=0, max_episode_steps=50)
+    pset = make_pset(4)
+    population = [Individual(t) for t in init_population(pset, 4, 2, min_depth=1, max_depth=3)]
+    before = [str(tree) for ind in population for tree in ind]
+    result = train_population(
+        population, pset, env, train_episodes=3, dqn=DQNSettings(batch_size=16),
+        replay=ReplaySettings(mode, capacity=1000, warmup=16), target=TargetSettings("soft"),
+    )
+    env.close()
+    assert result.episodes == 4 * 3
+    assert result.returns.shape == (4, 3)
+    assert not result.returns.isnan().any()
+    # training episode returns of CartPole are their lengths; frames are their sum
+    assert result.frames == int(result.returns.sum())
+    assert result.updates > 0
+    after = [str(tree) for ind in population for tree in ind]
+    assert after != before  # Lamarckian write-back of the trained constants
+
+
+def test_train_script_end_to_end_writes_every_output(tmp_path):
+    run_dir = tmp_path / "run"
+    cmd = [
+        sys.executable, str(ROOT / "scripts" / "train.py"),
+        "evolution.mu=4", "evolution.lambda_=4", "evolution.generations=2",
+        "algo.train_episodes=2", "algo.eval_episodes=2", "algo.lanes_per_individual=2",
+        "env.max_episode_steps=60", "final_eval_episodes=5", "progress=false",
+        f"hydra.run.dir={run_dir}",
+    ]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    for name in ("stats.csv", "pareto.json", "best.json", "checkpoint.json", ".hydra/config.yaml"):
+        assert (run_dir / name).stat().st_size > 0, name
+    rows = (run_dir / "stats.csv").read_text().splitlines()
+    assert rows[0].startswith("generation,episodes,frames,best_return,mean_return,best_complexity")
+    assert len(rows) == 1 + 3
+    # episodes: mu * (M + E) at generation 0, then lambda * (M + E) per generation
+    assert [int(r.split(",")[1]) for r in rows[1:]] == [16, 32, 48]
+    best = json.loads((run_dir / "best.json").read_text())
+    assert best["env"] == "CartPole-v1" and best["algo"] == "gpdqn"
+    assert best["episodes"] == 5 and len(best["trees"]) == 2
+    pareto = json.loads((run_dir / "pareto.json").read_text())
+    assert isinstance(pareto, list) and pareto
+
+
+def test_bad_config_fails_fast_with_one_line_and_no_run_folder(tmp_path):
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), "evolution.mu=0",
+           f"hydra.run.dir={run_dir}"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert done.returncode == 2
+    assert "evolution.mu must be an integer >= 1" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not run_dir.exists()
