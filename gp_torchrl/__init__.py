@@ -5,6 +5,7 @@ differentiable torch module, the :class:`Forest`, whose numeric constants are tr
 """
 
 from gp_torchrl.actors import ArgmaxAction, make_policy_actor, make_q_actor
+from gp_torchrl.envs import Assessment, EpisodeTracker, assess, lane_seeds, make_lanes
 from gp_torchrl.export import (
     TreeParseError,
     formula_strings,
@@ -23,13 +24,18 @@ __all__ = [
     "PRIMITIVES",
     "PRIMITIVE_SETS",
     "ArgmaxAction",
+    "Assessment",
+    "EpisodeTracker",
     "Forest",
     "TreeParseError",
+    "assess",
     "complexity",
     "formula_strings",
     "individual_from_dict",
     "individual_to_dict",
+    "lane_seeds",
     "load_individuals",
+    "make_lanes",
     "make_policy_actor",
     "make_pset",
     "make_q_actor",

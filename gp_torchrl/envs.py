@@ -25,6 +25,13 @@ Autoreset, termination and truncation (torchrl 0.14.1, gymnasium >= 1.1)
   a reset transition. Calling ``env.step`` twice without a reset in between on a done lane is an
   error in gymnasium (an assertion), as it should be.
 
+Paused lanes
+------------
+torchrl's partial-step key ``"_step"`` (a ``[K, N]`` bool entry of the input tensordict) is
+honoured: lanes where it is False are not simulated for that step (same observation, reward 0, not
+done). :func:`assess` sets it to the :class:`EpisodeTracker`'s ``active`` mask, so lanes of
+individuals that already have their episodes cost no simulator time.
+
 Seeds
 -----
 Lane i gets the seed ``seed * LANE_SEED_STRIDE + i`` (:func:`lane_seeds`), applied at its first
@@ -158,21 +165,37 @@ class _LaneGymWrapper(GymWrapper):
 
 
 class _Unflatten:
-    """``BatchSizeTransform`` reshape: ``[K*N] -> [K, N]`` (a class, so the env stays picklable)."""
+    """``[K*N] -> [K, N]`` reshape of data or specs (a class, so the env stays picklable)."""
 
     def __init__(self, k: int, n: int):
         self.k, self.n = k, n
 
-    def __call__(self, data: TensorDictBase) -> TensorDictBase:
+    def __call__(self, data):
         return data.reshape(self.k, self.n)
 
 
+class _LaneBatchSize(BatchSizeTransform):
+    """``BatchSizeTransform`` ``[K*N] -> [K, N]`` with the env batch size computed once.
+
+    (The base class recomputes it, on a meta tensor, each time ``env.batch_size`` is read:
+    several times per step.)
+    """
+
+    def __init__(self, k: int, n: int):
+        super().__init__(reshape_fn=_Unflatten(k, n))
+        self._lane_batch_size = torch.Size([k, n])
+
+    def transform_env_batch_size(self, batch_size: torch.Size) -> torch.Size:
+        return self._lane_batch_size
+
+
 def _check_spaces(env_id: str, max_episode_steps: int | None) -> None:
-    """One-line ``ValueError`` for an unknown id, a non-discrete action or a non-vector observation."""
+    """One-line ``ValueError``: unknown id, non-discrete action space, non-flat observations."""
     try:
         probe = gym.make(env_id, max_episode_steps=max_episode_steps)
     except gym.error.Error as err:
-        raise ValueError(f"unknown Gymnasium environment {env_id!r}: {err}") from None
+        message = " ".join(str(err).split())  # one line
+        raise ValueError(f"unknown Gymnasium environment {env_id!r}: {message}") from None
     action_space, obs_space = probe.action_space, probe.observation_space
     probe.close()
     if not isinstance(action_space, gym.spaces.Discrete):
@@ -225,9 +248,7 @@ def make_lanes(
         autoreset_mode=AutoresetMode.DISABLED,
     )
     base = _LaneGymWrapper(vec, categorical_action_encoding=True, device=device)
-    return TransformedEnv(
-        base, BatchSizeTransform(reshape_fn=_Unflatten(n_individuals, lanes_per_individual))
-    )
+    return TransformedEnv(base, _LaneBatchSize(n_individuals, lanes_per_individual))
 
 
 # --- exact episode accounting ---------------------------------------------------------------------
@@ -242,7 +263,10 @@ class EpisodeTracker:
     end, so which episodes count is decided when they start, never by their outcome.
 
     Call :meth:`update` once per env step with that step's rewards and dones (all lanes, frozen
-    ones included); everything is tensor ops over ``[K, N]``, no Python loop over lanes.
+    ones included); everything is tensor ops over ``[K, N]``, no Python loop over lanes. In a
+    manual ``step_and_maybe_reset`` loop on :func:`make_lanes` lanes, set
+    ``td["_step"] = tracker.active`` before stepping: frozen lanes are then paused, not simulated
+    (as :func:`assess` does). With a collector, feed its batches to :meth:`update_rollout`.
 
     Attributes (after updates):
         returns: ``[K, E_max]`` float64, episode returns in start order (slot s = the s-th
@@ -276,8 +300,9 @@ class EpisodeTracker:
         self.lane_return = torch.zeros(k, n, dtype=torch.float64, device=device)
         self.lane_length = torch.zeros(k, n, dtype=torch.long, device=device)
         # one extra dump column receives the writes of lanes that did not finish an episode
-        self._returns = torch.full((k, self.n_slots + 1), float("nan"), dtype=torch.float64,
-                                   device=device)
+        self._returns = torch.full(
+            (k, self.n_slots + 1), float("nan"), dtype=torch.float64, device=device
+        )
         self._lengths = torch.zeros(k, self.n_slots + 1, dtype=torch.long, device=device)
         self.frames = torch.zeros((), dtype=torch.long, device=device)
 
@@ -314,9 +339,19 @@ class EpisodeTracker:
         self.lane_length += counted
         self.frames += counted.sum()
         ended = done & counted
-        self._record(ended)
-        self._restart(ended)
+        if bool(ended.any()):  # (most steps end no episode: skip the bookkeeping)
+            self._record(ended)
+            self._restart(ended)
         return counted
+
+    def update_rollout(self, reward: Tensor, done: Tensor) -> Tensor:
+        """Account a rollout / collector batch: ``reward``, ``done`` ``[K, N, T]`` (or
+        ``[K, N, T, 1]``), time last, as torchrl stacks them. Returns the ``[K, N, T]`` mask of
+        the transitions that counted. (A loop over the T steps, not over lanes.)
+        """
+        steps = done.shape[2]
+        counted = [self.update(reward[:, :, t], done[:, :, t]) for t in range(steps)]
+        return torch.stack(counted, dim=2)
 
     def _record(self, ended: Tensor) -> None:
         """Write the episodes that ended this step into their slots; clear those lanes."""

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictSequential
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase
@@ -160,6 +160,17 @@ def _target_updater(loss: DQNLoss, target: TargetSettings):
     raise ValueError(f"unknown target mode {target.mode!r}: use hard or soft")
 
 
+class _ActiveLanes(torch.nn.Module):
+    """``[K, N, n]`` observations -> the tracker's ``[K, N]`` mask of lanes still counting."""
+
+    def __init__(self, tracker: EpisodeTracker):
+        super().__init__()
+        self.tracker = tracker
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.tracker.active.clone()
+
+
 def _clip_per_individual(grad: torch.Tensor, max_norm: float) -> None:
     """Scale each row (individual) of ``grad [K, C]`` to norm at most ``max_norm``, in place."""
     norms = grad.norm(dim=1, keepdim=True)
@@ -193,7 +204,12 @@ def train_population(
         eps_end=dqn.eps_end,
         annealing_num_steps=max(1, dqn.eps_decay_steps),
     )
-    policy = TensorDictSequential(actor, explore)
+    tracker = EpisodeTracker(k, n, train_episodes, device=device)
+    # lanes whose individual has all its episodes are paused (not simulated): "_step" = active
+    pause_done_lanes = TensorDictModule(
+        _ActiveLanes(tracker), in_keys=["observation"], out_keys=["_step"]
+    )
+    policy = TensorDictSequential(actor, explore, pause_done_lanes)
     loss_module = DQNLoss(
         actor,
         delay_value=True,
@@ -205,7 +221,6 @@ def train_population(
     updater = _target_updater(loss_module, target)
     optimizer = torch.optim.Adam([forest.constants], lr=dqn.lr)
     buffer = _Replay(replay, k, n, dqn.batch_size)
-    tracker = EpisodeTracker(k, n, train_episodes, device=device)
     diverged = torch.zeros(k, dtype=torch.bool, device=device)
     updates = 0
 

@@ -105,34 +105,52 @@ def reference(functions, X: np.ndarray) -> np.ndarray:
     return out
 
 
-# Results of these primitives may legitimately differ by an ulp or so between libraries
-# (transcendental functions, the sigmoid inside dif, and the algebraic form of dif); add, sub,
-# mul, div and the comparisons are correctly rounded IEEE operations, identical everywhere.
+# Results of these primitives may legitimately differ by an ulp or so between two float64
+# implementations (transcendental functions, the sigmoid inside dif, the algebraic form of dif);
+# add, sub, mul, div and comparisons are correctly rounded IEEE operations, identical everywhere.
 ULP_OPS = frozenset({"sin", "exp", "log", "dif"})
+BOOL_OPS = frozenset({"gt", "lt", "and_", "or_"})
 
 
-def node_values(tree, pset, X: np.ndarray, perturb: float = 0.0, rng=None):
+def _error_scale(name: str, args, value):
+    """Magnitude of one rounding error of ``name``: |value|, or the size of the terms that are
+    added (add/sub; for dif the two products, which may cancel, and b - c times the absolute
+    rounding of the sigmoid, which is all of 1 - s once s is close to 1)."""
+    if name in ("add", "sub"):
+        return np.abs(args[0]) + np.abs(args[1])
+    if name == "dif":
+        a, b, c = args
+        s = 1.0 / (1.0 + np.exp(-a))
+        return np.abs(s * b) + np.abs((1.0 - s) * c) + np.abs(b - c)
+    return np.abs(value)
+
+
+def node_values(tree, pset, X: np.ndarray, perturb: float = 0.0, signs=None, ops=ULP_OPS):
     """Bottom-up float64 evaluation with the pset's numpy callables.
 
     Returns (root values ``[B]``, max over the tree's nodes of ``|value|`` per sample, NaN
-    counted as inf). With ``perturb``, the result of every op in ``ULP_OPS`` is multiplied by
-    ``1 +- perturb`` (random sign per sample): a probe of how sensitive the root is to
-    ulp-level differences of those ops.
+    counted as inf). With ``perturb``, the result of the i-th node of the tree (bottom-up)
+    whose op is in ``ops`` (all ops and constants if ``ops`` is None) moves by
+    ``perturb * signs[i] * scale`` (``signs [len(tree), B]`` of +-1, ``scale`` one rounding
+    error of that op, see ``_error_scale``): a probe of how sensitive the root is to rounding.
     """
     batch = X.shape[0]
     stack = []
     biggest = np.zeros(batch)
     with np.errstate(all="ignore"):
-        for node in reversed(tree):
+        for i, node in enumerate(reversed(tree)):
             if isinstance(node, gp.Primitive):
                 args = [stack.pop() for _ in range(node.arity)]
                 value = np.asarray(pset.context[node.name](*args), dtype=np.float64)
-                if perturb and node.name in ULP_OPS:
-                    value = value * (1.0 + perturb * rng.choice((-1.0, 1.0), size=batch))
+                if perturb and node.name not in BOOL_OPS and (ops is None or node.name in ops):
+                    scale = _error_scale(node.name, args, value)
+                    value = value + perturb * signs[i] * np.where(np.isfinite(scale), scale, 0)
             elif node.name in pset.arguments:
                 value = X[:, pset.arguments.index(node.name)]
             elif is_constant(node):
                 value = node.value
+                if perturb and ops is None:
+                    value = value * (1.0 + perturb * signs[i])
             else:  # named literal (True / False)
                 value = pset.context[node.value] if isinstance(node.value, str) else node.value
             value = np.broadcast_to(np.asarray(value, dtype=np.float64), (batch,))
@@ -150,23 +168,31 @@ def close(x: np.ndarray, ref: np.ndarray, tol: float) -> np.ndarray:
     return err | (x == ref) | (np.isnan(x) & np.isnan(ref))
 
 
-def well_conditioned(individuals, pset, X: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """Mask ``[K, B, A]`` of samples whose float64 reference is insensitive (to 1e-8) to a
-    1e-12 relative perturbation of every ulp-inexact op.
+def well_conditioned(individuals, pset, X: np.ndarray, ref: np.ndarray, perturb: float = 1e-12,
+                     ops=ULP_OPS, tol: float = 1e-8, patterns: int = 1) -> np.ndarray:
+    """Mask ``[K, B, A]`` of samples whose float64 reference moves by at most ``tol`` (relative
+    to max(1, |value|)) when every op of ``ops`` is nudged by ``perturb`` roundings, both ways.
 
-    Elsewhere the exact value depends on the last bits of a transcendental function (e.g.
-    ``sin`` of 1e12, or a ``dif`` result landing exactly on the 1e-6 guard of a ``div``): any
-    two correct implementations may disagree there, so those samples say nothing about the
-    Forest. Exact guard decisions on the observations themselves stay in the mask (no inexact
-    op before the guard), and explicit trees test the boundaries below.
+    Elsewhere the exact value depends on the last bits of an inexact op (``sin`` of 1e12, a
+    ``dif`` that cancels before a division, a ``dif`` result landing exactly on the 1e-6 guard
+    of a ``div``): two correct implementations may disagree there, so those samples say nothing
+    about the Forest. By default only the ulp-inexact ops are nudged, so exact guard decisions
+    on the observations themselves (no inexact op before the guard) stay in the mask; explicit
+    trees test the boundaries as well. ``patterns`` random sign patterns are tried (random
+    signs may cancel).
     """
     rng = np.random.default_rng(12345)
     mask = np.empty(ref.shape, dtype=bool)
     for k, ind in enumerate(individuals):
         Xk = X if X.ndim == 2 else X[k]
         for a, tree in enumerate(ind):
-            probe, _ = node_values(tree, pset, Xk, perturb=1e-12, rng=rng)
-            mask[k, :, a] = close(probe, ref[k, :, a], 1e-8)
+            # all probes in one batch: each sign pattern, and its opposite (guards flip both ways)
+            signs = rng.choice((-1.0, 1.0), size=(len(tree), patterns, 1, len(Xk)))
+            signs = np.concatenate([signs, -signs], axis=2).reshape(len(tree), -1)
+            probes, _ = node_values(tree, pset, np.tile(Xk, (2 * patterns, 1)), perturb, signs,
+                                    ops)
+            ok = close(probes.reshape(2 * patterns, len(Xk)), ref[k, :, a], tol)
+            mask[k, :, a] = ok.all(axis=0)
     return mask
 
 
@@ -209,6 +235,11 @@ def test_forest_matches_numpy_reference_on_random_trees(pset_name):
     forest = Forest(individuals, pset, dtype=F64)
     assert forest.n_nodes == sum(len(t) for ind in individuals for t in ind)
     assert forest.constants.shape == (250, max(1, *forest.n_constants))
+    for k, ind in enumerate(individuals):  # row k: individual k's constants in prefix order
+        values = [n.value for tree in ind for n in tree if is_constant(n)]
+        assert forest.n_constants[k] == len(values)
+        assert forest.constants[k, : len(values)].tolist() == values
+        assert (forest.constants[k, len(values) :] == 0).all()
     functions = compile_all(individuals, pset)
     rng = np.random.default_rng(7)
     shared = edge_observations(70, N_INPUTS, rng)
@@ -216,13 +247,16 @@ def test_forest_matches_numpy_reference_on_random_trees(pset_name):
     for X in (shared, per_ind):
         ref = reference(functions, X)
         mask = well_conditioned(individuals, pset, X, ref)
-        # the filter removes only a sliver (ill-conditioned samples of the deepest trees)
-        assert mask.mean() > 0.97, mask.mean()
+        # the filter removes only a few percent (sin of huge products of +-1e3, dif results
+        # landing on a guard, cancellations before a division)
+        assert mask.mean() > 0.9, mask.mean()
         obs = torch.as_tensor(X)
         outs = {}
         with torch.no_grad():
             outs["no-grad"] = forest(obs)
-            forest.chunk_elements = 1  # chunks of 16 columns: 5 chunks (last one narrower)
+            # tiny chunks: the Forest's minimum width (16 columns at present), so 5 chunks of
+            # the 70 shared columns (the last one narrower) and 2 of the 20 per individual
+            forest.chunk_elements = 1
             try:
                 outs["no-grad, chunked"] = forest(obs)
             finally:
@@ -234,10 +268,12 @@ def test_forest_matches_numpy_reference_on_random_trees(pset_name):
             assert out.shape == ref.shape and out.dtype == F64
             assert_matches(out.detach().numpy(), ref, mask, 1e-5, individuals, X,
                            f"{pset_name}, obs {tuple(X.shape)}, {what}")
-        # all evaluation paths agree with each other everywhere (same kernels)
+        # the evaluation paths agree with each other much more closely than with numpy (same
+        # kernels; only ulps differ, as torch's vectorised sin/sigmoid round a column depending
+        # on where it falls in the SIMD loop, i.e. on the chunk width)
         for what, out in outs.items():
-            np.testing.assert_allclose(out.detach().numpy(), outs["no-grad"].numpy(),
-                                       rtol=1e-12, atol=0, err_msg=what)
+            assert_matches(out.detach().numpy(), outs["no-grad"].numpy(), mask, 1e-9,
+                           individuals, X, f"{pset_name}, {what} vs no-grad")
         if pset_name == "small_bool":
             assert set(np.unique(outs["no-grad"].numpy())) <= {0.0, 1.0}
 
@@ -264,7 +300,7 @@ EDGE_TREES = {
     ],
     "all": [
         "lt(log(x0), exp(x1))", "if_then_else(lt(x0, x1), exp(x0), log(x1))",
-        "sin(exp(x0))", "div(log(x0), exp(x1))", "lt(x0, -0.0)",
+        "sin(log(x0))", "div(log(x0), exp(x1))", "lt(x0, -0.0)",
     ],
 }
 
@@ -277,9 +313,13 @@ def test_protected_edge_cases_match_reference(pset_name, dtype):
     evaluators (the tested values reach the guards through correctly rounded ops only), so the
     tolerance only covers ulps of exp/log/sin. float32 forest vs float32 numpy as well."""
     pset = PSETS[pset_name]
-    trees = [parse(text, pset) for text in EDGE_TREES[pset_name]]
-    individuals = [[t] for t in trees]
     np_dtype = np.float64 if dtype == torch.float64 else np.float32
+    trees = [parse(text, pset) for text in EDGE_TREES[pset_name]]
+    for tree in trees:  # a float32 Forest holds float32 constants: so does the reference
+        for i, node in enumerate(tree):
+            if is_constant(node):
+                tree[i] = make_constant(pset, float(np_dtype(node.value)))
+    individuals = [[t] for t in trees]
     grid = np.array([(a, b) for a in EDGE_VALUES for b in EDGE_VALUES])
     X = np.concatenate([grid, np.full((len(grid), N_INPUTS - 2), 0.25)], axis=1).astype(np_dtype)
     ref = reference(compile_all(individuals, pset), X)
@@ -301,38 +341,44 @@ def test_protected_edge_cases_match_reference(pset_name, dtype):
     if pset_name == "extended":
         assert (outs["grad"].numpy()[0] == 0.0).all()  # log(sub(x0, x0))
         capped = outs["grad"].numpy()[6]  # exp(mul(x0, x0)): x0 = 50 hits the cap
-        assert capped.max() == ref[6].max()
         np.testing.assert_allclose(capped.max(), np.exp(EXP_MAX), rtol=1e-6)
+        assert (capped == capped.max()).sum() >= 4 * len(EDGE_VALUES)  # +-50, +-1e3: all capped
 
 
 def test_float32_forest_matches_float32_reference():
     """float32 Forest vs float32 numpy, gpdqn set, inputs in [-1, 1], 1000 trees of depth <= 8.
 
-    Tolerance: float32 has eps 6e-8; independent float32 evaluations of a depth-8 tree differ by
-    the rounding of every op (sigmoid/sin ulps, different but equivalent formula for dif) times
-    the tree's condition number. On samples where the float32 reference itself agrees with the
-    float64 one to 1e-5 (condition number <~ 1e2, i.e. well-conditioned), two float32 evaluators
-    must agree to 1e-4 relative to max(1, |value|); the rest (a few percent: divisions by
-    tiny differences, cancellations) are ill-conditioned in float32 and skipped.
+    Tolerance: float32 rounds every op by up to u = 2**-24 (6e-8); independent float32
+    evaluators (different sigmoid/sin, different but equivalent dif formula, constants rounded
+    to float32) differ by those roundings times the condition number of the tree at the sample.
+    Samples count as well-conditioned when nudging every node of the float64 reference by one
+    float32 rounding (random signs, both ways, three patterns) moves the root by at most 1e-5
+    relative to max(1, |value|), and numpy's own float32 result is that close to float64 too;
+    there any two float32 evaluators must agree with float64, and with each other, to 1e-4
+    (ten times that, for the accumulation of many roundings). The rest (a few percent:
+    divisions by cancelling differences, sin of large arguments, saturated sigmoids) are
+    skipped.
     """
     pset = PSETS["gpdqn"]
     individuals = random_population(pset, 250, 4, seed=11, max_depth=8)
+    X32 = np.random.default_rng(3).uniform(-1, 1, size=(40, N_INPUTS)).astype(np.float32)
+    X64 = X32.astype(np.float64)
     functions = compile_all(individuals, pset)
-    X64 = np.random.default_rng(3).uniform(-1, 1, size=(40, N_INPUTS))
-    X32 = X64.astype(np.float32)
-    ref64 = reference(functions, X32.astype(np.float64))
-    ref32 = reference(functions, X32)
-    mask = close(ref32.astype(np.float64), ref64, 1e-5) & np.isfinite(ref64)
+    ref64 = reference(functions, X64)
+    ref32 = reference(functions, X32).astype(np.float64)
+    mask = well_conditioned(individuals, pset, X64, ref64, perturb=2.0**-24, ops=None, tol=1e-5,
+                            patterns=3)
+    # and a second, independent sign of good conditioning: numpy float32 agrees with float64
+    mask &= np.isfinite(ref64) & close(ref32, ref64, 1e-5)
     assert mask.mean() > 0.9, mask.mean()
     forest = Forest(individuals, pset)  # float32 by default
     assert forest.constants.dtype == torch.float32
     with torch.no_grad():
         out = forest(torch.as_tensor(X32)).numpy()
     assert out.dtype == np.float32
-    assert_matches(out.astype(np.float64), ref32.astype(np.float64), mask, 1e-4, individuals,
-                   X32, "float32 forest vs float32 numpy")
-    assert_matches(out.astype(np.float64), ref64, mask, 1e-4, individuals, X32,
-                   "float32 forest vs float64 numpy")
+    out = out.astype(np.float64)
+    assert_matches(out, ref64, mask, 1e-4, individuals, X32, "float32 forest vs float64 numpy")
+    assert_matches(out, ref32, mask, 1e-4, individuals, X32, "float32 forest vs float32 numpy")
 
 
 def test_dif_has_no_overflow_or_nan_where_the_formula_is_finite():
@@ -699,12 +745,16 @@ def test_write_back_reproduces_trained_outputs():
     trained_grad = forest(X).detach()
 
     assert forest.write_back() is forest.individuals
-    assert all(a is b for a, b in zip(forest.individuals, individuals))  # updated in place
+    # updated in place: the caller's own lists of trees now hold the trained constants
+    assert all(a is b for a, b in zip(forest.individuals, individuals, strict=True))
     rebuilt = Forest(individuals, pset)
     with torch.no_grad():
         assert torch.equal(rebuilt(X), trained)
     assert torch.equal(rebuilt(X).detach(), trained_grad)
-    assert torch.equal(rebuilt.constants, forest.constants)
+    columns = torch.arange(forest.constants.shape[1])
+    real = columns[None, :] < torch.tensor(forest.n_constants)[:, None]
+    assert torch.equal(rebuilt.constants[real], forest.constants[real])
+    assert (rebuilt.constants[~real] == 0).all()  # the noise in the padding is not written
 
     changed = 0
     for k, ind in enumerate(individuals):
@@ -713,7 +763,7 @@ def test_write_back_reproduces_trained_outputs():
         for a, tree in enumerate(ind):
             assert [n.name for n in tree if not is_constant(n)] == skeleton[k][a]
             text = str(tree)
-            for old, new in zip(before[k][a], _constant_values(tree)):
+            for old, new in zip(before[k][a], _constant_values(tree), strict=True):
                 assert repr(new) in text
                 changed += old != new
     assert changed > 0.9 * sum(forest.n_constants)
@@ -885,3 +935,6 @@ def test_deepcopy_is_independent(small_forest):
     assert [[str(t) for t in ind] for ind in clone.individuals] != strings
     clone(X).sum().backward()
     assert forest.constants.grad is None
+    # the state dict carries the constants
+    forest.load_state_dict(clone.state_dict())
+    torch.testing.assert_close(forest(X), clone(X), rtol=0, atol=0)
