@@ -59,9 +59,11 @@ def _fwd_sin(ch, out):
 
 def _fwd_dif(ch, out):
     a, b, c = ch[0], ch[1], ch[2]
-    # sigmoid(a) * b + (1 - sigmoid(a)) * c, i.e. lerp(c, b, sigmoid(a))
-    torch.sigmoid(a, out=out)
-    torch.lerp(c, b, out, out=out)
+    # sigmoid(a) * b + (1 - sigmoid(a)) * c, as written: forms through (b - c) overflow for
+    # huge b, c of opposite signs, and c + s * (b - c) loses c when the sigmoid saturates
+    s = torch.sigmoid(a)
+    torch.mul(s, b, out=out)
+    out.addcmul_(1.0 - s, c)
 
 
 def _fwd_exp(ch, out):
@@ -149,8 +151,9 @@ def _bwd_dif(ch, y, g, dst):
     s = torch.sigmoid(a)
     torch.mul(g, s, out=dst[1])  # d/db = s
     torch.sub(g, dst[1], out=dst[2])  # d/dc = 1 - s
-    torch.sub(b, c, out=dst[0])  # d/da = s (1 - s) (b - c)
-    dst[0].mul_(dst[2]).mul_(s)
+    gs = dst[1] * (1.0 - s)  # d/da = s (1 - s) (b - c) = s (1 - s) b - s (1 - s) c
+    torch.mul(gs, b, out=dst[0])
+    dst[0].addcmul_(gs, c, value=-1.0)
 
 
 def _bwd_exp(ch, y, g, dst):

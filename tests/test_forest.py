@@ -385,7 +385,9 @@ def test_dif_has_no_overflow_or_nan_where_the_formula_is_finite():
     """dif(a, b, c) = sigmoid(a) * b + (1 - sigmoid(a)) * c (DESIGN.md, exact semantics).
 
     The formula is finite (and a convex combination of b and c) for finite b, c; it must not
-    overflow through the intermediate b - c, nor turn b = c = +-inf into NaN.
+    overflow through the intermediate b - c, nor turn b = c = +-inf into NaN. (Any rewrite
+    through b - c, e.g. ``torch.lerp(c, b, s)`` = b - (b - c) (1 - s), gets -inf for the first
+    row, +inf for the second and NaN for the last check.)
     """
     pset = make_pset(3, "gpdqn")
     trees = [parse("dif(x0, x1, x2)", pset)]
