@@ -4,6 +4,9 @@
     python scripts/bench.py forest              # the Forest against its baselines
     python scripts/bench.py forest --quick      # tiny sizes: a smoke test that runs in seconds
     python scripts/bench.py forest --repeats 9
+    python scripts/bench.py gpdqn               # GP-DQN training frames/s vs raw env stepping
+    python scripts/bench.py gpdqn --quick       # a smoke run of a few seconds
+    python scripts/bench.py gpdqn --episodes 5 --envs lunar --profile 30
 
 Every subcommand is a function in ``COMMANDS`` (name -> function taking the parsed arguments);
 each prints its own table and returns an exit status. To add one, write ``bench_<name>(args)``
@@ -16,6 +19,13 @@ machine hits both; each reported time is the median over repeats of the per-call
 ratio is a ratio of medians measured in the same run.
 
 Node evaluations: every node of every tree, leaves included, times the number of rows.
+
+``gpdqn``: env frames per second of ``train_population`` (learning on: policy, DQN updates,
+target updates) on the project's default GP-DQN config (Hydra ``conf/``, K = evolution.mu,
+N = algo.lanes_per_individual), beside a raw gymnasium ``SyncVectorEnv`` of the same K*N lanes
+stepping random actions, repeats interleaved; then, from separate instrumented runs, where the
+training wall time goes (env, policy, DQN update, replay, setup, gc). Exit 0 even when a target
+FAILs (2 for bad arguments).
 
 Exit status of ``forest``: 0 when everything ran, even if speed targets FAIL; 1 when the Forest
 raised, returned a wrong shape, or computed wrong values (checked in float64 against the numpy
@@ -855,12 +865,541 @@ def bench_forest(args) -> int:
     return 1 if errored else 0
 
 
+# --- the GP-DQN training benchmark ---------------------------------------------------------------
+GPDQN_ENVS = ("lunar", "cartpole")  # conf/env/<name>.yaml
+GPDQN_TARGETS = {"LunarLander-v3": 0.5, "CartPole-v1": 0.3}  # GP-DQN frames/s over raw frames/s
+GPDQN_QUICK = {"mu": 4, "lanes": 2, "episodes": 2, "max_episode_steps": 100}
+RAW_MIN_TIME = 0.25  # seconds of raw SyncVectorEnv stepping per repeat (quick: --min-time)
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+
+
+def gpdqn_args(parser: argparse.ArgumentParser) -> None:
+    """The options of ``gpdqn`` beside the shared ones."""
+    parser.add_argument("--episodes", type=int, default=None,
+                        help="training episodes per individual (default: algo.train_episodes)")
+    parser.add_argument("--individuals", type=int, default=None,
+                        help="K, individuals trained together (default: evolution.mu)")
+    parser.add_argument("--lanes", type=int, default=None,
+                        help="N, lanes per individual (default: algo.lanes_per_individual)")
+    parser.add_argument("--envs", default=",".join(GPDQN_ENVS),
+                        help=f"comma-separated conf/env names (default {','.join(GPDQN_ENVS)})")
+    parser.add_argument("--split-runs", type=int, default=None,
+                        help="instrumented runs per env for the time split (default 3, quick 1)")
+    parser.add_argument("--profile", type=int, default=0, metavar="N",
+                        help="also print the top N functions of one cProfile'd run per env")
+
+
+@dataclass
+class GpdqnCase:
+    """One environment's benchmark inputs, from the project's Hydra config."""
+
+    name: str  # conf/env name
+    env_id: str
+    max_episode_steps: int
+    k: int  # individuals (evolution.mu)
+    n: int  # lanes per individual
+    episodes: int
+    n_actions: int
+    pset: object
+    population: list
+    dqn: object
+    replay: object
+    target: object
+    notes: list[str]
+
+
+def _gpdqn_case(name: str, args) -> GpdqnCase:
+    """Compose ``config.yaml`` with ``env=<name>`` (Hydra) and build the training inputs."""
+    import gymnasium as gym
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from gp_torchrl.evolution import init_population
+    from gp_torchrl.gpdqn import DQNSettings, ReplaySettings, TargetSettings
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+        cfg = compose("config", overrides=[f"env={name}"])
+    algo, evo = cfg.algo, cfg.evolution
+    k, n, episodes = evo.mu, algo.lanes_per_individual, algo.train_episodes
+    max_steps = cfg.env.max_episode_steps
+    if args.quick:
+        k, n, episodes = GPDQN_QUICK["mu"], GPDQN_QUICK["lanes"], GPDQN_QUICK["episodes"]
+        max_steps = min(max_steps, GPDQN_QUICK["max_episode_steps"])
+    if args.episodes is not None:
+        episodes = args.episodes
+    k = args.individuals if args.individuals is not None else k
+    n = args.lanes if args.lanes is not None else n
+    probe = gym.make(cfg.env.id)
+    n_inputs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
+    probe.close()
+
+    def settings(cls, node, rename=None):
+        values = OmegaConf.to_container(node)
+        for old, new in (rename or {}).items():
+            if old in values:
+                values[new] = values.pop(old)
+        fields = cls.__dataclass_fields__
+        dropped = sorted(set(values) - set(fields) - {"name"})
+        return cls(**{key: v for key, v in values.items() if key in fields}), dropped
+
+    # the config says eps_decay_frames, DQNSettings eps_decay_steps (same meaning: env steps)
+    dqn, d1 = settings(DQNSettings, algo.dqn, {"eps_decay_frames": "eps_decay_steps"})
+    replay, d2 = settings(ReplaySettings, cfg.buffer)
+    target, d3 = settings(TargetSettings, cfg.target)
+    pset = make_pset(n_inputs, algo.primitives, constant_range=tuple(algo.constant_range))
+    random.seed(args.seed)
+    population = init_population(pset, k, n_actions, min_depth=evo.init_min_depth,
+                                 max_depth=evo.init_max_depth)
+    notes = [
+        f"{cfg.env.id}: K={k} individuals x N={n} lanes, {episodes} training episodes each, "
+        f"max_episode_steps={max_steps}; {dqn}; {replay}; {target}; "
+        f"make_pset({n_inputs}, {algo.primitives!r}), random.seed({args.seed}), "
+        f"init_population(..., min_depth={evo.init_min_depth}, max_depth={evo.init_max_depth}): "
+        f"{sum(len(t) for ind in population for t in ind)} nodes in {k * n_actions} trees"
+    ]
+    if d1 or d2 or d3:
+        notes.append(f"{cfg.env.id}: config keys without a settings field: {d1 + d2 + d3}")
+    return GpdqnCase(name, cfg.env.id, max_steps, k, n, episodes, n_actions, pset, population,
+                     dqn, replay, target, notes)
+
+
+def _gpdqn_train(case: GpdqnCase, seed: int):
+    """One ``train_population`` call on fresh lanes and a fresh copy of the population.
+
+    Returns ``(TrainResult, wall seconds of the call)``. Lanes, population and torch's RNG are
+    rebuilt the same way every time, so every run does the same work (same frames).
+    """
+    import copy
+
+    from gp_torchrl.envs import make_lanes
+    from gp_torchrl.gpdqn import train_population
+
+    env = make_lanes(case.env_id, case.k, case.n, seed=2 * seed,
+                     max_episode_steps=case.max_episode_steps)
+    individuals = copy.deepcopy(case.population)
+    torch.manual_seed(seed)
+    try:
+        t0 = time.perf_counter()
+        result = train_population(
+            individuals, case.pset, env, train_episodes=case.episodes, dqn=case.dqn,
+            replay=case.replay, target=case.target,
+        )
+        wall = time.perf_counter() - t0
+    finally:
+        env.close()
+    return result, wall
+
+
+def _raw_stepper(case: GpdqnCase, seed: int):
+    """Raw gymnasium ``SyncVectorEnv`` of K*N lanes (default autoreset), random actions."""
+    import gymnasium as gym
+
+    lanes = case.k * case.n
+    vec = gym.vector.SyncVectorEnv(
+        [lambda: gym.make(case.env_id, max_episode_steps=case.max_episode_steps)
+         for _ in range(lanes)]
+    )
+    vec.reset(seed=seed)
+    vec.action_space.seed(seed)
+
+    def step():
+        vec.step(vec.action_space.sample())
+
+    return vec, step
+
+
+class PartTimer:
+    """Exclusive (self) wall time of labelled calls, nested through a stack.
+
+    :meth:`wrap` replaces a class attribute by a timing wrapper (undone by :meth:`restore`);
+    a call's time goes to its label minus the time of the labelled calls nested inside it, so
+    the parts add up to the wall time of the outermost call. ``label`` may be a function of the
+    labels on the stack (None: the call is not timed). Garbage-collector pauses are a part too.
+    """
+
+    def __init__(self):
+        self.self_s: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
+        self.stack: list[list] = []  # [label, start, seconds of nested labelled calls]
+        self._patches: list[tuple[type, str, object, bool]] = []
+        self.spans: dict[str, float] = {}
+        self._span_start: dict[str, float] = {}
+
+    def enter(self, label: str) -> None:
+        self.stack.append([label, time.perf_counter(), 0.0])
+
+    def exit(self) -> None:
+        label, start, nested = self.stack.pop()
+        dt = time.perf_counter() - start
+        self.self_s[label] = self.self_s.get(label, 0.0) + dt - nested
+        self.calls[label] = self.calls.get(label, 0) + 1
+        if self.stack:
+            self.stack[-1][2] += dt
+
+    def labels(self) -> list[str]:
+        return [frame[0] for frame in self.stack]
+
+    def wrap(self, cls: type, attr: str, label, span_start: str | None = None,
+             span_end: str | None = None) -> None:
+        original = cls.__dict__.get(attr)
+        owned = original is not None
+        if original is None:
+            original = getattr(cls, attr)
+        timer = self
+        choose = label if callable(label) else (lambda _stack, label=label: label)
+
+        def timed(*a, **kw):
+            name = choose(timer.labels())
+            if name is None:
+                return original(*a, **kw)
+            if span_start:
+                timer._span_start[span_start] = time.perf_counter()
+            timer.enter(name)
+            try:
+                return original(*a, **kw)
+            finally:
+                timer.exit()
+                if span_end and span_end in timer._span_start:
+                    dt = time.perf_counter() - timer._span_start.pop(span_end)
+                    timer.spans[span_end] = timer.spans.get(span_end, 0.0) + dt
+
+        timed.hooked = getattr(original, "hooked", False)  # torch.optim's step hook marker
+        self._patches.append((cls, attr, cls.__dict__.get(attr), owned))
+        setattr(cls, attr, timed)
+
+    def wrap_iter(self, cls: type, label: str) -> None:
+        """Time each ``next()`` of ``cls.__iter__``'s iterator (a collector's batches)."""
+        original = cls.__iter__
+        timer = self
+
+        def timed_iter(obj):
+            inner = original(obj)
+            try:
+                while True:
+                    timer.enter(label)
+                    try:
+                        item = next(inner)
+                    except StopIteration:
+                        return
+                    finally:
+                        timer.exit()
+                    yield item
+            finally:
+                inner.close()
+
+        self._patches.append((cls, "__iter__", cls.__dict__.get("__iter__"),
+                              "__iter__" in cls.__dict__))
+        cls.__iter__ = timed_iter
+
+    def _gc(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self.enter("gc")
+        elif self.stack and self.stack[-1][0] == "gc":
+            self.exit()
+
+    def __enter__(self) -> PartTimer:
+        gc.callbacks.append(self._gc)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        gc.callbacks.remove(self._gc)
+        self.restore()
+
+    def restore(self) -> None:
+        while self._patches:
+            cls, attr, original, owned = self._patches.pop()
+            if owned:
+                setattr(cls, attr, original)
+            else:
+                delattr(cls, attr)
+
+
+# (group, part, what it covers); the order of the split table
+GPDQN_PARTS = (
+    ("env", "gym step (simulator)", "_LaneSyncVectorEnv.step: the K*N gymnasium sub-env steps"),
+    ("env", "gym partial reset", "SyncVectorEnv.reset(reset_mask) of the lanes that finished"),
+    ("env", "torchrl env wrapper", "EnvBase.step_and_maybe_reset minus gym: GymWrapper, "
+     "BatchSizeTransform, specs, done/reset handling, tensordict building"),
+    ("env", "collector overhead", "Collector iteration minus policy and env: carrier updates, "
+     "stacking the batch, traj ids, frame counting"),
+    ("policy", "Forest fwd (policy)", "Forest.forward on [K, N, n] observations, no_grad"),
+    ("policy", "e-greedy fwd", "EGreedyModule.forward (random actions, epsilon mixing)"),
+    ("policy", "policy rest", "TensorDictSequential plumbing, QValueModule argmax, _ActiveLanes"),
+    ("update", "replay sample", "_Replay.sample"),
+    ("update", "DQNLoss fwd (rest)", "DQNLoss.forward minus the parts below: td clone, gather, "
+     "distance loss, priority write, QValueModule"),
+    ("update", "param swap (to_module)", "TensorDict.to_module + its __exit__: functional "
+     "online/target params swapped into the actor"),
+    ("update", "TD(0) target (rest)", "TD0Estimator.value_estimate minus the target Forest call"),
+    ("update", "Forest fwd (loss, online)", "Forest.forward with grad on observations"),
+    ("update", "Forest fwd (loss, target)", "Forest.forward of the target params on next obs"),
+    ("update", "backward (autograd rest)", "Tensor.backward minus the Forest's reverse sweep"),
+    ("update", "Forest bwd sweep", "_ForestFunction.backward (hand-written reverse sweep)"),
+    ("update", "zero_grad", "Optimizer.zero_grad"),
+    ("update", "grad clip", "_clip_per_individual"),
+    ("update", "Adam step", "Adam.step (with torch.optim's hooks)"),
+    ("update", "target update", "HardUpdate/SoftUpdate.step"),
+    ("update", "update() glue", "the rest of gpdqn's update(): weights, loss reduction, "
+     "isfinite checks, grad masking"),
+    ("loop", "replay add", "_Replay.add: select keys, weight entry"),
+    ("loop", "episode tracker", "EpisodeTracker.update"),
+    ("loop", "e-greedy step", "EGreedyModule.step (epsilon annealing)"),
+    ("loop", "train loop glue", "the rest of train_population's loop (the data[..., 0] index, "
+     "buffer.ready, tracker.finished)"),
+    ("setup", "setup: Forest compile", "Forest(...) of the K individuals"),
+    ("setup", "setup: DQNLoss", "DQNLoss(...) + make_value_estimator + target updater"),
+    ("setup", "setup: Collector", "Collector(...): env reset, spec checks, policy probe call"),
+    ("setup", "teardown", "collector.shutdown + forest.write_back"),
+    ("setup", "setup: other", "EGreedyModule, EpisodeTracker, Adam, _Replay construction"),
+    ("other", "gc", "garbage-collector pauses (gc.callbacks)"),
+)
+
+
+def _instrument(timer: PartTimer) -> None:
+    """Wrap the calls that ``train_population`` makes (classes of gymnasium, torchrl, ours)."""
+    from gymnasium.vector import SyncVectorEnv
+    from tensordict import TensorDictBase
+    from tensordict.nn import TensorDictSequential
+    from torchrl.collectors import Collector
+    from torchrl.envs import EnvBase
+    from torchrl.modules import EGreedyModule
+    from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
+    from torchrl.objectives.utils import TargetNetUpdater
+    from torchrl.objectives.value import TD0Estimator
+
+    import gp_torchrl.gpdqn as gpdqn
+    from gp_torchrl import envs, forest
+
+    def in_(*names):
+        return lambda stack: any(s in stack for s in names)
+
+    def forest_label(stack):
+        if "DQNLoss fwd (rest)" in stack:
+            return ("Forest fwd (loss, target)" if "TD(0) target (rest)" in stack
+                    else "Forest fwd (loss, online)")
+        return "Forest fwd (policy)" if "policy rest" in stack else None
+
+    timer.wrap(envs._LaneSyncVectorEnv, "step", "gym step (simulator)")
+    timer.wrap(envs._LaneSyncVectorEnv, "reset", "gym partial reset")
+    timer.wrap(EnvBase, "step_and_maybe_reset", "torchrl env wrapper")
+    timer.wrap_iter(Collector, "collector overhead")
+    timer.wrap(forest.Forest, "forward", forest_label)
+    timer.wrap(forest._ForestFunction, "backward", "Forest bwd sweep")
+    timer.wrap(EGreedyModule, "forward",
+               lambda s: "e-greedy fwd" if s and s[-1] == "policy rest" else None)
+    timer.wrap(TensorDictSequential, "forward",
+               lambda s: "policy rest" if s and s[-1] == "collector overhead" else None)
+    timer.wrap(gpdqn._Replay, "sample", "replay sample", span_start="update")
+    timer.wrap(gpdqn._Replay, "add", "replay add")
+    timer.wrap(DQNLoss, "forward", "DQNLoss fwd (rest)")
+    update_only = in_("DQNLoss fwd (rest)")
+    timer.wrap(TensorDictBase, "to_module",
+               lambda s: "param swap (to_module)" if update_only(s) else None)
+    timer.wrap(TensorDictBase, "__exit__",
+               lambda s: "param swap (to_module)" if update_only(s) else None)
+    timer.wrap(TD0Estimator, "value_estimate", "TD(0) target (rest)")
+    timer.wrap(torch.Tensor, "backward", "backward (autograd rest)")
+    timer.wrap(torch.optim.Optimizer, "zero_grad", "zero_grad")
+    timer.wrap(gpdqn, "_clip_per_individual", "grad clip")
+    timer.wrap(torch.optim.Adam, "step", "Adam step")
+    def outer_update(stack):
+        return None if stack and stack[-1] == "target update" else "target update"
+
+    for cls in (HardUpdate, SoftUpdate, TargetNetUpdater):  # (HardUpdate.step calls super())
+        if "step" in cls.__dict__:
+            timer.wrap(cls, "step", outer_update, span_end="update")
+    timer.wrap(envs.EpisodeTracker, "update", "episode tracker")
+    timer.wrap(EGreedyModule, "step", "e-greedy step")
+    timer.wrap(forest.Forest, "__init__", "setup: Forest compile")
+    timer.wrap(DQNLoss, "__init__", "setup: DQNLoss")
+    timer.wrap(DQNLoss, "make_value_estimator", "setup: DQNLoss")
+    timer.wrap(gpdqn, "_target_updater", "setup: DQNLoss")
+    timer.wrap(Collector, "__init__", "setup: Collector")
+    timer.wrap(Collector, "shutdown", "teardown")
+    timer.wrap(forest.Forest, "write_back", "teardown")
+    for cls in (EGreedyModule, envs.EpisodeTracker, torch.optim.Adam, gpdqn._Replay):
+        timer.wrap(cls, "__init__", lambda s: "setup: other" if s == ["root"] else None)
+    del SyncVectorEnv  # (the lane class overrides step; reset is inherited and wrapped there)
+
+
+def _gpdqn_split(case: GpdqnCase, seed: int, runs: int):
+    """Instrumented runs: {part: seconds per run}, calls per run, env steps per run, walls."""
+    totals: dict[str, float] = {}
+    calls: dict[str, float] = {}
+    walls, steps, update_span = [], [], 0.0
+    for _ in range(runs):
+        with PartTimer() as timer:
+            _instrument(timer)
+            timer.enter("root")
+            try:
+                result, _ = _gpdqn_train(case, seed)
+            finally:
+                timer.exit()
+        wall = sum(timer.self_s.values())
+        walls.append(wall)
+        steps.append(timer.calls.get("torchrl env wrapper", 0))
+        parts = dict(timer.self_s)
+        # update(): from replay sample to target update; its own code is in the root's time
+        span = timer.spans.get("update", 0.0)
+        inner = sum(v for p, v in parts.items()
+                    if p in {name for g, name, _ in GPDQN_PARTS if g == "update"})
+        glue = max(0.0, span - inner)
+        parts["update() glue"] = glue
+        parts["train loop glue"] = parts.pop("root", 0.0) - glue
+        update_span += span
+        for p, v in parts.items():
+            totals[p] = totals.get(p, 0.0) + v / runs
+        for p, c in timer.calls.items():
+            calls[p] = calls.get(p, 0) + c / runs
+    return totals, calls, steps, walls, result
+
+
+def _gpdqn_profile(case: GpdqnCase, seed: int, top: int) -> None:
+    import cProfile
+    import pstats
+
+    profiler = cProfile.Profile()
+    profiler.enable()
+    _gpdqn_train(case, seed)
+    profiler.disable()
+    print(f"\n# cProfile of one {case.env_id} run (top {top} by own time; profiler overhead "
+          "inflates Python-heavy calls)")
+    pstats.Stats(profiler).sort_stats("tottime").print_stats(top)
+
+
+def bench_gpdqn(args) -> int:
+    """GP-DQN training throughput (env frames/s, learning on) vs raw SyncVectorEnv stepping."""
+    names = [s.strip() for s in args.envs.split(",") if s.strip()]
+    unknown = [s for s in names if not (CONF_DIR / "env" / f"{s}.yaml").exists()]
+    if unknown or not names:
+        print(f"bench gpdqn: unknown env config(s) {unknown or names}; known: "
+              f"{sorted(p.stem for p in (CONF_DIR / 'env').glob('*.yaml'))}", file=sys.stderr)
+        return 2
+    for option in ("episodes", "individuals", "lanes"):
+        value = getattr(args, option)
+        if value is not None and value < 1:
+            print(f"bench gpdqn: --{option} must be >= 1, got {value}", file=sys.stderr)
+            return 2
+    split_runs = args.split_runs if args.split_runs is not None else (1 if args.quick else 3)
+    raw_time = args.min_time if args.quick else max(args.min_time, RAW_MIN_TIME)
+    import gymnasium
+    import torchrl
+
+    print(
+        f"# bench gpdqn: torch {torch.__version__}, torchrl {torchrl.__version__}, gymnasium "
+        f"{gymnasium.__version__}, {torch.get_num_threads()} thread, repeats={args.repeats}, "
+        f"split runs={split_runs}, seed={args.seed}{' (quick)' if args.quick else ''}"
+    )
+    print("# GP-DQN frames/s = TrainResult.frames (steps on counted lanes) / wall of one "
+          "train_population call (fresh make_lanes + population copy per call, not timed);")
+    print(f"# raw frames/s = K*N per SyncVectorEnv.step(action_space.sample()) (default "
+          f"autoreset), >= {raw_time}s per repeat; repeats interleaved, medians reported")
+    results, notes = [], []
+    for name in names:
+        case = _gpdqn_case(name, args)
+        notes.extend(case.notes)
+        lanes = case.k * case.n
+        t_start = time.perf_counter()
+        vec, raw_step = _raw_stepper(case, args.seed)
+        try:
+            # warm-up: one training run (imports, first-call costs) and a few raw steps
+            result, _ = _gpdqn_train(case, args.seed)
+            raw_step_s = _time_calls(raw_step, 3)
+            raw_calls = max(1, math.ceil(raw_time / max(raw_step_s, 1e-9)))
+            gp_runs, raw_runs, frames = [], [], []
+            for _ in range(args.repeats):
+                result, wall = _gpdqn_train(case, args.seed)
+                gp_runs.append(wall)
+                frames.append(result.frames)
+                raw_runs.append(_time_calls(raw_step, raw_calls))
+        finally:
+            vec.close()
+        gp_t = Timing(statistics.median(gp_runs), gp_runs, 1)
+        raw_t = Timing(statistics.median(raw_runs), raw_runs, raw_calls)
+        gp_rate = statistics.median(f / w for f, w in zip(frames, gp_runs, strict=True))
+        raw_rate = lanes / raw_t.median
+        split = _gpdqn_split(case, args.seed, split_runs)
+        results.append((case, result, gp_t, raw_t, gp_rate, raw_rate, frames, split))
+        print(f"# {case.env_id} done in {time.perf_counter() - t_start:.1f} s", flush=True)
+        if args.profile:
+            _gpdqn_profile(case, args.seed, args.profile)
+
+    for case, result, gp_t, raw_t, gp_rate, raw_rate, frames, split in results:
+        parts, calls, steps, walls, _ = split
+        n_steps = statistics.median(steps)
+        wall = statistics.median(walls)
+        lanes = case.k * case.n
+        print()
+        print(f"## {case.env_id}: K={case.k} x N={case.n} = {lanes} lanes, "
+              f"{case.episodes} episodes per individual")
+        print(
+            f"GP-DQN: {statistics.median(frames):,.0f} frames "
+            f"({'same' if len(set(frames)) == 1 else 'varying'} every run), {result.episodes} "
+            f"episodes, {result.updates} updates, {fmt_time(gp_t.median)} per train_population "
+            f"[{fmt_time(min(gp_t.runs))} .. {fmt_time(max(gp_t.runs))}] -> "
+            f"{gp_rate:,.0f} frames/s"
+        )
+        print(
+            f"raw SyncVectorEnv({lanes}): {fmt_time(raw_t.median)} per step "
+            f"[{fmt_time(min(raw_t.runs))} .. {fmt_time(max(raw_t.runs))}], "
+            f"{raw_t.calls_per_repeat} steps/repeat -> {raw_rate:,.0f} frames/s; "
+            f"ratio {gp_rate / raw_rate:.3f}x"
+        )
+        used = statistics.median(frames) / (n_steps * lanes) if n_steps else float("nan")
+        print(
+            f"time split ({len(walls)} instrumented run(s), {fmt_time(wall)} wall, "
+            f"{(wall / gp_t.median - 1):+.0%} vs uninstrumented): {n_steps:,.0f} env steps of "
+            f"{lanes} lanes, {used:.0%} of lane-steps counted (the rest: lanes paused once "
+            f"their individual has its episodes); per step {fmt_time(wall / max(n_steps, 1))} "
+            f"in all, raw stepping of all {lanes} lanes {fmt_time(raw_t.median)}"
+        )
+        total = sum(parts.values())
+        rows, group_s = [], {}
+        for group, part, _what in GPDQN_PARTS:
+            s = parts.get(part, 0.0)
+            group_s[group] = group_s.get(group, 0.0) + s
+            c = calls.get(part, 0)
+            rows.append([group, part, f"{c:,.0f}", fmt_time(s), fmt_time(s / c) if c else "-",
+                         fmt_time(s / n_steps) if n_steps else "-", f"{s / total:.1%}"])
+        extra = sorted(set(parts) - {p for _, p, _ in GPDQN_PARTS})
+        for part in extra:  # labels not in the table (should not happen)
+            share = f"{parts[part] / total:.1%}"
+            rows.append(["?", part, "", fmt_time(parts[part]), "", "", share])
+        print_table(["group", "part", "calls", "time/run", "per call", "per env step", "share"],
+                    rows)
+        print("groups: " + ", ".join(f"{g} {s / total:.1%}" for g, s in group_s.items()))
+
+    print()
+    for _group, part, what in GPDQN_PARTS:
+        print(f"- {part}: {what}")
+    for note in notes:
+        print(f"- {note}")
+    print()
+    md = []
+    for case, _result, _gp, _raw, gp_rate, raw_rate, _f, _s in results:
+        ratio = gp_rate / raw_rate
+        target = GPDQN_TARGETS.get(case.env_id)
+        verdict = "-" if target is None else ("PASS" if ratio >= target else "FAIL")
+        md.append([case.env_id, f"{case.k}x{case.n}={case.k * case.n}", f"{gp_rate:,.0f}",
+                   f"{raw_rate:,.0f}", f"{ratio:.3f}x",
+                   "-" if target is None else f">= {target:g}x", f"**{verdict}**"])
+    print_table(["env", "lanes", "GP-DQN frames/s", "raw frames/s", "ratio", "target", "result"],
+                md, markdown=True)
+    return 0  # a missed speed target is reported, not an error
+
+
 # --- CLI -----------------------------------------------------------------------------------------
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "forest": bench_forest,
-    # "gpdqn": bench_gpdqn, "baselines": bench_baselines  (to be added)
+    "gpdqn": bench_gpdqn,
+    # "baselines": bench_baselines  (to be added)
 }
 """Subcommand name -> benchmark function (prints its own table, returns an exit status)."""
+
+COMMAND_ARGS: dict[str, Callable[[argparse.ArgumentParser], None]] = {
+    "gpdqn": gpdqn_args,
+}
+"""Subcommand name -> function adding that subcommand's own options to its parser."""
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -877,7 +1416,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     sub = parser.add_subparsers(dest="command", required=True)
     for name, fn in COMMANDS.items():
         doc = (fn.__doc__ or name).strip().splitlines()[0]
-        sub.add_parser(name, parents=[common], help=doc, description=doc)
+        command = sub.add_parser(name, parents=[common], help=doc, description=doc)
+        if name in COMMAND_ARGS:
+            COMMAND_ARGS[name](command)
     args = parser.parse_args(argv)
     if args.repeats is None:
         args.repeats = 3 if args.quick else 7

@@ -1,3 +1,7 @@
-# Best GP-DQN settings for MountainCar-v0 (values only; the buffer choice lives in env/).
+# @package _global_
+# GP-DQN on MountainCar-v0 (buffer: shared, the thesis' best; conf/buffer/mountaincar.yaml).
+# Returns vary a lot with the start position: more assessment episodes make selection reliable.
+evolution:
+  generations: 30
 algo:
-  train_episodes: 10
+  eval_episodes: 20
