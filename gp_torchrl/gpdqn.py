@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -273,19 +273,3 @@ def train_population(
         returns=tracker.returns.cpu(),
     )
 
-
-def transitions_td(k: int, b: int, n_inputs: int, n_actions: int) -> TensorDict:
-    """An empty ``[K, B]`` transition batch with the keys :class:`_Replay` stores (for tests)."""
-    return TensorDict(
-        {
-            "observation": torch.zeros(k, b, n_inputs),
-            "action": torch.zeros(k, b, dtype=torch.long),
-            "next": {
-                "observation": torch.zeros(k, b, n_inputs),
-                "reward": torch.zeros(k, b, 1),
-                "done": torch.zeros(k, b, 1, dtype=torch.bool),
-                "terminated": torch.zeros(k, b, 1, dtype=torch.bool),
-            },
-        },
-        [k, b],
-    )

@@ -1118,8 +1118,11 @@ class PartTimer:
 GPDQN_PARTS = (
     ("env", "gym step (simulator)", "_LaneSyncVectorEnv.step: the K*N gymnasium sub-env steps"),
     ("env", "gym partial reset", "SyncVectorEnv.reset(reset_mask) of the lanes that finished"),
-    ("env", "torchrl env wrapper", "EnvBase.step_and_maybe_reset minus gym: GymWrapper, "
-     "BatchSizeTransform, specs, done/reset handling, tensordict building"),
+    ("env", "torchrl env.step", "EnvBase.step minus gym: _LaneGymWrapper._step, action and "
+     "obs/reward/done conversion into a tensordict, BatchSizeTransform, spec checks"),
+    ("env", "torchrl env.reset", "EnvBase.reset with the '_reset' mask, minus gym"),
+    ("env", "torchrl step_mdp etc.", "EnvBase.step_and_maybe_reset minus env.step and env.reset: "
+     "step_mdp (next root tensordict), done checks"),
     ("env", "collector overhead", "Collector iteration minus policy and env: carrier updates, "
      "stacking the batch, traj ids, frame counting"),
     ("policy", "Forest fwd (policy)", "Forest.forward on [K, N, n] observations, no_grad"),
@@ -1144,8 +1147,10 @@ GPDQN_PARTS = (
     ("loop", "replay add", "_Replay.add: select keys, weight entry"),
     ("loop", "episode tracker", "EpisodeTracker.update"),
     ("loop", "e-greedy step", "EGreedyModule.step (epsilon annealing)"),
-    ("loop", "train loop glue", "the rest of train_population's loop (the data[..., 0] index, "
-     "buffer.ready, tracker.finished)"),
+    ("loop", "tensordict reads", "TensorDict __getitem__ in the loop: data[..., 0], "
+     "step['next', 'reward'], step['next', 'done']"),
+    ("loop", "train loop glue", "the rest of train_population's loop (buffer.ready, "
+     "tracker.finished, resuming the collector generator, freeing the last step's tensordicts)"),
     ("setup", "setup: Forest compile", "Forest(...) of the K individuals"),
     ("setup", "setup: DQNLoss", "DQNLoss(...) + make_value_estimator + target updater"),
     ("setup", "setup: Collector", "Collector(...): env reset, spec checks, policy probe call"),
@@ -1170,9 +1175,6 @@ def _instrument(timer: PartTimer) -> None:
     import gp_torchrl.gpdqn as gpdqn
     from gp_torchrl import envs, forest
 
-    def in_(*names):
-        return lambda stack: any(s in stack for s in names)
-
     def forest_label(stack):
         if "DQNLoss fwd (rest)" in stack:
             return ("Forest fwd (loss, target)" if "TD(0) target (rest)" in stack
@@ -1181,7 +1183,11 @@ def _instrument(timer: PartTimer) -> None:
 
     timer.wrap(envs._LaneSyncVectorEnv, "step", "gym step (simulator)")
     timer.wrap(envs._LaneSyncVectorEnv, "reset", "gym partial reset")
-    timer.wrap(EnvBase, "step_and_maybe_reset", "torchrl env wrapper")
+    timer.wrap(EnvBase, "step_and_maybe_reset", "torchrl step_mdp etc.")
+    timer.wrap(EnvBase, "step",
+               lambda s: "torchrl env.step" if s and s[-1] == "torchrl step_mdp etc." else None)
+    timer.wrap(EnvBase, "reset",
+               lambda s: "torchrl env.reset" if s and s[-1] == "torchrl step_mdp etc." else None)
     timer.wrap_iter(Collector, "collector overhead")
     timer.wrap(forest.Forest, "forward", forest_label)
     timer.wrap(forest._ForestFunction, "backward", "Forest bwd sweep")
@@ -1192,11 +1198,13 @@ def _instrument(timer: PartTimer) -> None:
     timer.wrap(gpdqn._Replay, "sample", "replay sample", span_start="update")
     timer.wrap(gpdqn._Replay, "add", "replay add")
     timer.wrap(DQNLoss, "forward", "DQNLoss fwd (rest)")
-    update_only = in_("DQNLoss fwd (rest)")
-    timer.wrap(TensorDictBase, "to_module",
-               lambda s: "param swap (to_module)" if update_only(s) else None)
-    timer.wrap(TensorDictBase, "__exit__",
-               lambda s: "param swap (to_module)" if update_only(s) else None)
+    def swap_label(stack):  # (a swap-out, __exit__, calls to_module itself: one call)
+        if "DQNLoss fwd (rest)" in stack and stack[-1] != "param swap (to_module)":
+            return "param swap (to_module)"
+        return None
+
+    timer.wrap(TensorDictBase, "to_module", swap_label)
+    timer.wrap(TensorDictBase, "__exit__", swap_label)
     timer.wrap(TD0Estimator, "value_estimate", "TD(0) target (rest)")
     timer.wrap(torch.Tensor, "backward", "backward (autograd rest)")
     timer.wrap(torch.optim.Optimizer, "zero_grad", "zero_grad")
@@ -1209,6 +1217,8 @@ def _instrument(timer: PartTimer) -> None:
         if "step" in cls.__dict__:
             timer.wrap(cls, "step", outer_update, span_end="update")
     timer.wrap(envs.EpisodeTracker, "update", "episode tracker")
+    timer.wrap(TensorDictBase, "__getitem__",
+               lambda s: "tensordict reads" if s == ["root"] else None)
     timer.wrap(EGreedyModule, "step", "e-greedy step")
     timer.wrap(forest.Forest, "__init__", "setup: Forest compile")
     timer.wrap(DQNLoss, "__init__", "setup: DQNLoss")
@@ -1226,7 +1236,7 @@ def _gpdqn_split(case: GpdqnCase, seed: int, runs: int):
     """Instrumented runs: {part: seconds per run}, calls per run, env steps per run, walls."""
     totals: dict[str, float] = {}
     calls: dict[str, float] = {}
-    walls, steps, update_span = [], [], 0.0
+    walls, steps = [], []
     for _ in range(runs):
         with PartTimer() as timer:
             _instrument(timer)
@@ -1237,7 +1247,7 @@ def _gpdqn_split(case: GpdqnCase, seed: int, runs: int):
                 timer.exit()
         wall = sum(timer.self_s.values())
         walls.append(wall)
-        steps.append(timer.calls.get("torchrl env wrapper", 0))
+        steps.append(timer.calls.get("torchrl step_mdp etc.", 0))
         parts = dict(timer.self_s)
         # update(): from replay sample to target update; its own code is in the root's time
         span = timer.spans.get("update", 0.0)
@@ -1246,7 +1256,6 @@ def _gpdqn_split(case: GpdqnCase, seed: int, runs: int):
         glue = max(0.0, span - inner)
         parts["update() glue"] = glue
         parts["train loop glue"] = parts.pop("root", 0.0) - glue
-        update_span += span
         for p, v in parts.items():
             totals[p] = totals.get(p, 0.0) + v / runs
         for p, c in timer.calls.items():
@@ -1265,6 +1274,37 @@ def _gpdqn_profile(case: GpdqnCase, seed: int, top: int) -> None:
     print(f"\n# cProfile of one {case.env_id} run (top {top} by own time; profiler overhead "
           "inflates Python-heavy calls)")
     pstats.Stats(profiler).sort_stats("tottime").print_stats(top)
+
+
+def _gpdqn_measure(name: str, args, split_runs: int, raw_time: float, notes: list[str]):
+    """One env: interleaved timed repeats (GP-DQN, raw), then the instrumented split runs."""
+    case = _gpdqn_case(name, args)
+    notes.extend(case.notes)
+    lanes = case.k * case.n
+    t_start = time.perf_counter()
+    vec, raw_step = _raw_stepper(case, args.seed)
+    try:
+        # warm-up: one training run (imports, first-call costs) and a few raw steps
+        result, _ = _gpdqn_train(case, args.seed)
+        raw_step_s = _time_calls(raw_step, 3)
+        raw_calls = max(1, math.ceil(raw_time / max(raw_step_s, 1e-9)))
+        gp_runs, raw_runs, frames = [], [], []
+        for _ in range(args.repeats):
+            result, wall = _gpdqn_train(case, args.seed)
+            gp_runs.append(wall)
+            frames.append(result.frames)
+            raw_runs.append(_time_calls(raw_step, raw_calls))
+    finally:
+        vec.close()
+    gp_t = Timing(statistics.median(gp_runs), gp_runs, 1)
+    raw_t = Timing(statistics.median(raw_runs), raw_runs, raw_calls)
+    gp_rate = statistics.median(f / w for f, w in zip(frames, gp_runs, strict=True))
+    raw_rate = lanes / raw_t.median
+    split = _gpdqn_split(case, args.seed, split_runs)
+    print(f"# {case.env_id} done in {time.perf_counter() - t_start:.1f} s", flush=True)
+    if args.profile:
+        _gpdqn_profile(case, args.seed, args.profile)
+    return case, result, gp_t, raw_t, gp_rate, raw_rate, frames, split
 
 
 def bench_gpdqn(args) -> int:
@@ -1295,34 +1335,14 @@ def bench_gpdqn(args) -> int:
     print(f"# raw frames/s = K*N per SyncVectorEnv.step(action_space.sample()) (default "
           f"autoreset), >= {raw_time}s per repeat; repeats interleaved, medians reported")
     results, notes = [], []
+    crashed = []
     for name in names:
-        case = _gpdqn_case(name, args)
-        notes.extend(case.notes)
-        lanes = case.k * case.n
-        t_start = time.perf_counter()
-        vec, raw_step = _raw_stepper(case, args.seed)
         try:
-            # warm-up: one training run (imports, first-call costs) and a few raw steps
-            result, _ = _gpdqn_train(case, args.seed)
-            raw_step_s = _time_calls(raw_step, 3)
-            raw_calls = max(1, math.ceil(raw_time / max(raw_step_s, 1e-9)))
-            gp_runs, raw_runs, frames = [], [], []
-            for _ in range(args.repeats):
-                result, wall = _gpdqn_train(case, args.seed)
-                gp_runs.append(wall)
-                frames.append(result.frames)
-                raw_runs.append(_time_calls(raw_step, raw_calls))
-        finally:
-            vec.close()
-        gp_t = Timing(statistics.median(gp_runs), gp_runs, 1)
-        raw_t = Timing(statistics.median(raw_runs), raw_runs, raw_calls)
-        gp_rate = statistics.median(f / w for f, w in zip(frames, gp_runs, strict=True))
-        raw_rate = lanes / raw_t.median
-        split = _gpdqn_split(case, args.seed, split_runs)
-        results.append((case, result, gp_t, raw_t, gp_rate, raw_rate, frames, split))
-        print(f"# {case.env_id} done in {time.perf_counter() - t_start:.1f} s", flush=True)
-        if args.profile:
-            _gpdqn_profile(case, args.seed, args.profile)
+            results.append(_gpdqn_measure(name, args, split_runs, raw_time, notes))
+        except Exception:  # a crash is an error (exit 1), unlike a missed target
+            crashed.append(name)
+            notes.append(f"env {name} crashed:\n{traceback.format_exc()}")
+            print(f"# {name} CRASHED", flush=True)
 
     for case, result, gp_t, raw_t, gp_rate, raw_rate, frames, split in results:
         parts, calls, steps, walls, _ = split
@@ -1368,6 +1388,23 @@ def bench_gpdqn(args) -> int:
         print_table(["group", "part", "calls", "time/run", "per call", "per env step", "share"],
                     rows)
         print("groups: " + ", ".join(f"{g} {s / total:.1%}" for g, s in group_s.items()))
+        target = GPDQN_TARGETS.get(case.env_id)
+        if target is not None and n_steps:
+            per_step = statistics.median(frames) / n_steps
+            budget = per_step / (target * raw_rate)
+            sim = (parts.get("gym step (simulator)", 0.0)
+                   + parts.get("gym partial reset", 0.0)) / n_steps
+            print(
+                f"budget: {target:g}x of raw needs <= {fmt_time(budget)} per env step at this "
+                f"run's {per_step:.1f} counted frames per step; gym (step + partial reset) "
+                f"takes {fmt_time(sim)} of it, leaving {fmt_time(budget - sim)} for everything "
+                f"else, which takes {fmt_time(total / n_steps - sim)} now "
+                f"({(total / n_steps - sim) / max(budget - sim, 1e-9):.1f}x over)"
+                if budget > sim else
+                f"budget: {target:g}x of raw needs <= {fmt_time(budget)} per env step at this "
+                f"run's {per_step:.1f} counted frames per step, less than gym alone takes "
+                f"({fmt_time(sim)})"
+            )
 
     print()
     for _group, part, what in GPDQN_PARTS:
@@ -1383,9 +1420,10 @@ def bench_gpdqn(args) -> int:
         md.append([case.env_id, f"{case.k}x{case.n}={case.k * case.n}", f"{gp_rate:,.0f}",
                    f"{raw_rate:,.0f}", f"{ratio:.3f}x",
                    "-" if target is None else f">= {target:g}x", f"**{verdict}**"])
+    md.extend([name, "-", "-", "-", "-", "-", "**ERROR**"] for name in crashed)
     print_table(["env", "lanes", "GP-DQN frames/s", "raw frames/s", "ratio", "target", "result"],
                 md, markdown=True)
-    return 0  # a missed speed target is reported, not an error
+    return 1 if crashed else 0  # a missed speed target is reported, not an error
 
 
 # --- CLI -----------------------------------------------------------------------------------------

@@ -21,11 +21,27 @@ from gp_torchrl.gpdqn import (
     _Replay,
     _target_updater,
     train_population,
-    transitions_td,
 )
 
 ROOT = Path(__file__).resolve().parent.parent
 K, N, N_INPUTS, A = 3, 2, 4, 2
+
+
+def transitions_td(k: int, b: int, n_inputs: int, n_actions: int) -> TensorDict:
+    """A zero ``[K, B]`` batch with the keys the replay stores."""
+    return TensorDict(
+        {
+            "observation": torch.zeros(k, b, n_inputs),
+            "action": torch.zeros(k, b, dtype=torch.long),
+            "next": {
+                "observation": torch.zeros(k, b, n_inputs),
+                "reward": torch.zeros(k, b, 1),
+                "done": torch.zeros(k, b, 1, dtype=torch.bool),
+                "terminated": torch.zeros(k, b, 1, dtype=torch.bool),
+            },
+        },
+        [k, b],
+    )
 
 
 def tagged_step(step: int) -> TensorDict:
