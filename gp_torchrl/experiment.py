@@ -98,6 +98,8 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"unknown buffer mode {cfg.buffer.mode!r}: none, individual or shared")
     if cfg.target.mode not in ("hard", "soft"):
         raise ConfigError(f"unknown target mode {cfg.target.mode!r}: hard or soft")
+    if cfg.algo.name == "gpdqn":
+        _dqn_settings(cfg)
     probe_env(cfg.env.id)
 
 
@@ -135,9 +137,22 @@ def _entry(individual: Individual, env_id: str, algo: str, **extra) -> dict:
 
 
 # --- GP-DQN -------------------------------------------------------------------------------------
-def _settings(cls, node) -> object:
-    fields = cls.__dataclass_fields__
-    return cls(**{k: v for k, v in OmegaConf.to_container(node).items() if k in fields})
+def _dqn_settings(cfg: DictConfig) -> tuple[DQNSettings, ReplaySettings, TargetSettings]:
+    return (
+        _settings(DQNSettings, cfg.algo.dqn, "algo.dqn"),
+        _settings(ReplaySettings, cfg.buffer, "buffer"),
+        _settings(TargetSettings, cfg.target, "target"),
+    )
+
+
+def _settings(cls, node, name: str) -> object:
+    """``cls(**node)``; a key the dataclass does not know is a ConfigError (no silent drop)."""
+    values = OmegaConf.to_container(node)
+    unknown = sorted(set(values) - set(cls.__dataclass_fields__))
+    if unknown:
+        known = sorted(cls.__dataclass_fields__)
+        raise ConfigError(f"unknown key(s) {unknown} in {name}; known: {known}")
+    return cls(**values)
 
 
 def run_gpdqn(cfg: DictConfig, out_dir: Path, progress: Callable | None = None) -> dict:
@@ -154,9 +169,7 @@ def run_gpdqn(cfg: DictConfig, out_dir: Path, progress: Callable | None = None) 
         constant_mutation_rate=algo.constant_mutation_rate,
         constant_sigma=algo.constant_sigma,
     )
-    dqn = _settings(DQNSettings, algo.dqn)
-    replay = _settings(ReplaySettings, cfg.buffer)
-    target = _settings(TargetSettings, cfg.target)
+    dqn, replay, target = _dqn_settings(cfg)
     lanes = algo.lanes_per_individual
     envs: dict[int, object] = {}
 

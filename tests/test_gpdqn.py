@@ -234,3 +234,15 @@ def test_bad_config_fails_fast_with_one_line_and_no_run_folder(tmp_path):
     assert "evolution.mu must be an integer >= 1" in done.stderr
     assert "Traceback" not in done.stderr
     assert not run_dir.exists()
+
+
+def test_a_config_key_the_code_does_not_read_is_an_error():
+    from hydra import compose, initialize_config_dir
+
+    from gp_torchrl.experiment import ConfigError, validate
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        validate(compose("config"))
+        cfg = compose("config", overrides=["+algo.dqn.eps_decay_frames=5"])
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['eps_decay_frames'\] in algo.dqn"):
+        validate(cfg)
