@@ -54,9 +54,9 @@ class DQNSettings:
     updates_per_step: int = 1  # gradient updates per env step (all lanes)
     loss: str = "l2"  # "l2" (MSE) or "smooth_l1" (Huber)
     grad_clip: float = 10.0  # per-individual gradient-norm clipping
-    eps_start: float = 1.0  # epsilon-greedy: linear from eps_start ...
-    eps_end: float = 0.05  # ... to eps_end ...
-    eps_decay_steps: int = 2000  # ... over this many env steps of a generation's training
+    eps_start: float = 1.0  # epsilon-greedy, per individual: linear from eps_start ...
+    eps_end: float = 0.05  # ... to eps_end over the first eps_decay (a fraction) of the
+    eps_decay: float = 0.5  # individual's train_episodes, counted in completed episodes
 
 
 @dataclass
@@ -171,6 +171,14 @@ class _ActiveLanes(torch.nn.Module):
         return self.tracker.active.clone()
 
 
+def _epsilon(dqn: DQNSettings, completed: torch.Tensor, train_episodes: int) -> torch.Tensor:
+    """``[K]`` epsilon: linear from eps_start to eps_end over the first ``eps_decay *
+    train_episodes`` completed episodes of each individual, then eps_end."""
+    span = max(dqn.eps_decay * train_episodes, 1e-9)
+    progress = (completed.to(torch.float32) / span).clamp(max=1.0)
+    return dqn.eps_start + (dqn.eps_end - dqn.eps_start) * progress
+
+
 def _clip_per_individual(grad: torch.Tensor, max_norm: float) -> None:
     """Scale each row (individual) of ``grad [K, C]`` to norm at most ``max_norm``, in place."""
     norms = grad.norm(dim=1, keepdim=True)
@@ -199,11 +207,11 @@ def train_population(
     forest = Forest(individuals, pset, device=device)
     actor = make_q_actor(forest, action_space="categorical")
     explore = EGreedyModule(
-        env.full_action_spec["action"],
-        eps_init=dqn.eps_start,
-        eps_end=dqn.eps_end,
-        annealing_num_steps=max(1, dqn.eps_decay_steps),
+        env.full_action_spec["action"], eps_init=dqn.eps_start, eps_end=dqn.eps_end
     )
+    # EGreedyModule draws rand([K, N]) < eps: a [K, 1] eps gives every individual its own
+    # schedule, driven by its own completed episodes (see _epsilon), not by env steps
+    explore.eps = torch.full((k, 1), dqn.eps_start, device=device)
     tracker = EpisodeTracker(k, n, train_episodes, device=device)
     # lanes whose individual has all its episodes are paused (not simulated): "_step" = active
     pause_done_lanes = TensorDictModule(
@@ -253,7 +261,7 @@ def train_population(
         for data in collector:
             step = data[..., 0] if data.batch_dims == 3 else data
             counted = tracker.update(step["next", "reward"], step["next", "done"])
-            explore.step()
+            explore.eps.copy_(_epsilon(dqn, tracker.completed, train_episodes)[:, None])
             buffer.add(step, counted)
             if buffer.ready():
                 for _ in range(dqn.updates_per_step):

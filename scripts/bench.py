@@ -912,10 +912,9 @@ def _gpdqn_case(name: str, args) -> GpdqnCase:
     """Compose ``config.yaml`` with ``env=<name>`` (Hydra) and build the training inputs."""
     import gymnasium as gym
     from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
 
     from gp_torchrl.evolution import init_population
-    from gp_torchrl.gpdqn import DQNSettings, ReplaySettings, TargetSettings
+    from gp_torchrl.experiment import _dqn_settings
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         cfg = compose("config", overrides=[f"env={name}"])
@@ -933,19 +932,7 @@ def _gpdqn_case(name: str, args) -> GpdqnCase:
     n_inputs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
     probe.close()
 
-    def settings(cls, node, rename=None):
-        values = OmegaConf.to_container(node)
-        for old, new in (rename or {}).items():
-            if old in values:
-                values[new] = values.pop(old)
-        fields = cls.__dataclass_fields__
-        dropped = sorted(set(values) - set(fields) - {"name"})
-        return cls(**{key: v for key, v in values.items() if key in fields}), dropped
-
-    # the config says eps_decay_frames, DQNSettings eps_decay_steps (same meaning: env steps)
-    dqn, d1 = settings(DQNSettings, algo.dqn, {"eps_decay_frames": "eps_decay_steps"})
-    replay, d2 = settings(ReplaySettings, cfg.buffer)
-    target, d3 = settings(TargetSettings, cfg.target)
+    dqn, replay, target = _dqn_settings(cfg)  # the run's own parsing (unknown keys: errors)
     pset = make_pset(n_inputs, algo.primitives, constant_range=tuple(algo.constant_range))
     random.seed(args.seed)
     population = init_population(pset, k, n_actions, min_depth=evo.init_min_depth,
@@ -957,8 +944,6 @@ def _gpdqn_case(name: str, args) -> GpdqnCase:
         f"init_population(..., min_depth={evo.init_min_depth}, max_depth={evo.init_max_depth}): "
         f"{sum(len(t) for ind in population for t in ind)} nodes in {k * n_actions} trees"
     ]
-    if d1 or d2 or d3:
-        notes.append(f"{cfg.env.id}: config keys without a settings field: {d1 + d2 + d3}")
     return GpdqnCase(name, cfg.env.id, max_steps, k, n, episodes, n_actions, pset, population,
                      dqn, replay, target, notes)
 

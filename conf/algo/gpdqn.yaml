@@ -16,6 +16,6 @@ dqn:
   updates_per_step: 1        # gradient updates per environment step
   loss: l2                   # l2 | smooth_l1 (Huber)
   grad_clip: 10.0            # per-individual gradient-norm clipping
-  eps_start: 1.0             # epsilon-greedy (torchrl EGreedyModule), linear from eps_start
-  eps_end: 0.05              # to eps_end over the first eps_decay_steps env steps (one step
-  eps_decay_steps: 2000      # moves all K x N lanes) of each generation's training
+  eps_start: 1.0             # epsilon-greedy (torchrl EGreedyModule), per individual: linear
+  eps_end: 0.05              # from eps_start to eps_end over the first eps_decay (a fraction)
+  eps_decay: 0.5             # of its train_episodes, counted in completed episodes
