@@ -246,3 +246,12 @@ def test_a_config_key_the_code_does_not_read_is_an_error():
         cfg = compose("config", overrides=["+algo.dqn.eps_decay_frames=5"])
     with pytest.raises(ConfigError, match=r"unknown key\(s\) \['eps_decay_frames'\] in algo.dqn"):
         validate(cfg)
+
+
+def test_plain_torchrl_example_runs_and_trains_constants():
+    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "example_dqn.py")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    formulas = [line for line in done.stdout.splitlines() if line.startswith("[")]
+    assert len(formulas) == 4
+    assert "x2 + 0.1*x3" not in formulas[0]  # the constants moved
