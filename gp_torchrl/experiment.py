@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from deap import tools
 from omegaconf import DictConfig, OmegaConf
+from torchrl.record.loggers import get_logger
 
 from gp_torchrl.actors import make_q_actor
 from gp_torchrl.envs import assess, make_lanes
@@ -98,6 +99,8 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"unknown buffer mode {cfg.buffer.mode!r}: none, individual or shared")
     if cfg.target.mode not in ("hard", "soft"):
         raise ConfigError(f"unknown target mode {cfg.target.mode!r}: hard or soft")
+    if cfg.logger not in ("csv", "tensorboard", "wandb", "", None):
+        raise ConfigError(f"unknown logger {cfg.logger!r}: csv, tensorboard, wandb or ''")
     if cfg.algo.name == "gpdqn":
         _dqn_settings(cfg)
     probe_env(cfg.env.id)
@@ -121,6 +124,14 @@ class StatsWriter:
     def write(self, row: dict) -> None:
         with self.path.open("a", newline="") as f:
             csv.writer(f).writerow([row[c] for c in STATS_COLUMNS])
+
+
+def make_logger(cfg: DictConfig, out_dir: Path):
+    """The torchrl logger named by ``cfg.logger`` (csv, tensorboard, wandb; empty: none),
+    writing under ``out_dir/logs``."""
+    if not cfg.logger:
+        return None
+    return get_logger(cfg.logger, logger_name=str(out_dir), experiment_name="logs")
 
 
 def _entry(individual: Individual, env_id: str, algo: str, **extra) -> dict:
@@ -205,6 +216,7 @@ def run_gpdqn(cfg: DictConfig, out_dir: Path, progress: Callable | None = None) 
             ind.fitness.values = (mean, float(ind.complexity))
 
     stats = StatsWriter(out_dir / "stats.csv")
+    logger = make_logger(cfg, out_dir)
     start = time.perf_counter()
 
     def log(generation: int, population: list[Individual]) -> dict:
@@ -222,6 +234,10 @@ def run_gpdqn(cfg: DictConfig, out_dir: Path, progress: Callable | None = None) 
             "wall_s": round(time.perf_counter() - start, 3),
         }
         stats.write(row)
+        if logger is not None:  # torchrl logger, namespaced, x-axis: cumulative episodes
+            for key in ("best_return", "mean_return", "best_complexity", "frames", "diverged"):
+                logger.log_scalar(f"train/{key}", float(row[key]), step=row["episodes"])
+            logger.log_scalar("time/wall_s", row["wall_s"], step=row["episodes"])
         checkpoint = {
             "generation": generation,
             "totals": totals,

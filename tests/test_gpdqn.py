@@ -223,6 +223,8 @@ def test_train_script_end_to_end_writes_every_output(tmp_path):
     assert best["episodes"] == 5 and len(best["trees"]) == 2
     pareto = json.loads((run_dir / "pareto.json").read_text())
     assert isinstance(pareto, list) and pareto
+    logged = (run_dir / "logs" / "scalars" / "train" / "best_return.csv").read_text()
+    assert len(logged.strip().splitlines()) == 3  # torchrl CSVLogger: one row per generation
 
 
 def test_bad_config_fails_fast_with_one_line_and_no_run_folder(tmp_path):
