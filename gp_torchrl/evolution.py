@@ -37,14 +37,21 @@ class ReturnComplexityFitness(base.Fitness):
 class Individual(list):
     """A list of A ``gp.PrimitiveTree`` with a :class:`ReturnComplexityFitness`.
 
-    ``trained`` marks an individual whose constants have been trained (Lamarckian write-back
-    keeps them in the trees); ``returns`` holds the episode returns of its assessment.
+    ``returns`` holds the episode returns of its assessment; ``phenotype`` the trees that were
+    assessed when they differ from the genotype (GP-DQN without Lamarckian write-back: the
+    trained constants stay out of the genotype), else None.
     """
 
     def __init__(self, trees: Sequence[gp.PrimitiveTree] = ()):
         super().__init__(trees)
         self.fitness = ReturnComplexityFitness()
         self.returns: list[float] = []
+        self.phenotype: list[gp.PrimitiveTree] | None = None
+
+    @property
+    def assessed_trees(self) -> list[gp.PrimitiveTree]:
+        """The trees whose returns ``returns`` are: the phenotype, or the individual itself."""
+        return self if self.phenotype is None else self.phenotype
 
     @property
     def complexity(self) -> int:
@@ -157,6 +164,7 @@ def vary(
         if child.fitness.valid:
             del child.fitness.values
         child.returns = []
+        child.phenotype = None
     return offspring
 
 

@@ -77,10 +77,38 @@ def probe_env(env_id: str) -> tuple[int, int]:
         env.close()
 
 
+# every key the code reads, per config node: any other key is a ConfigError (a key that no code
+# reads would silently do nothing)
+KNOWN_KEYS = {
+    "": {"env", "algo", "buffer", "target", "seed", "device", "final_eval_episodes", "threads",
+         "progress", "logger", "evolution"},
+    "env": {"name", "id", "max_episode_steps"},
+    "evolution": {"mu", "lambda_", "generations", "cxpb", "mutpb", "height_limit",
+                  "init_min_depth", "init_max_depth"},
+    "algo@gpdqn": {"name", "primitives", "constant_range", "train_episodes", "eval_episodes",
+                   "lanes_per_individual", "train_survivors", "lamarckian",
+                   "constant_mutation_rate", "constant_sigma", "dqn"},
+}
+
+
+def _check_keys(cfg: DictConfig) -> None:
+    nodes = {"": cfg, "env": cfg.env, "evolution": cfg.evolution,
+             f"algo@{cfg.algo.name}": cfg.algo}
+    for name, node in nodes.items():
+        known = KNOWN_KEYS.get(name)
+        if known is None:
+            continue
+        unknown = sorted(set(node.keys()) - known)
+        if unknown:
+            where = name.split("@")[0] or "the top level"
+            raise ConfigError(f"unknown key(s) {unknown} in {where}; known: {sorted(known)}")
+
+
 def validate(cfg: DictConfig) -> None:
     """Check the sizes and names that cannot work, before any work."""
     if cfg.algo.name not in ALGORITHMS:
         raise ConfigError(f"unknown algorithm {cfg.algo.name!r}; known: {sorted(ALGORITHMS)}")
+    _check_keys(cfg)
     for key in ("evolution.mu", "evolution.lambda_", "algo.lanes_per_individual"):
         _positive(cfg, key)
     for key in ("evolution.generations", "final_eval_episodes"):
@@ -137,7 +165,7 @@ def make_logger(cfg: DictConfig, out_dir: Path):
 def _entry(individual: Individual, env_id: str, algo: str, **extra) -> dict:
     returns = individual.returns
     return individual_to_dict(
-        individual,
+        individual.assessed_trees,
         env=env_id,
         algo=algo,
         return_mean=float(np.mean(returns)) if returns else float("nan"),
@@ -199,16 +227,18 @@ def run_gpdqn(cfg: DictConfig, out_dir: Path, progress: Callable | None = None) 
         env = lanes_for(len(individuals))
         result = train_population(
             individuals, pset, env, train_episodes=algo.train_episodes, dqn=dqn,
-            replay=replay, target=target, device=cfg.device,
+            replay=replay, target=target, device=cfg.device, lamarckian=algo.lamarckian,
         )
-        assessment = assess(env, make_q_actor(Forest(individuals, pset, device=cfg.device)),
-                            algo.eval_episodes)
+        trained = Forest(result.trained, pset, device=cfg.device)
+        assessment = assess(env, make_q_actor(trained), algo.eval_episodes)
         totals["episodes"] += result.episodes + assessment.episodes
         totals["frames"] += result.frames + assessment.frames
         totals["diverged"] += int(result.diverged.sum())
-        for ind, returns, diverged in zip(
-            individuals, assessment.returns.tolist(), result.diverged.tolist(), strict=True
+        for ind, phenotype, returns, diverged in zip(
+            individuals, result.trained, assessment.returns.tolist(), result.diverged.tolist(),
+            strict=True,
         ):
+            ind.phenotype = None if algo.lamarckian else phenotype
             ind.returns = [float(r) for r in returns]
             mean = float(np.mean(ind.returns))
             if diverged or not math.isfinite(mean):
@@ -243,7 +273,8 @@ def run_gpdqn(cfg: DictConfig, out_dir: Path, progress: Callable | None = None) 
             "totals": totals,
             "population": [
                 {"trees": to_string(ind), "fitness": list(ind.fitness.values),
-                 "returns": ind.returns}
+                 "returns": ind.returns,
+                 "phenotype": None if ind.phenotype is None else to_string(ind.phenotype)}
                 for ind in population
             ],
         }
@@ -266,9 +297,12 @@ def run_gpdqn(cfg: DictConfig, out_dir: Path, progress: Callable | None = None) 
     # final non-dominated set, and the recommended individual re-measured on fresh episodes
     front = tools.sortNondominated(population, len(population), first_front_only=True)[0]
     front = sorted(front, key=lambda ind: (-ind.fitness.values[0], ind.fitness.values[1]))
+    unique = {}
+    for ind in front:  # copies of one individual (reproduction) are listed once
+        if ind.fitness.values[0] > DIVERGED_RETURN:
+            unique.setdefault(tuple(to_string(ind.assessed_trees)), ind)
     save_individuals(
-        out_dir / "pareto.json",
-        [_entry(ind, env_id, "gpdqn") for ind in front if ind.fitness.values[0] > DIVERGED_RETURN],
+        out_dir / "pareto.json", [_entry(ind, env_id, "gpdqn") for ind in unique.values()]
     )
     best = front[0]
     final = {}
@@ -276,8 +310,8 @@ def run_gpdqn(cfg: DictConfig, out_dir: Path, progress: Callable | None = None) 
         eval_lanes = min(cfg.final_eval_episodes, 50)
         env = make_lanes(env_id, 1, eval_lanes, seed=2 * cfg.seed + 1,
                          max_episode_steps=cfg.env.max_episode_steps)
-        assessment = assess(env, make_q_actor(Forest([best], pset, device=cfg.device)),
-                            cfg.final_eval_episodes)
+        best_forest = Forest([best.assessed_trees], pset, device=cfg.device)
+        assessment = assess(env, make_q_actor(best_forest), cfg.final_eval_episodes)
         env.close()
         final_returns = assessment.returns[0].tolist()
         final = {

@@ -16,6 +16,7 @@ training (:func:`train_population`), then the evolutionary loop lives in ``exper
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -86,6 +87,7 @@ class TrainResult:
     updates: int  # gradient updates
     diverged: torch.Tensor  # [K] bool: NaN/inf loss or constants; stopped training
     returns: torch.Tensor  # [K, train_episodes] training episode returns (epsilon-greedy)
+    trained: list  # the K trained individuals: the inputs themselves (Lamarckian) or copies
 
 
 # --- replay ---------------------------------------------------------------------------------------
@@ -195,15 +197,19 @@ def train_population(
     replay: ReplaySettings,
     target: TargetSettings,
     device: str | torch.device = "cpu",
+    lamarckian: bool = True,
 ) -> TrainResult:
     """Train K individuals with DQN for exactly ``train_episodes`` episodes each (in place).
 
     ``env`` has batch size ``[K, N]`` (``gp_torchrl.envs.make_lanes``). The trained constants
-    stay in the returned Forest's parameter; call ``forest.write_back()`` for Lamarckian
-    inheritance (done here). Bootstrapping stops on termination, not on truncation (torchrl's
-    TD(0) estimator reads ``("next", "terminated")``).
+    are written back into the trees (``Forest.write_back``): into ``individuals`` themselves
+    when ``lamarckian`` (offspring inherit them), else into copies (``TrainResult.trained``), so
+    the genotypes keep their constants. Bootstrapping stops on termination, not on truncation
+    (torchrl's TD(0) estimator reads ``("next", "terminated")``).
     """
     k, n = env.batch_size
+    if not lamarckian:
+        individuals = [copy.deepcopy(list(ind)) for ind in individuals]
     forest = Forest(individuals, pset, device=device)
     actor = make_q_actor(forest, action_space="categorical")
     explore = EGreedyModule(
@@ -279,5 +285,6 @@ def train_population(
         updates=updates,
         diverged=diverged.cpu(),
         returns=tracker.returns.cpu(),
+        trained=forest.individuals,
     )
 

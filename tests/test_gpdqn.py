@@ -248,6 +248,27 @@ def test_a_config_key_the_code_does_not_read_is_an_error():
         cfg = compose("config", overrides=["+algo.dqn.eps_decay_frames=5"])
     with pytest.raises(ConfigError, match=r"unknown key\(s\) \['eps_decay_frames'\] in algo.dqn"):
         validate(cfg)
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=["+algo.lamarkian=false"])
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['lamarkian'\] in algo"):
+        validate(cfg)
+
+
+def test_without_lamarckian_write_back_the_genotypes_keep_their_constants():
+    random.seed(0)
+    torch.manual_seed(0)
+    env = make_lanes("CartPole-v1", 3, 2, seed=0, max_episode_steps=50)
+    pset = make_pset(4)
+    population = [Individual(t) for t in init_population(pset, 3, 2, min_depth=2, max_depth=3)]
+    before = [[str(tree) for tree in ind] for ind in population]
+    result = train_population(
+        population, pset, env, train_episodes=3, dqn=DQNSettings(), replay=ReplaySettings(),
+        target=TargetSettings(), lamarckian=False,
+    )
+    env.close()
+    assert [[str(tree) for tree in ind] for ind in population] == before
+    trained = [[str(tree) for tree in ind] for ind in result.trained]
+    assert trained != before  # the assessed phenotypes carry the trained constants
 
 
 def test_plain_torchrl_example_runs_and_trains_constants():
