@@ -1,0 +1,3 @@
+- env=cartpole
+- seed=0
+- progress=False

@@ -1,0 +1,3 @@
+- env=cartpole
+- seed=1
+- progress=False

@@ -1,0 +1,3 @@
+- env=cartpole
+- seed=2
+- progress=False

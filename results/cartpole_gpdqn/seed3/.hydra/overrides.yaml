@@ -1,0 +1,3 @@
+- env=cartpole
+- seed=3
+- progress=False

@@ -1,0 +1,3 @@
+- env=cartpole
+- seed=4
+- progress=False

@@ -1,0 +1,3 @@
+- env=mountaincar
+- seed=0
+- progress=False

@@ -1,0 +1,3 @@
+- env=mountaincar
+- seed=1
+- progress=False

@@ -1,0 +1,3 @@
+- env=mountaincar
+- seed=2
+- progress=False

@@ -1,0 +1,3 @@
+- env=mountaincar
+- seed=3
+- progress=False

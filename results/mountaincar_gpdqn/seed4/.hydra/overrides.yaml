@@ -1,0 +1,3 @@
+- env=mountaincar
+- seed=4
+- progress=False
