@@ -199,7 +199,7 @@ def train_population(
     device: str | torch.device = "cpu",
     lamarckian: bool = True,
 ) -> TrainResult:
-    """Train K individuals with DQN for exactly ``train_episodes`` episodes each (in place).
+    """Train K individuals with DQN for exactly ``train_episodes`` episodes each.
 
     ``env`` has batch size ``[K, N]`` (``gp_torchrl.envs.make_lanes``). The trained constants
     are written back into the trees (``Forest.write_back``): into ``individuals`` themselves
