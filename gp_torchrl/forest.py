@@ -435,7 +435,8 @@ def _compile(individuals, pset):
                     except KeyError:
                         raise ValueError(
                             f"individual {k}, tree {a}: terminal {node.name!r} is not in the "
-                            "primitive set"
+                            "primitive set (a number read by DEAP's PrimitiveTree.from_string "
+                            "is not a trainable constant: parse with gp_torchrl.parse_tree)"
                         ) from None
                     if kind == _LEAF_CONST:
                         tree_consts.append((node_id, float(node.value), pos))
