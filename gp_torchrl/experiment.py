@@ -87,7 +87,7 @@ KNOWN_KEYS = {
                   "init_min_depth", "init_max_depth"},
     "algo@gpdqn": {"name", "primitives", "constant_range", "train_episodes", "eval_episodes",
                    "lanes_per_individual", "train_survivors", "lamarckian",
-                   "constant_mutation_rate", "constant_sigma", "dqn"},
+                   "constant_mutation_rate", "constant_sigma", "constant_relative", "dqn"},
 }
 
 
@@ -207,6 +207,7 @@ def run_gpdqn(cfg: DictConfig, out_dir: Path, progress: Callable | None = None) 
         height_limit=evo.height_limit,
         constant_mutation_rate=algo.constant_mutation_rate,
         constant_sigma=algo.constant_sigma,
+        constant_relative=algo.constant_relative,
     )
     dqn, replay, target = _dqn_settings(cfg)
     lanes = algo.lanes_per_individual

@@ -74,3 +74,14 @@ def test_gaussian_constant_mutation_moves_only_constants():
     values = [node.value for node in ind[0] if node.name == "const"]
     assert values[0] != 2.0 and abs(values[0] - 2.0) < 1.0
     assert values[1] != -1.5 and abs(values[1] + 1.5) < 1.0
+
+
+def test_absolute_constant_mutation_moves_a_zero_constant_relative_does_not():
+    random.seed(2)
+    pset = make_pset(1)
+    relative = Individual([parse_tree("add(x0, 0.0)", pset)])
+    (relative,) = gaussian_constant_mutation(relative, sigma=0.1, relative=True)
+    assert relative[0][2].value == 0.0  # sigma * |0| = 0: a relative step cannot leave zero
+    absolute = Individual([parse_tree("add(x0, 0.0)", pset)])
+    (absolute,) = gaussian_constant_mutation(absolute, sigma=0.1, relative=False)
+    assert absolute[0][2].value != 0.0 and abs(absolute[0][2].value) < 1.0

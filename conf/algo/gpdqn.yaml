@@ -8,7 +8,8 @@ lanes_per_individual: 4      # N: env lanes each individual runs in parallel
 train_survivors: false       # also keep training the survivors each generation
 lamarckian: true             # write trained constants back into the trees
 constant_mutation_rate: 0.2  # share of mutations that perturb constants (else subtree mutation)
-constant_sigma: 0.1          # relative Gaussian constant mutation: N(0, sigma * |c|)
+constant_sigma: 0.1          # Gaussian constant mutation: c + N(0, sigma * |c|) ...
+constant_relative: true      # ... or, when false, c + N(0, sigma)
 dqn:
   gamma: 0.99
   lr: 0.01                   # Adam
