@@ -1131,7 +1131,7 @@ GPDQN_PARTS = (
      "isfinite checks, grad masking"),
     ("loop", "replay add", "_Replay.add: select keys, weight entry"),
     ("loop", "episode tracker", "EpisodeTracker.update"),
-    ("loop", "e-greedy step", "EGreedyModule.step (epsilon annealing)"),
+    ("loop", "epsilon schedule", "gpdqn._epsilon: per-individual epsilon from completed episodes"),
     ("loop", "tensordict reads", "TensorDict __getitem__ in the loop: data[..., 0], "
      "step['next', 'reward'], step['next', 'done']"),
     ("loop", "train loop glue", "the rest of train_population's loop (buffer.ready, "
@@ -1204,7 +1204,7 @@ def _instrument(timer: PartTimer) -> None:
     timer.wrap(envs.EpisodeTracker, "update", "episode tracker")
     timer.wrap(TensorDictBase, "__getitem__",
                lambda s: "tensordict reads" if s == ["root"] else None)
-    timer.wrap(EGreedyModule, "step", "e-greedy step")
+    timer.wrap(gpdqn, "_epsilon", "epsilon schedule")
     timer.wrap(forest.Forest, "__init__", "setup: Forest compile")
     timer.wrap(DQNLoss, "__init__", "setup: DQNLoss")
     timer.wrap(DQNLoss, "make_value_estimator", "setup: DQNLoss")
