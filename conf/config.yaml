@@ -1,10 +1,10 @@
 # gp_torchrl: `python scripts/train.py env=lunar algo=gpdqn buffer=none target=hard seed=0`
 defaults:
+  - _self_              # first: the groups below (an algo's evolution sizes, tuned files) override it
   - env: cartpole
   - algo: gpdqn
   - buffer: ${env}      # the environment's best buffer (conf/buffer/<env>.yaml); or none, individual, shared
   - target: hard
-  - _self_
   # per-environment best settings (conf/tuned/<env>_<algo>.yaml), applied over the defaults above
   - optional tuned: ${env}_${algo}
 
@@ -14,6 +14,7 @@ final_eval_episodes: 100   # best.json is re-measured on this many fresh episode
 threads: 1                 # torch.set_num_threads
 progress: true             # a progress bar per run
 logger: csv                # csv | tensorboard | wandb
+resume: true               # go on from checkpoint.json when the run folder holds one of this config
 
 evolution:
   mu: 20                   # population size
@@ -27,9 +28,13 @@ evolution:
 
 hydra:
   run:
-    dir: outputs/${now:%Y-%m-%d_%H-%M-%S}_${env.name}_${algo.name}_seed${seed}
+    # one folder per command line, so that running the same command again resumes the run
+    dir: outputs/${env.name}_${algo.name}_seed${seed}/${hydra.job.override_dirname}
   sweep:
     dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${env.name}_${algo.name}_seed${seed}
   job:
     chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [env, algo, seed, progress, resume]

@@ -65,6 +65,7 @@ __all__ = [
     "assess",
     "lane_seeds",
     "make_lanes",
+    "reseed",
 ]
 
 LANE_SEED_STRIDE = 1_000_003  # a prime; lane seeds of different base seeds never overlap
@@ -249,6 +250,20 @@ def make_lanes(
     )
     base = _LaneGymWrapper(vec, categorical_action_encoding=True, device=device)
     return TransformedEnv(base, _LaneBatchSize(n_individuals, lanes_per_individual))
+
+
+def reseed(env: EnvBase, seed: int) -> None:
+    """Make the next reset of every lane of ``env`` (:func:`make_lanes`) use the seeds
+    ``lane_seeds(seed, K*N)``, as if the lanes had just been built with ``seed``.
+
+    The run loop calls this before each training or assessment call with a seed derived from
+    the run seed and a call counter, so that a run resumed from a checkpoint replays exactly the
+    episodes of an uninterrupted run (no env generator state needs to be saved).
+    """
+    vec = env.base_env._env if isinstance(env, TransformedEnv) else env._env
+    seeds = lane_seeds(seed, len(vec.envs))
+    for lane, lane_seed in zip(vec.envs, seeds, strict=True):
+        lane._pending_seed = lane_seed
 
 
 # --- exact episode accounting ---------------------------------------------------------------------

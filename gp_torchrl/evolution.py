@@ -100,17 +100,21 @@ def _crossover(ind1: Individual, ind2: Individual) -> tuple[Individual, Individu
 
 def _mutation(
     individual: Individual, *, pset, subtree_expr, constant_rate: float, constant_sigma: float,
-    constant_relative: bool,
+    constant_relative: bool, node_replacement_rate: float = 0.0,
 ) -> tuple[Individual]:
     """With probability ``constant_rate`` Gaussian constant mutation (when the individual has
-    constants), else subtree mutation (``gp.mutUniform``) of one random tree."""
+    constants), else, on one random tree, node replacement (``gp.mutNodeReplacement``) with
+    probability ``node_replacement_rate`` or subtree mutation (``gp.mutUniform``)."""
     has_constants = any(isinstance(type(n), gp.MetaEphemeral) for tree in individual for n in tree)
     if has_constants and random.random() < constant_rate:
         return gaussian_constant_mutation(
             individual, sigma=constant_sigma, relative=constant_relative
         )
     a = random.randrange(len(individual))
-    (individual[a],) = gp.mutUniform(individual[a], expr=subtree_expr, pset=pset)
+    if node_replacement_rate > 0 and random.random() < node_replacement_rate:
+        (individual[a],) = gp.mutNodeReplacement(individual[a], pset=pset)
+    else:
+        (individual[a],) = gp.mutUniform(individual[a], expr=subtree_expr, pset=pset)
     return (individual,)
 
 
@@ -123,8 +127,12 @@ def make_toolbox(
     constant_mutation_rate: float = 0.2,
     constant_sigma: float = 0.1,
     constant_relative: bool = True,
+    node_replacement_rate: float = 0.0,
 ) -> base.Toolbox:
-    """A DEAP toolbox with ``clone``, ``mate`` and ``mutate`` under a static height limit."""
+    """A DEAP toolbox with ``clone``, ``mate`` and ``mutate`` under a static height limit.
+
+    GP-DQN uses constant or subtree mutation; Videau's Tree GP also node replacement
+    (``node_replacement_rate`` of the non-constant mutations; 0.4 in their code)."""
     toolbox = base.Toolbox()
     toolbox.register(
         "mate",
@@ -138,6 +146,7 @@ def make_toolbox(
         constant_rate=constant_mutation_rate,
         constant_sigma=constant_sigma,
         constant_relative=constant_relative,
+        node_replacement_rate=node_replacement_rate,
     )
     limit = gp.staticLimit(key=max_height, max_value=height_limit)
     toolbox.decorate("mate", limit)

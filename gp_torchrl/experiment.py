@@ -1,15 +1,21 @@
 """One run of an algorithm from a Hydra config: env lanes, evolution loop, logging, output files.
 
 ``run(cfg, out_dir)`` is what ``scripts/train.py`` calls. It validates the config before any
-work (a ``ConfigError`` with a one-line message), then runs the algorithm's generations and writes
+work (a ``ConfigError`` with a one-line message), then runs the algorithm's generations
+(``gpdqn.GPDQN``, ``treegp.TreeGP``, ``lineargp.LinearGP``, one at a time) and writes
 ``stats.csv``, ``pareto.json``, ``best.json`` and ``checkpoint.json`` into ``out_dir``.
+
+Resume: after every generation ``checkpoint.json`` is written atomically (a temporary file, then
+``os.replace``): the population, the counters and the random states of ``random``, numpy and
+torch, as JSON. A run started on a folder that holds a checkpoint of the same config goes on
+from that generation (``resume=false`` starts afresh); env lanes are reseeded from the run seed
+and a call counter before every call, so the resumed run ends exactly as an uninterrupted one.
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import random
 import time
@@ -23,13 +29,12 @@ from deap import tools
 from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import get_logger
 
-from gp_torchrl.actors import make_q_actor
-from gp_torchrl.envs import assess, make_lanes
-from gp_torchrl.evolution import Individual, init_population, make_toolbox, select_nsga2, vary
-from gp_torchrl.export import individual_to_dict, save_individuals, to_string
-from gp_torchrl.forest import Forest
-from gp_torchrl.gpdqn import DQNSettings, ReplaySettings, TargetSettings, train_population
-from gp_torchrl.primitives import make_pset
+from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
+from gp_torchrl.envs import assess, make_lanes, reseed
+from gp_torchrl.export import save_individuals
+from gp_torchrl.gpdqn import GPDQN, dqn_settings
+from gp_torchrl.primitives import PRIMITIVE_SETS, PRIMITIVES
+from gp_torchrl.treegp import TreeGP, reevaluation_settings
 
 __all__ = ["ConfigError", "STATS_COLUMNS", "run"]
 
@@ -44,7 +49,7 @@ STATS_COLUMNS = (
     "diverged",
     "wall_s",
 )
-DIVERGED_RETURN = -1e9  # fitness of an individual whose Q-values diverged (finite for NSGA-II)
+CHECKPOINT_VERSION = 1
 
 
 class ConfigError(ValueError):
@@ -52,14 +57,23 @@ class ConfigError(ValueError):
 
 
 # --- validation ---------------------------------------------------------------------------------
-def _positive(cfg: DictConfig, key: str, minimum: int = 1) -> None:
+def _integer(cfg: DictConfig, key: str, minimum: int = 1) -> None:
     value = OmegaConf.select(cfg, key)
     if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
         raise ConfigError(f"{key} must be an integer >= {minimum}, got {value!r}")
 
 
+def _probability(cfg: DictConfig, key: str) -> None:
+    value = OmegaConf.select(cfg, key)
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
+        raise ConfigError(f"{key} must be a number in [0, 1], got {value!r}")
+
+
 def probe_env(env_id: str) -> tuple[int, int]:
-    """(observation features, discrete actions) of a Gymnasium id, or a ConfigError."""
+    """(observation features, discrete actions) of a Gymnasium id, or a ConfigError.
+
+    Every algorithm here picks among discrete actions (GP-DQN: argmax of the Q-trees; the
+    baselines: a bool tree or argmax), so a continuous action space is refused."""
     try:
         env = gym.make(env_id)
     except Exception as error:  # gymnasium raises several kinds for unknown ids
@@ -68,7 +82,8 @@ def probe_env(env_id: str) -> tuple[int, int]:
         obs, act = env.observation_space, env.action_space
         if not isinstance(act, gym.spaces.Discrete):
             raise ConfigError(
-                f"{env_id} has a {type(act).__name__} action space; GP-DQN needs discrete actions"
+                f"{env_id} has a {type(act).__name__} action space; gp_torchrl needs a Discrete "
+                f"one"
             )
         if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
             raise ConfigError(f"{env_id} has the observation space {obs}; a flat Box is needed")
@@ -79,15 +94,20 @@ def probe_env(env_id: str) -> tuple[int, int]:
 
 # every key the code reads, per config node: any other key is a ConfigError (a key that no code
 # reads would silently do nothing)
+_TREE_ALGO = {"name", "primitives", "constant_range", "constant_mutation_rate", "constant_sigma"}
+_BASELINE = {"reevaluation", "final_pick_share"}
 KNOWN_KEYS = {
     "": {"env", "algo", "buffer", "target", "seed", "device", "final_eval_episodes", "threads",
-         "progress", "logger", "evolution"},
+         "progress", "logger", "evolution", "resume"},
     "env": {"name", "id", "max_episode_steps"},
     "evolution": {"mu", "lambda_", "generations", "cxpb", "mutpb", "height_limit",
                   "init_min_depth", "init_max_depth"},
-    "algo@gpdqn": {"name", "primitives", "constant_range", "train_episodes", "eval_episodes",
-                   "lanes_per_individual", "train_survivors", "lamarckian",
-                   "constant_mutation_rate", "constant_sigma", "constant_relative", "dqn"},
+    "algo@gpdqn": _TREE_ALGO | {"train_episodes", "eval_episodes", "lanes_per_individual",
+                                "train_survivors", "lamarckian", "constant_relative", "dqn"},
+    "algo@treegp": _TREE_ALGO | _BASELINE | {"node_replacement_rate"},
+    "algo@lineargp": _BASELINE | {"name", "registers", "constants", "constant_range",
+                                  "operators", "init_min_length", "init_max_length",
+                                  "max_length", "tournament_size"},
 }
 
 
@@ -95,59 +115,113 @@ def _check_keys(cfg: DictConfig) -> None:
     nodes = {"": cfg, "env": cfg.env, "evolution": cfg.evolution,
              f"algo@{cfg.algo.name}": cfg.algo}
     for name, node in nodes.items():
-        known = KNOWN_KEYS.get(name)
-        if known is None:
-            continue
+        known = KNOWN_KEYS[name]
         unknown = sorted(set(node.keys()) - known)
         if unknown:
             where = name.split("@")[0] or "the top level"
             raise ConfigError(f"unknown key(s) {unknown} in {where}; known: {sorted(known)}")
 
 
-def validate(cfg: DictConfig) -> None:
-    """Check the sizes and names that cannot work, before any work."""
-    if cfg.algo.name not in ALGORITHMS:
-        raise ConfigError(f"unknown algorithm {cfg.algo.name!r}; known: {sorted(ALGORITHMS)}")
-    _check_keys(cfg)
-    for key in ("evolution.mu", "evolution.lambda_", "algo.lanes_per_individual"):
-        _positive(cfg, key)
-    for key in ("evolution.generations", "final_eval_episodes"):
-        _positive(cfg, key, minimum=0)
-    for key in ("algo.train_episodes", "algo.eval_episodes"):
-        _positive(cfg, key)
-    evo = cfg.evolution
-    if not (0 <= evo.cxpb <= 1 and 0 <= evo.mutpb <= 1 and evo.cxpb + evo.mutpb <= 1):
-        raise ConfigError(
-            f"evolution.cxpb and mutpb must be probabilities summing to at most 1, got "
-            f"{evo.cxpb} and {evo.mutpb}"
-        )
-    if evo.cxpb > 0 and evo.mu < 2:
-        raise ConfigError("crossover needs at least 2 parents: set evolution.mu >= 2 or cxpb=0")
+def _check_primitives(cfg: DictConfig) -> None:
+    names = cfg.algo.primitives
+    if isinstance(names, str):
+        if names not in PRIMITIVE_SETS:
+            raise ConfigError(
+                f"unknown primitive set {names!r}; known: {sorted(PRIMITIVE_SETS)} or a list of "
+                f"primitive names"
+            )
+        return
+    unknown = [name for name in names if name not in PRIMITIVES]
+    if unknown:
+        raise ConfigError(f"unknown primitive(s) {unknown}; known: {sorted(PRIMITIVES)}")
+
+
+def _check_gpdqn(cfg: DictConfig) -> None:
+    for key in ("algo.lanes_per_individual", "algo.train_episodes", "algo.eval_episodes"):
+        _integer(cfg, key)
     if cfg.buffer.mode not in ("none", "individual", "shared"):
         raise ConfigError(f"unknown buffer mode {cfg.buffer.mode!r}: none, individual or shared")
     if cfg.target.mode not in ("hard", "soft"):
         raise ConfigError(f"unknown target mode {cfg.target.mode!r}: hard or soft")
+    try:
+        dqn_settings(cfg)
+    except (KeyError, TypeError) as error:
+        raise ConfigError(str(error).strip("'\"")) from None
+
+
+def _check_baseline(cfg: DictConfig) -> None:
+    try:
+        reevaluation_settings(cfg.algo.reevaluation)
+    except (TypeError, ValueError) as error:
+        raise ConfigError(f"algo.reevaluation: {error}") from None
+    share = cfg.algo.final_pick_share
+    if not (isinstance(share, int | float) and 0 < share <= 1):
+        raise ConfigError(f"algo.final_pick_share must be in (0, 1], got {share!r}")
+
+
+def validate(cfg: DictConfig) -> None:
+    """Check the names, keys and sizes that cannot work, before any work (ConfigError)."""
+    if cfg.algo.name not in ALGORITHMS:
+        raise ConfigError(f"unknown algorithm {cfg.algo.name!r}; known: {sorted(ALGORITHMS)}")
+    _check_keys(cfg)
+    for key in ("evolution.mu", "evolution.lambda_"):
+        _integer(cfg, key)
+    for key in ("evolution.generations", "final_eval_episodes", "seed"):
+        _integer(cfg, key, minimum=0)
+    _integer(cfg, "threads")
+    evo = cfg.evolution
+    _probability(cfg, "evolution.cxpb")
+    _probability(cfg, "evolution.mutpb")
+    if evo.cxpb + evo.mutpb > 1:
+        raise ConfigError(
+            f"evolution.cxpb + mutpb must be at most 1, got {evo.cxpb} + {evo.mutpb}"
+        )
+    if evo.cxpb > 0 and evo.mu < 2:
+        raise ConfigError("crossover needs at least 2 parents: set evolution.mu >= 2 or cxpb=0")
     if cfg.logger not in ("csv", "tensorboard", "wandb", "", None):
         raise ConfigError(f"unknown logger {cfg.logger!r}: csv, tensorboard, wandb or ''")
+    if cfg.algo.name in ("gpdqn", "treegp"):
+        _check_primitives(cfg)
+        for key in ("evolution.height_limit", "evolution.init_min_depth"):
+            _integer(cfg, key, minimum=0)
+        if evo.init_max_depth < evo.init_min_depth:
+            raise ConfigError("evolution.init_max_depth must be >= init_min_depth")
     if cfg.algo.name == "gpdqn":
-        _dqn_settings(cfg)
+        _check_gpdqn(cfg)
+    else:
+        _check_baseline(cfg)
     probe_env(cfg.env.id)
 
 
 # --- outputs ------------------------------------------------------------------------------------
 def _atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary file beside ``path``, fsync it, then rename it over
+    ``path``: a kill at any moment leaves either the old file or the new one."""
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
+    with tmp.open("w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, path)
 
 
 class StatsWriter:
-    """``stats.csv``: one row per generation (columns :data:`STATS_COLUMNS`)."""
+    """``stats.csv``: one row per generation (columns :data:`STATS_COLUMNS`).
 
-    def __init__(self, path: Path):
+    ``keep_until``: resume: keep the rows up to that generation (a row written after the last
+    checkpoint, by a run killed before it saved that checkpoint, is dropped); None: start afresh.
+    """
+
+    def __init__(self, path: Path, keep_until: int | None = None):
         self.path = path
+        rows = []
+        if keep_until is not None and path.exists():
+            with path.open(newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["generation"]) <= keep_until]
         with path.open("w", newline="") as f:
-            csv.writer(f).writerow(STATS_COLUMNS)
+            writer = csv.writer(f)
+            writer.writerow(STATS_COLUMNS)
+            writer.writerows([r[c] for c in STATS_COLUMNS] for r in rows)
 
     def write(self, row: dict) -> None:
         with self.path.open("a", newline="") as f:
@@ -162,182 +236,143 @@ def make_logger(cfg: DictConfig, out_dir: Path):
     return get_logger(cfg.logger, logger_name=str(out_dir), experiment_name="logs")
 
 
-def _entry(individual: Individual, env_id: str, algo: str, **extra) -> dict:
-    returns = individual.returns
-    return individual_to_dict(
-        individual.assessed_trees,
-        env=env_id,
-        algo=algo,
-        return_mean=float(np.mean(returns)) if returns else float("nan"),
-        return_std=float(np.std(returns)) if returns else float("nan"),
-        episodes=len(returns),
-        **extra,
-    )
+# --- checkpoint -----------------------------------------------------------------------------------
+_NOT_RESULTS = ("progress", "resume")  # keys that do not change what a run computes
 
 
-# --- GP-DQN -------------------------------------------------------------------------------------
-def _dqn_settings(cfg: DictConfig) -> tuple[DQNSettings, ReplaySettings, TargetSettings]:
-    return (
-        _settings(DQNSettings, cfg.algo.dqn, "algo.dqn"),
-        _settings(ReplaySettings, cfg.buffer, "buffer"),
-        _settings(TargetSettings, cfg.target, "target"),
-    )
+def _run_config(cfg: DictConfig) -> dict:
+    config = OmegaConf.to_container(cfg, resolve=True)
+    for key in _NOT_RESULTS:
+        config.pop(key, None)
+    return config
 
 
-def _settings(cls, node, name: str) -> object:
-    """``cls(**node)``; a key the dataclass does not know is a ConfigError (no silent drop)."""
-    values = OmegaConf.to_container(node)
-    unknown = sorted(set(values) - set(cls.__dataclass_fields__))
-    if unknown:
-        known = sorted(cls.__dataclass_fields__)
-        raise ConfigError(f"unknown key(s) {unknown} in {name}; known: {known}")
-    return cls(**values)
+def _random_states() -> dict:
+    # (nothing here draws from numpy's global generator: gymnasium lanes have their own)
+    version, state, gauss = random.getstate()
+    return {"python": [version, list(state), gauss], "torch": torch.get_rng_state().tolist()}
 
 
-def run_gpdqn(cfg: DictConfig, out_dir: Path, progress: Callable | None = None) -> dict:
-    """GP-DQN (Algorithm 3): evolve Q-individuals whose constants are trained by DQN."""
-    algo, evo = cfg.algo, cfg.evolution
-    env_id = cfg.env.id
-    n_inputs, n_actions = probe_env(env_id)
-    pset = make_pset(
-        n_inputs, algo.primitives, constant_range=tuple(algo.constant_range)
-    )
-    toolbox = make_toolbox(
-        pset,
-        height_limit=evo.height_limit,
-        constant_mutation_rate=algo.constant_mutation_rate,
-        constant_sigma=algo.constant_sigma,
-        constant_relative=algo.constant_relative,
-    )
-    dqn, replay, target = _dqn_settings(cfg)
-    lanes = algo.lanes_per_individual
-    envs: dict[int, object] = {}
+def _set_random_states(states: dict) -> None:
+    version, state, gauss = states["python"]
+    random.setstate((version, tuple(state), gauss))
+    torch.set_rng_state(torch.tensor(states["torch"], dtype=torch.uint8))
 
-    def lanes_for(k: int):
-        if k not in envs:  # training seeds: 2 * seed (final assessment uses 2 * seed + 1)
-            envs[k] = make_lanes(
-                env_id, k, lanes, seed=2 * cfg.seed, max_episode_steps=cfg.env.max_episode_steps
-            )
-        return envs[k]
 
-    totals = {"episodes": 0, "frames": 0, "diverged": 0}
-
-    def train_and_assess(individuals: list[Individual]) -> None:
-        if not individuals:
-            return
-        env = lanes_for(len(individuals))
-        result = train_population(
-            individuals, pset, env, train_episodes=algo.train_episodes, dqn=dqn,
-            replay=replay, target=target, device=cfg.device, lamarckian=algo.lamarckian,
+def _load_checkpoint(path: Path, cfg: DictConfig) -> dict | None:
+    """The checkpoint in ``path`` if it belongs to a run of ``cfg`` (else ConfigError)."""
+    if not path.exists():
+        return None
+    try:
+        checkpoint = json.loads(path.read_text())
+        if checkpoint["version"] != CHECKPOINT_VERSION:
+            raise ValueError(f"version {checkpoint['version']}, expected {CHECKPOINT_VERSION}")
+    except (ValueError, KeyError, TypeError) as error:
+        raise ConfigError(
+            f"{path} is not a readable checkpoint ({error}); remove it or set resume=false"
+        ) from None
+    if checkpoint["config"] != _run_config(cfg):
+        raise ConfigError(
+            f"{path.parent} holds a run of another config; use another run folder "
+            f"(hydra.run.dir=...) or resume=false to overwrite it"
         )
-        trained = Forest(result.trained, pset, device=cfg.device)
-        assessment = assess(env, make_q_actor(trained), algo.eval_episodes)
-        totals["episodes"] += result.episodes + assessment.episodes
-        totals["frames"] += result.frames + assessment.frames
-        totals["diverged"] += int(result.diverged.sum())
-        for ind, phenotype, returns, diverged in zip(
-            individuals, result.trained, assessment.returns.tolist(), result.diverged.tolist(),
-            strict=True,
-        ):
-            ind.phenotype = None if algo.lamarckian else phenotype
-            ind.returns = [float(r) for r in returns]
-            mean = float(np.mean(ind.returns))
-            if diverged or not math.isfinite(mean):
-                mean = DIVERGED_RETURN
-            ind.fitness.values = (mean, float(ind.complexity))
+    return checkpoint
 
-    stats = StatsWriter(out_dir / "stats.csv")
+
+# --- the run --------------------------------------------------------------------------------------
+ALGORITHMS: dict[str, type[Algorithm]] = {"gpdqn": GPDQN, "treegp": TreeGP}
+
+
+def _log_row(generation: int, population: list, totals: dict, wall_s: float) -> dict:
+    best = max(population, key=lambda ind: (ind.fitness.values[0], -ind.fitness.values[1]))
+    return {
+        "generation": generation,
+        "episodes": totals["episodes"],
+        "frames": totals["frames"],
+        "best_return": best.fitness.values[0],
+        "mean_return": float(np.mean([ind.fitness.values[0] for ind in population])),
+        "best_complexity": int(best.fitness.values[1]),
+        "mean_complexity": float(np.mean([ind.fitness.values[1] for ind in population])),
+        "diverged": totals["diverged"],
+        "wall_s": round(wall_s, 3),
+    }
+
+
+def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_dir: Path):
+    """``pareto.json`` (the non-dominated set, each individual once) and ``best.json`` (the
+    recommended individual, re-measured on ``final_eval_episodes`` fresh episodes)."""
+    front = tools.sortNondominated(population, len(population), first_front_only=True)[0]
+    front = sorted(front, key=lambda ind: (-ind.fitness.values[0], ind.fitness.values[1]))
+    unique = {}
+    for ind in front:  # copies of one individual (reproduction) are listed once
+        if ind.fitness.values[0] > DIVERGED_RETURN:
+            unique.setdefault(algorithm.key(ind), ind)
+    save_individuals(out_dir / "pareto.json", [algorithm.entry(ind) for ind in unique.values()])
+    best = algorithm.recommend(population)
+    entry = algorithm.entry(best, fitness_return_mean=best.fitness.values[0])
+    if cfg.final_eval_episodes > 0:
+        lanes = min(cfg.final_eval_episodes, 50)
+        env = make_lanes(cfg.env.id, 1, lanes, seed=0, max_episode_steps=cfg.env.max_episode_steps)
+        reseed(env, algorithm.ctx.final_seed())  # seeds disjoint from every training call
+        result = assess(env, algorithm.policy([best]), cfg.final_eval_episodes)
+        env.close()
+        returns = result.returns[0].tolist()
+        entry.update(return_mean=float(np.mean(returns)), return_std=float(np.std(returns)),
+                     episodes=len(returns))
+    save_individuals(out_dir / "best.json", entry)
+    return entry
+
+
+def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) -> dict:
+    """Validate ``cfg``, seed everything, and run ``cfg.algo.name`` writing into ``out_dir``
+    (resuming from ``out_dir/checkpoint.json`` when it holds a run of the same config)."""
+    validate(cfg)
+    out_dir = Path(out_dir)
+    checkpoint_path = out_dir / "checkpoint.json"
+    checkpoint = _load_checkpoint(checkpoint_path, cfg) if cfg.get("resume", True) else None
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(int(cfg.threads))
+    random.seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+
+    ctx = RunContext(cfg, *probe_env(cfg.env.id))
+    algorithm = ALGORITHMS[cfg.algo.name](cfg, ctx)
     logger = make_logger(cfg, out_dir)
+    if checkpoint is None:
+        first, wall_before = 0, 0.0
+        stats = StatsWriter(out_dir / "stats.csv")
+    else:
+        first, wall_before = checkpoint["generation"] + 1, checkpoint["wall_s"]
+        stats = StatsWriter(out_dir / "stats.csv", keep_until=checkpoint["generation"])
+        ctx.totals.update(checkpoint["totals"])
+        population = [algorithm.load(state) for state in checkpoint["population"]]
+        _set_random_states(checkpoint["random"])
     start = time.perf_counter()
-
-    def log(generation: int, population: list[Individual]) -> dict:
-        returns = [ind.fitness.values[0] for ind in population]
-        best = max(population, key=lambda ind: (ind.fitness.values[0], -ind.fitness.values[1]))
-        row = {
-            "generation": generation,
-            "episodes": totals["episodes"],
-            "frames": totals["frames"],
-            "best_return": best.fitness.values[0],
-            "mean_return": float(np.mean(returns)),
-            "best_complexity": int(best.fitness.values[1]),
-            "mean_complexity": float(np.mean([ind.fitness.values[1] for ind in population])),
-            "diverged": totals["diverged"],
-            "wall_s": round(time.perf_counter() - start, 3),
-        }
+    row = None
+    for generation in range(first, cfg.evolution.generations + 1):
+        if generation == 0:
+            population = algorithm.initial_population()
+        else:
+            population = algorithm.next_generation(population, generation)
+        wall_s = wall_before + time.perf_counter() - start
+        row = _log_row(generation, population, ctx.totals, wall_s)
         stats.write(row)
         if logger is not None:  # torchrl logger, namespaced, x-axis: cumulative episodes
             for key in ("best_return", "mean_return", "best_complexity", "frames", "diverged"):
                 logger.log_scalar(f"train/{key}", float(row[key]), step=row["episodes"])
             logger.log_scalar("time/wall_s", row["wall_s"], step=row["episodes"])
         checkpoint = {
+            "version": CHECKPOINT_VERSION,
+            "config": _run_config(cfg),
             "generation": generation,
-            "totals": totals,
-            "population": [
-                {"trees": to_string(ind), "fitness": list(ind.fitness.values),
-                 "returns": ind.returns,
-                 "phenotype": None if ind.phenotype is None else to_string(ind.phenotype)}
-                for ind in population
-            ],
+            "wall_s": wall_s,
+            "totals": dict(ctx.totals),
+            "random": _random_states(),
+            "population": [algorithm.save(ind) for ind in population],
         }
-        _atomic_write_text(out_dir / "checkpoint.json", json.dumps(checkpoint))
+        _atomic_write_text(checkpoint_path, json.dumps(checkpoint))
         if progress is not None:
             progress(row)
-        return row
-
-    population = init_population(
-        pset, evo.mu, n_actions, min_depth=evo.init_min_depth, max_depth=evo.init_max_depth
-    )
-    train_and_assess(population)
-    row = log(0, population)
-    for generation in range(1, evo.generations + 1):
-        offspring = vary(population, toolbox, evo.lambda_, evo.cxpb, evo.mutpb)
-        train_and_assess(offspring + (population if algo.train_survivors else []))
-        population = select_nsga2(population + offspring, evo.mu)
-        row = log(generation, population)
-
-    # final non-dominated set, and the recommended individual re-measured on fresh episodes
-    front = tools.sortNondominated(population, len(population), first_front_only=True)[0]
-    front = sorted(front, key=lambda ind: (-ind.fitness.values[0], ind.fitness.values[1]))
-    unique = {}
-    for ind in front:  # copies of one individual (reproduction) are listed once
-        if ind.fitness.values[0] > DIVERGED_RETURN:
-            unique.setdefault(tuple(to_string(ind.assessed_trees)), ind)
-    save_individuals(
-        out_dir / "pareto.json", [_entry(ind, env_id, "gpdqn") for ind in unique.values()]
-    )
-    best = front[0]
-    final = {}
-    if cfg.final_eval_episodes > 0:
-        eval_lanes = min(cfg.final_eval_episodes, 50)
-        env = make_lanes(env_id, 1, eval_lanes, seed=2 * cfg.seed + 1,
-                         max_episode_steps=cfg.env.max_episode_steps)
-        best_forest = Forest([best.assessed_trees], pset, device=cfg.device)
-        assessment = assess(env, make_q_actor(best_forest), cfg.final_eval_episodes)
-        env.close()
-        final_returns = assessment.returns[0].tolist()
-        final = {
-            "return_mean": float(np.mean(final_returns)),
-            "return_std": float(np.std(final_returns)),
-            "episodes": len(final_returns),
-            "fitness_return_mean": best.fitness.values[0],
-        }
-    entry = _entry(best, env_id, "gpdqn")
-    entry.update(final)
-    save_individuals(out_dir / "best.json", entry)
-    for env in envs.values():
-        env.close()
-    return {"stats": row, "best": entry}
-
-
-ALGORITHMS: dict[str, Callable] = {"gpdqn": run_gpdqn}
-
-
-def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) -> dict:
-    """Validate ``cfg``, seed everything, and run ``cfg.algo.name`` writing into ``out_dir``."""
-    validate(cfg)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(int(cfg.threads))
-    random.seed(cfg.seed)
-    torch.manual_seed(cfg.seed)
-    return ALGORITHMS[cfg.algo.name](cfg, out_dir, progress)
+    best = _final_outputs(cfg, algorithm, population, out_dir)
+    ctx.close()
+    return {"stats": row, "best": best}

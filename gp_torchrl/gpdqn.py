@@ -11,7 +11,8 @@ lanes steps them all (individual k owns lanes ``[k, :]``), and one ``DQNLoss`` c
 individual's own samples, so every individual's gradient has its own scale.
 
 The order of this file is the order of the algorithm: settings, replay, one generation's
-training (:func:`train_population`), then the evolutionary loop lives in ``experiment.py``.
+training (:func:`train_population`), then the evolutionary loop (:class:`GPDQN`, one generation
+at a time, driven by ``gp_torchrl.experiment.run``).
 """
 
 from __future__ import annotations
@@ -20,7 +21,9 @@ import copy
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
@@ -30,10 +33,21 @@ from torchrl.modules import EGreedyModule
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from gp_torchrl.actors import make_q_actor
+from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
 from gp_torchrl.envs import EpisodeTracker
+from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2, vary
 from gp_torchrl.forest import Forest
+from gp_torchrl.primitives import PRIMITIVE_SETS, make_pset
 
-__all__ = ["DQNSettings", "ReplaySettings", "TargetSettings", "TrainResult", "train_population"]
+__all__ = [
+    "GPDQN",
+    "DQNSettings",
+    "ReplaySettings",
+    "TargetSettings",
+    "TrainResult",
+    "dqn_settings",
+    "train_population",
+]
 
 _TRANSITION_KEYS = (
     "observation",
@@ -288,3 +302,86 @@ def train_population(
         trained=forest.individuals,
     )
 
+
+
+# --- the evolutionary loop (driven by gp_torchrl.experiment.run) ------------------------------
+class GPDQN(Algorithm):
+    """Algorithm 3: mu + lambda Q-individuals, each new one trained for ``train_episodes`` DQN
+    episodes then assessed greedily for ``eval_episodes``; NSGA-II on (mean return, complexity)."""
+
+    name = "gpdqn"
+
+    def __init__(self, cfg: DictConfig, ctx: RunContext):
+        super().__init__(cfg, ctx)
+        algo, evo = cfg.algo, cfg.evolution
+        names = algo.primitives
+        self.primitives = list(PRIMITIVE_SETS[names] if isinstance(names, str) else names)
+        self.pset = make_pset(
+            ctx.n_inputs, self.primitives, constant_range=tuple(algo.constant_range)
+        )
+        self.toolbox = make_toolbox(
+            self.pset,
+            height_limit=evo.height_limit,
+            constant_mutation_rate=algo.constant_mutation_rate,
+            constant_sigma=algo.constant_sigma,
+            constant_relative=algo.constant_relative,
+        )
+        self.dqn, self.replay, self.target = dqn_settings(cfg)
+
+    def _train_and_assess(self, individuals: list) -> None:
+        if not individuals:
+            return
+        algo, ctx = self.cfg.algo, self.ctx
+        k, lanes = len(individuals), algo.lanes_per_individual
+        result = train_population(
+            individuals, self.pset, ctx.lanes(k, lanes), train_episodes=algo.train_episodes,
+            dqn=self.dqn, replay=self.replay, target=self.target, device=ctx.device,
+            lamarckian=algo.lamarckian,
+        )
+        ctx.count(result.episodes, result.frames, int(result.diverged.sum()))
+        trained = Forest(result.trained, self.pset, device=ctx.device)
+        assessment = ctx.assess(make_q_actor(trained), k, lanes, algo.eval_episodes)
+        for ind, phenotype, returns, diverged in zip(
+            individuals, result.trained, assessment.returns.tolist(), result.diverged.tolist(),
+            strict=True,
+        ):
+            ind.phenotype = None if algo.lamarckian else phenotype
+            ind.returns = [float(r) for r in returns]
+            mean = float(np.mean(ind.returns))
+            if diverged or not math.isfinite(mean):
+                mean = DIVERGED_RETURN  # marked worst; the run goes on
+            ind.fitness.values = (mean, float(ind.complexity))
+
+    def initial_population(self) -> list:
+        evo = self.cfg.evolution
+        population = init_population(
+            self.pset, evo.mu, self.ctx.n_actions, min_depth=evo.init_min_depth,
+            max_depth=evo.init_max_depth,
+        )
+        self._train_and_assess(population)
+        return population
+
+    def next_generation(self, population: list, generation: int) -> list:
+        evo = self.cfg.evolution
+        offspring = vary(population, self.toolbox, evo.lambda_, evo.cxpb, evo.mutpb)
+        self._train_and_assess(offspring + (population if self.cfg.algo.train_survivors else []))
+        return select_nsga2(population + offspring, evo.mu)
+
+
+def dqn_settings(cfg: DictConfig) -> tuple[DQNSettings, ReplaySettings, TargetSettings]:
+    """The DQN, replay and target settings of a config (a key they do not know: ``KeyError``)."""
+    return (
+        _settings(DQNSettings, cfg.algo.dqn, "algo.dqn"),
+        _settings(ReplaySettings, cfg.buffer, "buffer"),
+        _settings(TargetSettings, cfg.target, "target"),
+    )
+
+
+def _settings(cls, node, name: str):
+    values = OmegaConf.to_container(node, resolve=True)
+    unknown = sorted(set(values) - set(cls.__dataclass_fields__))
+    if unknown:
+        raise KeyError(
+            f"unknown key(s) {unknown} in {name}; known: {sorted(cls.__dataclass_fields__)}"
+        )
+    return cls(**values)

@@ -914,7 +914,7 @@ def _gpdqn_case(name: str, args) -> GpdqnCase:
     from hydra import compose, initialize_config_dir
 
     from gp_torchrl.evolution import init_population
-    from gp_torchrl.experiment import _dqn_settings
+    from gp_torchrl.gpdqn import dqn_settings
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         cfg = compose("config", overrides=[f"env={name}"])
@@ -932,7 +932,7 @@ def _gpdqn_case(name: str, args) -> GpdqnCase:
     n_inputs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
     probe.close()
 
-    dqn, replay, target = _dqn_settings(cfg)  # the run's own parsing (unknown keys: errors)
+    dqn, replay, target = dqn_settings(cfg)  # the run's own parsing (unknown keys: errors)
     pset = make_pset(n_inputs, algo.primitives, constant_range=tuple(algo.constant_range))
     random.seed(args.seed)
     population = init_population(pset, k, n_actions, min_depth=evo.init_min_depth,

@@ -1,0 +1,152 @@
+"""What every algorithm (gpdqn, treegp, lineargp) shares: the run context and the base class.
+
+:class:`RunContext` owns the env lanes and the episode/frame counters of one run. Every call that
+touches an environment goes through it and reseeds the lanes from the run seed and a call
+counter (:meth:`RunContext.next_seed`), so a run resumed from a checkpoint replays exactly what
+an uninterrupted one would (the counter is part of the checkpoint).
+
+:class:`Algorithm` is the interface ``experiment.run`` drives, one generation at a time; its
+default methods are those of tree individuals (``evolution.Individual``): JSON entries, the
+checkpoint form, and the greedy policy used for the final re-measurement.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from omegaconf import DictConfig
+from torchrl.envs import EnvBase
+
+from gp_torchrl.actors import make_policy_actor
+from gp_torchrl.envs import Assessment, assess, make_lanes, reseed
+from gp_torchrl.evolution import Individual
+from gp_torchrl.export import individual_to_dict, parse_tree, to_string
+from gp_torchrl.forest import Forest
+
+__all__ = ["DIVERGED_RETURN", "Algorithm", "RunContext", "SEED_CALLS"]
+
+DIVERGED_RETURN = -1e9  # fitness of a diverged / non-finite individual (finite, for NSGA-II)
+SEED_CALLS = 10_000_000  # env calls per run seed: training call c uses 2 * seed * SEED_CALLS + c
+
+
+class RunContext:
+    """Env lanes, seeds and counters of one run (``cfg``: the run's config)."""
+
+    def __init__(self, cfg: DictConfig, n_inputs: int, n_actions: int):
+        self.cfg = cfg
+        self.env_id = cfg.env.id
+        self.max_episode_steps = cfg.env.max_episode_steps
+        self.device = cfg.device
+        self.seed = int(cfg.seed)
+        self.n_inputs, self.n_actions = n_inputs, n_actions
+        self.totals = {"episodes": 0, "frames": 0, "diverged": 0, "env_calls": 0}
+        self._lanes: dict[tuple[int, int], EnvBase] = {}
+
+    def next_seed(self) -> int:
+        """The base seed of the next training/assessment call (disjoint from the final
+        re-measurement's :meth:`final_seed`: even vs odd multiples of ``SEED_CALLS``)."""
+        calls = self.totals["env_calls"]
+        if calls >= SEED_CALLS:
+            raise RuntimeError(f"more than {SEED_CALLS} env calls in one run")
+        self.totals["env_calls"] = calls + 1
+        return 2 * self.seed * SEED_CALLS + calls
+
+    def final_seed(self) -> int:
+        return (2 * self.seed + 1) * SEED_CALLS
+
+    def lanes(self, k: int, n: int) -> EnvBase:
+        """A ``[k, n]`` env (built once per shape), reseeded for the next call."""
+        if (k, n) not in self._lanes:
+            self._lanes[(k, n)] = make_lanes(
+                self.env_id, k, n, seed=0, max_episode_steps=self.max_episode_steps,
+            )
+        env = self._lanes[(k, n)]
+        reseed(env, self.next_seed())
+        return env
+
+    def count(self, episodes: int, frames: int, diverged: int = 0) -> None:
+        self.totals["episodes"] += int(episodes)
+        self.totals["frames"] += int(frames)
+        self.totals["diverged"] += int(diverged)
+
+    def assess(self, policy, k: int, lanes: int, quota: int | torch.Tensor) -> Assessment:
+        """Greedy episodes of ``k`` individuals (``policy`` reads ``[k, lanes, n]``), counted."""
+        result = assess(self.lanes(k, lanes), policy, quota)
+        self.count(result.episodes, result.frames)
+        return result
+
+    def close(self) -> None:
+        for env in self._lanes.values():
+            env.close()
+        self._lanes.clear()
+
+
+class Algorithm:
+    """One algorithm of a run. Subclasses set ``name`` and implement :meth:`initial_population`
+    and :meth:`next_generation`; the rest has tree-individual defaults (``self.pset``)."""
+
+    name = ""
+    pset = None
+    primitives: Sequence[str] = ()
+
+    def __init__(self, cfg: DictConfig, ctx: RunContext):
+        self.cfg, self.ctx = cfg, ctx
+
+    # --- evolution ---
+    def initial_population(self) -> list:
+        """The assessed generation 0."""
+        raise NotImplementedError
+
+    def next_generation(self, population: list, generation: int) -> list:
+        """Offspring, their assessment, and the ``mu`` survivors of population + offspring."""
+        raise NotImplementedError
+
+    def recommend(self, population: list):
+        """The individual ``best.json`` recommends: the highest fitness, then the simplest."""
+        return max(population, key=lambda ind: (ind.fitness.values[0], -ind.fitness.values[1]))
+
+    def policy(self, individuals: Sequence):
+        """A greedy actor for ``individuals`` (reads ``"observation"`` ``[K, N, n]``)."""
+        forest = Forest([ind.assessed_trees for ind in individuals], self.pset,
+                        device=self.ctx.device)
+        return make_policy_actor(forest)
+
+    # --- files ---
+    def key(self, ind) -> tuple:
+        """What makes two individuals the same entry of ``pareto.json``."""
+        return tuple(to_string(ind.assessed_trees))
+
+    def entry(self, ind, **extra) -> dict:
+        """The JSON entry of ``pareto.json`` / ``best.json`` (DESIGN.md schema)."""
+        returns = ind.returns
+        return individual_to_dict(
+            ind.assessed_trees,
+            env=self.ctx.env_id,
+            algo=self.name,
+            primitives=list(self.primitives),
+            return_mean=float(np.mean(returns)) if returns else math.nan,
+            return_std=float(np.std(returns)) if returns else math.nan,
+            episodes=len(returns),
+            **extra,
+        )
+
+    def save(self, ind) -> dict:
+        """The checkpoint form of an individual (exact: constants as ``repr`` floats)."""
+        return {
+            "trees": to_string(ind),
+            "fitness": list(ind.fitness.values),
+            "returns": list(ind.returns),
+            "phenotype": None if ind.phenotype is None else to_string(ind.phenotype),
+        }
+
+    def load(self, state: dict):
+        """The individual :meth:`save` wrote."""
+        ind = Individual(parse_tree(text, self.pset) for text in state["trees"])
+        ind.fitness.values = tuple(state["fitness"])
+        ind.returns = [float(r) for r in state["returns"]]
+        if state.get("phenotype") is not None:
+            ind.phenotype = [parse_tree(text, self.pset) for text in state["phenotype"]]
+        return ind

@@ -1,0 +1,143 @@
+"""Videau et al.'s re-evaluation loop (EuroGP 2022), shared by Tree GP and Linear GP.
+
+Their ``eaMuPlusLambdaUCB`` (GPRL ``algorithms.py`` / ``UCB.py``), one generation at a time:
+
+1. ``lambda_`` offspring by DEAP's ``varOr``; every new individual gets 1 episode.
+2. ``simulation_budget`` rounds: in each round the ``parallel_update`` individuals with the highest
+   current fitness over population + offspring (distinct within a round) get one more episode
+   each, and their fitness is recomputed. Fitness (:func:`ucb_fitness`):
+   ``mean(returns) + c * sqrt(log(budget + offset + 1) / n)``, ``offset`` = episodes the
+   individual had before this generation; every shipped config of theirs sets ``c = 0``, so it is
+   the running mean.
+3. ``mu`` survivors of population + offspring by the algorithm's selection.
+
+The budget grows on a schedule (:func:`simulation_budget`): for ``generation > g`` it is ``v``.
+Batched: the episodes of one step (all offspring, or one round) run at once on parallel env lanes,
+through ``assess(individuals, quota)``, which returns one list of new returns per individual and
+is the only place that touches an environment.
+
+Ties: Videau's heap pops equal fitness in insertion order, and an individual pushed back after
+its episode goes behind the others; :class:`Reevaluation` keeps the same order with a counter.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["ReevaluationSettings", "Reevaluation", "simulation_budget", "ucb_fitness"]
+
+
+def ucb_fitness(returns: Sequence[float], budget: int, offset: int, c: float) -> float:
+    """``mean(returns) + c * sqrt(log(budget + offset + 1) / n)`` (Videau's ``UCBFitness``)."""
+    n = len(returns)
+    if n == 0:
+        raise ValueError("an individual needs at least one return to have a fitness")
+    mean = float(np.mean(returns))
+    if c == 0:
+        return mean
+    return mean + c * math.sqrt(math.log(budget + offset + 1) / n)
+
+
+def simulation_budget(generation: int, initial: int, schedule: Sequence[Sequence[int]]) -> int:
+    """The budget of ``generation``: ``initial``, or ``v`` of the last ``[g, v]`` of ``schedule``
+    (sorted by ``g``) with ``generation > g``."""
+    budget = initial
+    for threshold, value in sorted((int(g), int(v)) for g, v in schedule):
+        if generation > threshold:
+            budget = value
+    return budget
+
+
+@dataclass
+class ReevaluationSettings:
+    """``algo.reevaluation`` in the config."""
+
+    simulation_budget: int = 5  # rounds per generation at the start
+    parallel_update: int = 16  # individuals re-assessed per round
+    exploration_c: float = 0.0  # c of the UCB bonus (0 in all of Videau's configs)
+    budget_schedule: list = field(default_factory=list)  # [[g, v], ...]: generation > g -> v
+
+    def __post_init__(self):
+        if self.simulation_budget < 0 or self.parallel_update < 1:
+            raise ValueError(
+                f"need simulation_budget >= 0 and parallel_update >= 1, got "
+                f"{self.simulation_budget} and {self.parallel_update}"
+            )
+        for item in self.budget_schedule:
+            if len(item) != 2 or int(item[1]) < 0:
+                raise ValueError(f"budget_schedule entries are [generation, budget >= 0], got "
+                                 f"{list(item)}")
+
+    def budget(self, generation: int) -> int:
+        return simulation_budget(generation, self.simulation_budget, self.budget_schedule)
+
+
+AssessFn = Callable[[Sequence, int], list[list[float]]]
+
+
+class Reevaluation:
+    """One generation's assessments: :meth:`assess_new` then :meth:`rounds`.
+
+    Individuals need ``returns`` (a list, extended in place) and ``fitness`` (DEAP, two values:
+    return and complexity); ``complexity_of(ind)`` gives the second value.
+    """
+
+    def __init__(
+        self, settings: ReevaluationSettings, assess: AssessFn, complexity_of: Callable
+    ):
+        self.settings = settings
+        self._assess = assess
+        self._complexity_of = complexity_of
+
+    def _set_fitness(self, ind, budget: int, offset: int) -> None:
+        value = ucb_fitness(ind.returns, budget, offset, self.settings.exploration_c)
+        if not math.isfinite(value):
+            value = -1e9  # NaN/inf returns: worst (finite, so NSGA-II can sort it)
+        ind.fitness.values = (value, float(self._complexity_of(ind)))
+
+    def assess_new(self, individuals: Sequence, budget: int) -> None:
+        """One episode for each new individual (all at once); their returns start afresh."""
+        if not individuals:
+            return
+        for ind in individuals:
+            ind.returns = []
+        for ind, new in zip(individuals, self._assess(individuals, 1), strict=True):
+            ind.returns.extend(new)
+            self._set_fitness(ind, budget, offset=0)
+
+    def rounds(self, pool: Sequence, offsets: Sequence[int], budget: int) -> int:
+        """``budget`` rounds over ``pool``; ``offsets[i]``: episodes ``pool[i]`` had before this
+        generation. Returns the number of episodes run."""
+        if budget == 0 or not pool:
+            return 0
+        for ind, offset in zip(pool, offsets, strict=True):
+            self._set_fitness(ind, budget, offset)  # the budget enters the UCB bonus
+        take = min(self.settings.parallel_update, len(pool))
+        order = list(range(len(pool)))  # heap insertion order, for ties
+        counter = len(pool)
+        episodes = 0
+        for _ in range(budget):
+            ranked = sorted(range(len(pool)), key=lambda i: (-pool[i].fitness.values[0], order[i]))
+            chosen = ranked[:take]
+            results = self._assess([pool[i] for i in chosen], 1)
+            for i, new in zip(chosen, results, strict=True):
+                pool[i].returns.extend(new)
+                self._set_fitness(pool[i], budget, offsets[i])
+                order[i] = counter  # pushed back behind the others
+                counter += 1
+            episodes += take
+        return episodes
+
+
+def pick_most_assessed(individuals: Sequence, share: float = 0.8):
+    """Videau's final pick: the least complex individual among those with at least ``share``
+    of the largest number of episodes (ties: higher fitness, then first)."""
+    if not individuals:
+        raise ValueError("no individuals to pick from")
+    most = max(len(ind.returns) for ind in individuals)
+    candidates = [ind for ind in individuals if len(ind.returns) >= share * most]
+    return min(candidates, key=lambda ind: (ind.fitness.values[1], -ind.fitness.values[0]))
