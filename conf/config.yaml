@@ -20,6 +20,7 @@ evolution:
   mu: 20                   # population size
   lambda_: 20              # offspring per generation
   generations: 10
+  max_episodes: null       # optional episode budget: stop before a generation would exceed it
   cxpb: 0.3                # varOr: crossover probability
   mutpb: 0.6               # varOr: mutation probability (reproduction: 1 - cxpb - mutpb)
   height_limit: 8          # staticLimit on every tree's height

@@ -96,6 +96,12 @@ class Algorithm:
         self.cfg, self.ctx = cfg, ctx
 
     # --- evolution ---
+    @classmethod
+    def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:
+        """The env episodes generation ``generation`` (0: the initial population) runs: known
+        in advance, so an episode budget (``evolution.max_episodes``) is checked before work."""
+        raise NotImplementedError
+
     def initial_population(self) -> list:
         """The assessed generation 0."""
         raise NotImplementedError

@@ -100,8 +100,8 @@ KNOWN_KEYS = {
     "": {"env", "algo", "buffer", "target", "seed", "device", "final_eval_episodes", "threads",
          "progress", "logger", "evolution", "resume"},
     "env": {"name", "id", "max_episode_steps"},
-    "evolution": {"mu", "lambda_", "generations", "cxpb", "mutpb", "height_limit",
-                  "init_min_depth", "init_max_depth"},
+    "evolution": {"mu", "lambda_", "generations", "max_episodes", "cxpb", "mutpb",
+                  "height_limit", "init_min_depth", "init_max_depth"},
     "algo@gpdqn": _TREE_ALGO | {"train_episodes", "eval_episodes", "lanes_per_individual",
                                 "train_survivors", "lamarckian", "constant_relative", "dqn"},
     "algo@treegp": _TREE_ALGO | _BASELINE | {"node_replacement_rate"},
@@ -190,7 +190,25 @@ def validate(cfg: DictConfig) -> None:
         _check_gpdqn(cfg)
     else:
         _check_baseline(cfg)
+    _check_episode_budget(cfg)
     probe_env(cfg.env.id)
+
+
+def _check_episode_budget(cfg: DictConfig) -> None:
+    """``evolution.max_episodes`` (optional) must allow the initial population and at least one
+    generation (when generations are asked for)."""
+    budget = cfg.evolution.get("max_episodes")
+    if budget is None:
+        return
+    _integer(cfg, "evolution.max_episodes")
+    needed = ALGORITHMS[cfg.algo.name].episodes_needed
+    first = needed(cfg, 0) + (needed(cfg, 1) if cfg.evolution.generations > 0 else 0)
+    if first > budget:
+        raise ConfigError(
+            f"evolution.max_episodes={budget} is too small: the initial population and one "
+            f"generation (mu={cfg.evolution.mu}, lambda_={cfg.evolution.lambda_}) need {first} "
+            f"episodes"
+        )
 
 
 # --- outputs ------------------------------------------------------------------------------------
@@ -349,7 +367,11 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) 
         _set_random_states(checkpoint["random"])
     start = time.perf_counter()
     row = None
+    max_episodes = cfg.evolution.get("max_episodes")
     for generation in range(first, cfg.evolution.generations + 1):
+        need = algorithm.episodes_needed(cfg, generation)
+        if max_episodes is not None and ctx.totals["episodes"] + need > max_episodes:
+            break  # the episode budget would be exceeded: stop after the last full generation
         if generation == 0:
             population = algorithm.initial_population()
         else:

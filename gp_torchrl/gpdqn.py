@@ -352,6 +352,14 @@ class GPDQN(Algorithm):
                 mean = DIVERGED_RETURN  # marked worst; the run goes on
             ind.fitness.values = (mean, float(ind.complexity))
 
+    @classmethod
+    def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:
+        algo, evo = cfg.algo, cfg.evolution
+        per_individual = algo.train_episodes + algo.eval_episodes
+        if generation == 0:
+            return evo.mu * per_individual
+        return (evo.lambda_ + (evo.mu if algo.train_survivors else 0)) * per_individual
+
     def initial_population(self) -> list:
         evo = self.cfg.evolution
         population = init_population(

@@ -28,7 +28,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["ReevaluationSettings", "Reevaluation", "simulation_budget", "ucb_fitness"]
+__all__ = [
+    "Reevaluation",
+    "ReevaluationSettings",
+    "episodes_per_generation",
+    "pick_most_assessed",
+    "simulation_budget",
+    "ucb_fitness",
+]
 
 
 def ucb_fitness(returns: Sequence[float], budget: int, offset: int, c: float) -> float:
@@ -74,6 +81,15 @@ class ReevaluationSettings:
 
     def budget(self, generation: int) -> int:
         return simulation_budget(generation, self.simulation_budget, self.budget_schedule)
+
+
+def episodes_per_generation(cfg, generation: int) -> int:
+    """Episodes of one generation of a config (``evolution`` and ``algo.reevaluation``): one per
+    new individual, plus ``budget * parallel_update`` (capped by the pool size)."""
+    evo = cfg.evolution
+    settings = ReevaluationSettings(**dict(cfg.algo.reevaluation))
+    new, pool = (evo.mu, evo.mu) if generation == 0 else (evo.lambda_, evo.mu + evo.lambda_)
+    return new + settings.budget(generation) * min(settings.parallel_update, pool)
 
 
 AssessFn = Callable[[Sequence, int], list[list[float]]]

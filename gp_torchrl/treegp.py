@@ -26,7 +26,12 @@ from omegaconf import DictConfig, OmegaConf
 from gp_torchrl.algorithm import Algorithm, RunContext
 from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2, vary
 from gp_torchrl.primitives import PRIMITIVE_SETS, make_pset
-from gp_torchrl.reevaluation import Reevaluation, ReevaluationSettings, pick_most_assessed
+from gp_torchrl.reevaluation import (
+    Reevaluation,
+    ReevaluationSettings,
+    episodes_per_generation,
+    pick_most_assessed,
+)
 
 __all__ = ["TreeGP", "reevaluation_settings"]
 
@@ -65,6 +70,10 @@ class TreeGP(Algorithm):
         """``episodes`` greedy episodes for each of ``individuals``, all at once."""
         result = self.ctx.assess(self.policy(individuals), len(individuals), 1, episodes)
         return [[float(r) for r in row] for row in result.returns.tolist()]
+
+    @classmethod
+    def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:
+        return episodes_per_generation(cfg, generation)
 
     def initial_population(self) -> list:
         evo = self.cfg.evolution
