@@ -1,0 +1,189 @@
+"""Policies from saved entries: a ``best.json`` / ``pareto.json`` entry back as a TorchRL actor.
+
+An entry (DESIGN.md, "Run outputs") holds either ``trees`` (DEAP prefix strings, one per output;
+GP-DQN and Tree GP) or ``program`` (Linear GP). Trees are parsed with
+:func:`gp_torchrl.export.individual_from_dict` (a tokenizer and a recursive-descent parser: no
+``eval``), in the primitive set named by the entry's ``primitives`` field or, for entries written
+before that field existed, the default set of its ``algo`` (:data:`DEFAULT_PRIMITIVES`).
+
+The actor is the greedy policy: argmax over the outputs (the Q-values of GP-DQN, the policy outputs
+of Tree GP), or, for one bool tree on a two-action env, action 1 where the tree is true.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from deap import gp
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+
+from gp_torchrl.actors import ArgmaxAction, make_policy_actor
+from gp_torchrl.export import individual_from_dict
+from gp_torchrl.forest import Forest
+from gp_torchrl.primitives import PRIMITIVE_SETS, PRIMITIVES, make_pset
+
+__all__ = [
+    "DEFAULT_PRIMITIVES",
+    "entry_primitives",
+    "entry_pset",
+    "individual_from_entry",
+    "max_input_index",
+    "policy_from_entry",
+]
+
+DEFAULT_PRIMITIVES: dict[str, str] = {"gpdqn": "gpdqn", "treegp": "small"}
+"""Primitive set (a key of :data:`PRIMITIVE_SETS`) of entries without a ``primitives`` field,
+by their ``algo``."""
+
+# an input variable x<i> as a whole token (the parser's names are [A-Za-z_][A-Za-z0-9_]*)
+_VARIABLE = re.compile(r"(?<![A-Za-z0-9_])x([0-9]+)(?![A-Za-z0-9_])")
+
+
+def _check_entry(entry: Any) -> None:
+    if not isinstance(entry, Mapping):
+        raise ValueError(f"an entry must be a JSON object, got {type(entry).__name__}")
+
+
+def entry_primitives(entry: Mapping[str, Any]) -> tuple[str, ...]:
+    """The primitive names of a tree entry: its ``primitives`` field (a list of names or the
+    name of a set), else the default set of its ``algo``. ValueError if neither is usable."""
+    _check_entry(entry)
+    primitives = entry.get("primitives")
+    if primitives is None:
+        algo = entry.get("algo")
+        if algo not in DEFAULT_PRIMITIVES:
+            raise ValueError(
+                f"the entry has no 'primitives' field and its algo {algo!r} has no default "
+                f"primitive set (known: {sorted(DEFAULT_PRIMITIVES)})"
+            )
+        return PRIMITIVE_SETS[DEFAULT_PRIMITIVES[algo]]
+    if isinstance(primitives, str):
+        if primitives not in PRIMITIVE_SETS:
+            raise ValueError(
+                f"unknown primitive set {primitives!r}; known sets: {sorted(PRIMITIVE_SETS)}"
+            )
+        return PRIMITIVE_SETS[primitives]
+    if (
+        not isinstance(primitives, Sequence)
+        or not primitives
+        or not all(isinstance(p, str) for p in primitives)
+    ):
+        raise ValueError(f"'primitives' must be a non-empty list of names, got {primitives!r:.60}")
+    return tuple(primitives)
+
+
+def max_input_index(trees: Sequence[str]) -> int:
+    """The largest ``i`` of an input variable ``x<i>`` in the tree texts (-1: none)."""
+    indices = [int(m.group(1)) for text in trees for m in _VARIABLE.finditer(text)]
+    return max(indices, default=-1)
+
+
+def _tree_texts(entry: Mapping[str, Any]) -> list[str]:
+    texts = entry.get("trees")
+    if not isinstance(texts, list) or not texts or not all(isinstance(t, str) for t in texts):
+        raise ValueError("an entry needs 'trees': a non-empty list of strings")
+    return texts
+
+
+def entry_pset(entry: Mapping[str, Any], n_inputs: int, n_actions: int) -> gp.PrimitiveSetTyped:
+    """The primitive set the entry's trees are parsed in: ``make_pset(n_inputs, primitives)``,
+    with ``output_type=bool`` for one tree on a two-action env (a bool policy tree), else float.
+    """
+    names = entry_primitives(entry)
+    single_bool = len(_tree_texts(entry)) == 1 and n_actions == 2
+    return make_pset(n_inputs, names, output_type=bool if single_bool else float)
+
+
+def individual_from_entry(
+    entry: Mapping[str, Any], n_inputs: int, n_actions: int, *, env_id: str = "the env"
+) -> tuple[list[gp.PrimitiveTree], gp.PrimitiveSetTyped]:
+    """``(individual, pset)`` of a tree entry for an env of ``n_inputs`` features and
+    ``n_actions`` actions.
+
+    ValueError (one line, naming the entry's and the env's counts) if a tree reads an input the
+    env does not have, or the number of trees fits neither ``n_actions`` outputs nor one bool tree
+    for two actions; :class:`gp_torchrl.export.TreeParseError` (a ValueError) for a bad tree.
+    """
+    _check_entry(entry)
+    texts = _tree_texts(entry)
+    highest = max_input_index(texts)
+    if highest >= n_inputs:
+        raise ValueError(
+            f"the entry reads input x{highest} (at least {highest + 1} inputs) but {env_id} has "
+            f"{n_inputs} observation features (x0..x{n_inputs - 1})"
+        )
+    single_bool = len(texts) == 1 and n_actions == 2
+    if not single_bool and len(texts) != n_actions:
+        raise ValueError(
+            f"the entry has {len(texts)} trees (outputs) but {env_id} has {n_actions} actions"
+        )
+    if single_bool and not any(PRIMITIVES[n].ret is bool for n in entry_primitives(entry)
+                               if n in PRIMITIVES):
+        raise ValueError(
+            f"the entry has 1 tree for {env_id}'s 2 actions (a bool policy tree), but its "
+            f"primitives {list(entry_primitives(entry))} return no bool: one tree per action needed"
+        )
+    pset = entry_pset(entry, n_inputs, n_actions)
+    return individual_from_dict(entry, pset, n_outputs=len(texts)), pset
+
+
+def _lineargp_policy(entry, n_inputs: int, n_actions: int, env_id: str, device):
+    """Linear GP entry (``program``) -> argmax actor (one thresholded register: action 1 where
+    it is true).
+
+    NOT IN THE TESTS YET: gp_torchrl.lineargp was being written when this was (only a manual
+    smoke check was run against it); the lead tests it. API used: ``program_from_dict(entry) ->
+    Program`` (``program.spec.n_inputs``, ``.n_outputs``) and ``ProgramBatch(programs,
+    device=...)``, an ``nn.Module`` mapping ``[K, B, n]`` to ``[K, B, A]``.
+    """
+    try:
+        from gp_torchrl.lineargp import ProgramBatch, program_from_dict
+    except ImportError as error:
+        raise ValueError(
+            f"the entry holds a Linear GP 'program' but gp_torchrl.lineargp cannot be imported "
+            f"({error})"
+        ) from None
+    program = program_from_dict(entry)  # ProgramParseError (a ValueError), nothing evaluated
+    spec = getattr(program, "spec", None)
+    have_inputs = getattr(spec, "n_inputs", None)
+    have_outputs = getattr(spec, "n_outputs", None)
+    if have_inputs != n_inputs:
+        raise ValueError(
+            f"the Linear GP program reads {have_inputs} inputs but {env_id} has {n_inputs} "
+            f"observation features"
+        )
+    if have_outputs != n_actions and not (have_outputs == 1 and n_actions == 2):
+        raise ValueError(
+            f"the Linear GP program has {have_outputs} outputs but {env_id} has {n_actions} "
+            f"actions"
+        )
+    module = ProgramBatch([program], device=device)
+    return TensorDictSequential(
+        TensorDictModule(module, in_keys=["observation"], out_keys=["policy_output"]),
+        TensorDictModule(ArgmaxAction(), in_keys=["policy_output"], out_keys=["action"]),
+    )
+
+
+def policy_from_entry(
+    entry: Mapping[str, Any], env_id: str, device="cpu"
+) -> TensorDictModuleBase:
+    """The greedy TorchRL actor of a saved entry, for the Gymnasium env ``env_id``.
+
+    Reads ``"observation"`` ``[K, N, n]`` (K = 1: one individual; ``[1, N, n]`` as
+    :func:`gp_torchrl.envs.make_lanes` gives with one individual) and writes ``"action"``
+    ``[1, N]`` (plus the raw outputs under ``"policy_output"``). ``n`` and the number of actions
+    come from the env (:func:`gp_torchrl.experiment.probe_env`).
+
+    Raises ValueError (one line) for an unknown or unsuitable env, a malformed entry, an unknown
+    token or primitive, or an entry whose inputs or outputs do not fit the env.
+    """
+    from gp_torchrl.experiment import probe_env  # (experiment imports much; only needed here)
+
+    _check_entry(entry)
+    n_inputs, n_actions = probe_env(env_id)
+    if "trees" not in entry and "program" in entry:
+        return _lineargp_policy(entry, n_inputs, n_actions, env_id, device)
+    individual, pset = individual_from_entry(entry, n_inputs, n_actions, env_id=env_id)
+    return make_policy_actor(Forest([individual], pset, device=device))
