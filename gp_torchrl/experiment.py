@@ -95,7 +95,7 @@ def probe_env(env_id: str) -> tuple[int, int]:
 # every key the code reads, per config node: any other key is a ConfigError (a key that no code
 # reads would silently do nothing)
 _TREE_ALGO = {"name", "primitives", "constant_range", "constant_mutation_rate", "constant_sigma"}
-_BASELINE = {"reevaluation", "final_pick_share"}
+_BASELINE = {"reevaluation", "final_pick", "final_pick_share", "final_pick_min_episodes"}
 KNOWN_KEYS = {
     "": {"env", "algo", "buffer", "target", "seed", "device", "final_eval_episodes", "threads",
          "progress", "logger", "evolution", "resume"},
@@ -157,6 +157,9 @@ def _check_baseline(cfg: DictConfig) -> None:
     share = cfg.algo.final_pick_share
     if not (isinstance(share, int | float) and 0 < share <= 1):
         raise ConfigError(f"algo.final_pick_share must be in (0, 1], got {share!r}")
+    if cfg.algo.final_pick not in ("videau", "best"):
+        raise ConfigError(f"unknown algo.final_pick {cfg.algo.final_pick!r}: videau or best")
+    _integer(cfg, "algo.final_pick_min_episodes")
 
 
 def validate(cfg: DictConfig) -> None:
@@ -255,13 +258,20 @@ def make_logger(cfg: DictConfig, out_dir: Path):
 
 
 # --- checkpoint -----------------------------------------------------------------------------------
-_NOT_RESULTS = ("progress", "resume")  # keys that do not change what a run computes
+# keys that do not change what the generations compute: a finished run resumed with other values
+# only redoes its final outputs (e.g. another final pick or more final episodes)
+_NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo.final_pick",
+                    "algo.final_pick_share", "algo.final_pick_min_episodes")
 
 
 def _run_config(cfg: DictConfig) -> dict:
     config = OmegaConf.to_container(cfg, resolve=True)
-    for key in _NOT_RESULTS:
-        config.pop(key, None)
+    for key in _NOT_GENERATIONS:
+        *path, last = key.split(".")
+        node = config
+        for part in path:
+            node = node.get(part, {})
+        node.pop(last, None)
     return config
 
 

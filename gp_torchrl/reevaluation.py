@@ -32,7 +32,9 @@ __all__ = [
     "Reevaluation",
     "ReevaluationSettings",
     "episodes_per_generation",
+    "pick_best_assessed",
     "pick_most_assessed",
+    "recommend",
     "simulation_budget",
     "ucb_fitness",
 ]
@@ -147,6 +149,26 @@ class Reevaluation:
                 counter += 1
             episodes += take
         return episodes
+
+
+def pick_best_assessed(individuals: Sequence, min_episodes: int = 10):
+    """The highest mean return among the individuals with at least ``min_episodes`` episodes
+    (all of them if none has that many); ties: the least complex, then the most episodes."""
+    if not individuals:
+        raise ValueError("no individuals to pick from")
+    candidates = [ind for ind in individuals if len(ind.returns) >= min_episodes]
+    return max(candidates or individuals, key=lambda ind: (
+        ind.fitness.values[0], -ind.fitness.values[1], len(ind.returns)))
+
+
+def recommend(individuals: Sequence, rule: str, share: float, min_episodes: int):
+    """``best.json``'s individual by ``rule``: ``"videau"`` (:func:`pick_most_assessed`) or
+    ``"best"`` (:func:`pick_best_assessed`)."""
+    if rule == "videau":
+        return pick_most_assessed(individuals, share)
+    if rule == "best":
+        return pick_best_assessed(individuals, min_episodes)
+    raise ValueError(f"unknown final_pick {rule!r}: videau or best")
 
 
 def pick_most_assessed(individuals: Sequence, share: float = 0.8):

@@ -13,8 +13,9 @@ one bool tree (true = action 1), with more actions one float tree per action and
 3. ``mu`` survivors by NSGA-II on (mean return, complexity with the Table 5.1 costs).
 
 Every assessment runs all its individuals at once: one Forest, one ``[K, 1]`` env of lanes.
-The recommended individual (``best.json``) is Videau's pick: the least complex among those with
-at least 80 % of the most episodes.
+The recommended individual (``best.json``) is Videau's pick (``final_pick: videau``): the least
+complex among those with at least 80 % of the most episodes; or (``final_pick: best``) the
+highest mean return among those with at least ``final_pick_min_episodes`` episodes.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from gp_torchrl.reevaluation import (
     Reevaluation,
     ReevaluationSettings,
     episodes_per_generation,
-    pick_most_assessed,
+    recommend,
 )
 
 __all__ = ["TreeGP", "reevaluation_settings"]
@@ -97,4 +98,6 @@ class TreeGP(Algorithm):
         return select_nsga2(pool, evo.mu)
 
     def recommend(self, population: list):
-        return pick_most_assessed(population, self.cfg.algo.final_pick_share)
+        algo = self.cfg.algo
+        return recommend(population, algo.final_pick, algo.final_pick_share,
+                         algo.final_pick_min_episodes)

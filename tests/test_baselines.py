@@ -13,6 +13,7 @@ from gp_torchrl.evolution import Individual
 from gp_torchrl.reevaluation import (
     Reevaluation,
     ReevaluationSettings,
+    pick_best_assessed,
     pick_most_assessed,
     simulation_budget,
     ucb_fitness,
@@ -139,6 +140,22 @@ def test_final_pick_is_the_least_complex_among_the_most_assessed():
     assert pick_most_assessed(arms, 0.7) is arms[3]
 
 
+def test_best_pick_is_the_highest_mean_among_the_well_assessed():
+    arms = []
+    for episodes, complexity, value in [(300, 6, 128.0), (12, 9, 500.0), (15, 8, 500.0),
+                                        (3, 1, 500.0), (40, 4, 480.0)]:
+        arm = Arm(value, complexity)
+        arm.returns = [value] * episodes
+        arm.fitness.values = (value, float(complexity))
+        arms.append(arm)
+    # Videau's rule picks the old, much re-assessed individual; "best" the simplest 500 with
+    # at least 10 episodes (the lucky 3-episode one is left out)
+    assert pick_most_assessed(arms, 0.8) is arms[0]
+    assert pick_best_assessed(arms, 10) is arms[2]
+    assert pick_best_assessed(arms, 100) is arms[0]
+    assert pick_best_assessed(arms, 1000) is arms[3]  # nobody has 1000: all are candidates
+
+
 def test_settings_reject_impossible_values():
     with pytest.raises(ValueError):
         ReevaluationSettings(parallel_update=0)
@@ -206,6 +223,21 @@ def test_tree_gp_end_to_end_counts_episodes_exactly_and_writes_every_output(tmp_
     assert best["primitives"] == ["add", "sub", "mul", "div", "if_then_else", "gt", "and_", "or_"]
     pareto = json.loads((run_dir / "pareto.json").read_text())
     assert pareto and all(len(e["trees"]) == 1 for e in pareto)
+
+
+def test_a_finished_run_repicks_without_redoing_its_generations(tmp_path):
+    run_dir = tmp_path / "treegp"
+    run_train(run_dir, "algo=treegp", *TINY)
+    stats = (run_dir / "stats.csv").read_text()
+    checkpoint = (run_dir / "checkpoint.json").read_text()
+    run_train(run_dir, "algo=treegp", *TINY, "algo.final_pick=best",
+              "algo.final_pick_min_episodes=1", "final_eval_episodes=4")
+    assert (run_dir / "stats.csv").read_text() == stats  # no generation ran again
+    assert (run_dir / "checkpoint.json").read_text() == checkpoint
+    best = json.loads((run_dir / "best.json").read_text())
+    population = json.loads(checkpoint)["population"]
+    top = max(p["fitness"][0] for p in population)
+    assert best["fitness_return_mean"] == top and best["episodes"] == 4
 
 
 def test_tree_gp_uses_one_float_tree_per_action_for_more_than_two_actions(tmp_path):

@@ -8,7 +8,9 @@ algo:
   constant_mutation_rate: 0.2  # share of mutations that perturb every constant ...
   constant_sigma: 0.1          # ... by N(0, sigma * |c|); else one tree gets:
   node_replacement_rate: 0.4   # node replacement, or else subtree mutation genFull(0, 2)
-  final_pick_share: 0.8        # best.json: least complex with >= this share of the most episodes
+  final_pick: videau           # best.json: videau = the least complex among those with at least
+  final_pick_share: 0.8        #   this share of the most episodes; best = the highest mean return
+  final_pick_min_episodes: 10  #   among those with at least this many episodes
   reevaluation:
     simulation_budget: 5       # rounds per generation (one more episode for parallel_update each)
     parallel_update: 16        # the fittest of population + offspring re-assessed per round

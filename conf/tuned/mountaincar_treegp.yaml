@@ -1,0 +1,12 @@
+# @package _global_
+# Tree GP on MountainCar-v0 (3 actions: one float tree per action, argmax). Videau's constants
+# U(-20, 20) are far off the scale of the velocity (|v| < 0.07): U(-1, 1) here.
+evolution:
+  mu: 50
+  lambda_: 50
+  generations: 50
+algo:
+  constant_range: [-1.0, 1.0]
+  reevaluation:
+    simulation_budget: 5
+    budget_schedule: [[10, 10], [25, 20], [40, 40]]
