@@ -18,6 +18,8 @@ from gp_torchrl.export import (
     to_sympy,
 )
 from gp_torchrl.forest import Forest
+from gp_torchrl.lineargp import Program, ProgramBatch, program_from_dict, program_to_dict
+from gp_torchrl.policies import policy_from_entry
 from gp_torchrl.primitives import PRIMITIVE_SETS, PRIMITIVES, complexity, make_pset
 
 __all__ = [
@@ -27,6 +29,8 @@ __all__ = [
     "Assessment",
     "EpisodeTracker",
     "Forest",
+    "Program",
+    "ProgramBatch",
     "TreeParseError",
     "assess",
     "complexity",
@@ -40,6 +44,9 @@ __all__ = [
     "make_pset",
     "make_q_actor",
     "parse_tree",
+    "policy_from_entry",
+    "program_from_dict",
+    "program_to_dict",
     "save_individuals",
     "to_string",
     "to_sympy",

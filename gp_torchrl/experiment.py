@@ -33,6 +33,7 @@ from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
 from gp_torchrl.envs import assess, make_lanes, reseed
 from gp_torchrl.export import save_individuals
 from gp_torchrl.gpdqn import GPDQN, dqn_settings
+from gp_torchrl.lineargp import LinearGP, make_spec, make_toolbox
 from gp_torchrl.primitives import PRIMITIVE_SETS, PRIMITIVES
 from gp_torchrl.treegp import TreeGP, reevaluation_settings
 
@@ -105,9 +106,9 @@ KNOWN_KEYS = {
     "algo@gpdqn": _TREE_ALGO | {"train_episodes", "eval_episodes", "lanes_per_individual",
                                 "train_survivors", "lamarckian", "constant_relative", "dqn"},
     "algo@treegp": _TREE_ALGO | _BASELINE | {"node_replacement_rate"},
-    "algo@lineargp": _BASELINE | {"name", "registers", "constants", "constant_range",
-                                  "operators", "init_min_length", "init_max_length",
-                                  "max_length", "tournament_size"},
+    "algo@lineargp": _BASELINE | {"name", "operators", "calculation_registers", "constants",
+                                  "init_min_length", "init_max_length", "max_length",
+                                  "tournament_size", "mutation"},
 }
 
 
@@ -162,6 +163,24 @@ def _check_baseline(cfg: DictConfig) -> None:
     _integer(cfg, "algo.final_pick_min_episodes")
 
 
+def _check_lineargp(cfg: DictConfig) -> None:
+    algo = cfg.algo
+    if cfg.evolution.cxpb != 0:
+        raise ConfigError("Linear GP is mutation only: set evolution.cxpb=0")
+    for key in ("algo.calculation_registers", "algo.init_min_length", "algo.init_max_length",
+                "algo.max_length", "algo.tournament_size"):
+        _integer(cfg, key)
+    if not algo.init_min_length <= algo.init_max_length <= algo.max_length:
+        raise ConfigError("need algo.init_min_length <= init_max_length <= max_length")
+    try:  # the spec checks ops, registers and constants; the toolbox the mutation keys
+        spec = make_spec(2, 2, ops=algo.operators if isinstance(algo.operators, str)
+                         else tuple(algo.operators), n_calc=algo.calculation_registers,
+                         constants=tuple(algo.constants), max_length=algo.max_length)
+        make_toolbox(spec, **OmegaConf.to_container(algo.mutation, resolve=True))
+    except (TypeError, ValueError) as error:
+        raise ConfigError(f"algo: {error}".splitlines()[0]) from None
+
+
 def validate(cfg: DictConfig) -> None:
     """Check the names, keys and sizes that cannot work, before any work (ConfigError)."""
     if cfg.algo.name not in ALGORITHMS:
@@ -193,6 +212,8 @@ def validate(cfg: DictConfig) -> None:
         _check_gpdqn(cfg)
     else:
         _check_baseline(cfg)
+    if cfg.algo.name == "lineargp":
+        _check_lineargp(cfg)
     _check_episode_budget(cfg)
     probe_env(cfg.env.id)
 
@@ -308,7 +329,7 @@ def _load_checkpoint(path: Path, cfg: DictConfig) -> dict | None:
 
 
 # --- the run --------------------------------------------------------------------------------------
-ALGORITHMS: dict[str, type[Algorithm]] = {"gpdqn": GPDQN, "treegp": TreeGP}
+ALGORITHMS: dict[str, type[Algorithm]] = {"gpdqn": GPDQN, "treegp": TreeGP, "lineargp": LinearGP}
 
 
 def _log_row(generation: int, population: list, totals: dict, wall_s: float) -> dict:

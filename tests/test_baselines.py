@@ -3,6 +3,7 @@
 import csv
 import json
 import math
+import random
 import subprocess
 import sys
 from pathlib import Path
@@ -246,3 +247,48 @@ def test_tree_gp_uses_one_float_tree_per_action_for_more_than_two_actions(tmp_pa
               "evolution.generations=1")
     best = json.loads((run_dir / "best.json").read_text())
     assert len(best["trees"]) == 3
+
+
+# --- Linear GP through the run driver -------------------------------------------------------------
+def test_linear_gp_end_to_end_counts_episodes_and_its_best_json_replays(tmp_path):
+    run_dir = tmp_path / "lineargp"
+    run_train(run_dir, "algo=lineargp", *TINY)
+    rows = read_stats(run_dir)
+    episodes = [int(r["episodes"]) for r in rows]
+    assert episodes == [6 + 2 * 4, 14 + 6 + 2 * 4, 28 + 6 + 3 * 4, 46 + 6 + 3 * 4]
+    best = json.loads((run_dir / "best.json").read_text())
+    assert best["algo"] == "lineargp" and "program" in best and "listing" in best
+    assert len(best["formula"]) == 2  # two output registers (argmax) for CartPole's 2 actions
+    assert best["episodes"] == 3
+    # the saved program replays through scripts/evaluate.py (parsed, never evaluated)
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "evaluate.py"), str(run_dir / "best.json"),
+         "episodes=3", "seed=7"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "mean" in done.stdout
+
+
+def test_linear_gp_tournament_keeps_the_best_and_never_aliases_survivors():
+    from omegaconf import OmegaConf
+
+    from gp_torchrl.algorithm import RunContext
+    from gp_torchrl.lineargp import LinearGP, Program
+
+    cfg = OmegaConf.load(ROOT / "conf" / "algo" / "lineargp.yaml")
+    cfg.merge_with({"env": {"id": "CartPole-v1", "max_episode_steps": 50}, "seed": 0,
+                    "device": "cpu"})
+    cfg.algo.tournament_size = 4  # a tournament over the whole pool: always its best
+    algo = LinearGP(cfg, RunContext(cfg, n_inputs=4, n_actions=2))
+    pool = []
+    for ret, comp in [(10.0, 1), (50.0, 3), (50.0, 2), (20.0, 1)]:
+        program = Program([("add", 0, 4, 5)], algo.spec)
+        program.fitness.values = (ret, float(comp))
+        pool.append(program)
+    random.seed(0)
+    survivors = algo._select(pool, 3)
+    # return ties go to the lower complexity: (50, 2) wins every tournament
+    assert all(s.fitness.values == (50.0, 2.0) for s in survivors)
+    assert len({id(s) for s in survivors}) == 3
+    assert survivors[0] is pool[2]
