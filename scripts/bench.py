@@ -7,6 +7,8 @@
     python scripts/bench.py gpdqn               # GP-DQN training frames/s vs raw env stepping
     python scripts/bench.py gpdqn --quick       # a smoke run of a few seconds
     python scripts/bench.py gpdqn --episodes 5 --envs lunar --profile 30
+    python scripts/bench.py baselines           # Tree GP assessment frames/s vs raw env stepping
+    python scripts/bench.py baselines --algo lineargp --quick
 
 Every subcommand is a function in ``COMMANDS`` (name -> function taking the parsed arguments);
 each prints its own table and returns an exit status. To add one, write ``bench_<name>(args)``
@@ -1411,16 +1413,147 @@ def bench_gpdqn(args) -> int:
     return 1 if crashed else 0  # a missed speed target is reported, not an error
 
 
+# --- the baselines' assessment benchmark ----------------------------------------------------------
+BASELINE_ENVS = ("cartpole", "lunar")  # conf/env/<name>.yaml
+BASELINE_TARGET = 0.5  # assessment frames/s over raw SyncVectorEnv frames/s on the same K lanes
+
+
+def baselines_args(parser: argparse.ArgumentParser) -> None:
+    """The options of ``baselines`` beside the shared ones."""
+    parser.add_argument("--individuals", type=int, default=None,
+                        help="K, individuals assessed together (default: the tuned Tree GP "
+                             "evolution.lambda_)")
+    parser.add_argument("--envs", default=",".join(BASELINE_ENVS),
+                        help=f"comma-separated conf/env names (default {','.join(BASELINE_ENVS)})")
+    parser.add_argument("--algo", default="treegp", choices=("treegp", "lineargp"))
+
+
+def _baseline_populations(algorithm, k: int, env_name: str, algo: str) -> dict[str, list]:
+    """Two populations of ``k``: the random initial one of the algorithm, and, when committed
+    results exist (``results/<env>_<algo>/seed*/pareto.json``), an evolved one (their entries,
+    cycled to ``k``), whose longer episodes keep more lanes busy."""
+    import json
+
+    from gp_torchrl.evolution import Individual, init_population
+    from gp_torchrl.export import individual_from_dict
+    from gp_torchrl.lineargp import program_from_dict
+
+    if algo == "lineargp":
+        populations = {"initial (random)": algorithm.toolbox.population(k)}
+    else:
+        evo = algorithm.cfg.evolution
+        populations = {"initial (random)": init_population(
+            algorithm.pset, k, algorithm.n_trees, min_depth=evo.init_min_depth,
+            max_depth=evo.init_max_depth)}
+    entries = []
+    for path in sorted((CONF_DIR.parent / "results").glob(f"{env_name}_{algo}/seed*/pareto.json")):
+        entries.extend(json.loads(path.read_text()))
+    if entries:
+        def parse(entry):  # parsed with the project's own parsers (no eval)
+            if algo == "lineargp":
+                return program_from_dict(entry)
+            return Individual(individual_from_dict(entry, algorithm.pset))
+
+        populations["evolved (results/ fronts)"] = [parse(entries[i % len(entries)])
+                                                     for i in range(k)]
+    return populations
+
+
+def _frames_per_second(fn: Callable[[], int], min_time: float) -> tuple[float, float]:
+    """(frames/s, frames per call) of calling ``fn`` (returns its frames) for ``min_time`` s."""
+    frames, calls, t0 = 0, 0, time.perf_counter()
+    while time.perf_counter() - t0 < min_time:
+        frames += fn()
+        calls += 1
+    return frames / (time.perf_counter() - t0), frames / calls
+
+
+def _bench_baseline_env(name: str, args, min_time: float) -> tuple[list, list]:
+    """Rows and notes of one environment of ``bench_baselines``."""
+    import gymnasium as gym
+    from hydra import compose, initialize_config_dir
+
+    from gp_torchrl.algorithm import RunContext
+    from gp_torchrl.envs import assess, make_lanes, reseed
+    from gp_torchrl.experiment import ALGORITHMS
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+        cfg = compose("config", overrides=[f"env={name}", f"algo={args.algo}"])
+    probe = gym.make(cfg.env.id)
+    n_inputs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
+    probe.close()
+    k = args.individuals or (8 if args.quick else cfg.evolution.lambda_)
+    max_steps = min(cfg.env.max_episode_steps, 100) if args.quick else cfg.env.max_episode_steps
+    random.seed(args.seed)
+    algorithm = ALGORITHMS[args.algo](cfg, RunContext(cfg, n_inputs, n_actions))
+    env = make_lanes(cfg.env.id, k, 1, seed=0, max_episode_steps=max_steps)
+    vec = gym.vector.SyncVectorEnv(
+        [lambda: gym.make(cfg.env.id, max_episode_steps=max_steps) for _ in range(k)])
+    vec.reset(seed=args.seed)
+    vec.action_space.seed(args.seed)
+    calls = [0]
+
+    def raw() -> int:
+        vec.step(vec.action_space.sample())
+        return k
+
+    rows, notes = [], []
+    for label, population in _baseline_populations(algorithm, k, name, args.algo).items():
+        policy = algorithm.policy(population)
+
+        def ours(policy=policy) -> int:
+            reseed(env, args.seed * 1000 + calls[0])  # a new set of episodes every call
+            calls[0] += 1
+            return assess(env, policy, 1).frames
+
+        ours()  # warm-up
+        ours_rates, raw_rates, per_call = [], [], []
+        for _ in range(args.repeats):  # interleaved repeats
+            rate, frames = _frames_per_second(ours, min_time)
+            ours_rates.append(rate)
+            per_call.append(frames)
+            raw_rates.append(_frames_per_second(raw, min_time)[0])
+        ours_rate, raw_rate = statistics.median(ours_rates), statistics.median(raw_rates)
+        ratio = ours_rate / raw_rate
+        rows.append([cfg.env.id, label, f"K={k}", f"{ours_rate:,.0f}", f"{raw_rate:,.0f}",
+                     f"{ratio:.2f}x", f">= {BASELINE_TARGET:g}x",
+                     f"**{'PASS' if ratio >= BASELINE_TARGET else 'FAIL'}**"])
+        notes.append(f"{cfg.env.id}, {label}: {statistics.median(per_call):,.0f} frames per "
+                     f"assessment of {k} episodes (max_episode_steps={max_steps})")
+    env.close()
+    vec.close()
+    return rows, notes
+
+
+def bench_baselines(args) -> int:
+    """Tree GP / Linear GP assessment frames/s vs raw SyncVectorEnv on the same lanes."""
+    torch.set_num_threads(1)
+    min_time = 0.3 if args.quick else 2.0
+    rows, notes = [], []
+    for name in args.envs.split(","):
+        env_rows, env_notes = _bench_baseline_env(name, args, min_time)
+        rows += env_rows
+        notes += env_notes
+    print(f"{args.algo} assessment (1 episode per individual, K lanes, greedy, exact episode "
+          f"accounting) vs raw gymnasium SyncVectorEnv of K lanes (random actions, autoreset), "
+          f"medians of {args.repeats} interleaved repeats of >= {min_time} s")
+    for note in notes:
+        print(f"- {note}")
+    print_table(["env", "population", "lanes", "assess frames/s", "raw frames/s", "ratio",
+                 "target", "result"], rows, markdown=True)
+    return 0  # a missed speed target is reported, not an error
+
 # --- CLI -----------------------------------------------------------------------------------------
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "forest": bench_forest,
     "gpdqn": bench_gpdqn,
-    # "baselines": bench_baselines  (to be added)
+    "baselines": bench_baselines,
 }
 """Subcommand name -> benchmark function (prints its own table, returns an exit status)."""
 
 COMMAND_ARGS: dict[str, Callable[[argparse.ArgumentParser], None]] = {
     "gpdqn": gpdqn_args,
+    "baselines": baselines_args,
 }
 """Subcommand name -> function adding that subcommand's own options to its parser."""
 
