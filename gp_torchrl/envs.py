@@ -52,7 +52,7 @@ import numpy as np
 import torch
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from gymnasium.vector.utils import concatenate
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 from torchrl.envs import BatchSizeTransform, EnvBase, GymWrapper, TransformedEnv
@@ -424,12 +424,24 @@ def _lane_shape(env: EnvBase) -> tuple[int, int]:
     return int(env.batch_size[0]), int(env.batch_size[1])
 
 
+def _lane_vector_env(env: EnvBase) -> _LaneSyncVectorEnv | None:
+    """The gymnasium vector env under a :func:`make_lanes` env, None for any other env (e.g.
+    one with more transforms, which the direct loop would bypass)."""
+    if not (isinstance(env, TransformedEnv) and type(env.transform) is _LaneBatchSize):
+        return None
+    base = env.base_env
+    if isinstance(base, _LaneGymWrapper) and isinstance(base._env, _LaneSyncVectorEnv):
+        return base._env
+    return None
+
+
 def assess(
     env: EnvBase,
     policy: TensorDictModuleBase,
     n_episodes: int | Tensor,
     *,
     max_steps: int | None = None,
+    direct: bool = True,
 ) -> Assessment:
     """Run ``policy`` greedily on ``env`` until each individual has exactly its episodes.
 
@@ -439,21 +451,65 @@ def assess(
     individual quotas (e.g. 0 for individuals that need no more episodes). N may be smaller or
     larger than the quota (see :class:`EpisodeTracker`). ``max_steps`` (optional) guards against
     envs without a time limit: ``RuntimeError`` if the quotas are not met within that many steps.
+
+    ``direct`` (default): on a :func:`make_lanes` env, step its gymnasium vector env directly
+    instead of through torchrl's ``step_and_maybe_reset`` (whose per-call overhead dominates
+    narrow batches): the same resets, paused lanes, float32 observations and rewards, and the
+    same episodes, returns and frames as the torchrl loop (``direct=False``; a test holds them
+    equal), several times faster. Any other env takes the torchrl loop.
     """
     k, n = _lane_shape(env)
     tracker = EpisodeTracker(k, n, n_episodes, device=env.device or "cpu")
-    steps = 0
+    vec = _lane_vector_env(env) if direct and (env.device in (None, torch.device("cpu"))) else None
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = env.reset()
-        while not tracker.finished:
-            if max_steps is not None and steps >= max_steps:
-                raise RuntimeError(f"assess: quotas not met after {max_steps} steps")
-            td = policy(td)
-            td.set("_step", tracker.active)  # frozen lanes are paused, not simulated
-            td, td_next = env.step_and_maybe_reset(td)
-            tracker.update(td["next", "reward"], td["next", "done"])
-            td = td_next
-            steps += 1
+        if vec is not None:
+            _assess_direct(vec, policy, tracker, k, n, max_steps)
+        else:
+            _assess_torchrl(env, policy, tracker, max_steps)
     return Assessment(
         returns=tracker.returns.cpu(), lengths=tracker.lengths.cpu(), frames=int(tracker.frames)
     )
+
+
+def _check_steps(steps: int, max_steps: int | None) -> None:
+    if max_steps is not None and steps >= max_steps:
+        raise RuntimeError(f"assess: quotas not met after {max_steps} steps")
+
+
+def _assess_torchrl(env: EnvBase, policy, tracker: EpisodeTracker, max_steps) -> None:
+    steps = 0
+    td = env.reset()
+    while not tracker.finished:
+        _check_steps(steps, max_steps)
+        td = policy(td)
+        td.set("_step", tracker.active)  # frozen lanes are paused, not simulated
+        td, td_next = env.step_and_maybe_reset(td)
+        tracker.update(td["next", "reward"], td["next", "done"])
+        td = td_next
+        steps += 1
+
+
+def _assess_direct(vec: _LaneSyncVectorEnv, policy, tracker: EpisodeTracker, k: int, n: int,
+                   max_steps) -> None:
+    """:func:`assess`'s loop on the vector env itself (what torchrl's loop does, minus its
+    per-call machinery): a full reset, then per step the policy on a ``[K, N]`` tensordict,
+    ``step`` with the paused lanes masked, and a partial reset of the lanes that are done."""
+    obs, _ = vec.reset()
+    td = TensorDict({}, batch_size=[k, n])
+    steps = 0
+    while not tracker.finished:
+        _check_steps(steps, max_steps)
+        td.set("observation", torch.as_tensor(obs, dtype=torch.float32).reshape(k, n, -1))
+        actions = policy(td).get("action").reshape(-1).numpy()
+        vec.step_mask = tracker.active.reshape(-1).numpy()
+        try:
+            obs, reward, terminated, truncated, _ = vec.step(actions)
+        finally:
+            vec.step_mask = None
+        done = np.logical_or(terminated, truncated)
+        # rewards pass through float32 as torchrl's reward spec makes them
+        tracker.update(torch.from_numpy(reward.astype(np.float32)).reshape(k, n),
+                       torch.from_numpy(done).reshape(k, n))
+        if done.any():  # as torchrl's partial reset: every done lane starts afresh
+            obs, _ = vec.reset(options={"reset_mask": done})
+        steps += 1

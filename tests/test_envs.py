@@ -286,3 +286,35 @@ def test_assess_per_individual_quota_and_guard():
     assert result.frames == 20 and result.episodes == 4
     with pytest.raises(RuntimeError, match="quotas not met"):
         assess(env, constant_policy(0), 2, max_steps=3)
+
+
+@pytest.mark.parametrize(
+    ("env_id", "steps"), [(CARTPOLE, 200), ("MountainCar-v0", 120), ("LunarLander-v3", 150)]
+)
+def test_direct_assessment_equals_the_torchrl_loop(env_id, steps):
+    """assess's direct loop on the vector env gives the very episodes of torchrl's loop: same
+    returns (float32 rewards), lengths and frames, with per-individual quotas and paused lanes."""
+    import random
+
+    from gp_torchrl.envs import reseed
+    from gp_torchrl.evolution import init_population
+
+    probe = gym.make(env_id)
+    n_inputs, n_actions = probe.observation_space.shape[0], int(probe.action_space.n)
+    probe.close()
+    pset = make_pset(n_inputs, "small", constant_range=(-2.0, 2.0))
+    random.seed(1)
+    population = init_population(pset, 4, n_actions, min_depth=1, max_depth=4)
+    policy = make_policy_actor(Forest(population, pset))
+    env = make_lanes(env_id, 4, 3, seed=0, max_episode_steps=steps)
+    quota = torch.tensor([2, 5, 0, 3])
+    results = []
+    for direct in (True, False, True):
+        reseed(env, 11)
+        results.append(assess(env, policy, quota, direct=direct))
+    env.close()
+    for other in results[1:]:
+        assert torch.equal(results[0].returns.nan_to_num(-1e9), other.returns.nan_to_num(-1e9))
+        assert torch.equal(results[0].lengths, other.lengths)
+        assert results[0].frames == other.frames
+    assert results[0].episodes == 10
