@@ -10,6 +10,10 @@ grows with tree height and the number of primitives, not with K.
 Backward is a hand-written reverse sweep over the same groups (``_ForestFunction``), which
 accumulates gradients into a buffer ``G`` with ``index_add_``. Letting autograd differentiate
 the gathers would allocate a zero tensor the size of the whole buffer for every gather.
+
+Without gradients on the CPU, forward runs a compiled C++ interpreter of the same trees instead
+(``gp_torchrl._native``: one call per forward, values kept in cache, same semantics); the torch
+path above stays for gradients, other devices, and when the extension cannot be built.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import torch.nn.functional as F
 from deap import gp
 from torch import nn
 
+from gp_torchrl import _native
 from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS, PRIMITIVES
 
 __all__ = ["Forest"]
@@ -32,6 +37,10 @@ _LEAF_CONST, _LEAF_FIXED, _LEAF_VAR = 0, 1, 2
 _N_LEAF_KINDS = 3
 _OPS = tuple(PRIMITIVES)  # op code = index in this tuple
 _OP_CODE = {name: code for code, name in enumerate(_OPS)}
+_ARITIES = np.asarray([PRIMITIVES[name].arity for name in _OPS], dtype=np.int64)
+_NATIVE_DTYPES = (torch.float32, torch.float64)
+_NATIVE_RAW = ("key", "children", "root_ids", "var_ids", "var_feature", "const_ids", "const_src",
+               "fixed_ids", "fixed_values")  # what the compiled evaluator's program is built from
 
 
 # --- forward kernels: write the group's values into ``out`` ([n, B]) from ``ch`` ([arity, n, B]) --
@@ -611,8 +620,11 @@ class Forest(nn.Module):
             gets zero gradient).
         n_constants: ``[K]`` number of constants of each individual.
 
-    Without gradients, forward evaluates ``chunk_elements // n_nodes`` observation columns at a
-    time (a cache-sized value buffer); with gradients, the whole batch at once.
+    Without gradients (grad mode off, or neither the constants nor the observations require
+    grad) on the CPU, forward runs the compiled evaluator of ``gp_torchrl._native`` (see
+    ``native``); otherwise, or where it cannot be built, the torch program: without gradients
+    ``chunk_elements // n_nodes`` observation columns at a time (a cache-sized value buffer), with
+    gradients the whole batch at once.
 
     Forward maps observations ``[K, *batch, n_inputs]`` (each individual its own observations)
     or ``[B, n_inputs]`` (shared by all) to outputs ``[K, *batch, A]`` (or ``[K, B, A]``).
@@ -620,7 +632,14 @@ class Forest(nn.Module):
     """
 
     chunk_elements: int = 1 << 21
-    """Size (in elements) of the value buffer of one column chunk in no-grad evaluation."""
+    """Size (in elements) of the value buffer of one column chunk in no-grad torch evaluation."""
+
+    native: bool = True
+    """Use the compiled CPU evaluator for no-grad forwards (when it builds, and unless the
+    environment variable ``GP_TORCHRL_NATIVE`` is 0). CUDA and gradients use the torch path."""
+
+    native_chunk: int = 256
+    """Observation rows per chunk of the compiled evaluator."""
 
     def __init__(
         self,
@@ -649,6 +668,9 @@ class Forest(nn.Module):
         )
         self._n_tree_nodes = len(raw["key"])
         self._const_positions = raw["const_positions"]
+        self._native_raw = {name: raw[name] for name in _NATIVE_RAW}
+        self._constants_shape = self.constants.shape
+        self._native_program: _native.NativeProgram | None = None  # built at first use
 
     @property
     def n_individuals(self) -> int:
@@ -680,10 +702,8 @@ class Forest(nn.Module):
                 f"observations must end with {n_inputs} features, got shape "
                 f"{tuple(observation.shape)}"
             )
-        observation = observation.to(constants.dtype)
         if observation.dim() == 2:  # [B, n] shared by every individual
             batch = observation.shape[:1]
-            inputs = observation.t().contiguous()
             per_individual = False
         elif observation.dim() >= 3:
             if observation.shape[0] != n_individuals:
@@ -692,27 +712,70 @@ class Forest(nn.Module):
                     f"the {n_individuals} individuals (or pass [B, {n_inputs}] to share them)"
                 )
             batch = observation.shape[1:-1]
-            flat = observation.reshape(n_individuals, -1, n_inputs)
-            inputs = flat.transpose(1, 2).reshape(n_individuals * n_inputs, -1)
             per_individual = True
         else:
             raise ValueError(
                 f"observations must be [B, {n_inputs}] or [K, *batch, {n_inputs}], got shape "
                 f"{tuple(observation.shape)}"
             )
+        if observation.dtype != constants.dtype:
+            observation = observation.to(constants.dtype)
         needs_grad = torch.is_grad_enabled() and (
             constants.requires_grad or observation.requires_grad
         )
-        if needs_grad:
-            roots = _ForestFunction.apply(
-                constants, inputs, self._program, per_individual, n_individuals
-            )  # [K * A, B]
-            out = roots.view(n_individuals, self.n_outputs, -1).transpose(1, 2)
+        module = None if needs_grad else self._native_module(constants)
+        if module is not None:
+            out = self._native_forward(module, constants, observation, per_individual)
+            if observation.dim() <= 3:  # already [K, B, A]
+                return out
         else:
-            chunk = max(16, self.chunk_elements // max(1, self._program.n_nodes))
-            roots = self._program.evaluate_roots(constants, inputs, per_individual, chunk)
-            out = roots.view(-1, n_individuals, self.n_outputs).transpose(0, 1)  # [K, B, A]
+            if per_individual:
+                flat = observation.reshape(n_individuals, -1, n_inputs)
+                inputs = flat.transpose(1, 2).reshape(n_individuals * n_inputs, -1)
+            else:
+                inputs = observation.t().contiguous()
+            if needs_grad:
+                roots = _ForestFunction.apply(
+                    constants, inputs, self._program, per_individual, n_individuals
+                )  # [K * A, B]
+                out = roots.view(n_individuals, self.n_outputs, -1).transpose(1, 2)
+            else:
+                chunk = max(16, self.chunk_elements // max(1, self._program.n_nodes))
+                roots = self._program.evaluate_roots(constants, inputs, per_individual, chunk)
+                out = roots.view(-1, n_individuals, self.n_outputs).transpose(0, 1)  # [K, B, A]
         return out.reshape(n_individuals, *batch, self.n_outputs)
+
+    def _native_module(self, constants: torch.Tensor):
+        """The compiled evaluator's module when it may run this forward, else None."""
+        if (
+            not self.native
+            or not constants.is_cpu
+            or constants.dtype not in _NATIVE_DTYPES
+            or constants.shape != self._constants_shape  # e.g. functional_call: torch decides
+            or not _native.enabled()
+        ):
+            return None
+        return _native.load()
+
+    def _native_forward(self, module, constants, observation, per_individual) -> torch.Tensor:
+        """``[K, B, A]`` from the compiled evaluator (no autograd)."""
+        program = self._native_program
+        if program is None:
+            program = self._native_program = _native.build_program(
+                self._native_raw, _OPS, _ARITIES, constants.shape[1],
+                (_LEAF_CONST, _LEAF_FIXED, _LEAF_VAR), _N_LEAF_KINDS,
+            )
+        if not observation.is_cpu:  # the torch path would copy it over as well
+            observation = observation.cpu()
+        if per_individual and observation.dim() > 3:
+            observation = observation.reshape(self.n_individuals, -1, self.n_inputs)
+        observation = observation.contiguous()
+        out = constants.new_empty((self.n_individuals, observation.shape[-2], self.n_outputs))
+        _native.evaluate(
+            module, program, constants.contiguous(), observation, out, per_individual,
+            self.native_chunk,
+        )
+        return out
 
     @torch.no_grad()
     def write_back(self) -> list:

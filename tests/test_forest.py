@@ -24,6 +24,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from torch.func import functional_call
 
+from gp_torchrl import _native
 from gp_torchrl.forest import Forest
 from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS, PRIMITIVES, make_pset
 
@@ -221,6 +222,52 @@ def edge_observations(batch: int, n: int, rng, low: float = -3.0, high: float = 
     return X
 
 
+def require_native():
+    """The compiled evaluator must build here (CI has g++): fail loudly, never skip."""
+    module = _native.load()
+    assert module is not None, f"compiled Forest evaluator unavailable: {_native._state['error']}"
+    return module
+
+
+# tiny chunks for both no-grad evaluators: the torch program's minimum width (16 columns at
+# present) and 16 rows of the compiled one, so several chunks with a narrower last one
+NO_GRAD_PATHS = {
+    "torch": dict(native=False),
+    "torch, chunked": dict(native=False, chunk_elements=1),
+    "native": dict(native=True),
+    "native, chunked": dict(native=True, native_chunk=16),
+}
+
+
+def no_grad_outputs(forest, obs, paths=tuple(NO_GRAD_PATHS)) -> dict[str, torch.Tensor]:
+    """Outputs of the no-grad evaluators (torch program and compiled, one chunk and several)."""
+    require_native()
+    outs = {}
+    for name in paths:
+        settings_ = NO_GRAD_PATHS[name]
+        for attr, value in settings_.items():
+            setattr(forest, attr, value)
+        try:
+            with torch.no_grad():
+                outs[name] = forest(obs)
+        finally:
+            for attr in settings_:
+                delattr(forest, attr)
+        if settings_["native"]:
+            assert forest._native_program is not None  # the compiled path really ran
+    return outs
+
+
+@pytest.fixture(params=["torch", "native"])
+def evaluator(request, monkeypatch):
+    """Run a test's no-grad forwards through the torch program, then the compiled evaluator."""
+    native = request.param == "native"
+    if native:
+        require_native()
+    monkeypatch.setattr(Forest, "native", native)
+    return request.param
+
+
 # --- 1. reference equality ----------------------------------------------------------------------
 SEEDS = {"gpdqn": 1, "extended": 2, "small_bool": 3, "all": 4}
 
@@ -251,16 +298,10 @@ def test_forest_matches_numpy_reference_on_random_trees(pset_name):
         # landing on a guard, cancellations before a division)
         assert mask.mean() > 0.9, mask.mean()
         obs = torch.as_tensor(X)
-        outs = {}
-        with torch.no_grad():
-            outs["no-grad"] = forest(obs)
-            # tiny chunks: the Forest's minimum width (16 columns at present), so 5 chunks of
-            # the 70 shared columns (the last one narrower) and 2 of the 20 per individual
-            forest.chunk_elements = 1
-            try:
-                outs["no-grad, chunked"] = forest(obs)
-            finally:
-                del forest.chunk_elements
+        # no-grad: the torch program and the compiled evaluator, each in one chunk and in
+        # chunks of 16 (5 chunks of the 70 shared rows, the last one narrower; 2 of the 20 per
+        # individual)
+        outs = {f"no-grad {k}": v for k, v in no_grad_outputs(forest, obs).items()}
         outs["grad"] = forest(obs)
         assert outs["grad"].requires_grad
         outs["grad, obs grad"] = forest(obs.clone().requires_grad_())
@@ -270,12 +311,17 @@ def test_forest_matches_numpy_reference_on_random_trees(pset_name):
                            f"{pset_name}, obs {tuple(X.shape)}, {what}")
         # the evaluation paths agree with each other much more closely than with numpy (same
         # kernels; only ulps differ, as torch's vectorised sin/sigmoid round a column depending
-        # on where it falls in the SIMD loop, i.e. on the chunk width)
+        # on where it falls in the SIMD loop, i.e. on the chunk width). The compiled evaluator
+        # calls the same vector functions where torch has MKL and SLEEF; elsewhere (another
+        # libm) it is only held to the numpy tolerance above.
+        native_tol = 1e-9 if _uses_torchs_vector_math() else 1e-5
         for what, out in outs.items():
-            assert_matches(out.detach().numpy(), outs["no-grad"].numpy(), mask, 1e-9,
+            tol = native_tol if "native" in what else 1e-9
+            assert_matches(out.detach().numpy(), outs["no-grad torch"].numpy(), mask, tol,
                            individuals, X, f"{pset_name}, {what} vs no-grad")
         if pset_name == "small_bool":
-            assert set(np.unique(outs["no-grad"].numpy())) <= {0.0, 1.0}
+            assert set(np.unique(outs["no-grad torch"].numpy())) <= {0.0, 1.0}
+            assert set(np.unique(outs["no-grad native"].numpy())) <= {0.0, 1.0}
 
 
 EDGE_TREES = {
@@ -325,11 +371,7 @@ def test_protected_edge_cases_match_reference(pset_name, dtype):
     ref = reference(compile_all(individuals, pset), X)
     forest = Forest(individuals, pset, dtype=dtype)
     obs = torch.as_tensor(X)
-    outs = {"grad": forest(obs).detach()}
-    with torch.no_grad():
-        outs["no-grad"] = forest(obs)
-        forest.chunk_elements = 1
-        outs["chunked"] = forest(obs)
+    outs = {"grad": forest(obs).detach(), **no_grad_outputs(forest, obs)}
     tol = 1e-12 if dtype == torch.float64 else 1e-6
     everywhere = np.ones(ref.shape, dtype=bool)
     for what, out in outs.items():
@@ -373,12 +415,15 @@ def test_float32_forest_matches_float32_reference():
     assert mask.mean() > 0.9, mask.mean()
     forest = Forest(individuals, pset)  # float32 by default
     assert forest.constants.dtype == torch.float32
-    with torch.no_grad():
-        out = forest(torch.as_tensor(X32)).numpy()
-    assert out.dtype == np.float32
-    out = out.astype(np.float64)
-    assert_matches(out, ref64, mask, 1e-4, individuals, X32, "float32 forest vs float64 numpy")
-    assert_matches(out, ref32, mask, 1e-4, individuals, X32, "float32 forest vs float32 numpy")
+    outs = no_grad_outputs(forest, torch.as_tensor(X32), ("torch", "native"))
+    for what, out in outs.items():
+        out = out.numpy()
+        assert out.dtype == np.float32
+        out = out.astype(np.float64)
+        assert_matches(out, ref64, mask, 1e-4, individuals, X32,
+                       f"float32 forest ({what}) vs float64 numpy")
+        assert_matches(out, ref32, mask, 1e-4, individuals, X32,
+                       f"float32 forest ({what}) vs float32 numpy")
 
 
 def test_dif_has_no_overflow_or_nan_where_the_formula_is_finite():
@@ -402,16 +447,19 @@ def test_dif_has_no_overflow_or_nan_where_the_formula_is_finite():
     X = np.asarray(rows, dtype=np.float32)
     ref = reference(compile_all([trees], pset), X)
     assert np.isfinite(ref).all()
-    out = forest(torch.as_tensor(X)).detach().numpy()
-    assert_matches(out.astype(np.float64), ref.astype(np.float64), np.ones(ref.shape, bool),
-                   1e-6, [trees], X, "dif float32")
+    obs = torch.as_tensor(X)
+    for what, out in {"grad": forest(obs).detach(), **no_grad_outputs(forest, obs)}.items():
+        assert_matches(out.numpy().astype(np.float64), ref.astype(np.float64),
+                       np.ones(ref.shape, bool), 1e-6, [trees], X, f"dif float32, {what}")
     # both branches overflowed to the same infinity: the formula keeps it, not NaN
     big = Forest([[parse("dif(x0, mul(x1, x1), mul(x2, x2))", pset)]], pset, dtype=F64)
     with np.errstate(over="ignore"):
         Xb = np.array([[0.5, 1e200, -1e200]])
         expected = reference(compile_all(big.individuals, pset), Xb)
     assert np.isposinf(expected).all()
-    assert torch.isposinf(big(torch.as_tensor(Xb))).all()
+    obs = torch.as_tensor(Xb)
+    for what, out in {"grad": big(obs).detach(), **no_grad_outputs(big, obs)}.items():
+        assert torch.isposinf(out).all(), what
 
 
 # --- 2. gradients -------------------------------------------------------------------------------
@@ -726,7 +774,7 @@ def _constant_values(tree):
     return [node.value for node in tree if is_constant(node)]
 
 
-def test_write_back_reproduces_trained_outputs():
+def test_write_back_reproduces_trained_outputs(evaluator):
     pset = PSETS["gpdqn"]
     individuals = random_population(pset, 20, 3, seed=8, max_depth=5, min_depth=1)
     skeleton = [[[n.name for n in tree if not is_constant(n)] for tree in ind]
@@ -797,7 +845,7 @@ def small_forest():
     return Forest(individuals, pset), pset
 
 
-def test_shapes(small_forest):
+def test_shapes(small_forest, evaluator):
     forest, _ = small_forest
     gen = torch.Generator().manual_seed(0)
     shared = torch.randn((7, N_INPUTS), generator=gen)
@@ -862,7 +910,7 @@ def test_unknown_terminal_raises():
         Forest([[gp.PrimitiveTree.from_string("add(x0, 0.5)", pset)]], pset)
 
 
-def test_single_terminal_trees():
+def test_single_terminal_trees(evaluator):
     pset = PSETS["gpdqn"]
     individuals = [
         [parse("0.25", pset), parse("x1", pset)],
@@ -902,7 +950,7 @@ def test_single_terminal_trees():
 
 
 @pytest.mark.parametrize("move", ["double", "to"])
-def test_dtype_moves_carry_the_program(small_forest, move):
+def test_dtype_moves_carry_the_program(small_forest, move, evaluator):
     forest, pset = small_forest
     moved = forest.double() if move == "double" else forest.to(torch.float64)
     assert moved is forest and forest.constants.dtype == F64
@@ -940,3 +988,267 @@ def test_deepcopy_is_independent(small_forest):
     # the state dict carries the constants
     forest.load_state_dict(clone.state_dict())
     torch.testing.assert_close(forest(X), clone(X), rtol=0, atol=0)
+
+
+# --- 7. the compiled no-grad evaluator (gp_torchrl._native) ---------------------------------
+def _same(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Elementwise bitwise-equal values (NaN equal to NaN)."""
+    return (a == b) | (torch.isnan(a) & torch.isnan(b))
+
+
+def _uses_torchs_vector_math() -> bool:
+    """Whether the build calls the functions torch's own kernels call (MKL VML, SLEEF)."""
+    flags = _native._vector_flags()
+    return "-DGP_MKL_VML" in flags and any(f.startswith("-DGP_SLEEF_") for f in flags)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+@pytest.mark.parametrize("per_individual", [False, True], ids=["shared", "per-individual"])
+@pytest.mark.parametrize("pset_name", list(PSETS))
+def test_native_matches_torch_path(pset_name, per_individual, dtype):
+    """Random trees of every primitive set on edge observations (zeros, guards, caps, huge
+    values), 70 rows (not a multiple of any chunk): compiled vs torch no-grad outputs.
+
+    * Without sin/exp/log/dif (the "small" set) every op is correctly rounded in both: equal
+      bit for bit, NaN and infinities included.
+    * Otherwise equal to a few roundings wherever the float64 reference is well-conditioned
+      (the torch path rounds its SIMD tails with scalar functions, an ulp apart; without MKL
+      the compiled evaluator's sin/log are std::'s), and, where the build calls torch's own
+      vector functions (MKL VML, SLEEF), bitwise equal almost everywhere.
+    """
+    require_native()
+    pset = PSETS[pset_name]
+    n_ind = 60
+    individuals = random_population(pset, n_ind, 3, seed=40 + SEEDS[pset_name], max_depth=7)
+    rng = np.random.default_rng(17)
+    if per_individual:
+        X = np.stack([edge_observations(70, N_INPUTS, rng) for _ in range(n_ind)])
+    else:
+        X = edge_observations(70, N_INPUTS, rng)
+    np_dtype = np.float64 if dtype == torch.float64 else np.float32
+    X = X.astype(np_dtype)
+    forest = Forest(individuals, pset, dtype=dtype)
+    outs = no_grad_outputs(forest, torch.as_tensor(X))
+    torch_out, native = outs["torch"], outs["native"]
+    assert native.dtype == dtype and native.shape == (n_ind, 70, 3)
+    assert native.is_contiguous()
+    # chunking never changes the compiled evaluator's results (every element takes the same
+    # vector code wherever it sits in a chunk)
+    assert _same(outs["native, chunked"], native).all()
+    same = _same(native, torch_out)
+    assert (torch.isnan(native) == torch.isnan(torch_out)).float().mean() > 0.999
+    if pset_name == "small_bool":
+        assert same.all(), f"{int((~same).sum())} outputs differ"
+        return
+    if _uses_torchs_vector_math():
+        assert same.float().mean() > 0.99, same.float().mean()
+    X64 = X.astype(np.float64)
+    ref = reference(compile_all(individuals, pset), X64)
+    if dtype == torch.float64:
+        mask = well_conditioned(individuals, pset, X64, ref)
+        tol = 1e-12
+    else:  # float32 roundings nudged everywhere, as in test_float32_forest_matches...
+        mask = well_conditioned(individuals, pset, X64, ref, perturb=2.0**-24, ops=None,
+                                tol=1e-5, patterns=3)
+        tol = 1e-4
+    assert mask.mean() > 0.8, mask.mean()
+    assert_matches(native.numpy().astype(np.float64), torch_out.numpy().astype(np.float64),
+                   mask, tol, individuals, X, f"{pset_name}: native vs torch path")
+
+
+def test_native_chunks_rows_and_layouts_agree():
+    """The same rows give bitwise the same outputs whatever the chunk size (1 row, primes,
+    exactly the batch, larger than it), the batch size (one row at a time) and the layout
+    (shared [B, n], the same rows given to every individual [K, B, n], nested batch dims)."""
+    require_native()
+    pset = PSETS["all"]
+    individuals = random_population(pset, 7, 2, seed=9, max_depth=6)
+    forest = Forest(individuals, pset, dtype=F64)
+    X = torch.as_tensor(edge_observations(37, N_INPUTS, np.random.default_rng(2)))
+    with torch.no_grad():
+        base = forest(X)
+        for chunk in (1, 3, 16, 37, 1000):
+            forest.native_chunk = chunk
+            assert _same(forest(X), base).all(), chunk
+        del forest.native_chunk
+        rows = torch.cat([forest(X[b : b + 1]) for b in range(len(X))], dim=1)
+        assert _same(rows, base).all()
+        shared_k = forest(X.expand(7, *X.shape))
+        assert _same(shared_k, base).all()
+        nested = forest(X[:36].reshape(1, 4, 9, N_INPUTS).expand(7, 4, 9, N_INPUTS))
+        assert nested.shape == (7, 4, 9, 2)
+        assert _same(nested.reshape(7, 36, 2), base[:, :36]).all()
+        # a non-contiguous batch and other dtypes of observations
+        assert _same(forest(X.t().contiguous().t()), base).all()
+        assert forest(X.float()).dtype == F64
+
+
+def test_native_single_nodes_and_literals():
+    """One-node trees (variables, constants, literals), constant-only subtrees, and every
+    primitive alone: the compiled evaluator against the torch path, float32 and float64."""
+    require_native()
+    pset = PSETS["all"]
+    texts = ["x0", "x3", "0.25", "True", "False", "add(0.5, -1.5)", "if_then_else(True, x1, x2)",
+             "and_(gt(x0, x1), lt(x2, x3))", "or_(False, lt(x0, 0.0))", "sin(x0)", "exp(x1)",
+             "log(x2)", "div(x0, x3)", "dif(x0, x1, x2)", "sub(x3, x3)", "mul(x1, -2.0)"]
+    individuals = [[parse(t, pset), parse(t, pset)] for t in texts]
+    grid = np.array([(a, b) for a in EDGE_VALUES for b in EDGE_VALUES])
+    X = np.concatenate([grid, grid[::-1]], axis=1)
+    for dtype in (F64, torch.float32):
+        forest = Forest(individuals, pset, dtype=dtype)
+        obs = torch.as_tensor(X).to(dtype)
+        outs = no_grad_outputs(forest, obs)
+        assert _same(outs["native"], outs["native, chunked"]).all()
+        native, expected = outs["native"], outs["torch"]
+        if _uses_torchs_vector_math():
+            assert _same(native, expected).float().mean() > 0.999
+        # one op each: within a few roundings of its result or of its arguments' size
+        # (dif: s b + (1 - s) c with |b - c| up to 2e3)
+        assert (torch.isnan(native) == torch.isnan(expected)).all()
+        finite = torch.isfinite(expected)
+        assert torch.equal(native[~finite], expected[~finite])
+        scale = expected.abs() + obs.abs().sum(dim=1, keepdim=True).clamp(min=1.0)
+        error = (native - expected).abs()[finite]
+        assert (error <= 8 * torch.finfo(dtype).eps * scale[finite]).all(), error.max()
+        assert torch.equal(outs["native"][0, :, 0], obs[:, 0])
+        assert (outs["native"][2] == torch.tensor(0.25, dtype=dtype)).all()
+        assert (outs["native"][3] == 1.0).all() and (outs["native"][4] == 0.0).all()
+
+
+def test_native_follows_new_constants_and_copies():
+    """The compiled program reads the constants at every call (in-place updates,
+    functional_call) and survives deepcopy (its arrays' addresses are taken anew)."""
+    require_native()
+    pset = PSETS["gpdqn"]
+    individuals = random_population(pset, 6, 2, seed=12, max_depth=5, min_depth=2)
+    forest = Forest(individuals, pset, dtype=F64)
+    X = torch.randn((9, N_INPUTS), dtype=F64, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        before = forest(X)
+        forest.constants.mul_(-1.5)
+        after = forest(X)
+        assert not torch.equal(before, after)
+        forest.native = False
+        torch.testing.assert_close(after, forest(X), rtol=1e-10, atol=1e-10)
+        del forest.native
+        other = forest.constants * 0.5
+        called = functional_call(forest, {"constants": other}, (X,))
+        forest.native = False
+        expected = functional_call(forest, {"constants": other}, (X,))
+        del forest.native
+        torch.testing.assert_close(called, expected, rtol=1e-10, atol=1e-10)
+        clone = copy.deepcopy(forest)
+        assert clone._native_program.code_ptr != forest._native_program.code_ptr
+        assert torch.equal(clone(X), after)
+        clone.constants.add_(1.0)
+        assert torch.equal(forest(X), after)
+        assert not torch.equal(clone(X), after)
+
+
+def test_native_is_only_used_without_gradients(monkeypatch):
+    """Grad mode with a trainable constant or observation: the torch autograd path. No grad
+    mode, or nothing that requires grad: the compiled one. Other devices and dtypes: torch."""
+    require_native()
+    calls = []
+    real = _native.evaluate
+    monkeypatch.setattr(_native, "evaluate", lambda *a: (calls.append(1), real(*a))[1])
+    pset = PSETS["gpdqn"]
+    forest = Forest(random_population(pset, 3, 2, seed=5, max_depth=4), pset)
+    X = torch.randn((4, N_INPUTS))
+    assert forest(X).requires_grad and not calls
+    assert forest(X.requires_grad_()).requires_grad and not calls
+    with torch.no_grad():
+        forest(X)
+    assert len(calls) == 1
+    forest.constants.requires_grad_(False)
+    assert not forest(X.detach()).requires_grad and len(calls) == 2
+    assert forest(X.detach().requires_grad_()).requires_grad and len(calls) == 2
+    with torch.inference_mode():
+        forest(X.detach())
+    assert len(calls) == 3
+    assert forest._native_module(torch.zeros(1, device="meta")) is None
+    assert forest._native_module(torch.zeros(1, dtype=torch.float16)) is None
+    forest.native = False
+    with torch.no_grad():
+        forest(X)
+    assert len(calls) == 3
+
+
+def test_native_disabled_by_environment(monkeypatch):
+    """GP_TORCHRL_NATIVE=0 (read once, at the first forward that asks): the torch path, with
+    the same outputs."""
+    require_native()
+    pset = PSETS["extended"]
+    forest = Forest(random_population(pset, 8, 2, seed=6, max_depth=5), pset, dtype=F64)
+    X = torch.randn((11, N_INPUTS), dtype=F64, generator=torch.Generator().manual_seed(4))
+    with torch.no_grad():
+        native = forest(X)
+    for value in ("0", "false", "OFF"):
+        monkeypatch.setenv(_native.ENV_VAR, value)
+        monkeypatch.setitem(_native._state, "enabled", None)
+        monkeypatch.setattr(_native, "evaluate", None)  # calling it would raise
+        fresh = Forest(forest.individuals, pset, dtype=F64)
+        with torch.no_grad():
+            out = fresh(X)
+        assert fresh._native_program is None
+        torch.testing.assert_close(out, native, rtol=1e-10, atol=1e-10)
+        assert not _native.enabled()
+    monkeypatch.setenv(_native.ENV_VAR, "1")
+    monkeypatch.setitem(_native._state, "enabled", None)
+    assert _native.enabled()
+
+
+def test_native_build_failure_warns_once_and_falls_back(monkeypatch):
+    """No compiler (or any build error): one RuntimeWarning, then the torch path, silently."""
+    import warnings
+
+    def broken():
+        raise OSError("no C++ compiler here")
+
+    monkeypatch.setattr(_native, "_state", {"module": None, "error": None, "compile_s": None,
+                                            "enabled": True})
+    monkeypatch.setattr(_native, "_compile", broken)
+    pset = PSETS["gpdqn"]
+    forest = Forest(random_population(pset, 4, 2, seed=7, max_depth=4), pset, dtype=F64)
+    X = torch.randn((5, N_INPUTS), dtype=F64)
+    with pytest.warns(RuntimeWarning, match="no C[+][+] compiler here"):
+        with torch.no_grad():
+            out = forest(X)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with torch.no_grad():
+            again = forest(X)
+    assert forest._native_program is None and _native.load() is None
+    forest.native = False
+    with torch.no_grad():
+        assert torch.equal(out, forest(X)) and torch.equal(again, out)
+
+
+def test_native_program_layout():
+    """The instruction list: one instruction per non-variable node plus one copy per
+    one-variable tree, stack slots no deeper than the trees need, operands inside the buffer."""
+    pset = PSETS["all"]
+    individuals = random_population(pset, 30, 3, seed=13, max_depth=6)
+    individuals[0] = [parse("x2", pset), parse("0.5", pset), parse("True", pset)]
+    forest = Forest(individuals, pset)
+    raw = forest._native_raw
+    program = _native.build_program(raw, tuple(PRIMITIVES),
+                                    np.asarray([s.arity for s in PRIMITIVES.values()]),
+                                    forest.constants.shape[1], (0, 1, 2), 3)
+    n_var = len(raw["var_ids"])
+    var_trees = sum(len(t) == 1 and t[0].name in pset.arguments for ind in individuals for t in ind)
+    assert var_trees >= 1
+    assert len(program.code) == forest.n_nodes - n_var + var_trees  # one-variable trees: a copy
+    assert program.n_trees == 90 and program.tree_start[-1] == len(program.code)
+    ops = program.code[:, 0]
+    assert ops[0] == _native.NATIVE_OPS.index("copy_input")
+    assert (ops == _native.NATIVE_OPS.index("fill_constant")).sum() == sum(forest.n_constants)
+    assert (program.code[:, 1] >= 0).all() and (program.code[:, 1] < program.n_slots).all()
+    depth = max(tree.height for ind in individuals for tree in ind)
+    assert program.n_slots <= 2 * depth + 1  # (arity - 1) * height + 1, arity <= 3
+    rows = program.n_slots + 2 + N_INPUTS
+    arity = np.asarray([PRIMITIVES[n].arity if n in PRIMITIVES else 0
+                        for n in _native.NATIVE_OPS])[ops]
+    for i in range(3):
+        used = program.code[arity > i, 2 + i]
+        assert (used >= 0).all() and (used < rows).all()

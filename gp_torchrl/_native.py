@@ -1,0 +1,511 @@
+"""Compiled CPU evaluator for the Forest's no-grad forward (an Operon-style interpreter).
+
+The trees are compiled into one flat instruction list, tree after tree (reversed prefix order,
+i.e. postfix with the children right to left). A C++ loop runs it over chunks of observation rows
+(``Forest.native_chunk``, 256): for each chunk, for each tree, every instruction computes one
+node's values for the chunk's rows into a small stack of slots (a slot per stack position, so a
+tree needs no more slots than its stack depth and everything stays in L1), then the root (slot 0)
+goes to the output ``[K, B, A]``. Variables are read from a transposed copy of the chunk's
+observations; constants and literals are broadcast into their slot. One C++ call per forward,
+float32 or float64, one thread, the GIL released.
+
+Semantics are those of the torch kernels in ``gp_torchrl.forest`` (DESIGN.md, "Primitive
+semantics"), operation for operation, and so are the roundings where possible: ``sin``, ``exp``
+and ``log`` call what torch's CPU kernels call, MKL's VML (high-accuracy mode) when libtorch_cpu
+carries it, and the SLEEF vectors of torch's CPU capability (AVX2 / AVX-512) for the sigmoid of
+``dif``, whose ``s * b + (1 - s) * c`` ends in a fused multiply-add as torch's ``addcmul_`` does.
+No ``-ffast-math``, no other contraction. The results match the torch path bit for bit except
+where torch rounds the scalar tail of a SIMD loop differently (an ulp). Every function used works
+element by element (VML's array calls, SLEEF's exp with a padded tail, ``std::``), so results do
+not depend on the chunk size, the batch size or a row's position. Without VML / SLEEF (other CPUs
+or torch builds): ``std::sin``, ``std::exp``, ``std::log``.
+
+The module is compiled with ``torch.utils.cpp_extension.load_inline`` at first use (1.5-3 s on
+this project's machines: the source includes only ``Python.h``, no torch headers; it links
+libtorch_cpu for VML and SLEEF) and cached by torch in its extensions folder (default
+``~/.cache/torch_extensions``, or ``TORCH_EXTENSIONS_DIR``), keyed by a hash of the source and
+flags. ``GP_TORCHRL_NATIVE=0`` in the environment disables it (read once, at the first no-grad
+forward); when compilation or loading fails it warns once and the Forest keeps its torch path.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import shutil
+import sys
+import threading
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS
+
+_FLOAT64 = torch.float64
+
+__all__ = ["NATIVE_OPS", "NativeProgram", "build_program", "enabled", "load"]
+
+ENV_VAR = "GP_TORCHRL_NATIVE"
+
+NATIVE_OPS = (
+    "add", "sub", "mul", "div", "sin", "dif", "exp", "log", "gt", "lt", "and_", "or_",
+    "if_then_else",
+    "fill_constant",  # a0: flat index into constants.view(-1)
+    "fill_literal",  # a0: index into the literal table (float64)
+    "copy_input",  # a0: input operand (a tree that is one variable)
+)  # fmt: skip
+"""Instruction codes (the index in this tuple), the same order as the C++ enum below."""
+
+_SOURCE = r"""
+#include <Python.h>
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstdlib>
+#include <new>
+#if defined(GP_SLEEF_AVX512) || defined(GP_SLEEF_AVX2)
+#include <immintrin.h>
+#endif
+
+namespace {
+
+enum Op { ADD, SUB, MUL, DIV, SIN, DIF, EXP, LOG, GT, LT, AND, OR, ITE, FILL_C, FILL_L, COPY };
+constexpr long ALIGN = 16;  // slot rows are padded to 16 elements (64 bytes for float)
+
+// d[0..n) = f(a[0..n)) with a vector function: every element takes the vector code (a padded
+// tail), so its result does not depend on where it sits
+#define GP_VMAP(NAME, T, VT, W, LOAD, STORE, FN)                                               \
+  inline void NAME(const T* a, T* d, long n) {                                                 \
+    long j = 0;                                                                                \
+    for (; j + W <= n; j += W) STORE(d + j, FN(LOAD(a + j)));                                  \
+    if (j < n) {                                                                               \
+      alignas(64) T t[W];                                                                      \
+      for (long i = 0; i < W; ++i) t[i] = j + i < n ? a[j + i] : T(0);                         \
+      STORE(t, FN(LOAD(t)));                                                                   \
+      for (long i = 0; j + i < n; ++i) d[j + i] = t[i];                                        \
+    }                                                                                          \
+  }
+
+// torch.sigmoid computes 1 / (1 + exp(-a)) with the SLEEF exp of its CPU capability (lane by
+// lane: no branch on the other lanes, unlike SLEEF's sin), so does dif here
+#if defined(GP_SLEEF_AVX512)
+extern "C" __m512 Sleef_expf16_u10(__m512);
+extern "C" __m512d Sleef_expd8_u10(__m512d);
+GP_VMAP(sleef_exp, float, __m512, 16, _mm512_loadu_ps, _mm512_storeu_ps, Sleef_expf16_u10)
+GP_VMAP(sleef_exp, double, __m512d, 8, _mm512_loadu_pd, _mm512_storeu_pd, Sleef_expd8_u10)
+#elif defined(GP_SLEEF_AVX2)
+extern "C" __m256 Sleef_expf8_u10(__m256);
+extern "C" __m256d Sleef_expd4_u10(__m256d);
+GP_VMAP(sleef_exp, float, __m256, 8, _mm256_loadu_ps, _mm256_storeu_ps, Sleef_expf8_u10)
+GP_VMAP(sleef_exp, double, __m256d, 4, _mm256_loadu_pd, _mm256_storeu_pd, Sleef_expd4_u10)
+#else
+template <class T> inline void sleef_exp(const T* a, T* d, long n) {
+  for (long j = 0; j < n; ++j) d[j] = std::exp(a[j]);
+}
+#endif
+
+// torch.sin / exp / log run MKL's VML where torch has it (at::vml, high-accuracy mode, element
+// by element); without it, std::sin and std::log, and the SLEEF exp above
+#if defined(GP_MKL_VML)
+extern "C" {  // MKL_INT n: a 64-bit register either way (LP64 reads its low half)
+void vmsSin(long long, const float*, float*, long long);
+void vmsExp(long long, const float*, float*, long long);
+void vmsLn(long long, const float*, float*, long long);
+void vmdSin(long long, const double*, double*, long long);
+void vmdExp(long long, const double*, double*, long long);
+void vmdLn(long long, const double*, double*, long long);
+}
+constexpr long long VML_MODE = 0x2 | 0x140000 | 0x100;  // VML_HA | FTZDAZ_OFF | ERRMODE_IGNORE
+inline void vsin(const float* a, float* d, long n) { vmsSin(n, a, d, VML_MODE); }
+inline void vexp(const float* a, float* d, long n) { vmsExp(n, a, d, VML_MODE); }
+inline void vlog(const float* a, float* d, long n) { vmsLn(n, a, d, VML_MODE); }
+inline void vsin(const double* a, double* d, long n) { vmdSin(n, a, d, VML_MODE); }
+inline void vexp(const double* a, double* d, long n) { vmdExp(n, a, d, VML_MODE); }
+inline void vlog(const double* a, double* d, long n) { vmdLn(n, a, d, VML_MODE); }
+#else
+template <class T> inline void vsin(const T* a, T* d, long n) {
+  for (long j = 0; j < n; ++j) d[j] = std::sin(a[j]);
+}
+template <class T> inline void vexp(const T* a, T* d, long n) { sleef_exp(a, d, n); }
+template <class T> inline void vlog(const T* a, T* d, long n) {
+  for (long j = 0; j < n; ++j) d[j] = std::log(a[j]);
+}
+#endif
+
+// Slots never partially overlap: an output is either a distinct row or exactly its last child's
+// row (same index, read before written), so the loops ignore assumed dependencies.
+#define LOOP _Pragma("GCC ivdep") for (long j = 0; j < w; ++j)
+
+struct Args {
+  const int32_t* code;  // [n_code, 5]: op, dst, a0, a1, a2 (rows of the buffer, see run)
+  const int32_t* tree_start;  // [n_trees + 1] first instruction of each tree
+  long n_trees, n_outputs, n_slots, n_inputs, batch, chunk;
+  const void* constants;  // [K * C_max] the Forest's dtype
+  const double* literals;
+  const void* obs;  // [B, n] shared, or [K, B, n] per individual
+  int per_individual;
+  void* out;  // [K, B, A]
+  double div_eps, log_eps, exp_max;
+};
+
+template <class T> void run(const Args& g) {
+  const long ch = std::min(g.chunk, g.batch);
+  const long pitch = (ch + ALIGN - 1) / ALIGN * ALIGN;
+  const long n_rows = g.n_slots + 2 + g.n_inputs;  // slots, two scratch rows, the inputs
+  T* mem = static_cast<T*>(std::aligned_alloc(64, sizeof(T) * n_rows * pitch));
+  if (mem == nullptr) throw std::bad_alloc();
+  T* const slots = mem;
+  T* const tmp = mem + g.n_slots * pitch;
+  T* const tmp2 = tmp + pitch;
+  T* const xb = tmp2 + pitch;
+  const T* const constants = static_cast<const T*>(g.constants);
+  const T* const obs = static_cast<const T*>(g.obs);
+  T* const out = static_cast<T*>(g.out);
+  const T div_eps = T(g.div_eps), log_eps = T(g.log_eps), exp_max = T(g.exp_max);
+  const T zero = T(0), one = T(1);
+  const long n_in = g.n_inputs, n_out = g.n_outputs, batch = g.batch;
+  // buffer rows: the stack slots, two scratch rows, then the chunk's inputs (feature-major)
+  auto ptr = [=](int32_t row) -> const T* { return mem + row * pitch; };
+  for (long r0 = 0; r0 < batch; r0 += ch) {
+    const long w = std::min(ch, batch - r0);
+    long loaded = -1;
+    for (long t = 0; t < g.n_trees; ++t) {
+      const long k = t / n_out;
+      const long owner = g.per_individual ? k : 0;
+      if (owner != loaded) {  // this chunk's observations, feature-major
+        const T* src = obs + (owner * batch + r0) * n_in;
+        for (long j = 0; j < w; ++j)
+          for (long f = 0; f < n_in; ++f) xb[f * pitch + j] = src[j * n_in + f];
+        loaded = owner;
+      }
+      for (long i = g.tree_start[t]; i < g.tree_start[t + 1]; ++i) {
+        const int32_t* c = g.code + 5 * i;
+        T* const d = slots + c[1] * pitch;
+        switch (c[0]) {
+          case ADD: { const T *a = ptr(c[2]), *b = ptr(c[3]); LOOP d[j] = a[j] + b[j]; break; }
+          case SUB: { const T *a = ptr(c[2]), *b = ptr(c[3]); LOOP d[j] = a[j] - b[j]; break; }
+          case MUL: { const T *a = ptr(c[2]), *b = ptr(c[3]); LOOP d[j] = a[j] * b[j]; break; }
+          case DIV: {
+            const T *a = ptr(c[2]), *b = ptr(c[3]);
+            LOOP { const T q = a[j] / b[j]; d[j] = std::fabs(b[j]) <= div_eps ? one : q; }
+            break;
+          }
+          case SIN: {  // the array functions never write in place
+            vsin(ptr(c[2]), tmp, w);
+            LOOP d[j] = tmp[j];
+            break;
+          }
+          case DIF: {  // s = sigmoid(a) = 1 / (1 + exp(-a)); s * b + (1 - s) * c, term by term
+            const T *a = ptr(c[2]), *b = ptr(c[3]), *e = ptr(c[4]);
+            LOOP tmp[j] = -a[j];
+            sleef_exp(tmp, tmp, w);
+            LOOP tmp[j] = one / (one + tmp[j]);
+#if defined(__FMA__)  // as torch's mul then addcmul_ (a fused multiply-add where vectors have one)
+            LOOP d[j] = std::fma(one - tmp[j], e[j], tmp[j] * b[j]);
+#else
+            LOOP d[j] = tmp[j] * b[j] + (one - tmp[j]) * e[j];
+#endif
+            break;
+          }
+          case EXP: {  // exp(min(a, EXP_MAX)), NaN stays NaN
+            const T* a = ptr(c[2]);
+            LOOP tmp[j] = a[j] > exp_max ? exp_max : a[j];
+            vexp(tmp, d, w);
+            break;
+          }
+          case LOG: {
+            const T* a = ptr(c[2]);
+            LOOP tmp[j] = std::fabs(a[j]);
+            vlog(tmp, tmp2, w);
+            LOOP d[j] = tmp[j] <= log_eps ? zero : tmp2[j];
+            break;
+          }
+          case GT: {
+            const T *a = ptr(c[2]), *b = ptr(c[3]);
+            LOOP d[j] = a[j] > b[j] ? one : zero;
+            break;
+          }
+          case LT: {
+            const T *a = ptr(c[2]), *b = ptr(c[3]);
+            LOOP d[j] = a[j] < b[j] ? one : zero;
+            break;
+          }
+          case AND: {
+            const T *a = ptr(c[2]), *b = ptr(c[3]);
+            LOOP d[j] = (a[j] != zero) & (b[j] != zero) ? one : zero;
+            break;
+          }
+          case OR: {
+            const T *a = ptr(c[2]), *b = ptr(c[3]);
+            LOOP d[j] = (a[j] != zero) | (b[j] != zero) ? one : zero;
+            break;
+          }
+          case ITE: {
+            const T *a = ptr(c[2]), *b = ptr(c[3]), *e = ptr(c[4]);
+            LOOP d[j] = a[j] != zero ? b[j] : e[j];
+            break;
+          }
+          case FILL_C: { const T v = constants[c[2]]; LOOP d[j] = v; break; }
+          case FILL_L: { const T v = T(g.literals[c[2]]); LOOP d[j] = v; break; }
+          case COPY: { const T* a = ptr(c[2]); LOOP d[j] = a[j]; break; }
+        }
+      }
+      T* o = out + (k * batch + r0) * n_out + t % n_out;  // the root is slot 0
+      for (long j = 0; j < w; ++j) o[j * n_out] = slots[j];
+    }
+  }
+  std::free(mem);
+}
+
+PyObject* evaluate(PyObject*, PyObject* args) {
+  Args g;
+  int is_double;
+  unsigned long long code, tree_start, constants, literals, obs, out;
+  if (!PyArg_ParseTuple(args, "pKKllllllKKKiKddd", &is_double, &code, &tree_start, &g.n_trees,
+                        &g.n_outputs, &g.n_slots, &g.n_inputs, &g.batch, &g.chunk, &constants,
+                        &literals, &obs, &g.per_individual, &out, &g.div_eps, &g.log_eps,
+                        &g.exp_max))
+    return nullptr;
+  if (g.chunk < 1 || g.batch < 0 || g.n_slots < 1 || g.n_outputs < 1) {
+    PyErr_SetString(PyExc_ValueError, "evaluate: bad sizes");
+    return nullptr;
+  }
+  g.code = reinterpret_cast<const int32_t*>(code);
+  g.tree_start = reinterpret_cast<const int32_t*>(tree_start);
+  g.constants = reinterpret_cast<const void*>(constants);
+  g.literals = reinterpret_cast<const double*>(literals);
+  g.obs = reinterpret_cast<const void*>(obs);
+  g.out = reinterpret_cast<void*>(out);
+  bool failed = false;
+  Py_BEGIN_ALLOW_THREADS
+  try {
+    if (g.batch > 0) {
+      if (is_double) run<double>(g); else run<float>(g);
+    }
+  } catch (...) {
+    failed = true;
+  }
+  Py_END_ALLOW_THREADS
+  if (failed) return PyErr_NoMemory();
+  Py_RETURN_NONE;
+}
+
+PyMethodDef methods[] = {
+  {"evaluate", evaluate, METH_VARARGS, "Run a compiled forest program (see gp_torchrl._native)."},
+  {nullptr, nullptr, 0, nullptr},
+};
+
+}  // namespace
+
+#define GP_CAT2(a, b) a##b
+#define GP_CAT(a, b) GP_CAT2(a, b)
+#define GP_STR2(a) #a
+#define GP_STR(a) GP_STR2(a)
+
+PyMODINIT_FUNC GP_CAT(PyInit_, TORCH_EXTENSION_NAME)(void) {
+  static PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, GP_STR(TORCH_EXTENSION_NAME), nullptr, -1, methods,
+  };
+  return PyModule_Create(&module);
+}
+"""
+
+
+_lock = threading.Lock()
+_state: dict[str, object] = {"module": None, "error": None, "compile_s": None, "enabled": None}
+
+
+def enabled() -> bool:
+    """False when the environment variable ``GP_TORCHRL_NATIVE`` is 0 / false / off / no (read
+    once, at the first forward that asks)."""
+    flag = _state["enabled"]
+    if flag is None:
+        value = os.environ.get(ENV_VAR, "1").strip().lower()
+        flag = _state["enabled"] = value not in ("0", "false", "off", "no")
+    return flag
+
+
+_SLEEF = {  # torch's CPU capability -> (define, compiler flags, the SLEEF functions used)
+    "AVX512": ("GP_SLEEF_AVX512", ["-mavx512f", "-mavx512dq", "-mavx512vl", "-mavx512bw", "-mavx2",
+                                   "-mfma"], ("Sleef_expf16_u10", "Sleef_expd8_u10")),
+    "AVX2": ("GP_SLEEF_AVX2", ["-mavx2", "-mfma"], ("Sleef_expf8_u10", "Sleef_expd4_u10")),
+}  # fmt: skip
+_VML = ("vmsSin", "vmsExp", "vmsLn", "vmdSin", "vmdExp", "vmdLn")
+
+
+def _vector_flags() -> list[str]:
+    """Compiler flags for the vector math torch itself uses here (see the C++ source): SLEEF's
+    exp for the CPU capability torch dispatches to, MKL's VML when libtorch_cpu carries it. Both
+    are looked up in libtorch_cpu first, so a torch build without them gets ``std::`` functions
+    instead of a link error."""
+    if platform.machine().lower() not in ("x86_64", "amd64") or sys.platform != "linux":
+        return []
+    import ctypes
+
+    try:
+        lib = ctypes.CDLL(os.path.join(os.path.dirname(torch.__file__), "lib", "libtorch_cpu.so"))
+    except OSError:
+        return []
+    flags = []
+    sleef = _SLEEF.get(torch.backends.cpu.get_cpu_capability())
+    if sleef is not None and all(hasattr(lib, f) for f in sleef[2]):
+        flags += [*sleef[1], f"-D{sleef[0]}"]
+    if torch.backends.mkl.is_available() and all(hasattr(lib, f) for f in _VML):
+        flags.append("-DGP_MKL_VML")
+    return flags
+
+
+def _ensure_ninja_on_path() -> None:
+    """torch's JIT builds with ninja from PATH; the pip package's binary may not be on it."""
+    if shutil.which("ninja") is not None:
+        return
+    try:
+        import ninja
+    except ImportError:
+        return
+    os.environ["PATH"] = ninja.BIN_DIR + os.pathsep + os.environ.get("PATH", "")
+
+
+def _compile():
+    from torch.utils.cpp_extension import load_inline
+
+    # no -ffast-math and no contraction: each operation rounds as torch's kernels do
+    cflags = ["-O3", "-ffp-contract=off", *_vector_flags()]
+    digest = hashlib.sha256((_SOURCE + " ".join(cflags)).encode()).hexdigest()[:16]
+    _ensure_ninja_on_path()
+    return load_inline(
+        name=f"gp_torchrl_native_{digest}",
+        cpp_sources=[_SOURCE],
+        extra_cflags=cflags,
+        no_implicit_headers=True,
+        verbose=False,
+    )
+
+
+def load():
+    """The compiled module, or None when it cannot be built (warns once, then stays None)."""
+    module = _state["module"]
+    if module is not None or _state["error"] is not None:
+        return module
+    with _lock:
+        if _state["module"] is None and _state["error"] is None:
+            import time
+
+            t0 = time.perf_counter()
+            try:
+                _state["module"] = _compile()
+            except Exception as e:  # no compiler, no ninja, a link error: keep the torch path
+                error = _state["error"] = f"{type(e).__name__}: {e}"
+                if len(error) > 700:  # the build log's end says what failed
+                    error = f"{error[:200]} ... {error[-450:]}"
+                warnings.warn(
+                    "gp_torchrl: the compiled Forest evaluator is unavailable, using the torch "
+                    f"path for no-grad forwards ({error}); set {ENV_VAR}=0 to silence this",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+            _state["compile_s"] = time.perf_counter() - t0
+    return _state["module"]
+
+
+class NativeProgram:
+    """A Forest's instruction list for the compiled evaluator (int32 arrays, dtype-free)."""
+
+    def __init__(self, code: np.ndarray, tree_start: np.ndarray, literals: np.ndarray,
+                 n_slots: int):
+        self.code = np.ascontiguousarray(code, dtype=np.int32)  # [n_code, 5]
+        self.tree_start = np.ascontiguousarray(tree_start, dtype=np.int32)  # [n_trees + 1]
+        self.literals = np.ascontiguousarray(literals, dtype=np.float64)
+        if self.literals.size == 0:
+            self.literals = np.zeros(1)
+        self.n_slots = int(n_slots)
+        self.n_trees = len(self.tree_start) - 1
+        self._pointers()
+
+    def _pointers(self):
+        self.code_ptr = self.code.ctypes.data
+        self.tree_start_ptr = self.tree_start.ctypes.data
+        self.literals_ptr = self.literals.ctypes.data
+
+    def __setstate__(self, state):  # copies and unpickled programs hold new arrays
+        self.__dict__.update(state)
+        self._pointers()
+
+
+def build_program(raw, op_names: Sequence[str], arities: np.ndarray, c_max: int,
+                  leaf_kinds: tuple[int, int, int], n_leaf_kinds: int) -> NativeProgram:
+    """Instructions from ``gp_torchrl.forest._compile``'s arrays (vectorised, no loop per node).
+
+    Nodes come tree after tree, each tree in reversed prefix order, so a stack evaluates them:
+    a node with arity ``r`` finds its children on top of the stack and leaves its value at stack
+    position ``p = S - r`` (``S`` the stack size before it), child ``i`` sitting at
+    ``p + r - 1 - i``. Slot = stack position. Variable leaves emit nothing (their parent reads
+    the input row), constants and literals a fill, a one-variable tree a copy. Each instruction
+    is ``(op, dst, a0, a1, a2)``: ``dst`` a slot, the operands rows of the C++ buffer (slots,
+    two scratch rows, inputs) or, for the fills, an index into the constants / literals.
+    """
+    leaf_const, leaf_fixed, leaf_var = leaf_kinds
+    key = raw["key"]
+    n_nodes = len(key)
+    is_leaf = key < n_leaf_kinds
+    code_of_op = np.asarray([NATIVE_OPS.index(name) for name in op_names], dtype=np.int64)
+    op = np.where(is_leaf, 0, (key - n_leaf_kinds) % len(op_names))
+    arity = np.where(is_leaf, 0, arities[op])
+    roots = raw["root_ids"]
+    tree_of = np.zeros(n_nodes, dtype=np.int64)
+    tree_of[roots[:-1] + 1] = 1
+    tree_of = np.cumsum(tree_of)
+    # stack size before each node: every finished tree left exactly one value
+    after = np.cumsum(1 - arity) - tree_of
+    before = after - (1 - arity)
+    pos = before - arity
+    n_slots = max(1, int(after.max())) if n_nodes else 1
+
+    # how a parent reads each node: a row of the C++ buffer, the node's slot, or for a variable
+    # the input row of its feature (after the slots and the two scratch rows)
+    operand = pos.copy()
+    feature = np.full(n_nodes, -1, dtype=np.int64)
+    feature[raw["var_ids"]] = raw["var_feature"]
+    is_var = key == leaf_var
+    operand[is_var] = n_slots + 2 + feature[is_var]
+
+    children = raw["children"]
+    args = np.full((n_nodes, 3), -1, dtype=np.int64)
+    inner = ~is_leaf
+    for i in range(3):
+        has = inner & (arity > i)
+        args[has, i] = operand[children[has, i]]
+    ops = np.where(is_leaf, -1, code_of_op[op])
+    ops[key == leaf_const] = NATIVE_OPS.index("fill_constant")
+    ops[key == leaf_fixed] = NATIVE_OPS.index("fill_literal")
+    const_src = np.asarray(raw["const_src"], dtype=np.int64).reshape(-1, 2)  # (k, j) pairs
+    args[raw["const_ids"], 0] = const_src[:, 0] * c_max + const_src[:, 1]
+    args[raw["fixed_ids"], 0] = np.arange(len(raw["fixed_ids"]))
+    root_var = roots[is_var[roots]]
+    ops[root_var] = NATIVE_OPS.index("copy_input")
+    args[root_var, 0] = operand[root_var]
+    emit = ~is_var
+    emit[root_var] = True
+    ids = np.flatnonzero(emit)
+    code = np.stack([ops[ids], pos[ids], args[ids, 0], args[ids, 1], args[ids, 2]], axis=1)
+    starts = np.concatenate([[0], roots[:-1] + 1])
+    tree_start = np.searchsorted(ids, np.concatenate([starts, [n_nodes]]))
+    if len(code) and (code.max() >= 2**31 or code.min() < -(2**31)):
+        raise ValueError("forest too large for the compiled evaluator's int32 instructions")
+    return NativeProgram(code, tree_start, raw["fixed_values"], n_slots)
+
+
+def evaluate(module, program: NativeProgram, constants, obs, out, per_individual: bool,
+             chunk: int) -> None:
+    """Fill ``out [K, B, A]`` (contiguous) from contiguous CPU ``obs`` ([B, n] or [K, B, n])
+    and ``constants`` ([K, C_max]), all float32 or all float64."""
+    shape = obs.shape
+    module.evaluate(
+        constants.dtype is _FLOAT64, program.code_ptr, program.tree_start_ptr, program.n_trees,
+        out.shape[-1], program.n_slots, shape[-1], shape[-2], max(1, int(chunk)),
+        constants.data_ptr(), program.literals_ptr, obs.data_ptr(), per_individual,
+        out.data_ptr(), DIV_EPS, LOG_EPS, EXP_MAX,
+    )
