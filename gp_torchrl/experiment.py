@@ -334,12 +334,14 @@ ALGORITHMS: dict[str, type[Algorithm]] = {"gpdqn": GPDQN, "treegp": TreeGP, "lin
 
 def _log_row(generation: int, population: list, totals: dict, wall_s: float) -> dict:
     best = max(population, key=lambda ind: (ind.fitness.values[0], -ind.fitness.values[1]))
+    returns = [ind.fitness.values[0] for ind in population]
     return {
         "generation": generation,
         "episodes": totals["episodes"],
         "frames": totals["frames"],
         "best_return": best.fitness.values[0],
-        "mean_return": float(np.mean([ind.fitness.values[0] for ind in population])),
+        # (diverged individuals, marked DIVERGED_RETURN, are counted in "diverged" instead)
+        "mean_return": float(np.mean([r for r in returns if r > DIVERGED_RETURN] or [np.nan])),
         "best_complexity": int(best.fitness.values[1]),
         "mean_complexity": float(np.mean([ind.fitness.values[1] for ind in population])),
         "diverged": totals["diverged"],
@@ -393,9 +395,15 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) 
     else:
         first, wall_before = checkpoint["generation"] + 1, checkpoint["wall_s"]
         stats = StatsWriter(out_dir / "stats.csv", keep_until=checkpoint["generation"])
-        ctx.totals.update(checkpoint["totals"])
-        population = [algorithm.load(state) for state in checkpoint["population"]]
-        _set_random_states(checkpoint["random"])
+        try:  # parsed with the project's own parsers, never evaluated
+            ctx.totals.update(checkpoint["totals"])
+            population = [algorithm.load(state) for state in checkpoint["population"]]
+            _set_random_states(checkpoint["random"])
+        except (ValueError, KeyError, TypeError, IndexError) as error:
+            raise ConfigError(
+                f"{checkpoint_path} holds an unreadable population ({error}); remove it or set "
+                f"resume=false"
+            ) from None
     start = time.perf_counter()
     row = None
     max_episodes = cfg.evolution.get("max_episodes")

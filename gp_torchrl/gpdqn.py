@@ -252,10 +252,13 @@ def train_population(
     diverged = torch.zeros(k, dtype=torch.bool, device=device)
     updates = 0
 
-    def update() -> None:
+    def update(learning: torch.Tensor) -> None:
+        """One gradient step for the ``learning`` individuals ([K] bool: those still running
+        their episodes this step and not diverged); the others' constants do not move (Adam's
+        momentum would otherwise keep moving them after their last episode)."""
         nonlocal updates
         batch = buffer.sample()
-        weight = batch["weight"] * (~diverged)[:, None]
+        weight = batch["weight"] * (learning & ~diverged)[:, None]
         per_sample = loss_module(batch)["loss"]  # [K, B]
         per_individual = (per_sample * weight).sum(1) / weight.sum(1).clamp(min=1.0)
         bad = ~torch.isfinite(per_individual)
@@ -267,7 +270,12 @@ def train_population(
         grad = forest.constants.grad
         grad.masked_fill_(diverged[:, None] | ~torch.isfinite(grad), 0.0)
         _clip_per_individual(grad, dqn.grad_clip)
+        frozen = ~learning | diverged
+        kept = forest.constants.detach()[frozen].clone() if frozen.any() else None
         optimizer.step()
+        if kept is not None:
+            with torch.no_grad():
+                forest.constants[frozen] = kept
         updater.step()
         updates += 1
 
@@ -284,8 +292,9 @@ def train_population(
             explore.eps.copy_(_epsilon(dqn, tracker.completed, train_episodes)[:, None])
             buffer.add(step, counted)
             if buffer.ready():
+                learning = counted.any(dim=1)  # an individual with all its episodes is done
                 for _ in range(dqn.updates_per_step):
-                    update()
+                    update(learning)
             if tracker.finished:
                 break
     finally:

@@ -20,16 +20,26 @@ from gp_torchrl.experiment import ConfigError, run, validate
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 
+HYDRA_FILES = {".hydra", "train.log"}  # what Hydra puts in a run folder before main() runs
+
+
+def fail(message: str, out_dir: Path, fresh: bool) -> None:
+    """One line on stderr, exit 2; a run folder that Hydra made for this job alone goes away
+    (nothing half-written), one that holds an earlier run is left as it is."""
+    if fresh:
+        shutil.rmtree(out_dir, ignore_errors=True)
+    print(f"error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
 @hydra.main(config_path=CONFIG_DIR, config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     out_dir = Path(HydraConfig.get().runtime.output_dir)
+    fresh = all(path.name in HYDRA_FILES for path in out_dir.iterdir())
     try:
         validate(cfg)
     except ConfigError as error:
-        # nothing half-written: the run folder Hydra made for this job goes away
-        shutil.rmtree(out_dir, ignore_errors=True)
-        print(f"error: {error}", file=sys.stderr)
-        sys.exit(2)
+        fail(str(error), out_dir, fresh)
     total = cfg.evolution.generations + 1
     with tqdm(total=total, desc=f"{cfg.algo.name} {cfg.env.id} seed {cfg.seed}",
               disable=not cfg.progress, unit="gen") as bar:
@@ -38,7 +48,10 @@ def main(cfg: DictConfig) -> None:
                             complexity=row["best_complexity"])
             bar.update(1)
 
-        result = run(cfg, out_dir, progress)
+        try:
+            result = run(cfg, out_dir, progress)
+        except ConfigError as error:  # e.g. a checkpoint of another config in the folder
+            fail(str(error), out_dir, fresh)
     best = result["best"]
     print(f"best: return {best['return_mean']:.2f} +- {best['return_std']:.2f} over "
           f"{best['episodes']} episodes, complexity {best['complexity']}: {best['formula']}")

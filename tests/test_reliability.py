@@ -1,0 +1,747 @@
+"""Issue 6, reliability and security: resume after SIGKILL, determinism, divergence, bad input,
+no eval/exec/unpickling, and a memory soak.
+
+Most runs go through ``scripts/train.py`` as a subprocess (what a user or a cluster job runs);
+the divergence and soak tests call ``gp_torchrl.experiment.run`` in-process on a composed Hydra
+config, so they can inject an individual or sample the memory of the process that runs.
+"""
+
+from __future__ import annotations
+
+import ast
+import builtins
+import csv
+import json
+import math
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from gp_torchrl import make_pset, parse_tree
+from gp_torchrl.algorithm import DIVERGED_RETURN, SEED_CALLS, RunContext
+from gp_torchrl.envs import LANE_SEED_STRIDE, lane_seeds, make_lanes, reseed
+from gp_torchrl.evolution import Individual
+from gp_torchrl.export import to_string
+
+ROOT = Path(__file__).resolve().parents[1]
+TRAIN = ROOT / "scripts" / "train.py"
+EVALUATE = ROOT / "scripts" / "evaluate.py"
+
+# tiny runs with enough generations (about 0.1 s each) that a poller can kill a run mid-way
+GPDQN_RUN = [
+    "evolution.mu=4", "evolution.lambda_=4", "evolution.generations=12",
+    "algo.train_episodes=1", "algo.eval_episodes=1", "algo.lanes_per_individual=2",
+    "env.max_episode_steps=40", "final_eval_episodes=3", "progress=false",
+]
+TREEGP_RUN = [
+    "algo=treegp", "evolution.mu=6", "evolution.lambda_=6", "evolution.generations=12",
+    "algo.reevaluation.simulation_budget=2", "algo.reevaluation.parallel_update=4",
+    "algo.reevaluation.budget_schedule=[[1,3]]", "final_eval_episodes=3", "progress=false",
+    "env.max_episode_steps=60",
+]
+RUNS = {"gpdqn": GPDQN_RUN, "treegp": TREEGP_RUN}
+GENERATIONS = 12
+RESULT_FILES = ("checkpoint.json", "stats.csv", "pareto.json", "best.json")
+
+
+# --- helpers --------------------------------------------------------------------------------------
+def train_cmd(run_dir: Path, overrides) -> list[str]:
+    return [sys.executable, str(TRAIN), *overrides, f"hydra.run.dir={run_dir}"]
+
+
+def train(run_dir: Path, overrides, *, ok: bool = True, timeout: float = 300):
+    done = subprocess.run(train_cmd(run_dir, overrides), capture_output=True, text=True,
+                          timeout=timeout, cwd=run_dir.parent)
+    if ok:
+        assert done.returncode == 0, done.stderr[-3000:]
+    return done
+
+
+def stats_rows(run_dir: Path) -> list[dict]:
+    with (run_dir / "stats.csv").open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def stats_without_wall(run_dir: Path) -> list[dict]:
+    rows = stats_rows(run_dir)
+    assert rows, f"{run_dir}/stats.csv has no rows"
+    for row in rows:
+        del row["wall_s"]
+    return rows
+
+
+def result_bytes(run_dir: Path) -> dict[str, bytes]:
+    return {name: (run_dir / name).read_bytes() for name in RESULT_FILES}
+
+
+def assert_one_line_error(done, *needles: str) -> str:
+    """Exit status 2, exactly one ``error:`` line on stderr naming ``needles``, no traceback."""
+    assert "Traceback" not in done.stderr, done.stderr[-3000:]
+    assert done.returncode == 2, (done.returncode, done.stderr[-3000:])
+    errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1, done.stderr[-3000:]
+    for needle in needles:
+        assert needle in errors[0], (needle, errors[0])
+    return errors[0]
+
+
+def compose_cfg(overrides):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+def checkpoint_generation(path: Path) -> int | None:
+    """The generation ``checkpoint.json`` reports (None before the first one is written).
+
+    The file is replaced atomically, so a concurrent reader must always see complete JSON: a
+    decode error here is a failure of the atomic write, and is left to fail the test."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return None
+    return json.loads(text)["generation"]
+
+
+def start_and_kill(run_dir: Path, overrides, at_generation: int, timeout: float = 240):
+    """Start train.py, SIGKILL it as soon as its checkpoint reports ``at_generation`` or later.
+
+    Returns the generation of the checkpoint the kill left and the stats.csv rows it left.
+    Fails if the run ended on its own before the kill (it must really be interrupted)."""
+    log = run_dir.parent / f"{run_dir.name}.kill{at_generation}.stderr"
+    with log.open("w") as err:
+        proc = subprocess.Popen(train_cmd(run_dir, overrides), stdout=subprocess.DEVNULL,
+                                stderr=err, cwd=run_dir.parent)
+        deadline = time.monotonic() + timeout
+        try:
+            while proc.poll() is None:
+                generation = checkpoint_generation(run_dir / "checkpoint.json")
+                if generation is not None and generation >= at_generation:
+                    proc.send_signal(signal.SIGKILL)
+                    break
+                if time.monotonic() > deadline:
+                    pytest.fail(f"no checkpoint of generation {at_generation} in {timeout} s")
+                time.sleep(0.002)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
+    assert proc.returncode == -signal.SIGKILL, (
+        f"the run was not killed (exit {proc.returncode}): it ended before its checkpoint "
+        f"reported generation {at_generation}\n{log.read_text()[-3000:]}"
+    )
+    assert not (run_dir / "best.json").exists() and not (run_dir / "pareto.json").exists()
+    return checkpoint_generation(run_dir / "checkpoint.json"), stats_rows(run_dir)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """``reference(algo)``: the folder of one uninterrupted tiny run of ``algo`` (run once)."""
+    runs: dict[str, Path] = {}
+
+    def get(algo: str) -> Path:
+        if algo not in runs:
+            run_dir = tmp_path_factory.mktemp(f"reference_{algo}") / "run"
+            train(run_dir, RUNS[algo])
+            runs[algo] = run_dir
+        return runs[algo]
+
+    return get
+
+
+# --- 1. resume after SIGKILL ----------------------------------------------------------------------
+@pytest.mark.parametrize("algo", ["gpdqn", "treegp"])
+def test_run_killed_twice_resumes_to_exactly_the_uninterrupted_result(algo, reference, tmp_path):
+    reference_dir = reference(algo)
+    run_dir = tmp_path / "killed"
+    first, rows_first = start_and_kill(run_dir, RUNS[algo], at_generation=1)
+    # a kill inside the checkpoint write leaves its temporary behind: it must not matter
+    (run_dir / ".checkpoint.json.tmp").write_text('{"version": 1, "generation": 99, "popul')
+    second, rows_second = start_and_kill(
+        run_dir, RUNS[algo], at_generation=min(first + 3, GENERATIONS - 1)
+    )
+    assert first < second < GENERATIONS
+    done = train(run_dir, RUNS[algo])  # the same command, the same folder
+    assert "Traceback" not in done.stderr
+
+    rows = stats_rows(run_dir)
+    assert [int(r["generation"]) for r in rows] == list(range(GENERATIONS + 1))
+    # resumed, not started over: the rows of the killed runs' checkpoints are kept verbatim,
+    # their measured wall_s included, and the wall-clock time goes on from the checkpoint's
+    assert rows[: first + 1] == rows_first[: first + 1]
+    assert rows[: second + 1] == rows_second[: second + 1]
+    walls = [float(r["wall_s"]) for r in rows]
+    assert walls == sorted(walls)
+    # and it ends exactly where the uninterrupted run ended
+    assert stats_without_wall(run_dir) == stats_without_wall(reference_dir)
+    for name in ("pareto.json", "best.json"):
+        assert (run_dir / name).read_bytes() == (reference_dir / name).read_bytes(), name
+    resumed = json.loads((run_dir / "checkpoint.json").read_text())
+    uninterrupted = json.loads((reference_dir / "checkpoint.json").read_text())
+    resumed.pop("wall_s")
+    uninterrupted.pop("wall_s")
+    assert resumed == uninterrupted
+
+
+def test_atomic_write_keeps_the_old_file_when_the_write_dies_midway(tmp_path, monkeypatch):
+    from gp_torchrl import experiment
+
+    path = tmp_path / "checkpoint.json"
+    experiment._atomic_write_text(path, '{"generation": 3}')
+    new = '{"generation": 4, "population": ["' + "x" * 100_000 + '"]}'
+
+    class Killed(BaseException):
+        """Stands for SIGKILL: nothing after it runs (not even ``except Exception``)."""
+
+    def die(*args, **kwargs):
+        raise Killed
+
+    real_open = Path.open
+
+    def open_dying_midway(self, *args, **kwargs):  # writes half of the text, then dies
+        f = real_open(self, *args, **kwargs)
+        if self.name != ".checkpoint.json.tmp":
+            return f
+
+        class HalfWriter:
+            def __enter__(self):
+                return self
+
+            def __exit__(self, *exc):
+                f.close()
+
+            def write(self, text):
+                f.write(text[: len(text) // 2])
+                f.flush()
+                raise Killed
+
+        return HalfWriter()
+
+    for target, name, replacement in [(Path, "open", open_dying_midway),
+                                      (experiment.os, "fsync", die),
+                                      (experiment.os, "replace", die)]:
+        with monkeypatch.context() as m:
+            m.setattr(target, name, replacement)
+            with pytest.raises(Killed):
+                experiment._atomic_write_text(path, new)
+        assert path.read_text() == '{"generation": 3}', name
+    # what a SIGKILL inside the write leaves behind does not stop the next write
+    (tmp_path / ".checkpoint.json.tmp").write_text(new[:1000])
+    experiment._atomic_write_text(path, new)
+    assert path.read_text() == new
+    assert not (tmp_path / ".checkpoint.json.tmp").exists()
+
+
+@pytest.mark.parametrize("algo", ["gpdqn", "treegp"])
+def test_checkpoint_is_plain_json_data(algo, reference):
+    from gp_torchrl.experiment import ALGORITHMS, probe_env
+
+    run_dir = reference(algo)
+    raw = (run_dir / "checkpoint.json").read_bytes()
+    assert raw[:1] == b"{"  # not a pickle (those start with b"\x80")
+    checkpoint = json.loads(raw)
+    assert set(checkpoint) >= {"version", "config", "generation", "totals", "random",
+                               "population"}
+    assert checkpoint["generation"] == GENERATIONS
+    assert all(isinstance(v, int) for v in checkpoint["random"]["torch"])
+    assert all(isinstance(v, int) for v in checkpoint["random"]["python"][1])
+    # every individual is tree text the safe parser reads back to the same text
+    cfg = OmegaConf.create(checkpoint["config"])
+    algorithm = ALGORITHMS[algo](cfg, RunContext(cfg, *probe_env(cfg.env.id)))
+    assert len(checkpoint["population"]) == cfg.evolution.mu
+    for state in checkpoint["population"]:
+        assert all(isinstance(text, str) for text in state["trees"])
+        assert to_string(algorithm.load(state)) == state["trees"]
+
+
+def test_resuming_a_folder_of_another_config_is_a_one_line_error(reference, tmp_path):
+    run_dir = tmp_path / "run"
+    shutil.copytree(reference("gpdqn"), run_dir)
+    before = result_bytes(run_dir)
+    done = train(run_dir, [*GPDQN_RUN, "seed=1"], ok=False)
+    assert_one_line_error(done, "another config")
+    assert result_bytes(run_dir) == before  # the old run is untouched
+
+
+def test_resume_false_starts_afresh_in_a_folder_of_another_config(reference, tmp_path):
+    from gp_torchrl.experiment import run
+
+    old = tmp_path / "old"
+    shutil.copytree(reference("gpdqn"), old)
+    other_config = [*GPDQN_RUN, "seed=1", "evolution.generations=3"]
+    train(old, [*other_config, "resume=false"])
+    fresh = tmp_path / "fresh"
+    run(compose_cfg([*other_config, "logger="]), fresh)
+    assert json.loads((old / "checkpoint.json").read_text())["config"]["seed"] == 1
+    assert stats_without_wall(old) == stats_without_wall(fresh)
+    for name in ("pareto.json", "best.json"):
+        assert (old / name).read_bytes() == (fresh / name).read_bytes(), name
+
+
+def test_a_bad_config_aimed_at_an_existing_run_folder_leaves_it_intact(reference, tmp_path):
+    run_dir = tmp_path / "run"
+    shutil.copytree(reference("gpdqn"), run_dir)
+    before = result_bytes(run_dir)
+    done = train(run_dir, [*GPDQN_RUN, "evolution.mu=0"], ok=False)
+    assert_one_line_error(done, "evolution.mu")
+    assert run_dir.is_dir(), "the bad config deleted the existing run folder"
+    assert result_bytes(run_dir) == before
+
+
+def test_a_checkpoint_is_parsed_never_evaluated(reference, tmp_path):
+    run_dir = tmp_path / "run"
+    shutil.copytree(reference("gpdqn"), run_dir)
+    marker = tmp_path / "pwned"
+    path = run_dir / "checkpoint.json"
+    checkpoint = json.loads(path.read_text())
+    checkpoint["population"][0]["trees"][0] = f"__import__('os').system('touch {marker}')"
+    path.write_text(json.dumps(checkpoint))
+    start = time.monotonic()
+    done = train(run_dir, GPDQN_RUN, ok=False, timeout=120)
+    assert not marker.exists()
+    assert time.monotonic() - start < 60
+    assert_one_line_error(done, "__import__")
+
+
+# --- 2. determinism -------------------------------------------------------------------------------
+@pytest.mark.parametrize("algo", ["gpdqn", "treegp"])
+def test_same_seed_gives_identical_outputs_and_another_seed_does_not(algo, reference, tmp_path):
+    from gp_torchrl.experiment import run
+
+    reference_dir = reference(algo)
+    again = tmp_path / "again"
+    # another process than the reference's train.py (another hash seed), another folder
+    run(compose_cfg(RUNS[algo]), again)
+    assert stats_without_wall(again) == stats_without_wall(reference_dir)
+    for name in ("pareto.json", "best.json"):
+        assert (again / name).read_bytes() == (reference_dir / name).read_bytes(), name
+    other = tmp_path / "seed1"
+    run(compose_cfg([*RUNS[algo], "seed=1", "logger="]), other)
+    assert stats_without_wall(other) != stats_without_wall(reference_dir)
+    assert [r["generation"] for r in stats_without_wall(other)] == [
+        r["generation"] for r in stats_without_wall(reference_dir)
+    ]
+
+
+def test_lane_seeds_are_distinct_reproducible_and_disjoint_across_base_seeds():
+    assert lane_seeds(3, 4) == [3 * LANE_SEED_STRIDE + i for i in range(4)]
+    assert lane_seeds(3, 4) == lane_seeds(3, 4)
+    widest = LANE_SEED_STRIDE - 1
+    first, second = lane_seeds(7, widest), lane_seeds(8, widest)
+    assert len(set(first)) == widest and not set(first) & set(second)
+    for bad in [(-1, 4), (0, 0), (0, LANE_SEED_STRIDE)]:
+        with pytest.raises(ValueError):
+            lane_seeds(*bad)
+
+    env = make_lanes("CartPole-v1", 2, 3, seed=0, max_episode_steps=20)
+    try:
+        reseed(env, 5)
+        start = env.reset()["observation"].clone()
+        env.rand_step(env.reset())
+        reseed(env, 5)
+        assert torch.equal(env.reset()["observation"], start)  # reproducible
+        reseed(env, 6)
+        assert not torch.equal(env.reset()["observation"], start)
+    finally:
+        env.close()
+    assert len({tuple(obs) for obs in start.reshape(-1, 4).tolist()}) == 6  # distinct lanes
+
+
+def test_run_context_gives_every_call_its_own_seeds_and_the_final_one_apart():
+    def context(seed):
+        cfg = OmegaConf.create({"env": {"id": "CartPole-v1", "max_episode_steps": 20},
+                                "device": "cpu", "seed": seed})
+        return RunContext(cfg, 4, 2)
+
+    runs = {}
+    for seed in range(4):
+        ctx = context(seed)
+        runs[seed] = [ctx.next_seed() for _ in range(1000)]
+        assert len(set(runs[seed])) == 1000 and ctx.totals["env_calls"] == 1000
+        replay = context(seed)
+        assert [replay.next_seed() for _ in range(1000)] == runs[seed]  # reproducible
+        final = ctx.final_seed()
+        assert final not in runs[seed]
+        # no training call of any run seed, however many calls it makes, uses a final seed
+        for other in range(4):
+            lowest = context(other).next_seed()
+            assert not lowest <= final < lowest + SEED_CALLS
+    all_seeds = [s for seeds in runs.values() for s in seeds]
+    assert len(set(all_seeds)) == len(all_seeds)  # runs of different seeds never share one
+
+    ctx = context(0)
+    ctx.totals["env_calls"] = SEED_CALLS - 1
+    ctx.next_seed()
+    with pytest.raises(RuntimeError):  # rather than run into the final seeds
+        ctx.next_seed()
+
+    # the lanes of successive calls start different episodes, a new context replays them
+    def starts(ctx):
+        return [ctx.lanes(2, 2).reset()["observation"].clone() for _ in range(3)]
+
+    first, again = context(0), context(0)
+    try:
+        a, b = starts(first), starts(again)
+    finally:
+        first.close()
+        again.close()
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not torch.equal(a[0], a[1]) and not torch.equal(a[1], a[2])
+
+
+# --- 3. divergence --------------------------------------------------------------------------------
+NORMAL = [
+    ["add(mul(x2, 0.5), 0.25)", "sub(x3, 0.75)"],
+    ["mul(x3, -0.3)", "add(x2, 0.1)"],
+    ["dif(x0, x2, 0.2)", "sin(mul(x3, 0.9))"],
+]
+# Q(s, 0) = 1e30 (finite in float32): the TD error squared, ~1e56, overflows to inf at once
+DIVERGING = ["1e30", "x0"]
+BENIGN = {
+    # the same tree shape and the same greedy actions (always 0): the same episode lengths
+    "same_actions": ["0.5", "x0"],
+    # a good fixed CartPole policy: much longer episodes than the diverging one's
+    "longer_episodes": ["sub(x2, x2)", "add(x2, x3)"],
+}
+
+
+def train_batch(middle: list[str], buffer: str):
+    from gp_torchrl.gpdqn import DQNSettings, ReplaySettings, TargetSettings, train_population
+
+    random.seed(0)
+    torch.manual_seed(0)
+    pset = make_pset(4)
+    texts = [NORMAL[0], middle, NORMAL[1], NORMAL[2]]
+    population = [Individual(parse_tree(t, pset) for t in ind) for ind in texts]
+    env = make_lanes("CartPole-v1", 4, 2, seed=7, max_episode_steps=50)
+    try:
+        return train_population(
+            population, pset, env, train_episodes=3, dqn=DQNSettings(batch_size=16),
+            replay=ReplaySettings(buffer, capacity=1000, warmup=16),
+            target=TargetSettings("hard", interval=10),
+        )
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize(("buffer", "control"), [("none", "same_actions"),
+                                                 ("individual", "same_actions"),
+                                                 ("none", "longer_episodes")])
+def test_a_diverging_individual_is_marked_and_leaves_the_others_untouched(buffer, control):
+    bad = train_batch(DIVERGING, buffer)
+    good = train_batch(BENIGN[control], buffer)
+    assert bad.diverged.tolist() == [False, True, False, False]
+    assert good.diverged.tolist() == [False, False, False, False]
+    for i, initial in [(0, NORMAL[0]), (2, NORMAL[1]), (3, NORMAL[2])]:
+        trained = to_string(bad.trained[i])
+        assert trained != initial  # they did train
+        assert trained == to_string(good.trained[i]), f"individual {i}"  # bit-identical
+        assert torch.equal(bad.returns[i], good.returns[i])
+
+
+def test_a_run_with_a_diverging_individual_completes_and_leaves_it_out(tmp_path, monkeypatch):
+    from gp_torchrl import gpdqn
+    from gp_torchrl.experiment import run
+
+    real_init = gpdqn.init_population
+
+    def with_a_diverging_individual(pset, *args, **kwargs):
+        population = real_init(pset, *args, **kwargs)
+        # complexity 2, the least there is: on the first front, unless something filters it
+        population[0][:] = [parse_tree(text, pset) for text in DIVERGING]
+        return population
+
+    monkeypatch.setattr(gpdqn, "init_population", with_a_diverging_individual)
+    run(compose_cfg([*GPDQN_RUN, "evolution.generations=3", "logger="]), tmp_path)
+
+    rows = stats_rows(tmp_path)
+    diverged = [int(r["diverged"]) for r in rows]
+    assert diverged[0] == 1  # the injected one, counted
+    assert diverged == sorted(diverged)
+    for row in rows:
+        assert DIVERGED_RETURN < float(row["best_return"]) < math.inf
+    # the final population holds it, non-dominated: pareto.json must leave it out on purpose
+    checkpoint = json.loads((tmp_path / "checkpoint.json").read_text())
+    population = checkpoint["population"]
+    for ind in population:
+        ind["values"] = tuple(ind["fitness"])
+    marked = [ind for ind in population if ind["fitness"][0] == DIVERGED_RETURN]
+    assert marked, "the diverged individual did not stay in the population"
+    front = non_dominated([ind["values"] for ind in population])
+    assert any(ind["values"] in front for ind in marked)
+    pareto = json.loads((tmp_path / "pareto.json").read_text())
+    assert pareto
+    for entry in pareto:
+        assert all(entry["trees"] != ind["trees"] for ind in marked), entry["trees"]
+        assert math.isfinite(entry["return_mean"])
+    best = json.loads((tmp_path / "best.json").read_text())
+    assert all(best["trees"] != ind["trees"] for ind in marked)
+    for key in ("return_mean", "return_std", "fitness_return_mean"):
+        assert math.isfinite(best[key]) and best[key] > DIVERGED_RETURN, key
+
+
+def non_dominated(values: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """(return, complexity) pairs no other pair dominates (higher return, lower complexity)."""
+    def dominates(a, b):
+        return a[0] >= b[0] and a[1] <= b[1] and a != b
+
+    return [v for v in values if not any(dominates(w, v) for w in values)]
+
+
+# --- 4. bad input ---------------------------------------------------------------------------------
+# (overrides, expected): expected is the text the one "error:" line must hold, or ("hydra",
+# text) for a config group option that does not exist (env=nosuchenv; algo=foo is the same),
+# which Hydra itself refuses before any code of train.py runs: its own multi-line message
+# naming the available options, exit status 1, no traceback
+BAD_TRAIN_INPUT = {
+    "unknown env name": (["env=nosuchenv"], ("hydra", "Could not find 'env/nosuchenv'")),
+    "unknown Gymnasium id": (["env.id=NoSuchEnv-v0"], "NoSuchEnv-v0"),
+    "continuous actions": (["env.id=MountainCarContinuous-v0"], "Discrete"),
+    "unknown algorithm": (["algo.name=foo"], "unknown algorithm 'foo'"),
+    "mu=0": (["evolution.mu=0"], "evolution.mu"),
+    "negative episodes": (["algo.train_episodes=-1"], "algo.train_episodes"),
+    "budget below one generation": (["evolution.max_episodes=10"], "evolution.max_episodes"),
+    "unknown primitive": (["algo.primitives=[add,foo]"], "foo"),
+    "typo in an evolution key": (["+evolution.mutbp=0.5"], "mutbp"),
+    "typo in a dqn key": (["+algo.dqn.eps_decay_frames=5"], "eps_decay_frames"),
+    "cxpb + mutpb > 1": (["evolution.cxpb=0.5", "evolution.mutpb=0.6"], "cxpb"),
+}
+
+
+def run_table(base: Path, cases: dict, command) -> dict:
+    """``command(folder, case)`` for every case, two at a time (each in its own empty folder):
+    {case: (folder, completed process, seconds)}."""
+    def one(item):
+        index, case = item
+        folder = base / f"case{index}"
+        folder.mkdir()
+        start = time.monotonic()
+        done = command(folder, case)
+        return case, (folder, done, time.monotonic() - start)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return dict(pool.map(one, enumerate(cases)))
+
+
+@pytest.fixture(scope="module")
+def train_table(tmp_path_factory):
+    def command(folder, case):
+        return train(folder / "run", [*GPDQN_RUN, *BAD_TRAIN_INPUT[case][0]], ok=False,
+                     timeout=120)
+
+    return run_table(tmp_path_factory.mktemp("bad_train_input"), BAD_TRAIN_INPUT, command)
+
+
+@pytest.mark.parametrize("case", list(BAD_TRAIN_INPUT))
+def test_bad_input_to_train_fails_fast_in_one_line_and_leaves_no_run_folder(case, train_table):
+    expected = BAD_TRAIN_INPUT[case][1]
+    folder, done, _ = train_table[case]
+    if isinstance(expected, tuple):  # refused by Hydra, before any code of ours
+        assert done.returncode != 0 and "Traceback" not in done.stderr, done.stderr[-3000:]
+        assert expected[1] in done.stderr, done.stderr[-3000:]
+    else:
+        assert_one_line_error(done, expected)
+    assert not (folder / "run").exists()
+    assert list(folder.iterdir()) == []  # nothing else written either
+
+
+GOOD_ENTRY = {"env": "CartPole-v1", "algo": "gpdqn",
+              "primitives": ["add", "sub", "mul", "div", "sin", "dif"],
+              "trees": ["0.0", "add(x2, x3)"]}  # push right when the pole falls right
+MARKER = "pwned"
+BAD_SAVED_FILES = {
+    "more inputs than the env": (["add(x5, 1.0)", "x1"], "x5"),
+    "unknown token": (["add(x0, foo)", "x1"], "unknown token 'foo'"),
+    "a power tower": (["9**9**9**9", "x1"], "tree 0"),
+    "an import": (["x0", f"__import__('os').system('touch {MARKER}')"], "__import__"),
+    "malformed JSON": ('{"env": "CartPole-v1", "trees": ["x0", ', "malformed JSON"),
+}
+
+
+def evaluate(path: Path, *args: str, timeout: float = 120):
+    return subprocess.run([sys.executable, str(EVALUATE), str(path), *args],
+                          capture_output=True, text=True, timeout=timeout, cwd=path.parent)
+
+
+@pytest.fixture(scope="module")
+def evaluate_table(tmp_path_factory):
+    cases = {**BAD_SAVED_FILES, "good": (GOOD_ENTRY["trees"], None)}
+
+    def command(folder, case):
+        content = cases[case][0]
+        path = folder / "best.json"
+        path.write_text(content if isinstance(content, str)
+                        else json.dumps({**GOOD_ENTRY, "trees": content}))
+        return evaluate(path, "env=cartpole", "episodes=2")  # 9**9**9**9 would never end
+
+    return run_table(tmp_path_factory.mktemp("saved_files"), cases, command)
+
+
+@pytest.mark.parametrize("case", list(BAD_SAVED_FILES))
+def test_bad_saved_file_is_refused_in_one_line_without_being_evaluated(case, evaluate_table):
+    folder, done, seconds = evaluate_table[case]
+    assert not (folder / MARKER).exists()
+    assert_one_line_error(done, BAD_SAVED_FILES[case][1])
+    assert seconds < 60  # the process start (torch, gymnasium) is most of it
+
+
+def test_evaluate_measures_a_good_saved_file(evaluate_table):
+    """The control of the table above: the same command on a good entry works."""
+    _, done, _ = evaluate_table["good"]
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "2 episodes" in done.stdout
+
+
+# --- 5. no eval / exec / unpickling ---------------------------------------------------------------
+FORBIDDEN = {
+    "builtins.eval", "builtins.exec", "builtins.compile", "builtins.__import__",
+    "importlib.import_module",
+    "pickle.load", "pickle.loads", "pickle.Unpickler", "_pickle.load", "_pickle.loads",
+    "cPickle.load", "cPickle.loads", "dill.load", "dill.loads", "cloudpickle.load",
+    "cloudpickle.loads", "marshal.load", "marshal.loads", "shelve.open", "joblib.load",
+    "pandas.read_pickle",
+    "deap.gp.compile", "deap.gp.compileADF",
+}
+# (file, what) -> why it is allowed. The package itself needs none.
+ALLOWED = {
+    # a speed baseline: DEAP's own compile of trees the benchmark generated, never loaded ones
+    ("scripts/bench.py", "deap.gp.compile"),
+}
+SCANNED = sorted(
+    [*ROOT.glob("gp_torchrl/**/*.py"), *ROOT.glob("scripts/*.py")], key=lambda p: str(p)
+)
+
+
+def unsafe_calls(source: str) -> list[tuple[int, str]]:
+    """(line, what) of every use of eval/exec/compile/__import__, unpickling, torch.load
+    without weights_only=True, deap's gp.compile and PrimitiveTree.from_string in ``source``."""
+    tree = ast.parse(source)
+    aliases = {}  # local name -> the dotted name it was imported as
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.asname:
+                    aliases[alias.asname] = alias.name
+                else:
+                    aliases[alias.name.split(".")[0]] = alias.name.split(".")[0]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            for alias in node.names:
+                aliases[alias.asname or alias.name] = f"{node.module}.{alias.name}"
+
+    def dotted(node) -> str | None:
+        """``np.load`` -> ``numpy.load``, ``eval`` -> ``builtins.eval``; None: not a name."""
+        parts = []
+        while isinstance(node, ast.Attribute):
+            parts.append(node.attr)
+            node = node.value
+        if not isinstance(node, ast.Name):
+            return None
+        root = aliases.get(node.id)
+        if root is None:
+            root = f"builtins.{node.id}" if hasattr(builtins, node.id) else node.id
+        return ".".join([root, *reversed(parts)])
+
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and node.attr in ("from_string", "compileADF"):
+            found.append((node.lineno, f"*.{node.attr}"))
+        elif isinstance(node, ast.Name | ast.Attribute) and dotted(node) in FORBIDDEN:
+            found.append((node.lineno, dotted(node)))  # called, or passed around to be called
+        elif isinstance(node, ast.Call):
+            name = dotted(node.func)
+            given = {k.arg: k.value for k in node.keywords}
+            if name in ("torch.load", "torch.serialization.load"):
+                weights_only = given.get("weights_only")
+                if not (isinstance(weights_only, ast.Constant) and weights_only.value is True):
+                    found.append((node.lineno, name))
+            elif name == "numpy.load" and "allow_pickle" in given:
+                allow = given["allow_pickle"]
+                if not (isinstance(allow, ast.Constant) and allow.value is False):
+                    found.append((node.lineno, name))
+            elif name == "builtins.getattr" and len(node.args) >= 2:
+                attr = node.args[1]
+                if isinstance(attr, ast.Constant) and attr.value in (
+                    "eval", "exec", "compile", "__import__", "from_string", "load", "loads",
+                    "compileADF", "import_module",
+                ):
+                    found.append((node.lineno, f"getattr(..., {ast.unparse(attr)})"))
+    return sorted(set(found))
+
+
+
+
+@pytest.mark.parametrize("source", [
+    "eval('1')", "exec('x = 1')", "compile('1', 'f', 'eval')", "__import__('os')",
+    "f = eval", "import builtins\nbuiltins.eval('1')", "import pickle\npickle.loads(b'')",
+    "import pickle as p\np.load(f)", "from pickle import loads\nloads(b'')",
+    "import torch\ntorch.load('m.pt')", "import torch\ntorch.load('m.pt', weights_only=False)",
+    "from torch import load\nload('m.pt')",
+    "import numpy as np\nnp.load('a.npy', allow_pickle=True)",
+    "from deap import gp\ngp.compile(tree, pset)", "import deap.gp\ndeap.gp.compile(tree, pset)",
+    "from deap.gp import compile as c\nc(tree, pset)", "from deap import gp\ngp.compileADF(t, p)",
+    "from deap import gp\ngp.PrimitiveTree.from_string('x0', pset)",
+    "tree.from_string(text, pset)", "getattr(__builtins__, 'eval')('1')",
+    "import importlib\nimportlib.import_module(name)", "import marshal\nmarshal.loads(b'')",
+])
+def test_the_scanner_finds_every_unsafe_call(source):
+    assert unsafe_calls(source), source
+
+
+def test_the_scanner_lets_safe_look_alikes_pass():
+    source = (
+        "import re, json, torch\nimport numpy as np\nfrom deap import gp\n"
+        "re.compile('x')\njson.loads('1')\ntorch.load('m.pt', weights_only=True)\n"
+        "np.load('a.npy')\nnp.load('a.npy', allow_pickle=False)\ngp.PrimitiveTree([])\n"
+        "def _compile(x):\n    return x\n_compile(1)\nmodel.eval()\n"
+        "sympy.Piecewise(evaluate=False)\ngetattr(module, name)\n"
+    )
+    assert unsafe_calls(source) == []
+
+
+def test_no_eval_exec_or_unpickling_in_the_package_and_scripts():
+    assert any(p.parent.name == "gp_torchrl" for p in SCANNED) and len(SCANNED) > 10
+    found = []
+    for path in SCANNED:
+        rel = path.relative_to(ROOT).as_posix()
+        for line, what in unsafe_calls(path.read_text()):
+            if (rel, what) not in ALLOWED:
+                found.append(f"{rel}:{line}: {what}")
+    assert found == []
+
+
+# --- 6. soak --------------------------------------------------------------------------------------
+def test_soak_300_generations_without_memory_growth(tmp_path):
+    from gp_torchrl.experiment import run
+
+    generations = 300
+    cfg = compose_cfg([
+        "evolution.mu=2", "evolution.lambda_=2", f"evolution.generations={generations}",
+        "algo.train_episodes=1", "algo.eval_episodes=1", "algo.lanes_per_individual=1",
+        "env.max_episode_steps=10", "final_eval_episodes=1", "logger=", "progress=false",
+    ])
+    page = os.sysconf("SC_PAGE_SIZE")
+    rss = {}
+
+    def progress(row):
+        with open("/proc/self/statm") as f:
+            rss[row["generation"]] = int(f.read().split()[1]) * page
+
+    start = time.perf_counter()
+    run(cfg, tmp_path, progress)
+    elapsed = time.perf_counter() - start
+    assert sorted(rss) == list(range(generations + 1))
+    growth = rss[generations] / rss[50] - 1
+    print(f"soak: {generations} generations in {elapsed:.1f} s, RSS {rss[50] / 2**20:.1f} MiB "
+          f"at generation 50 -> {rss[generations] / 2**20:.1f} MiB ({100 * growth:+.2f} %)")
+    assert growth < 0.10
