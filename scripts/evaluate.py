@@ -226,6 +226,9 @@ def _describe(returns: np.ndarray, threshold: float | None) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in ("-h", "--help"):
+        print(__doc__)
+        return 0
     # everything that can be wrong with the input is checked before any episode runs
     try:
         options = parse_args(argv)

@@ -10,3 +10,6 @@ algo:
   reevaluation:
     simulation_budget: 5
     budget_schedule: [[10, 10], [25, 20], [40, 40]]
+  # best.json: the highest mean return among those with >= 10 episodes (Videau's pick, the least
+  # complex among the most re-assessed, chose an early x3 > x0 at 128 on CartPole seed 0)
+  final_pick: best

@@ -1,0 +1,15 @@
+# @package _global_
+# Linear GP on MountainCar-v0 (3 actions: argmax over 3 output registers), sized for 2 cores.
+evolution:
+  mu: 50
+  lambda_: 50
+  generations: 50
+algo:
+  init_min_length: 5           # Videau's 2..5 instruction programs shrink under deletion (0.6 vs
+  init_max_length: 15          # insertion 0.3): seen stuck at one instruction and ~210 on CartPole
+  reevaluation:
+    simulation_budget: 5
+    budget_schedule: [[10, 10], [25, 20], [40, 40]]
+  # best.json: the highest mean return among those with >= 10 episodes (Videau's pick, the least
+  # complex among the most re-assessed, chose an early x3 > x0 at 128 on CartPole seed 0)
+  final_pick: best
