@@ -460,7 +460,8 @@ def assess(
     """
     k, n = _lane_shape(env)
     tracker = EpisodeTracker(k, n, n_episodes, device=env.device or "cpu")
-    vec = _lane_vector_env(env) if direct and (env.device in (None, torch.device("cpu"))) else None
+    on_cpu = env.device is None or env.device.type == "cpu"
+    vec = _lane_vector_env(env) if direct and on_cpu else None
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         if vec is not None:
             _assess_direct(vec, policy, tracker, k, n, max_steps)
@@ -500,7 +501,7 @@ def _assess_direct(vec: _LaneSyncVectorEnv, policy, tracker: EpisodeTracker, k: 
     while not tracker.finished:
         _check_steps(steps, max_steps)
         td.set("observation", torch.as_tensor(obs, dtype=torch.float32).reshape(k, n, -1))
-        actions = policy(td).get("action").reshape(-1).numpy()
+        actions = policy(td).get("action").reshape(-1).cpu().numpy()
         vec.step_mask = tracker.active.reshape(-1).numpy()
         try:
             obs, reward, terminated, truncated, _ = vec.step(actions)

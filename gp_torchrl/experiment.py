@@ -14,6 +14,7 @@ and a call counter before every call, so the resumed run ends exactly as an unin
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import os
@@ -285,15 +286,25 @@ _NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo
                     "algo.final_pick_share", "algo.final_pick_min_episodes")
 
 
-def _run_config(cfg: DictConfig) -> dict:
-    config = OmegaConf.to_container(cfg, resolve=True)
+def _without_nulls(node):
+    """``node`` without its None-valued keys (an optional key added to the config later, left at
+    None, does not make an older checkpoint another config's)."""
+    if isinstance(node, dict):
+        return {k: _without_nulls(v) for k, v in node.items() if v is not None}
+    return node
+
+
+def _run_config(cfg: DictConfig | dict) -> dict:
+    """The part of a config that decides what the generations compute."""
+    config = copy.deepcopy(cfg) if isinstance(cfg, dict) else OmegaConf.to_container(
+        cfg, resolve=True)
     for key in _NOT_GENERATIONS:
         *path, last = key.split(".")
         node = config
         for part in path:
             node = node.get(part, {})
         node.pop(last, None)
-    return config
+    return _without_nulls(config)
 
 
 def _random_states() -> dict:
@@ -320,7 +331,7 @@ def _load_checkpoint(path: Path, cfg: DictConfig) -> dict | None:
         raise ConfigError(
             f"{path} is not a readable checkpoint ({error}); remove it or set resume=false"
         ) from None
-    if checkpoint["config"] != _run_config(cfg):
+    if _run_config(checkpoint["config"]) != _run_config(cfg):
         raise ConfigError(
             f"{path.parent} holds a run of another config; use another run folder "
             f"(hydra.run.dir=...) or resume=false to overwrite it"

@@ -718,8 +718,9 @@ class Forest(nn.Module):
                 f"observations must be [B, {n_inputs}] or [K, *batch, {n_inputs}], got shape "
                 f"{tuple(observation.shape)}"
             )
-        if observation.dtype != constants.dtype:
-            observation = observation.to(constants.dtype)
+        if observation.dtype != constants.dtype or observation.device != constants.device:
+            # (env lanes live on the CPU: a CUDA Forest takes their observations as they come)
+            observation = observation.to(device=constants.device, dtype=constants.dtype)
         needs_grad = torch.is_grad_enabled() and (
             constants.requires_grad or observation.requires_grad
         )

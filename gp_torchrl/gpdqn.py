@@ -281,9 +281,10 @@ def train_population(
 
     # One env step of all K x N lanes per collector batch: the episode quotas are checked
     # after every step, so each individual trains on exactly its episodes.
-    collector = Collector(
+    collector = Collector(  # (a CUDA population: the collector moves steps to its device)
         env, policy, frames_per_batch=k * n, total_frames=-1,
-        auto_register_policy_transforms=False,
+        auto_register_policy_transforms=False, env_device=env.device,
+        policy_device=device, storing_device=device,
     )
     try:
         for data in collector:
