@@ -49,7 +49,8 @@ TREEGP_RUN = [
     "algo.reevaluation.budget_schedule=[[1,3]]", "final_eval_episodes=3", "progress=false",
     "env.max_episode_steps=60",
 ]
-RUNS = {"gpdqn": GPDQN_RUN, "treegp": TREEGP_RUN}
+LINEARGP_RUN = ["algo=lineargp", *TREEGP_RUN[1:]]
+RUNS = {"gpdqn": GPDQN_RUN, "treegp": TREEGP_RUN, "lineargp": LINEARGP_RUN}
 GENERATIONS = 12
 RESULT_FILES = ("checkpoint.json", "stats.csv", "pareto.json", "best.json")
 
@@ -161,7 +162,7 @@ def reference(tmp_path_factory):
 
 
 # --- 1. resume after SIGKILL ----------------------------------------------------------------------
-@pytest.mark.parametrize("algo", ["gpdqn", "treegp"])
+@pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp"])
 def test_run_killed_twice_resumes_to_exactly_the_uninterrupted_result(algo, reference, tmp_path):
     reference_dir = reference(algo)
     run_dir = tmp_path / "killed"
@@ -243,7 +244,7 @@ def test_atomic_write_keeps_the_old_file_when_the_write_dies_midway(tmp_path, mo
     assert not (tmp_path / ".checkpoint.json.tmp").exists()
 
 
-@pytest.mark.parametrize("algo", ["gpdqn", "treegp"])
+@pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp"])
 def test_checkpoint_is_plain_json_data(algo, reference):
     from gp_torchrl.experiment import ALGORITHMS, probe_env
 
@@ -256,11 +257,16 @@ def test_checkpoint_is_plain_json_data(algo, reference):
     assert checkpoint["generation"] == GENERATIONS
     assert all(isinstance(v, int) for v in checkpoint["random"]["torch"])
     assert all(isinstance(v, int) for v in checkpoint["random"]["python"][1])
-    # every individual is tree text the safe parser reads back to the same text
+    # every individual is tree text (or program data) the safe parser reads back to the same
     cfg = OmegaConf.create(checkpoint["config"])
     algorithm = ALGORITHMS[algo](cfg, RunContext(cfg, *probe_env(cfg.env.id)))
     assert len(checkpoint["population"]) == cfg.evolution.mu
     for state in checkpoint["population"]:
+        if algo == "lineargp":  # a program as plain JSON data, read back by the strict parser
+            from gp_torchrl.lineargp import program_body
+
+            assert program_body(algorithm.load(state)) == state["program"]
+            continue
         assert all(isinstance(text, str) for text in state["trees"])
         assert to_string(algorithm.load(state)) == state["trees"]
 
@@ -315,7 +321,7 @@ def test_a_checkpoint_is_parsed_never_evaluated(reference, tmp_path):
 
 
 # --- 2. determinism -------------------------------------------------------------------------------
-@pytest.mark.parametrize("algo", ["gpdqn", "treegp"])
+@pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp"])
 def test_same_seed_gives_identical_outputs_and_another_seed_does_not(algo, reference, tmp_path):
     from gp_torchrl.experiment import run
 
