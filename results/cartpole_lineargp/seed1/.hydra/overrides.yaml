@@ -1,0 +1,4 @@
+- env=cartpole
+- algo=lineargp
+- seed=1
+- progress=False

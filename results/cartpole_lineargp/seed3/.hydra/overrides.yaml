@@ -1,0 +1,4 @@
+- env=cartpole
+- algo=lineargp
+- seed=3
+- progress=False

@@ -1,0 +1,4 @@
+- env=cartpole
+- algo=treegp
+- seed=0
+- progress=False

@@ -1,0 +1,4 @@
+- env=cartpole
+- algo=treegp
+- seed=1
+- progress=False

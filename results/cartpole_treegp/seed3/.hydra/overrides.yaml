@@ -1,0 +1,4 @@
+- env=cartpole
+- algo=treegp
+- seed=3
+- progress=False

@@ -1,0 +1,4 @@
+- env=lunar
+- algo=treegp
+- seed=2
+- progress=False

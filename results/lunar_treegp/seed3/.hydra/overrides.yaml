@@ -1,0 +1,4 @@
+- env=lunar
+- algo=treegp
+- seed=3
+- progress=False

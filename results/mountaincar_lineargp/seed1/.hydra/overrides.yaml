@@ -1,0 +1,4 @@
+- env=mountaincar
+- algo=lineargp
+- seed=1
+- progress=False

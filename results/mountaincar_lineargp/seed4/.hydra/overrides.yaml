@@ -1,0 +1,4 @@
+- env=mountaincar
+- algo=lineargp
+- seed=4
+- progress=False

@@ -1,0 +1,4 @@
+- env=mountaincar
+- algo=treegp
+- seed=2
+- progress=False
