@@ -102,8 +102,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
 from gp_torchrl.actors import ArgmaxAction
-from gp_torchrl.algorithm import Algorithm
-from gp_torchrl.evolution import ReturnComplexityFitness, vary
+from gp_torchrl.evolution import ReturnComplexityFitness
 from gp_torchrl.export import (
     _number,
     _RoundedPrinter,
@@ -114,12 +113,7 @@ from gp_torchrl.export import (
     _sympy_log,
 )
 from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS
-from gp_torchrl.reevaluation import (
-    Reevaluation,
-    ReevaluationSettings,
-    episodes_per_generation,
-    recommend,
-)
+from gp_torchrl.reevaluation import ReevaluatedAlgorithm
 
 __all__ = [
     "MAX_FORMULA_NODES",
@@ -1295,7 +1289,7 @@ def program_from_dict(entry: Mapping[str, Any]) -> Program:
 
 
 # --- the evolutionary loop (driven by gp_torchrl.experiment.run) ------------------------------
-class LinearGP(Algorithm):
+class LinearGP(ReevaluatedAlgorithm):
     """Videau's Linear GP: mutation only (``varOr`` with ``cxpb = 0``), one episode per new
     program and the re-evaluation rounds of ``gp_torchrl.reevaluation``, ``mu`` survivors by a
     tournament of ``tournament_size`` (5) on (mean return, complexity); ``best.json``: the least
@@ -1316,14 +1310,10 @@ class LinearGP(Algorithm):
             init_max_length=algo.init_max_length, tournament_size=algo.tournament_size,
             **OmegaConf.to_container(algo.mutation, resolve=True),
         )
-        self.settings = ReevaluationSettings(
-            **OmegaConf.to_container(algo.reevaluation, resolve=True)
-        )
-        self.reevaluation = Reevaluation(self.settings, self._assess, complexity)
+        self.setup_reevaluation(complexity)
 
-    @classmethod
-    def episodes_needed(cls, cfg, generation: int) -> int:
-        return episodes_per_generation(cfg, generation)
+    def new_individuals(self, n: int) -> list:
+        return self.toolbox.population(n)
 
     def policy(self, individuals):
         return TensorDictSequential(
@@ -1332,11 +1322,7 @@ class LinearGP(Algorithm):
             TensorDictModule(ArgmaxAction(), in_keys=["policy_output"], out_keys=["action"]),
         )
 
-    def _assess(self, individuals, episodes: int) -> list[list[float]]:
-        result = self.ctx.assess(self.policy(individuals), len(individuals), 1, episodes)
-        return [[float(r) for r in row] for row in result.returns.tolist()]
-
-    def _select(self, pool: list, k: int) -> list:
+    def select(self, pool: list, k: int) -> list:
         """``k`` survivors by tournament; a program chosen twice is cloned (with its returns),
         so that no two places of the population are one object."""
         chosen, seen = [], set()
@@ -1344,28 +1330,6 @@ class LinearGP(Algorithm):
             chosen.append(self.toolbox.clone(ind) if id(ind) in seen else ind)
             seen.add(id(ind))
         return chosen
-
-    def initial_population(self) -> list:
-        population = self.toolbox.population(self.cfg.evolution.mu)
-        budget = self.settings.budget(0)
-        self.reevaluation.assess_new(population, budget)
-        self.reevaluation.rounds(population, [0] * len(population), budget)
-        return population
-
-    def next_generation(self, population: list, generation: int) -> list:
-        evo = self.cfg.evolution
-        budget = self.settings.budget(generation)
-        offsets = [len(ind.returns) for ind in population]
-        offspring = vary(population, self.toolbox, evo.lambda_, evo.cxpb, evo.mutpb)
-        self.reevaluation.assess_new(offspring, budget)
-        pool = population + offspring
-        self.reevaluation.rounds(pool, offsets + [0] * len(offspring), budget)
-        return self._select(pool, evo.mu)
-
-    def recommend(self, population: list):
-        algo = self.cfg.algo
-        return recommend(population, algo.final_pick, algo.final_pick_share,
-                         algo.final_pick_min_episodes)
 
     def key(self, ind) -> tuple:
         return (tuple(remove_introns(ind)), ind.spec.constants)

@@ -27,8 +27,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from omegaconf import OmegaConf
+
+from gp_torchrl.algorithm import Algorithm
+from gp_torchrl.evolution import vary
 
 __all__ = [
+    "ReevaluatedAlgorithm",
     "Reevaluation",
     "ReevaluationSettings",
     "episodes_per_generation",
@@ -179,3 +184,54 @@ def pick_most_assessed(individuals: Sequence, share: float = 0.8):
     most = max(len(ind.returns) for ind in individuals)
     candidates = [ind for ind in individuals if len(ind.returns) >= share * most]
     return min(candidates, key=lambda ind: (ind.fitness.values[1], -ind.fitness.values[0]))
+
+
+class ReevaluatedAlgorithm(Algorithm):
+    """An algorithm on Videau's generation (Tree GP, Linear GP): subclasses set ``toolbox``
+    (``clone``, ``mutate``, ``mate``) and implement :meth:`new_individuals` and :meth:`select`;
+    ``self.reevaluation`` is built from ``algo.reevaluation`` by :meth:`setup_reevaluation`."""
+
+    def setup_reevaluation(self, complexity_of: Callable) -> None:
+        node = self.cfg.algo.reevaluation
+        self.settings = ReevaluationSettings(**OmegaConf.to_container(node, resolve=True))
+        self.reevaluation = Reevaluation(self.settings, self._assess, complexity_of)
+
+    def new_individuals(self, n: int) -> list:
+        """``n`` random individuals (the initial population)."""
+        raise NotImplementedError
+
+    def select(self, pool: list, k: int) -> list:
+        """``k`` survivors of ``pool`` (population + offspring)."""
+        raise NotImplementedError
+
+    @classmethod
+    def episodes_needed(cls, cfg, generation: int) -> int:
+        return episodes_per_generation(cfg, generation)
+
+    def _assess(self, individuals: Sequence, episodes: int) -> list[list[float]]:
+        """``episodes`` greedy episodes for each of ``individuals``, all at once on ``[K, 1]``
+        lanes."""
+        result = self.ctx.assess(self.policy(individuals), len(individuals), 1, episodes)
+        return [[float(r) for r in row] for row in result.returns.tolist()]
+
+    def initial_population(self) -> list:
+        population = self.new_individuals(self.cfg.evolution.mu)
+        budget = self.settings.budget(0)
+        self.reevaluation.assess_new(population, budget)
+        self.reevaluation.rounds(population, [0] * len(population), budget)
+        return population
+
+    def next_generation(self, population: list, generation: int) -> list:
+        evo = self.cfg.evolution
+        budget = self.settings.budget(generation)
+        offsets = [len(ind.returns) for ind in population]  # episodes before this generation
+        offspring = vary(population, self.toolbox, evo.lambda_, evo.cxpb, evo.mutpb)
+        self.reevaluation.assess_new(offspring, budget)
+        pool = population + offspring
+        self.reevaluation.rounds(pool, offsets + [0] * len(offspring), budget)
+        return self.select(pool, evo.mu)
+
+    def recommend(self, population: list):
+        algo = self.cfg.algo
+        return recommend(population, algo.final_pick, algo.final_pick_share,
+                         algo.final_pick_min_episodes)

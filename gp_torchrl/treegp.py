@@ -20,19 +20,12 @@ highest mean return among those with at least ``final_pick_min_episodes`` episod
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 from omegaconf import DictConfig, OmegaConf
 
-from gp_torchrl.algorithm import Algorithm, RunContext
-from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2, vary
+from gp_torchrl.algorithm import RunContext
+from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2
 from gp_torchrl.primitives import PRIMITIVE_SETS, make_pset
-from gp_torchrl.reevaluation import (
-    Reevaluation,
-    ReevaluationSettings,
-    episodes_per_generation,
-    recommend,
-)
+from gp_torchrl.reevaluation import ReevaluatedAlgorithm, ReevaluationSettings
 
 __all__ = ["TreeGP", "reevaluation_settings"]
 
@@ -42,7 +35,7 @@ def reevaluation_settings(node: DictConfig) -> ReevaluationSettings:
     return ReevaluationSettings(**OmegaConf.to_container(node, resolve=True))
 
 
-class TreeGP(Algorithm):
+class TreeGP(ReevaluatedAlgorithm):
     name = "treegp"
 
     def __init__(self, cfg: DictConfig, ctx: RunContext):
@@ -64,40 +57,12 @@ class TreeGP(Algorithm):
             constant_relative=True,
             node_replacement_rate=algo.node_replacement_rate,
         )
-        self.settings = reevaluation_settings(algo.reevaluation)
-        self.reevaluation = Reevaluation(self.settings, self._assess, lambda ind: ind.complexity)
+        self.setup_reevaluation(lambda ind: ind.complexity)
 
-    def _assess(self, individuals: Sequence, episodes: int) -> list[list[float]]:
-        """``episodes`` greedy episodes for each of ``individuals``, all at once."""
-        result = self.ctx.assess(self.policy(individuals), len(individuals), 1, episodes)
-        return [[float(r) for r in row] for row in result.returns.tolist()]
-
-    @classmethod
-    def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:
-        return episodes_per_generation(cfg, generation)
-
-    def initial_population(self) -> list:
+    def new_individuals(self, n: int) -> list:
         evo = self.cfg.evolution
-        population = init_population(
-            self.pset, evo.mu, self.n_trees, min_depth=evo.init_min_depth,
-            max_depth=evo.init_max_depth,
-        )
-        budget = self.settings.budget(0)
-        self.reevaluation.assess_new(population, budget)
-        self.reevaluation.rounds(population, [0] * len(population), budget)
-        return population
+        return init_population(self.pset, n, self.n_trees, min_depth=evo.init_min_depth,
+                               max_depth=evo.init_max_depth)
 
-    def next_generation(self, population: list, generation: int) -> list:
-        evo = self.cfg.evolution
-        budget = self.settings.budget(generation)
-        offsets = [len(ind.returns) for ind in population]
-        offspring = vary(population, self.toolbox, evo.lambda_, evo.cxpb, evo.mutpb)
-        self.reevaluation.assess_new(offspring, budget)
-        pool = population + offspring
-        self.reevaluation.rounds(pool, offsets + [0] * len(offspring), budget)
-        return select_nsga2(pool, evo.mu)
-
-    def recommend(self, population: list):
-        algo = self.cfg.algo
-        return recommend(population, algo.final_pick, algo.final_pick_share,
-                         algo.final_pick_min_episodes)
+    def select(self, pool: list, k: int) -> list:
+        return select_nsga2(pool, k)

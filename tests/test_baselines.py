@@ -287,7 +287,7 @@ def test_linear_gp_tournament_keeps_the_best_and_never_aliases_survivors():
         program.fitness.values = (ret, float(comp))
         pool.append(program)
     random.seed(0)
-    survivors = algo._select(pool, 3)
+    survivors = algo.select(pool, 3)
     # return ties go to the lower complexity: (50, 2) wins every tournament
     assert all(s.fitness.values == (50.0, 2.0) for s in survivors)
     assert len({id(s) for s in survivors}) == 3
