@@ -1,0 +1,4 @@
+- env=lunar
+- algo=gpdqn
+- seed=1
+- progress=False

@@ -1,0 +1,4 @@
+- env=lunar
+- algo=gpdqn
+- seed=2
+- progress=False

@@ -1,0 +1,4 @@
+- env=lunar
+- algo=gpdqn
+- seed=3
+- progress=False

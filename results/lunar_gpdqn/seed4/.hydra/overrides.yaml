@@ -1,0 +1,4 @@
+- env=lunar
+- algo=gpdqn
+- seed=4
+- progress=False
