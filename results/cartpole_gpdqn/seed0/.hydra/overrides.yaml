@@ -1,3 +1,5 @@
 - env=cartpole
+- algo=gpdqn
 - seed=0
 - progress=False
+- resume=False

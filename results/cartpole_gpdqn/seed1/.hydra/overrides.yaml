@@ -1,3 +1,5 @@
 - env=cartpole
+- algo=gpdqn
 - seed=1
 - progress=False
+- resume=False

@@ -1,3 +1,5 @@
 - env=cartpole
+- algo=gpdqn
 - seed=3
 - progress=False
+- resume=False

@@ -1,3 +1,5 @@
 - env=cartpole
+- algo=gpdqn
 - seed=4
 - progress=False
+- resume=False

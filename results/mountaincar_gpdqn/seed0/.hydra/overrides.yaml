@@ -1,3 +1,5 @@
 - env=mountaincar
+- algo=gpdqn
 - seed=0
 - progress=False
+- resume=False

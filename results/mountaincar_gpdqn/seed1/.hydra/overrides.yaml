@@ -1,3 +1,5 @@
 - env=mountaincar
+- algo=gpdqn
 - seed=1
 - progress=False
+- resume=False

@@ -1,9 +1,9 @@
 hydra:
   run:
-    dir: outputs/${now:%Y-%m-%d_%H-%M-%S}_${env.name}_${algo.name}_seed${seed}
+    dir: outputs/${env.name}_${algo.name}_seed${seed}/${hydra.job.override_dirname}
   sweep:
-    dir: results/mountaincar_gpdqn
-    subdir: seed${seed}
+    dir: results
+    subdir: ${env.name}_${algo.name}/seed${seed}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
   sweeper:
@@ -110,17 +110,19 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=results/mountaincar_gpdqn
-    - hydra.sweep.subdir=seed${seed}
+    - hydra.sweep.dir=results
+    - hydra.sweep.subdir=${env.name}_${algo.name}/seed${seed}
     - hydra.mode=MULTIRUN
     task:
     - env=mountaincar
+    - algo=gpdqn
     - seed=2
     - progress=False
+    - resume=False
   job:
     name: train
     chdir: false
-    override_dirname: env=mountaincar,progress=False,seed=2
+    override_dirname: ''
     id: '1'
     num: 1
     config_name: config
@@ -130,7 +132,12 @@ hydra:
       override_dirname:
         kv_sep: '='
         item_sep: ','
-        exclude_keys: []
+        exclude_keys:
+        - env
+        - algo
+        - seed
+        - progress
+        - resume
   runtime:
     version: 1.3.8
     version_base: '1.3'

@@ -1,3 +1,5 @@
 - env=mountaincar
+- algo=gpdqn
 - seed=2
 - progress=False
+- resume=False

@@ -1,3 +1,20 @@
+seed: 3
+device: cpu
+final_eval_episodes: 100
+threads: 1
+progress: false
+logger: csv
+resume: false
+evolution:
+  mu: 20
+  lambda_: 20
+  generations: 30
+  max_episodes: null
+  cxpb: 0.3
+  mutpb: 0.6
+  height_limit: 8
+  init_min_depth: 1
+  init_max_depth: 3
 env:
   name: mountaincar
   id: MountainCar-v0
@@ -15,6 +32,7 @@ algo:
   lamarckian: true
   constant_mutation_rate: 0.2
   constant_sigma: 0.1
+  constant_relative: true
   dqn:
     gamma: 0.99
     lr: 0.01
@@ -32,18 +50,3 @@ buffer:
 target:
   mode: hard
   interval: 200
-seed: 3
-device: cpu
-final_eval_episodes: 100
-threads: 1
-progress: false
-logger: csv
-evolution:
-  mu: 20
-  lambda_: 20
-  generations: 30
-  cxpb: 0.3
-  mutpb: 0.6
-  height_limit: 8
-  init_min_depth: 1
-  init_max_depth: 3

@@ -1,3 +1,5 @@
 - env=mountaincar
+- algo=gpdqn
 - seed=3
 - progress=False
+- resume=False
