@@ -53,15 +53,17 @@ class ArgmaxAction(nn.Module):
 
 
 def make_policy_actor(
-    forest: Forest,
+    forest: Forest | nn.Module,
     *,
     in_key: str = "observation",
     out_key: str = "action",
     output_key: str = "policy_output",
 ) -> TensorDictSequential:
-    """A direct-policy actor: ``in_key`` -> ``output_key`` (Forest) -> ``out_key`` (action index).
+    """A direct-policy actor: ``in_key`` -> ``output_key`` (a Forest, or any population module
+    mapping ``[K, *batch, n]`` to ``[K, *batch, A]`` such as Linear GP's ``ProgramBatch``) ->
+    ``out_key`` (action index).
 
-    For A == 1 the single tree is read as a bool (action 1 where true), as Videau's Tree GP
+    For A == 1 the single output is read as a bool (action 1 where true), as Videau's Tree GP
     does for two actions.
     """
     return TensorDictSequential(

@@ -35,8 +35,9 @@ from gp_torchrl.envs import assess, make_lanes, reseed
 from gp_torchrl.export import save_individuals
 from gp_torchrl.gpdqn import GPDQN, dqn_settings
 from gp_torchrl.lineargp import LinearGP, make_spec, make_toolbox
-from gp_torchrl.primitives import PRIMITIVE_SETS, PRIMITIVES
-from gp_torchrl.treegp import TreeGP, reevaluation_settings
+from gp_torchrl.primitives import resolve_names
+from gp_torchrl.reevaluation import reevaluation_settings
+from gp_torchrl.treegp import TreeGP
 
 __all__ = ["ConfigError", "STATS_COLUMNS", "run"]
 
@@ -126,16 +127,10 @@ def _check_keys(cfg: DictConfig) -> None:
 
 def _check_primitives(cfg: DictConfig) -> None:
     names = cfg.algo.primitives
-    if isinstance(names, str):
-        if names not in PRIMITIVE_SETS:
-            raise ConfigError(
-                f"unknown primitive set {names!r}; known: {sorted(PRIMITIVE_SETS)} or a list of "
-                f"primitive names"
-            )
-        return
-    unknown = [name for name in names if name not in PRIMITIVES]
-    if unknown:
-        raise ConfigError(f"unknown primitive(s) {unknown}; known: {sorted(PRIMITIVES)}")
+    try:
+        resolve_names(names if isinstance(names, str) else list(names))
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
 
 
 def _check_gpdqn(cfg: DictConfig) -> None:

@@ -37,7 +37,7 @@ from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
 from gp_torchrl.envs import EpisodeTracker
 from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2, vary
 from gp_torchrl.forest import Forest
-from gp_torchrl.primitives import PRIMITIVE_SETS, make_pset
+from gp_torchrl.primitives import make_pset, resolve_names
 
 __all__ = [
     "GPDQN",
@@ -324,8 +324,7 @@ class GPDQN(Algorithm):
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         super().__init__(cfg, ctx)
         algo, evo = cfg.algo, cfg.evolution
-        names = algo.primitives
-        self.primitives = list(PRIMITIVE_SETS[names] if isinstance(names, str) else names)
+        self.primitives = list(resolve_names(algo.primitives))
         self.pset = make_pset(
             ctx.n_inputs, self.primitives, constant_range=tuple(algo.constant_range)
         )

@@ -98,10 +98,9 @@ import sympy
 import torch
 from deap import base, tools
 from omegaconf import OmegaConf
-from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
-from gp_torchrl.actors import ArgmaxAction
+from gp_torchrl.actors import make_policy_actor
 from gp_torchrl.evolution import ReturnComplexityFitness
 from gp_torchrl.export import (
     _number,
@@ -1316,11 +1315,7 @@ class LinearGP(ReevaluatedAlgorithm):
         return self.toolbox.population(n)
 
     def policy(self, individuals):
-        return TensorDictSequential(
-            TensorDictModule(ProgramBatch(list(individuals), device=self.ctx.device),
-                             in_keys=["observation"], out_keys=["policy_output"]),
-            TensorDictModule(ArgmaxAction(), in_keys=["policy_output"], out_keys=["action"]),
-        )
+        return make_policy_actor(ProgramBatch(list(individuals), device=self.ctx.device))
 
     def select(self, pool: list, k: int) -> list:
         """``k`` survivors by tournament; a program chosen twice is cloned (with its returns),

@@ -17,9 +17,9 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from deap import gp
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import TensorDictModuleBase
 
-from gp_torchrl.actors import ArgmaxAction, make_policy_actor
+from gp_torchrl.actors import make_policy_actor
 from gp_torchrl.export import individual_from_dict
 from gp_torchrl.forest import Forest
 from gp_torchrl.primitives import PRIMITIVE_SETS, PRIMITIVES, make_pset
@@ -159,11 +159,7 @@ def _lineargp_policy(entry, n_inputs: int, n_actions: int, env_id: str, device):
             f"the Linear GP program has {have_outputs} outputs but {env_id} has {n_actions} "
             f"actions"
         )
-    module = ProgramBatch([program], device=device)
-    return TensorDictSequential(
-        TensorDictModule(module, in_keys=["observation"], out_keys=["policy_output"]),
-        TensorDictModule(ArgmaxAction(), in_keys=["policy_output"], out_keys=["action"]),
-    )
+    return make_policy_actor(ProgramBatch([program], device=device))
 
 
 def policy_from_entry(

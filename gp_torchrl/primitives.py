@@ -25,6 +25,7 @@ __all__ = [
     "complexity",
     "make_pset",
     "node_complexity",
+    "resolve_names",
     "numpy_primitives",
 ]
 
@@ -144,7 +145,7 @@ def _uniform_constant(low: float, high: float):
     return functools.partial(random.uniform, low, high)
 
 
-def _resolve_names(primitives: str | Iterable[str]) -> tuple[str, ...]:
+def resolve_names(primitives: str | Iterable[str]) -> tuple[str, ...]:
     if isinstance(primitives, str):
         if primitives not in PRIMITIVE_SETS:
             raise ValueError(
@@ -192,7 +193,7 @@ def make_pset(
     low, high = (float(v) for v in constant_range)
     if not (np.isfinite(low) and np.isfinite(high) and low <= high):
         raise ValueError(f"constant_range must be finite with low <= high, got {constant_range}")
-    names = _resolve_names(primitives)
+    names = resolve_names(primitives)
 
     pset = gp.PrimitiveSetTyped("MAIN", [float] * n_inputs, output_type, prefix="x")
     for name in names:

@@ -40,6 +40,7 @@ __all__ = [
     "pick_best_assessed",
     "pick_most_assessed",
     "recommend",
+    "reevaluation_settings",
     "simulation_budget",
     "ucb_fitness",
 ]
@@ -90,11 +91,16 @@ class ReevaluationSettings:
         return simulation_budget(generation, self.simulation_budget, self.budget_schedule)
 
 
+def reevaluation_settings(node) -> ReevaluationSettings:
+    """``algo.reevaluation`` as :class:`ReevaluationSettings` (unknown keys: ``TypeError``)."""
+    return ReevaluationSettings(**OmegaConf.to_container(node, resolve=True))
+
+
 def episodes_per_generation(cfg, generation: int) -> int:
     """Episodes of one generation of a config (``evolution`` and ``algo.reevaluation``): one per
     new individual, plus ``budget * parallel_update`` (capped by the pool size)."""
     evo = cfg.evolution
-    settings = ReevaluationSettings(**dict(cfg.algo.reevaluation))
+    settings = reevaluation_settings(cfg.algo.reevaluation)
     new, pool = (evo.mu, evo.mu) if generation == 0 else (evo.lambda_, evo.mu + evo.lambda_)
     return new + settings.budget(generation) * min(settings.parallel_update, pool)
 
@@ -192,8 +198,7 @@ class ReevaluatedAlgorithm(Algorithm):
     ``self.reevaluation`` is built from ``algo.reevaluation`` by :meth:`setup_reevaluation`."""
 
     def setup_reevaluation(self, complexity_of: Callable) -> None:
-        node = self.cfg.algo.reevaluation
-        self.settings = ReevaluationSettings(**OmegaConf.to_container(node, resolve=True))
+        self.settings = reevaluation_settings(self.cfg.algo.reevaluation)
         self.reevaluation = Reevaluation(self.settings, self._assess, complexity_of)
 
     def new_individuals(self, n: int) -> list:

@@ -20,19 +20,14 @@ highest mean return among those with at least ``final_pick_min_episodes`` episod
 
 from __future__ import annotations
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from gp_torchrl.algorithm import RunContext
 from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2
-from gp_torchrl.primitives import PRIMITIVE_SETS, make_pset
-from gp_torchrl.reevaluation import ReevaluatedAlgorithm, ReevaluationSettings
+from gp_torchrl.primitives import make_pset, resolve_names
+from gp_torchrl.reevaluation import ReevaluatedAlgorithm
 
-__all__ = ["TreeGP", "reevaluation_settings"]
-
-
-def reevaluation_settings(node: DictConfig) -> ReevaluationSettings:
-    """``algo.reevaluation`` as :class:`ReevaluationSettings` (unknown keys: ``TypeError``)."""
-    return ReevaluationSettings(**OmegaConf.to_container(node, resolve=True))
+__all__ = ["TreeGP"]
 
 
 class TreeGP(ReevaluatedAlgorithm):
@@ -41,8 +36,7 @@ class TreeGP(ReevaluatedAlgorithm):
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         super().__init__(cfg, ctx)
         algo, evo = cfg.algo, cfg.evolution
-        names = algo.primitives
-        self.primitives = list(PRIMITIVE_SETS[names] if isinstance(names, str) else names)
+        self.primitives = list(resolve_names(algo.primitives))
         self.bool_policy = ctx.n_actions == 2  # one bool tree: true = action 1
         self.n_trees = 1 if self.bool_policy else ctx.n_actions
         self.pset = make_pset(
