@@ -55,13 +55,14 @@ from gymnasium.vector.utils import concatenate
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
-from torchrl.envs import BatchSizeTransform, EnvBase, GymWrapper, TransformedEnv
+from torchrl.envs import BatchSizeTransform, EnvBase, GymWrapper, Transform, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 __all__ = [
     "LANE_SEED_STRIDE",
     "Assessment",
     "EpisodeTracker",
+    "TrackEpisodes",
     "assess",
     "lane_seeds",
     "make_lanes",
@@ -281,7 +282,11 @@ class EpisodeTracker:
     ones included); everything is tensor ops over ``[K, N]``, no Python loop over lanes. In a
     manual ``step_and_maybe_reset`` loop on :func:`make_lanes` lanes, set
     ``td["_step"] = tracker.active`` before stepping: frozen lanes are then paused, not simulated
-    (as :func:`assess` does). With a collector, feed its batches to :meth:`update_rollout`.
+    (as :func:`assess` does). With a collector, either feed its batches to
+    :meth:`update_rollout`, or add a :class:`TrackEpisodes` transform to the env so that the
+    tracker is updated inside the rollout, after every step (then a policy that writes
+    ``"_step"`` from :attr:`active` pauses lanes the step after their quota is met, even in the
+    middle of a multi-step batch).
 
     Attributes (after updates):
         returns: ``[K, E_max]`` float64, episode returns in start order (slot s = the s-th
@@ -291,6 +296,9 @@ class EpisodeTracker:
         active: ``[K, N]`` bool, lanes whose next transition counts.
         frames: ``[]`` int64, env steps counted on active lanes (= the sum of the lengths of the
             completed episodes once :attr:`finished`).
+        changes: ``int``, the number of updates on which some counted episode ended (so
+            :attr:`completed`, :attr:`started` and :attr:`active` changed); a cheap way for a
+            caller to skip recomputing what depends on them.
     """
 
     def __init__(
@@ -320,6 +328,7 @@ class EpisodeTracker:
         )
         self._lengths = torch.zeros(k, self.n_slots + 1, dtype=torch.long, device=device)
         self.frames = torch.zeros((), dtype=torch.long, device=device)
+        self.changes = 0
 
     @property
     def returns(self) -> Tensor:
@@ -357,6 +366,7 @@ class EpisodeTracker:
         if bool(ended.any()):  # (most steps end no episode: skip the bookkeeping)
             self._record(ended)
             self._restart(ended)
+            self.changes += 1
         return counted
 
     def update_rollout(self, reward: Tensor, done: Tensor) -> Tensor:
@@ -386,6 +396,50 @@ class EpisodeTracker:
         self.slot = torch.where(restart, self.started[:, None] + rank, self.slot)
         self.started += restart.sum(1)
         self.active = (self.active & ~ended) | restart
+
+
+class TrackEpisodes(Transform):
+    """Env transform: updates an :class:`EpisodeTracker` from every step's ``("next", "reward")``
+    and ``("next", "done")``, inside ``env.step`` (so inside a collector's rollout).
+
+    Add it last to a ``[K, N]`` env (``TransformedEnv(env, TrackEpisodes(tracker))``: torchrl
+    unwraps the env's own transforms into a new env, the original env is not changed). A
+    policy that writes ``"_step"`` from ``tracker.active`` then always sees the current mask,
+    also within a batch of several steps, so no lane outlives its individual's quota.
+
+    Each update's ``[K, N]`` counted mask (:meth:`EpisodeTracker.update`) is kept until
+    :meth:`take` collects them; ``on_update(tracker)`` (optional) runs after every update (e.g.
+    an exploration schedule driven by completed episodes). A step where every lane is paused is
+    skipped by torchrl without calling the transform (no lane counts then; :meth:`take` fills
+    it in). Resets pass through untouched.
+    """
+
+    def __init__(self, tracker: EpisodeTracker, on_update=None):
+        super().__init__()
+        self.tracker = tracker
+        self.on_update = on_update
+        self._counted: list[Tensor] = []
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        counted = self.tracker.update(next_tensordict.get("reward"), next_tensordict.get("done"))
+        self._counted.append(counted)
+        if self.on_update is not None:
+            self.on_update(self.tracker)
+        return next_tensordict
+
+    def take(self, steps: int) -> Tensor:
+        """The counted masks of the last ``steps`` steps as ``[K, N, steps]`` (time last, as a
+        collector batch), and forget them. Steps torchrl skipped (all lanes paused: the tracker
+        had finished) are the last ones; they count nowhere."""
+        counted = self._counted
+        self._counted = []
+        if len(counted) > steps:
+            raise RuntimeError(f"{len(counted)} env steps tracked, expected at most {steps}")
+        if len(counted) < steps:
+            counted.extend([torch.zeros_like(self.tracker.active)] * (steps - len(counted)))
+        if steps == 1:
+            return counted[0][..., None]
+        return torch.stack(counted, dim=-1)
 
 
 # --- assessment -----------------------------------------------------------------------------------

@@ -136,6 +136,8 @@ def _check_primitives(cfg: DictConfig) -> None:
 def _check_gpdqn(cfg: DictConfig) -> None:
     for key in ("algo.lanes_per_individual", "algo.train_episodes", "algo.eval_episodes"):
         _integer(cfg, key)
+    if OmegaConf.select(cfg, "algo.dqn.train_freq") is not None:  # (older configs lack it)
+        _integer(cfg, "algo.dqn.train_freq")
     if cfg.buffer.mode not in ("none", "individual", "shared"):
         raise ConfigError(f"unknown buffer mode {cfg.buffer.mode!r}: none, individual or shared")
     if cfg.target.mode not in ("hard", "soft"):

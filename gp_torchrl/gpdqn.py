@@ -28,13 +28,13 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.modules import EGreedyModule
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from gp_torchrl.actors import make_q_actor
 from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
-from gp_torchrl.envs import EpisodeTracker
+from gp_torchrl.envs import EpisodeTracker, TrackEpisodes
 from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2, vary
 from gp_torchrl.forest import Forest
 from gp_torchrl.primitives import make_pset, resolve_names
@@ -59,6 +59,11 @@ _TRANSITION_KEYS = (
 )
 
 
+# Collector options: no trajectory ids (unused here: they cost a few ops per step) and the
+# batch returned in place (no copy per batch; the loop is done with a batch before the next)
+_COLLECTOR_OPTIONS = {"track_traj_ids": False, "return_same_td": True}
+
+
 @dataclass
 class DQNSettings:
     """DQN hyperparameters shared by every individual (``algo.dqn`` in the config)."""
@@ -66,7 +71,8 @@ class DQNSettings:
     gamma: float = 0.99
     lr: float = 0.01  # Adam learning rate
     batch_size: int = 64  # transitions per individual per update (replay buffers)
-    updates_per_step: int = 1  # gradient updates per env step (all lanes)
+    train_freq: int = 1  # env steps (of all lanes) per collector batch
+    updates_per_step: int = 1  # gradient updates per collector batch (of train_freq env steps)
     loss: str = "l2"  # "l2" (MSE) or "smooth_l1" (Huber)
     grad_clip: float = 10.0  # per-individual gradient-norm clipping
     eps_start: float = 1.0  # epsilon-greedy, per individual: linear from eps_start ...
@@ -106,14 +112,17 @@ class TrainResult:
 
 # --- replay ---------------------------------------------------------------------------------------
 class _Replay:
-    """The three buffer modes behind one interface: ``add`` a step, ``sample`` a [K, B] batch.
+    """The three buffer modes behind one interface: ``add`` a collector batch (``[K, N, T]``,
+    T env steps, time last), ``sample`` a [K, B] batch.
 
-    * none: the batch is the step just collected (``[K, N]``), weights = counted lanes.
+    * none: the batch is the T steps just collected (``[K, N * T]``), weights = counted lanes.
     * individual: storage of steps ``[K, N]`` (individual k's slice holds only its own lanes);
       a sample of S steps gives individual k the ``[S * N]`` transitions of its own lanes,
       weighted by whether they counted. Individuals never mix.
     * shared: storage of single transitions from every individual's counted lanes; every
       individual draws its own ``batch_size`` transitions from all of them.
+
+    Steps enter the storages in time order (step by step), so the oldest are overwritten first.
     """
 
     def __init__(self, settings: ReplaySettings, n_individuals: int, lanes: int, batch_size: int):
@@ -138,16 +147,22 @@ class _Replay:
         else:
             raise ValueError(f"unknown buffer mode {self.mode!r}: use none, individual or shared")
 
-    def add(self, step: TensorDictBase, counted: torch.Tensor) -> None:
-        """``step``: one env step ``[K, N]`` of transitions; ``counted``: ``[K, N]`` bool."""
-        step = step.select(*_TRANSITION_KEYS)
-        step["weight"] = counted.to(torch.float32)
+    def add(self, batch: TensorDictBase, counted: torch.Tensor) -> None:
+        """``batch``: ``[K, N, T]`` transitions (T env steps, time last, as a collector batch)
+        or one step ``[K, N]``; ``counted``: bool of the same shape."""
+        if batch.batch_dims == 2:  # one step
+            batch, counted = batch.unsqueeze(-1), counted[..., None]
+        batch = batch.select(*_TRANSITION_KEYS)
+        batch["weight"] = counted.to(torch.float32)
         if self.mode == "none":
-            self.last = step
+            self.last = batch.reshape(self.k, -1)
         elif self.mode == "individual":
-            self.buffer.add(step)
+            if batch.shape[-1] == 1:
+                self.buffer.add(batch[..., 0])
+            else:
+                self.buffer.extend(batch.permute(2, 0, 1))  # [T, K, N]: step by step
         elif counted.any():
-            self.buffer.extend(step[counted])
+            self.buffer.extend(batch.permute(2, 0, 1)[counted.permute(2, 0, 1)])
 
     def ready(self) -> bool:
         if self.mode == "none":
@@ -220,8 +235,17 @@ def train_population(
     when ``lamarckian`` (offspring inherit them), else into copies (``TrainResult.trained``), so
     the genotypes keep their constants. Bootstrapping stops on termination, not on truncation
     (torchrl's TD(0) estimator reads ``("next", "terminated")``).
+
+    The collector gathers ``dqn.train_freq`` env steps of all lanes per batch, then
+    ``dqn.updates_per_step`` gradient updates follow. The episode tracker is updated inside the
+    rollout after every step (a :class:`~gp_torchrl.envs.TrackEpisodes` transform on a copy of
+    ``env``'s transforms; ``env`` itself is not changed), so lanes pause the step after their
+    individual has its episodes and epsilon follows the completed episodes step by step.
     """
+    if not (isinstance(dqn.train_freq, int) and dqn.train_freq >= 1):
+        raise ValueError(f"algo.dqn.train_freq must be an integer >= 1, got {dqn.train_freq!r}")
     k, n = env.batch_size
+    steps_per_batch = dqn.train_freq
     if not lamarckian:
         individuals = [copy.deepcopy(list(ind)) for ind in individuals]
     forest = Forest(individuals, pset, device=device)
@@ -233,6 +257,18 @@ def train_population(
     # schedule, driven by its own completed episodes (see _epsilon), not by env steps
     explore.eps = torch.full((k, 1), dqn.eps_start, device=device)
     tracker = EpisodeTracker(k, n, train_episodes, device=device)
+    seen_changes = [tracker.changes]
+
+    def follow_epsilon(tracker: EpisodeTracker) -> None:
+        """After every env step: each individual's epsilon from its completed episodes (they
+        only change when an episode ends)."""
+        if tracker.changes != seen_changes[0]:
+            seen_changes[0] = tracker.changes
+            explore.eps.copy_(_epsilon(dqn, tracker.completed, train_episodes)[:, None])
+
+    tracking = TrackEpisodes(tracker, on_update=follow_epsilon)
+    # (auto-unwrapped: a new env on the same base env with env's transforms then tracking)
+    tracked_env = TransformedEnv(env, tracking, auto_unwrap=True)
     # lanes whose individual has all its episodes are paused (not simulated): "_step" = active
     pause_done_lanes = TensorDictModule(
         _ActiveLanes(tracker), in_keys=["observation"], out_keys=["_step"]
@@ -279,21 +315,20 @@ def train_population(
         updater.step()
         updates += 1
 
-    # One env step of all K x N lanes per collector batch: the episode quotas are checked
-    # after every step, so each individual trains on exactly its episodes.
+    # train_freq env steps of all K x N lanes per collector batch: the episode quotas are
+    # checked after every step (tracking), so each individual trains on exactly its episodes.
     collector = Collector(  # (a CUDA population: the collector moves steps to its device)
-        env, policy, frames_per_batch=k * n, total_frames=-1,
+        tracked_env, policy, frames_per_batch=steps_per_batch * k * n, total_frames=-1,
         auto_register_policy_transforms=False, env_device=env.device,
-        policy_device=device, storing_device=device,
+        policy_device=device, storing_device=device, **_COLLECTOR_OPTIONS,
     )
     try:
-        for data in collector:
-            step = data[..., 0] if data.batch_dims == 3 else data
-            counted = tracker.update(step["next", "reward"], step["next", "done"])
-            explore.eps.copy_(_epsilon(dqn, tracker.completed, train_episodes)[:, None])
-            buffer.add(step, counted)
+        for data in collector:  # [K, N, T]
+            counted = tracking.take(steps_per_batch)  # [K, N, T]
+            buffer.add(data, counted)
             if buffer.ready():
-                learning = counted.any(dim=1)  # an individual with all its episodes is done
+                # an individual with all its episodes (before this batch) is done
+                learning = counted.flatten(1).any(dim=1)
                 for _ in range(dqn.updates_per_step):
                     update(learning)
             if tracker.finished:

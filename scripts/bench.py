@@ -37,6 +37,7 @@ reference and, for gradients, against naive torch autograd).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import math
 import random
@@ -885,6 +886,8 @@ def gpdqn_args(parser: argparse.ArgumentParser) -> None:
                         help="N, lanes per individual (default: algo.lanes_per_individual)")
     parser.add_argument("--envs", default=",".join(GPDQN_ENVS),
                         help=f"comma-separated conf/env names (default {','.join(GPDQN_ENVS)})")
+    parser.add_argument("--train-freq", type=int, default=None,
+                        help="env steps per collector batch (default: algo.dqn.train_freq)")
     parser.add_argument("--split-runs", type=int, default=None,
                         help="instrumented runs per env for the time split (default 3, quick 1)")
     parser.add_argument("--profile", type=int, default=0, metavar="N",
@@ -935,6 +938,8 @@ def _gpdqn_case(name: str, args) -> GpdqnCase:
     probe.close()
 
     dqn, replay, target = dqn_settings(cfg)  # the run's own parsing (unknown keys: errors)
+    if args.train_freq is not None:
+        dqn = dataclasses.replace(dqn, train_freq=args.train_freq)
     pset = make_pset(n_inputs, algo.primitives, constant_range=tuple(algo.constant_range))
     random.seed(args.seed)
     population = init_population(pset, k, n_actions, min_depth=evo.init_min_depth,
@@ -1302,10 +1307,11 @@ def bench_gpdqn(args) -> int:
         print(f"bench gpdqn: unknown env config(s) {unknown or names}; known: "
               f"{sorted(p.stem for p in (CONF_DIR / 'env').glob('*.yaml'))}", file=sys.stderr)
         return 2
-    for option in ("episodes", "individuals", "lanes"):
+    for option in ("episodes", "individuals", "lanes", "train_freq"):
         value = getattr(args, option)
         if value is not None and value < 1:
-            print(f"bench gpdqn: --{option} must be >= 1, got {value}", file=sys.stderr)
+            print(f"bench gpdqn: --{option.replace('_', '-')} must be >= 1, got {value}",
+                  file=sys.stderr)
             return 2
     split_runs = args.split_runs if args.split_runs is not None else (1 if args.quick else 3)
     raw_time = args.min_time if args.quick else max(args.min_time, RAW_MIN_TIME)

@@ -278,3 +278,108 @@ def test_plain_torchrl_example_runs_and_trains_constants():
     formulas = [line for line in done.stdout.splitlines() if line.startswith("[")]
     assert len(formulas) == 4
     assert "x2 + 0.1*x3" not in formulas[0]  # the constants moved
+
+
+# --- train_freq: several env steps per collector batch -------------------------------------------
+def tagged_batch(first_step: int, steps: int) -> TensorDict:
+    """``steps`` env steps ``[K, N, T]`` (time last, as a collector batch) of tagged lanes."""
+    return torch.stack([tagged_step(first_step + t) for t in range(steps)], dim=-1)
+
+
+def test_no_buffer_with_several_steps_per_batch_trains_on_those_steps():
+    replay = _Replay(ReplaySettings("none"), K, N, batch_size=8)
+    counted = torch.ones(K, N, 3, dtype=torch.bool)
+    counted[1, 0, 2] = False
+    replay.add(tagged_batch(0, 3), torch.ones(K, N, 3, dtype=torch.bool))
+    replay.add(tagged_batch(3, 3), counted)
+    batch = replay.sample()
+    assert batch.batch_size == (K, N * 3)
+    owner = batch["observation"][..., 0]
+    assert torch.equal(owner, torch.arange(K, dtype=torch.float32)[:, None].expand_as(owner))
+    assert sorted(set(batch["observation"][..., 2].flatten().tolist())) == [3.0, 4.0, 5.0]
+    # each (lane, step) once, weighted by whether it counted
+    for k in range(K):
+        pairs = {(lane, step) for lane, step in batch["observation"][k, :, 1:3].tolist()}
+        assert pairs == {(lane, step) for lane in range(N) for step in (3.0, 4.0, 5.0)}
+    late = (batch["observation"][1, :, 1] == 0) & (batch["observation"][1, :, 2] == 5)
+    assert torch.equal(batch["weight"][1], (~late).float())
+    assert batch["weight"][[0, 2]].eq(1).all()
+
+
+@pytest.mark.parametrize("mode", ["individual", "shared"])
+def test_buffers_store_multi_step_batches_step_by_step(mode):
+    torch.manual_seed(0)
+    capacity = N * 5 if mode == "individual" else K * N * 5  # 5 steps of all lanes
+    replay = _Replay(ReplaySettings(mode, capacity=capacity, warmup=1), K, N, batch_size=8)
+    for first in (0, 4):  # 8 steps into a buffer of 5 steps: the 3 oldest are overwritten
+        replay.add(tagged_batch(first, 4), torch.ones(K, N, 4, dtype=torch.bool))
+    stored = replay.buffer[:]["observation"]
+    assert sorted(set(stored[..., 2].flatten().tolist())) == [3.0, 4.0, 5.0, 6.0, 7.0]
+    batch = replay.sample()
+    assert batch.batch_size == (K, 8)
+    if mode == "individual":  # individuals never mix
+        owner = batch["observation"][..., 0]
+        assert torch.equal(owner, torch.arange(K, dtype=torch.float32)[:, None].expand_as(owner))
+
+
+def cartpole_generation(mode: str, train_freq: int, episodes: int = 3, updates_per_step: int = 1):
+    random.seed(0)
+    torch.manual_seed(0)
+    env = make_lanes("CartPole-v1", 4, 2, seed=0, max_episode_steps=50)
+    pset = make_pset(4)
+    population = [Individual(t) for t in init_population(pset, 4, 2, min_depth=1, max_depth=3)]
+    try:
+        return train_population(
+            population, pset, env, train_episodes=episodes,
+            dqn=DQNSettings(batch_size=16, train_freq=train_freq,
+                            updates_per_step=updates_per_step),
+            replay=ReplaySettings(mode, capacity=1000, warmup=16), target=TargetSettings("soft"),
+        )
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("mode", ["none", "individual", "shared"])
+@pytest.mark.parametrize("train_freq", [3, 8])
+def test_several_steps_per_batch_train_exactly_their_episodes(mode, train_freq, monkeypatch):
+    from gp_torchrl import envs
+
+    simulated = []  # lanes the simulator stepped, per step
+    original = envs._LaneSyncVectorEnv.step
+
+    def spy(self, actions):
+        mask = self.step_mask
+        simulated.append(len(self.envs) if mask is None else int(mask.sum()))
+        return original(self, actions)
+
+    monkeypatch.setattr(envs._LaneSyncVectorEnv, "step", spy)
+    result = cartpole_generation(mode, train_freq, episodes=3)
+    assert result.episodes == 4 * 3
+    assert not result.returns.isnan().any()
+    # CartPole returns are episode lengths; the lanes are paused within a batch as soon as
+    # their individual has its episodes: the simulator ran exactly the counted steps
+    assert result.frames == int(result.returns.sum()) == sum(simulated)
+    assert result.updates > 0
+
+
+def test_no_buffer_with_train_freq_trains_on_every_counted_transition_once(monkeypatch):
+    from gp_torchrl import gpdqn
+
+    sampled = []
+    original = gpdqn._Replay.sample
+
+    def spy(self):
+        batch = original(self)
+        sampled.append((tuple(batch.batch_size), float(batch["weight"].sum())))
+        return batch
+
+    monkeypatch.setattr(gpdqn._Replay, "sample", spy)
+    result = cartpole_generation("none", train_freq=5)
+    assert result.updates == len(sampled) > 1
+    assert {shape for shape, _ in sampled} == {(4, 2 * 5)}  # [K, N * train_freq]
+    assert sum(weight for _, weight in sampled) == result.frames  # each counted step once
+
+
+def test_train_freq_must_be_a_positive_integer():
+    with pytest.raises(ValueError, match="train_freq must be an integer >= 1"):
+        cartpole_generation("none", train_freq=0)

@@ -14,7 +14,9 @@ dqn:
   gamma: 0.99
   lr: 0.01                   # Adam
   batch_size: 64             # transitions per individual per update (replay buffers)
-  updates_per_step: 1        # gradient updates per environment step
+  train_freq: 1              # env steps (of all lanes) per collector batch; >1 amortizes the
+                             # updates over several steps (buffer none: trains on those steps)
+  updates_per_step: 1        # gradient updates per collector batch (of train_freq env steps)
   loss: l2                   # l2 | smooth_l1 (Huber)
   grad_clip: 10.0            # per-individual gradient-norm clipping
   eps_start: 1.0             # epsilon-greedy (torchrl EGreedyModule), per individual: linear
