@@ -154,8 +154,8 @@ class _Replay:
             batch, counted = batch.unsqueeze(-1), counted[..., None]
         batch = batch.select(*_TRANSITION_KEYS)
         batch["weight"] = counted.to(torch.float32)
-        if self.mode == "none":
-            self.last = batch.reshape(self.k, -1)
+        if self.mode == "none":  # (one step: indexing is cheaper than a reshape)
+            self.last = batch[..., 0] if batch.shape[-1] == 1 else batch.reshape(self.k, -1)
         elif self.mode == "individual":
             if batch.shape[-1] == 1:
                 self.buffer.add(batch[..., 0])
@@ -301,13 +301,13 @@ def train_population(
         if bad.any():  # the deadly triad: mark, stop training, keep the others going
             diverged.logical_or_(bad)
             per_individual = torch.where(bad, 0.0, per_individual)
-        optimizer.zero_grad(set_to_none=False)
+        optimizer.zero_grad(set_to_none=True)  # (backward then writes the grad, no zero-fill)
         per_individual.sum().backward()
         grad = forest.constants.grad
         grad.masked_fill_(diverged[:, None] | ~torch.isfinite(grad), 0.0)
         _clip_per_individual(grad, dqn.grad_clip)
         frozen = ~learning | diverged
-        kept = forest.constants.detach()[frozen].clone() if frozen.any() else None
+        kept = forest.constants.detach()[frozen] if frozen.any() else None  # (a copy)
         optimizer.step()
         if kept is not None:
             with torch.no_grad():

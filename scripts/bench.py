@@ -7,6 +7,7 @@
     python scripts/bench.py gpdqn               # GP-DQN training frames/s vs raw env stepping
     python scripts/bench.py gpdqn --quick       # a smoke run of a few seconds
     python scripts/bench.py gpdqn --episodes 5 --envs lunar --profile 30
+    python scripts/bench.py gpdqn --train-freq 8  # 8 env steps per collector batch (algo.dqn)
     python scripts/bench.py baselines           # Tree GP assessment frames/s vs raw env stepping
     python scripts/bench.py baselines --algo lineargp --quick
 
@@ -26,8 +27,11 @@ Node evaluations: every node of every tree, leaves included, times the number of
 target updates) on the project's default GP-DQN config (Hydra ``conf/``, K = evolution.mu,
 N = algo.lanes_per_individual), beside a raw gymnasium ``SyncVectorEnv`` of the same K*N lanes
 stepping random actions, repeats interleaved; then, from separate instrumented runs, where the
-training wall time goes (env, policy, DQN update, replay, setup, gc). Exit 0 even when a target
-FAILs (2 for bad arguments).
+training wall time goes (env, policy, DQN update, replay, setup, gc). ``--train-freq T`` sets
+algo.dqn.train_freq: T env steps per collector batch, then algo.dqn.updates_per_step updates, so
+the update parts fall to about 1/T per env step. Episode lengths (so the number of env steps and
+the share of paused lanes) follow the learning, so frames and steps differ between values of T.
+Exit 0 even when a target FAILs (2 for bad arguments).
 
 Exit status of ``forest``: 0 when everything ran, even if speed targets FAIL; 1 when the Forest
 raised, returned a wrong shape, or computed wrong values (checked in float64 against the numpy
@@ -1110,13 +1114,14 @@ class PartTimer:
 GPDQN_PARTS = (
     ("env", "gym step (simulator)", "_LaneSyncVectorEnv.step: the K*N gymnasium sub-env steps"),
     ("env", "gym partial reset", "SyncVectorEnv.reset(reset_mask) of the lanes that finished"),
-    ("env", "torchrl env.step", "EnvBase.step minus gym: _LaneGymWrapper._step, action and "
-     "obs/reward/done conversion into a tensordict, BatchSizeTransform, spec checks"),
+    ("env", "torchrl env.step", "EnvBase.step minus gym and the tracker: _LaneGymWrapper._step, "
+     "action and obs/reward/done conversion into a tensordict, BatchSizeTransform, the "
+     "TrackEpisodes transform, spec checks"),
     ("env", "torchrl env.reset", "EnvBase.reset with the '_reset' mask, minus gym"),
     ("env", "torchrl step_mdp etc.", "EnvBase.step_and_maybe_reset minus env.step and env.reset: "
      "step_mdp (next root tensordict), done checks"),
     ("env", "collector overhead", "Collector iteration minus policy and env: carrier updates, "
-     "stacking the batch, traj ids, frame counting"),
+     "stacking the batch's train_freq steps, frame counting (calls: batches)"),
     ("policy", "Forest fwd (policy)", "Forest.forward on [K, N, n] observations, no_grad"),
     ("policy", "e-greedy fwd", "EGreedyModule.forward (random actions, epsilon mixing)"),
     ("policy", "policy rest", "TensorDictSequential plumbing, QValueModule argmax, _ActiveLanes"),
@@ -1136,13 +1141,16 @@ GPDQN_PARTS = (
     ("update", "target update", "HardUpdate/SoftUpdate.step"),
     ("update", "update() glue", "the rest of gpdqn's update(): weights, loss reduction, "
      "isfinite checks, grad masking"),
-    ("loop", "replay add", "_Replay.add: select keys, weight entry"),
-    ("loop", "episode tracker", "EpisodeTracker.update"),
-    ("loop", "epsilon schedule", "gpdqn._epsilon: per-individual epsilon from completed episodes"),
-    ("loop", "tensordict reads", "TensorDict __getitem__ in the loop: data[..., 0], "
-     "step['next', 'reward'], step['next', 'done']"),
-    ("loop", "train loop glue", "the rest of train_population's loop (buffer.ready, "
-     "tracker.finished, resuming the collector generator, freeing the last step's tensordicts)"),
+    ("loop", "replay add", "_Replay.add: select keys, weight entry, [K, N, T] batch to the "
+     "buffer's layout"),
+    ("loop", "episode tracker", "EpisodeTracker.update, every env step, inside env.step (the "
+     "TrackEpisodes transform)"),
+    ("loop", "epsilon schedule", "gpdqn._epsilon: per-individual epsilon from completed episodes "
+     "(recomputed after the steps where an episode ended)"),
+    ("loop", "tensordict reads", "TensorDict __getitem__ in train_population's own code "
+     "(update(): batch['weight'])"),
+    ("loop", "train loop glue", "the rest of train_population's loop (tracking.take, "
+     "buffer.ready, tracker.finished, resuming the collector generator)"),
     ("setup", "setup: Forest compile", "Forest(...) of the K individuals"),
     ("setup", "setup: DQNLoss", "DQNLoss(...) + make_value_estimator + target updater"),
     ("setup", "setup: Collector", "Collector(...): env reset, spec checks, policy probe call"),
