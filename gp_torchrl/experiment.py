@@ -106,7 +106,8 @@ KNOWN_KEYS = {
     "evolution": {"mu", "lambda_", "generations", "max_episodes", "cxpb", "mutpb",
                   "height_limit", "init_min_depth", "init_max_depth"},
     "algo@gpdqn": _TREE_ALGO | {"train_episodes", "eval_episodes", "lanes_per_individual",
-                                "train_survivors", "lamarckian", "constant_relative", "dqn"},
+                                "train_survivors", "reassess_episodes", "lamarckian",
+                                "constant_relative", "dqn"},
     "algo@treegp": _TREE_ALGO | _BASELINE | {"node_replacement_rate"},
     "algo@lineargp": _BASELINE | {"name", "operators", "calculation_registers", "constants",
                                   "init_min_length", "init_max_length", "max_length",
@@ -140,6 +141,11 @@ def _check_gpdqn(cfg: DictConfig) -> None:
         raise ConfigError(f"unknown buffer mode {cfg.buffer.mode!r}: none, individual or shared")
     if cfg.target.mode not in ("hard", "soft"):
         raise ConfigError(f"unknown target mode {cfg.target.mode!r}: hard or soft")
+    if cfg.algo.get("reassess_episodes") is not None:
+        _integer(cfg, "algo.reassess_episodes", minimum=0)
+        if cfg.algo.reassess_episodes > 0 and cfg.algo.train_survivors:
+            raise ConfigError("algo.reassess_episodes needs train_survivors=false (trained "
+                              "survivors are assessed afresh every generation)")
     try:
         dqn_settings(cfg)
     except (KeyError, TypeError) as error:

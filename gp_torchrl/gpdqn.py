@@ -356,10 +356,23 @@ class GPDQN(Algorithm):
         ):
             ind.phenotype = None if algo.lamarckian else phenotype
             ind.returns = [float(r) for r in returns]
-            mean = float(np.mean(ind.returns))
-            if diverged or not math.isfinite(mean):
-                mean = DIVERGED_RETURN  # marked worst; the run goes on
-            ind.fitness.values = (mean, float(ind.complexity))
+            _set_fitness(ind, diverged)
+
+    def _reassess(self, survivors: list) -> None:
+        """``reassess_episodes`` more greedy episodes for each survivor (not trained), added to
+        its returns: the fitness of an individual that stays is measured on ever more episodes,
+        so one lucky assessment does not keep it in the population for good."""
+        episodes = self.cfg.algo.get("reassess_episodes") or 0
+        if not survivors or episodes <= 0:
+            return
+        k, lanes = len(survivors), self.cfg.algo.lanes_per_individual
+        forest = Forest([ind.assessed_trees for ind in survivors], self.pset,
+                        device=self.ctx.device)
+        assessment = self.ctx.assess(make_q_actor(forest), k, lanes, episodes)
+        for ind, returns in zip(survivors, assessment.returns.tolist(), strict=True):
+            diverged = ind.fitness.values[0] == DIVERGED_RETURN
+            ind.returns = ind.returns + [float(r) for r in returns]
+            _set_fitness(ind, diverged)
 
     @classmethod
     def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:
@@ -367,7 +380,9 @@ class GPDQN(Algorithm):
         per_individual = algo.train_episodes + algo.eval_episodes
         if generation == 0:
             return evo.mu * per_individual
-        return (evo.lambda_ + (evo.mu if algo.train_survivors else 0)) * per_individual
+        if algo.train_survivors:  # survivors are trained and assessed afresh
+            return (evo.lambda_ + evo.mu) * per_individual
+        return evo.lambda_ * per_individual + evo.mu * (algo.get("reassess_episodes") or 0)
 
     def initial_population(self) -> list:
         evo = self.cfg.evolution
@@ -381,8 +396,20 @@ class GPDQN(Algorithm):
     def next_generation(self, population: list, generation: int) -> list:
         evo = self.cfg.evolution
         offspring = vary(population, self.toolbox, evo.lambda_, evo.cxpb, evo.mutpb)
-        self._train_and_assess(offspring + (population if self.cfg.algo.train_survivors else []))
+        if self.cfg.algo.train_survivors:
+            self._train_and_assess(offspring + population)
+        else:
+            self._train_and_assess(offspring)
+            self._reassess(population)
         return select_nsga2(population + offspring, evo.mu)
+
+
+def _set_fitness(ind, diverged: bool) -> None:
+    """(mean return, complexity); a diverged individual (or a non-finite mean) is marked worst."""
+    mean = float(np.mean(ind.returns))
+    if diverged or not math.isfinite(mean):
+        mean = DIVERGED_RETURN  # marked worst; the run goes on
+    ind.fitness.values = (mean, float(ind.complexity))
 
 
 def dqn_settings(cfg: DictConfig) -> tuple[DQNSettings, ReplaySettings, TargetSettings]:

@@ -227,6 +227,44 @@ def test_train_script_end_to_end_writes_every_output(tmp_path):
     assert len(logged.strip().splitlines()) == 3  # torchrl CSVLogger: one row per generation
 
 
+def test_survivors_reassessed_each_generation_accumulate_their_returns(tmp_path):
+    run_dir = tmp_path / "run"
+    cmd = [
+        sys.executable, str(ROOT / "scripts" / "train.py"),
+        "evolution.mu=4", "evolution.lambda_=4", "evolution.generations=3",
+        "algo.train_episodes=2", "algo.eval_episodes=2", "algo.lanes_per_individual=2",
+        "algo.reassess_episodes=3", "env.max_episode_steps=60", "final_eval_episodes=2",
+        "progress=false", f"hydra.run.dir={run_dir}",
+    ]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    rows = (run_dir / "stats.csv").read_text().splitlines()[1:]
+    # mu * (M + E) at generation 0, then lambda * (M + E) + mu * 3 re-assessment episodes
+    assert [int(r.split(",")[1]) for r in rows] == [16, 44, 72, 100]
+    population = json.loads((run_dir / "checkpoint.json").read_text())["population"]
+    lengths = sorted(len(ind["returns"]) for ind in population)
+    # an individual has its E episodes plus 3 per generation it survived into
+    assert all((n - 2) % 3 == 0 for n in lengths), lengths
+    assert lengths[-1] > 2  # someone survived a generation and was re-assessed
+    for ind in population:
+        assert ind["fitness"][0] == pytest.approx(sum(ind["returns"]) / len(ind["returns"]))
+
+
+def test_reassessment_and_training_survivors_exclude_each_other():
+    from hydra import compose, initialize_config_dir
+
+    from gp_torchrl.experiment import ConfigError, validate
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=["algo.reassess_episodes=2",
+                                           "algo.train_survivors=true"])
+        negative = compose("config", overrides=["algo.reassess_episodes=-1"])
+    with pytest.raises(ConfigError, match="reassess_episodes needs train_survivors=false"):
+        validate(cfg)
+    with pytest.raises(ConfigError, match="reassess_episodes must be an integer >= 0"):
+        validate(negative)
+
+
 def test_bad_config_fails_fast_with_one_line_and_no_run_folder(tmp_path):
     run_dir = tmp_path / "run"
     cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), "evolution.mu=0",
