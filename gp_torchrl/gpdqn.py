@@ -419,6 +419,16 @@ class GPDQN(Algorithm):
             return (evo.lambda_ + evo.mu) * per_individual
         return evo.lambda_ * per_individual + evo.mu * (algo.get("reassess_episodes") or 0)
 
+    def recommend(self, population: list):
+        """The highest fitness, then the simplest; with ``reassess_episodes``, among those
+        re-assessed at least once (if any): a newcomer's few episodes may be lucky ones."""
+        algo = self.cfg.algo
+        extra = algo.get("reassess_episodes") or 0
+        if extra > 0:
+            measured = [ind for ind in population if len(ind.returns) >= algo.eval_episodes + extra]
+            population = measured or population
+        return super().recommend(population)
+
     def initial_population(self) -> list:
         evo = self.cfg.evolution
         population = init_population(

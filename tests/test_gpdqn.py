@@ -250,6 +250,33 @@ def test_survivors_reassessed_each_generation_accumulate_their_returns(tmp_path)
         assert ind["fitness"][0] == pytest.approx(sum(ind["returns"]) / len(ind["returns"]))
 
 
+def test_with_reassessment_best_json_recommends_among_the_reassessed():
+    from hydra import compose, initialize_config_dir
+
+    from gp_torchrl.algorithm import RunContext
+    from gp_torchrl.gpdqn import GPDQN
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=["algo.eval_episodes=2", "algo.reassess_episodes=3"])
+    algorithm = GPDQN(cfg, RunContext(cfg, N_INPUTS, A))
+    pset = algorithm.pset
+
+    def individual(returns, tree="x0"):
+        ind = Individual([parse_tree(tree, pset), parse_tree("x1", pset)])
+        ind.returns = returns
+        ind.fitness.values = (sum(returns) / len(returns), float(ind.complexity))
+        return ind
+
+    lucky_newcomer = individual([500.0, 500.0])  # its E = 2 episodes only
+    measured = individual([400.0] * 5)  # E + one re-assessment of 3
+    measured_complex = individual([400.0] * 8, tree="add(x0, x2)")
+    assert algorithm.recommend([lucky_newcomer, measured_complex, measured]) is measured
+    assert algorithm.recommend([lucky_newcomer]) is lucky_newcomer  # nobody re-assessed yet
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        plain = GPDQN(compose("config"), RunContext(cfg, N_INPUTS, A))
+    assert plain.recommend([measured, lucky_newcomer]) is lucky_newcomer
+
+
 def test_reassessment_and_training_survivors_exclude_each_other():
     from hydra import compose, initialize_config_dir
 

@@ -7,7 +7,8 @@ eval_episodes: 5             # E: greedy episodes that measure fitness
 lanes_per_individual: 4      # N: env lanes each individual runs in parallel
 train_survivors: false       # also keep training the survivors each generation
 reassess_episodes: null      # else: this many more greedy episodes per survivor each generation,
-                             # added to its returns (null or 0: none, as the thesis)
+                             # added to its returns (null or 0: none, as the thesis); best.json
+                             # then recommends among the individuals re-assessed at least once
 lamarckian: true             # write trained constants back into the trees
 constant_mutation_rate: 0.2  # share of mutations that perturb constants (else subtree mutation)
 constant_sigma: 0.1          # Gaussian constant mutation: c + N(0, sigma * |c|) ...

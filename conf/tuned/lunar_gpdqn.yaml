@@ -1,12 +1,17 @@
 # @package _global_
 # GP-DQN on LunarLander-v3 (buffer: none, the thesis' best; conf/buffer/lunar.yaml).
-# Lunar returns are noisy: 20 assessment episodes keep lucky individuals from being selected
-# (with 3, a fitness of 52.6 re-measured at -93 on 100 fresh episodes); 2 training episodes
-# keep generations cheap. 5 seeds (results/lunar_gpdqn): best.json -8.7 +- 31.0 on 100 fresh
-# episodes (best seed 34.7), about 14 min per seed with two seeds side by side.
+# Lunar returns are noisy (one policy spreads +-120 over fresh episodes): 20 assessment episodes
+# per new individual, and every survivor gets 10 more each generation (reassess_episodes), so
+# an individual that stays is measured on ever more episodes and a lucky one drops out (without
+# it, the 5 seeds' best.json gave -8.7 +- 31.0: in-run fitness 72-136 re-measured at -1 to 35).
+# 2 training episodes keep generations cheap; train_freq 8: one update per 8 env steps, on the
+# 8 steps just collected (about half the cost per env step).
 evolution:
   generations: 250
   height_limit: 6
 algo:
   train_episodes: 2
   eval_episodes: 20
+  reassess_episodes: 10
+  dqn:
+    train_freq: 8
