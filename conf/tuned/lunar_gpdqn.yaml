@@ -4,8 +4,9 @@
 # per new individual, and every survivor gets 10 more each generation (reassess_episodes), so
 # an individual that stays is measured on ever more episodes and a lucky one drops out (without
 # it, the 5 seeds' best.json gave -8.7 +- 31.0: in-run fitness 72-136 re-measured at -1 to 35).
-# 2 training episodes keep generations cheap; train_freq 8: one update per 8 env steps, on the
-# 8 steps just collected (about half the cost per env step).
+# 2 training episodes keep generations cheap, with an update every env step (train_freq 8,
+# 8x fewer updates, was behind on seed 0: mean return of the population -58 against -30 at
+# generation 100).
 evolution:
   generations: 250
   height_limit: 6
@@ -13,5 +14,3 @@ algo:
   train_episodes: 2
   eval_episodes: 20
   reassess_episodes: 10
-  dqn:
-    train_freq: 8
