@@ -29,6 +29,7 @@ algo:
   eval_episodes: 20
   lanes_per_individual: 4
   train_survivors: false
+  reassess_episodes: 10
   lamarckian: true
   constant_mutation_rate: 0.2
   constant_sigma: 0.1
@@ -37,6 +38,7 @@ algo:
     gamma: 0.99
     lr: 0.01
     batch_size: 64
+    train_freq: 1
     updates_per_step: 1
     loss: l2
     grad_clip: 10.0
