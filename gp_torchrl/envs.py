@@ -53,7 +53,7 @@ import torch
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from gymnasium.vector.utils import concatenate
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import Tensor
 from torchrl.envs import BatchSizeTransform, EnvBase, GymWrapper, Transform, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -544,18 +544,52 @@ def _assess_torchrl(env: EnvBase, policy, tracker: EpisodeTracker, max_steps) ->
         steps += 1
 
 
+def _tensor_chain(policy):
+    """``observation -> action`` as plain tensor calls, for a ``TensorDictSequential`` of plain
+    one-key ``TensorDictModule`` s chained from ``"observation"`` to ``"action"`` (what
+    :func:`~gp_torchrl.actors.make_policy_actor` builds); None for any other policy.
+
+    The modules are the policy's own, called in its order: the same computation without the
+    tensordict reads and writes around each of them (most of a narrow step's cost)."""
+    if type(policy) is not TensorDictSequential:
+        return None
+    modules, key = list(policy.module), "observation"
+    for module in modules:
+        if type(module) is not TensorDictModule or list(module.in_keys) != [key]:
+            return None
+        if len(module.out_keys) != 1:
+            return None
+        key = module.out_keys[0]
+    if key != "action" or not modules:
+        return None
+    inner = [module.module for module in modules]
+
+    def chain(observation: Tensor) -> Tensor:
+        for module in inner:
+            observation = module(observation)
+        return observation
+
+    return chain
+
+
 def _assess_direct(vec: _LaneSyncVectorEnv, policy, tracker: EpisodeTracker, k: int, n: int,
                    max_steps) -> None:
     """:func:`assess`'s loop on the vector env itself (what torchrl's loop does, minus its
-    per-call machinery): a full reset, then per step the policy on a ``[K, N]`` tensordict,
+    per-call machinery): a full reset, then per step the policy on a ``[K, N]`` tensordict (or,
+    for a chain of plain modules, on the observation tensor itself: :func:`_tensor_chain`),
     ``step`` with the paused lanes masked, and a partial reset of the lanes that are done."""
     obs, _ = vec.reset()
     td = TensorDict({}, batch_size=[k, n])
+    chain = _tensor_chain(policy)
     steps = 0
     while not tracker.finished:
         _check_steps(steps, max_steps)
-        td.set("observation", torch.as_tensor(obs, dtype=torch.float32).reshape(k, n, -1))
-        actions = policy(td).get("action").reshape(-1).cpu().numpy()
+        observation = torch.as_tensor(obs, dtype=torch.float32).reshape(k, n, -1)
+        if chain is not None:
+            actions = chain(observation).reshape(-1).cpu().numpy()
+        else:
+            td.set("observation", observation)
+            actions = policy(td).get("action").reshape(-1).cpu().numpy()
         vec.step_mask = tracker.active.reshape(-1).numpy()
         try:
             obs, reward, terminated, truncated, _ = vec.step(actions)

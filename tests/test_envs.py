@@ -318,3 +318,27 @@ def test_direct_assessment_equals_the_torchrl_loop(env_id, steps):
         assert torch.equal(results[0].lengths, other.lengths)
         assert results[0].frames == other.frames
     assert results[0].episodes == 10
+
+
+def test_direct_loop_calls_a_plain_policy_chain_on_tensors_and_anything_else_by_tensordict():
+    """The direct loop's fast path: make_policy_actor's chain of plain modules becomes bare
+    tensor calls giving the actor's own actions; a Q-actor (QValueModule) is left to tensordict."""
+    import random
+
+    from tensordict import TensorDict
+
+    from gp_torchrl import make_q_actor
+    from gp_torchrl.envs import _tensor_chain
+    from gp_torchrl.evolution import init_population
+
+    pset = make_pset(4, "small", constant_range=(-2.0, 2.0))
+    random.seed(3)
+    forest = Forest(init_population(pset, 5, 2, min_depth=1, max_depth=4), pset)
+    actor = make_policy_actor(forest)
+    chain = _tensor_chain(actor)
+    observation = torch.randn(5, 3, 4)
+    with torch.no_grad():
+        expected = actor(TensorDict({"observation": observation}, [5, 3]))["action"]
+        assert torch.equal(chain(observation), expected)
+    assert _tensor_chain(make_q_actor(forest)) is None
+    assert _tensor_chain(actor.module[0]) is None  # not a sequence
