@@ -32,7 +32,7 @@ from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.modules import EGreedyModule
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
-from gp_torchrl.actors import make_q_actor
+from gp_torchrl.actors import make_policy_actor, make_q_actor
 from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
 from gp_torchrl.envs import EpisodeTracker, TrackEpisodes
 from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2, vary
@@ -383,8 +383,10 @@ class GPDQN(Algorithm):
             lamarckian=algo.lamarckian,
         )
         ctx.count(result.episodes, result.frames, int(result.diverged.sum()))
+        # greedy: the argmax of the Q-values (make_policy_actor, which the direct assessment
+        # loop calls as bare tensor ops; the same actions as the Q-actor's QValueModule)
         trained = Forest(result.trained, self.pset, device=ctx.device)
-        assessment = ctx.assess(make_q_actor(trained), k, lanes, algo.eval_episodes)
+        assessment = ctx.assess(make_policy_actor(trained), k, lanes, algo.eval_episodes)
         for ind, phenotype, returns, diverged in zip(
             individuals, result.trained, assessment.returns.tolist(), result.diverged.tolist(),
             strict=True,
@@ -401,9 +403,7 @@ class GPDQN(Algorithm):
         if not survivors or episodes <= 0:
             return
         k, lanes = len(survivors), self.cfg.algo.lanes_per_individual
-        forest = Forest([ind.assessed_trees for ind in survivors], self.pset,
-                        device=self.ctx.device)
-        assessment = self.ctx.assess(make_q_actor(forest), k, lanes, episodes)
+        assessment = self.ctx.assess(self.policy(survivors), k, lanes, episodes)
         for ind, returns in zip(survivors, assessment.returns.tolist(), strict=True):
             diverged = ind.fitness.values[0] == DIVERGED_RETURN
             ind.returns = ind.returns + [float(r) for r in returns]
