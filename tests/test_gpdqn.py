@@ -200,17 +200,23 @@ def test_one_generation_trains_exactly_its_episodes(mode):
     assert after != before  # Lamarckian write-back of the trained constants
 
 
-def test_train_script_end_to_end_writes_every_output(tmp_path):
+def train_tiny(tmp_path: Path, *overrides: str) -> Path:
+    """``scripts/train.py`` on CartPole with mu = lambda = 4, M = E = 2 on 2 lanes of 60 steps;
+    returns the run folder (the run must succeed)."""
     run_dir = tmp_path / "run"
     cmd = [
         sys.executable, str(ROOT / "scripts" / "train.py"),
-        "evolution.mu=4", "evolution.lambda_=4", "evolution.generations=2",
-        "algo.train_episodes=2", "algo.eval_episodes=2", "algo.lanes_per_individual=2",
-        "env.max_episode_steps=60", "final_eval_episodes=5", "progress=false",
-        f"hydra.run.dir={run_dir}",
+        "evolution.mu=4", "evolution.lambda_=4", "algo.train_episodes=2",
+        "algo.eval_episodes=2", "algo.lanes_per_individual=2", "env.max_episode_steps=60",
+        "progress=false", f"hydra.run.dir={run_dir}", *overrides,
     ]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-2000:]
+    return run_dir
+
+
+def test_train_script_end_to_end_writes_every_output(tmp_path):
+    run_dir = train_tiny(tmp_path, "evolution.generations=2", "final_eval_episodes=5")
     for name in ("stats.csv", "pareto.json", "best.json", "checkpoint.json", ".hydra/config.yaml"):
         assert (run_dir / name).stat().st_size > 0, name
     rows = (run_dir / "stats.csv").read_text().splitlines()
@@ -228,16 +234,8 @@ def test_train_script_end_to_end_writes_every_output(tmp_path):
 
 
 def test_survivors_reassessed_each_generation_accumulate_their_returns(tmp_path):
-    run_dir = tmp_path / "run"
-    cmd = [
-        sys.executable, str(ROOT / "scripts" / "train.py"),
-        "evolution.mu=4", "evolution.lambda_=4", "evolution.generations=3",
-        "algo.train_episodes=2", "algo.eval_episodes=2", "algo.lanes_per_individual=2",
-        "algo.reassess_episodes=3", "env.max_episode_steps=60", "final_eval_episodes=2",
-        "progress=false", f"hydra.run.dir={run_dir}",
-    ]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
-    assert done.returncode == 0, done.stderr[-2000:]
+    run_dir = train_tiny(tmp_path, "evolution.generations=3", "algo.reassess_episodes=3",
+                         "final_eval_episodes=2")
     rows = (run_dir / "stats.csv").read_text().splitlines()[1:]
     # mu * (M + E) at generation 0, then lambda * (M + E) + mu * 3 re-assessment episodes
     assert [int(r.split(",")[1]) for r in rows] == [16, 44, 72, 100]
