@@ -289,6 +289,12 @@ _NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo
                     "algo.final_pick_share", "algo.final_pick_min_episodes")
 
 
+# keys added to the config after runs were made, each with the value under which the code
+# computes what it computed before the key existed: a checkpoint written before the key (so
+# without it) resumes under that value, and only under that value
+_ADDED_LATER = {"algo.dqn.train_freq": 1}
+
+
 def _without_nulls(node):
     """``node`` without its None-valued keys (an optional key added to the config later, left at
     None, does not make an older checkpoint another config's)."""
@@ -302,12 +308,23 @@ def _run_config(cfg: DictConfig | dict) -> dict:
     config = copy.deepcopy(cfg) if isinstance(cfg, dict) else OmegaConf.to_container(
         cfg, resolve=True)
     for key in _NOT_GENERATIONS:
-        *path, last = key.split(".")
-        node = config
-        for part in path:
-            node = node.get(part, {})
+        node, last = _parent(config, key)
         node.pop(last, None)
+    for key, neutral in _ADDED_LATER.items():
+        node, last = _parent(config, key)
+        if last in node and node[last] == neutral:
+            del node[last]
     return _without_nulls(config)
+
+
+def _parent(config: dict, key: str) -> tuple[dict, str]:
+    """The dict that holds dotted ``key`` in ``config`` (an empty one where a part is missing),
+    and the key's last part."""
+    *path, last = key.split(".")
+    node = config
+    for part in path:
+        node = node.get(part, {})
+    return node, last
 
 
 def _random_states() -> dict:

@@ -751,3 +751,19 @@ def test_soak_300_generations_without_memory_growth(tmp_path):
     print(f"soak: {generations} generations in {elapsed:.1f} s, RSS {rss[50] / 2**20:.1f} MiB "
           f"at generation 50 -> {rss[generations] / 2**20:.1f} MiB ({100 * growth:+.2f} %)")
     assert growth < 0.10
+
+
+def test_a_checkpoint_from_before_a_config_key_existed_resumes_only_under_its_old_value():
+    """``algo.dqn.train_freq`` came after runs were made: a checkpoint config without it is the
+    same run as train_freq 1 (what the code computed before), and another run for any other."""
+    from gp_torchrl.experiment import _run_config
+
+    cfg = compose_cfg(GPDQN_RUN)
+    assert cfg.algo.dqn.train_freq == 1
+    old = OmegaConf.to_container(cfg, resolve=True)
+    del old["algo"]["dqn"]["train_freq"]
+    assert _run_config(old) == _run_config(cfg)
+    cfg.algo.dqn.train_freq = 2
+    assert _run_config(old) != _run_config(cfg)
+    old["algo"]["dqn"]["train_freq"] = 2
+    assert _run_config(old) == _run_config(cfg)
