@@ -21,6 +21,8 @@ evolution:
   lambda_: 20              # offspring per generation
   generations: 10
   max_episodes: null       # optional episode budget: stop before a generation would exceed it
+  max_frames: null         # optional frame budget: no generation starts once frames reach it
+                           # (a run resumes under larger budgets: more generations or frames)
   cxpb: 0.3                # varOr: crossover probability
   mutpb: 0.6               # varOr: mutation probability (reproduction: 1 - cxpb - mutpb)
   height_limit: 8          # staticLimit on every tree's height

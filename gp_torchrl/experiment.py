@@ -103,7 +103,7 @@ KNOWN_KEYS = {
     "": {"env", "algo", "buffer", "target", "seed", "device", "final_eval_episodes", "threads",
          "progress", "logger", "evolution", "resume"},
     "env": {"name", "id", "max_episode_steps"},
-    "evolution": {"mu", "lambda_", "generations", "max_episodes", "cxpb", "mutpb",
+    "evolution": {"mu", "lambda_", "generations", "max_episodes", "max_frames", "cxpb", "mutpb",
                   "height_limit", "init_min_depth", "init_max_depth"},
     "algo@gpdqn": _TREE_ALGO | {"train_episodes", "eval_episodes", "lanes_per_individual",
                                 "train_survivors", "reassess_episodes", "lamarckian",
@@ -219,6 +219,8 @@ def validate(cfg: DictConfig) -> None:
     if cfg.algo.name == "lineargp":
         _check_lineargp(cfg)
     _check_episode_budget(cfg)
+    if cfg.evolution.get("max_frames") is not None:
+        _integer(cfg, "evolution.max_frames")
     probe_env(cfg.env.id)
 
 
@@ -295,6 +297,12 @@ _NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo
 _ADDED_LATER = {"algo.dqn.train_freq": 1}
 
 
+# the budgets: a run may resume under other values of these when they would have let it reach
+# the checkpoint's generation (e.g. a finished run extended by more generations or frames): the
+# generations it runs then are those of an uninterrupted run of the new budget
+_BUDGETS = ("evolution.generations", "evolution.max_episodes", "evolution.max_frames")
+
+
 def _without_nulls(node):
     """``node`` without its None-valued keys (an optional key added to the config later, left at
     None, does not make an older checkpoint another config's)."""
@@ -303,11 +311,12 @@ def _without_nulls(node):
     return node
 
 
-def _run_config(cfg: DictConfig | dict) -> dict:
-    """The part of a config that decides what the generations compute."""
+def _run_config(cfg: DictConfig | dict, *, budgets: bool = True) -> dict:
+    """The part of a config that decides what the generations compute (without the budgets
+    unless ``budgets``)."""
     config = copy.deepcopy(cfg) if isinstance(cfg, dict) else OmegaConf.to_container(
         cfg, resolve=True)
-    for key in _NOT_GENERATIONS:
+    for key in _NOT_GENERATIONS + (() if budgets else _BUDGETS):
         node, last = _parent(config, key)
         node.pop(last, None)
     for key, neutral in _ADDED_LATER.items():
@@ -351,12 +360,41 @@ def _load_checkpoint(path: Path, cfg: DictConfig) -> dict | None:
         raise ConfigError(
             f"{path} is not a readable checkpoint ({error}); remove it or set resume=false"
         ) from None
-    if _run_config(checkpoint["config"]) != _run_config(cfg):
+    if _run_config(checkpoint["config"], budgets=False) != _run_config(cfg, budgets=False):
         raise ConfigError(
             f"{path.parent} holds a run of another config; use another run folder "
             f"(hydra.run.dir=...) or resume=false to overwrite it"
         )
+    try:
+        past = _past_budget(checkpoint, cfg)
+    except (KeyError, TypeError) as error:
+        raise ConfigError(
+            f"{path} is not a readable checkpoint ({error!r}); remove it or set resume=false"
+        ) from None
+    if past:
+        raise ConfigError(
+            f"{path.parent} holds a run past this config's budget ({past}); use another run "
+            f"folder (hydra.run.dir=...) or resume=false to overwrite it"
+        )
     return checkpoint
+
+
+def _past_budget(checkpoint: dict, cfg: DictConfig) -> str | None:
+    """Why ``cfg``'s budgets would not have let a run start the checkpoint's generation (None
+    when they would). Frames are checked on the totals before that generation (in checkpoints
+    since ``max_frames``; else on the totals after it, which is stricter)."""
+    evo, generation = cfg.evolution, checkpoint["generation"]
+    totals = checkpoint["totals"]
+    before = checkpoint.get("totals_before", totals)
+    if generation > evo.generations:
+        return f"generation {generation} > evolution.generations={evo.generations}"
+    max_episodes, max_frames = evo.get("max_episodes"), evo.get("max_frames")
+    if max_episodes is not None and totals["episodes"] > max_episodes:
+        return f"{totals['episodes']} episodes > evolution.max_episodes={max_episodes}"
+    if max_frames is not None and before["frames"] >= max_frames:
+        return (f"{before['frames']} frames before generation {generation} >= "
+                f"evolution.max_frames={max_frames}")
+    return None
 
 
 # --- the run --------------------------------------------------------------------------------------
@@ -438,10 +476,14 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) 
     start = time.perf_counter()
     row = None
     max_episodes = cfg.evolution.get("max_episodes")
+    max_frames = cfg.evolution.get("max_frames")
     for generation in range(first, cfg.evolution.generations + 1):
         need = algorithm.episodes_needed(cfg, generation)
         if max_episodes is not None and ctx.totals["episodes"] + need > max_episodes:
             break  # the episode budget would be exceeded: stop after the last full generation
+        if max_frames is not None and ctx.totals["frames"] >= max_frames:
+            break  # the frame budget is spent (the generation that crossed it ran in full)
+        totals_before = dict(ctx.totals)
         if generation == 0:
             population = algorithm.initial_population()
         else:
@@ -459,6 +501,7 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) 
             "generation": generation,
             "wall_s": wall_s,
             "totals": dict(ctx.totals),
+            "totals_before": totals_before,
             "random": _random_states(),
             "population": [algorithm.save(ind) for ind in population],
         }

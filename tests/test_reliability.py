@@ -280,6 +280,48 @@ def test_resuming_a_folder_of_another_config_is_a_one_line_error(reference, tmp_
     assert result_bytes(run_dir) == before  # the old run is untouched
 
 
+@pytest.mark.parametrize("algo", ["gpdqn", "treegp"])
+def test_a_finished_run_extended_by_more_generations_is_the_longer_run(algo, reference, tmp_path):
+    run_dir = tmp_path / "run"
+    train(run_dir, [*RUNS[algo], "evolution.generations=5"])
+    assert len(stats_rows(run_dir)) == 6
+    train(run_dir, RUNS[algo])  # the same folder, generations 12
+    assert stats_without_wall(run_dir) == stats_without_wall(reference(algo))
+    for name in ("pareto.json", "best.json"):
+        assert (run_dir / name).read_bytes() == (reference(algo) / name).read_bytes(), name
+
+
+def test_a_frame_budget_stops_after_the_generation_that_spends_it_and_extends(reference,
+                                                                                tmp_path):
+    full = stats_rows(reference("gpdqn"))
+    budget = int(full[4]["frames"]) - 1  # generation 4 crosses it
+    assert int(full[3]["frames"]) < budget
+    run_dir = tmp_path / "run"
+    train(run_dir, [*GPDQN_RUN, f"evolution.max_frames={budget}"])
+    rows = stats_rows(run_dir)
+    assert [r["generation"] for r in rows] == [str(g) for g in range(5)]
+    assert stats_without_wall(run_dir) == stats_without_wall(reference("gpdqn"))[:5]
+    assert json.loads((run_dir / "best.json").read_text())["episodes"] == 3
+    # a larger budget (here: none) goes on to where the uninterrupted run ends
+    train(run_dir, [*GPDQN_RUN, "evolution.max_frames=null"])
+    assert stats_without_wall(run_dir) == stats_without_wall(reference("gpdqn"))
+    for name in ("pareto.json", "best.json"):
+        assert (run_dir / name).read_bytes() == (reference("gpdqn") / name).read_bytes(), name
+
+
+@pytest.mark.parametrize("smaller", ["generations", "frames"])
+def test_resuming_a_run_past_a_smaller_budget_is_a_one_line_error(smaller, reference, tmp_path):
+    run_dir = tmp_path / "run"
+    shutil.copytree(reference("gpdqn"), run_dir)
+    before = result_bytes(run_dir)
+    frames = int(stats_rows(run_dir)[5]["frames"])
+    budget = {"generations": "evolution.generations=6",
+              "frames": f"evolution.max_frames={frames}"}[smaller]
+    done = train(run_dir, [*GPDQN_RUN, budget], ok=False)
+    assert_one_line_error(done, "past this config's budget")
+    assert result_bytes(run_dir) == before  # the old run is untouched
+
+
 def test_resume_false_starts_afresh_in_a_folder_of_another_config(reference, tmp_path):
     from gp_torchrl.experiment import run
 
@@ -518,6 +560,7 @@ BAD_TRAIN_INPUT = {
     "mu=0": (["evolution.mu=0"], "evolution.mu"),
     "negative episodes": (["algo.train_episodes=-1"], "algo.train_episodes"),
     "budget below one generation": (["evolution.max_episodes=10"], "evolution.max_episodes"),
+    "no frame budget": (["evolution.max_frames=0"], "evolution.max_frames"),
     "unknown primitive": (["algo.primitives=[add,foo]"], "foo"),
     "typo in an evolution key": (["+evolution.mutbp=0.5"], "mutbp"),
     "typo in a dqn key": (["+algo.dqn.eps_decay_frames=5"], "eps_decay_frames"),
