@@ -41,11 +41,14 @@ def main(cfg: DictConfig) -> None:
     except ConfigError as error:
         fail(str(error), out_dir, fresh)
     total = cfg.evolution.generations + 1
+    max_frames = cfg.evolution.get("max_frames")  # (a frame budget may end the run sooner)
     with tqdm(total=total, desc=f"{cfg.algo.name} {cfg.env.id} seed {cfg.seed}",
               disable=not cfg.progress, unit="gen") as bar:
         def progress(row: dict) -> None:
-            bar.set_postfix(episodes=row["episodes"], best=f"{row['best_return']:.1f}",
-                            complexity=row["best_complexity"])
+            budget = {} if max_frames is None else {
+                "frames": f"{row['frames']:,}/{max_frames:,}"}
+            bar.set_postfix(episodes=row["episodes"], **budget,
+                            best=f"{row['best_return']:.1f}", complexity=row["best_complexity"])
             bar.update(1)
 
         try:
