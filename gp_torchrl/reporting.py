@@ -295,8 +295,19 @@ def plot_learning_curves(
             continue
         agg = aggregate_curves(curves, band=band)
         color = colors[algo]
-        ax.plot(agg.grid, agg.mean, drawstyle="steps-post", color=color, lw=2,
+        # solid where every seed counts; dotted where some have ended (runs of a frame budget
+        # end at different episode counts, and the mean of the others jumps)
+        every = agg.count == len(curves)
+        some = ~every
+        some[:-1] |= some[1:]  # (from the last point of the solid part on, so the two join)
+        ax.plot(agg.grid, np.where(every, agg.mean, np.nan), drawstyle="steps-post",
+                color=color, lw=2,
                 label=f"{algo} (mean of {len(curves)} seed{'s' if len(curves) != 1 else ''})")
+        if len(curves) > 1 and some.any():
+            ax.plot(agg.grid, np.where(some, agg.mean, np.nan), drawstyle="steps-post",
+                    color=color, lw=1.2, ls=":", label=f"{algo} (mean of the seeds not ended)")
+        for xs, ys in curves:
+            ax.plot(xs, ys, drawstyle="steps-post", color=color, lw=0.6, alpha=0.35)
         if np.any(~np.isnan(agg.low)):
             band_label = "± 1 std" if band == "std" else "min–max"
             ax.fill_between(agg.grid, agg.low, agg.high, step="post", color=color, alpha=0.2,
@@ -528,9 +539,9 @@ def write_report(root: str | Path, out: str | Path | None = None, band: str = "s
             f"![{env_id} learning curves]({curve.name})",
             "",
             f"Best return in the population against cumulative environment episodes; line: "
-            f"mean over seeds, shaded: {BAND_LABEL[band].replace('mean, band: ', '')} (only "
-            f"where at least 2 seeds have reached that many episodes; a seed's curve ends at its "
-            f"last logged generation).",
+            f"mean over seeds (dotted where some seeds have ended), thin: each seed, shaded: "
+            f"{BAND_LABEL[band].replace('mean, band: ', '')} (only where at least 2 seeds have "
+            f"reached that many episodes; a seed's curve ends at its last logged generation).",
             "",
             f"![{env_id} Pareto fronts]({front.name})",
             "",

@@ -7,8 +7,16 @@
 # 2 training episodes keep generations cheap, with an update every env step (train_freq 8,
 # 8x fewer updates, was behind on seed 0: mean return of the population -58 against -30 at
 # generation 100).
+# mu = lambda = 40 (DESIGN default 20): a bigger population finds landers sooner per episode
+# (seed 0 probe: population-mean return +35 against -29 for mu = 20 at the same 125k
+# episodes). A frame budget, not a generation count, bounds the run: 25M frames take about 26
+# min with two runs side by side (a population of good landers makes long episodes), and a
+# seed whose landers crash early gets more generations for the same time.
 evolution:
-  generations: 250
+  mu: 40
+  lambda_: 40
+  generations: 300
+  max_frames: 25000000
   height_limit: 6
 algo:
   train_episodes: 2

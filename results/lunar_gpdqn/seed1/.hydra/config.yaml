@@ -6,10 +6,11 @@ progress: false
 logger: csv
 resume: true
 evolution:
-  mu: 20
-  lambda_: 20
-  generations: 250
+  mu: 40
+  lambda_: 40
+  generations: 300
   max_episodes: null
+  max_frames: 25000000
   cxpb: 0.3
   mutpb: 0.6
   height_limit: 6
