@@ -17,12 +17,14 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
+from deap import gp
 from omegaconf import DictConfig
 from torchrl.envs import EnvBase
 
 from gp_torchrl.actors import make_policy_actor
+from gp_torchrl.constant_search import ConstantSearch, constant_search_settings
 from gp_torchrl.envs import Assessment, assess, make_lanes, reseed
-from gp_torchrl.evolution import Individual
+from gp_torchrl.evolution import Individual, perturb_constants
 from gp_torchrl.export import individual_to_dict, parse_tree, to_string
 from gp_torchrl.forest import Forest
 
@@ -57,14 +59,15 @@ class RunContext:
     def final_seed(self) -> int:
         return (2 * self.seed + 1) * SEED_CALLS
 
-    def lanes(self, k: int, n: int) -> EnvBase:
-        """A ``[k, n]`` env (built once per shape), reseeded for the next call."""
+    def lanes(self, k: int, n: int, *, common: bool = False) -> EnvBase:
+        """A ``[k, n]`` env (built once per shape), reseeded for the next call (``common``: every
+        individual's lanes get the same seeds, :func:`~gp_torchrl.envs.reseed`)."""
         if (k, n) not in self._lanes:
             self._lanes[(k, n)] = make_lanes(
                 self.env_id, k, n, seed=0, max_episode_steps=self.max_episode_steps,
             )
         env = self._lanes[(k, n)]
-        reseed(env, self.next_seed())
+        reseed(env, self.next_seed(), common=common)
         return env
 
     def count(self, episodes: int, frames: int, diverged: int = 0) -> None:
@@ -72,9 +75,11 @@ class RunContext:
         self.totals["frames"] += int(frames)
         self.totals["diverged"] += int(diverged)
 
-    def assess(self, policy, k: int, lanes: int, quota: int | torch.Tensor) -> Assessment:
-        """Greedy episodes of ``k`` individuals (``policy`` reads ``[k, lanes, n]``), counted."""
-        result = assess(self.lanes(k, lanes), policy, quota)
+    def assess(self, policy, k: int, lanes: int, quota: int | torch.Tensor, *,
+               common: bool = False) -> Assessment:
+        """Greedy episodes of ``k`` individuals (``policy`` reads ``[k, lanes, n]``), counted;
+        ``common``: on common start states (lane j of every individual seeded alike)."""
+        result = assess(self.lanes(k, lanes, common=common), policy, quota)
         self.count(result.episodes, result.frames)
         return result
 
@@ -94,6 +99,10 @@ class Algorithm:
 
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         self.cfg, self.ctx = cfg, ctx
+        self.constant_search = ConstantSearch(
+            constant_search_settings(cfg.algo.get("constant_search")), self.perturbed,
+            self._assess_paired,
+        )
 
     # --- evolution ---
     @classmethod
@@ -113,6 +122,23 @@ class Algorithm:
     def recommend(self, population: list):
         """The individual ``best.json`` recommends: the highest fitness, then the simplest."""
         return max(population, key=lambda ind: (ind.fitness.values[0], -ind.fitness.values[1]))
+
+    def perturbed(self, ind):
+        """For the constant search (``algo.constant_search``): a new individual, the assessed
+        trees of ``ind`` with their constants changed, or None when they have none."""
+        search = self.constant_search.settings
+        mutant = Individual(gp.PrimitiveTree(list(tree)) for tree in ind.assessed_trees)
+        if not perturb_constants(mutant, rate=search.rate, log_sigma=search.log_sigma,
+                                 sigma=search.sigma):
+            return None
+        return mutant
+
+    def _assess_paired(self, individuals: Sequence, episodes: int) -> list[list[float]]:
+        """One greedy episode on each of ``episodes`` lanes per individual, lane j of every
+        individual from the same seed (common random numbers)."""
+        result = self.ctx.assess(self.policy(individuals), len(individuals), episodes, episodes,
+                                 common=True)
+        return [[float(r) for r in row] for row in result.returns.tolist()]
 
     def policy(self, individuals: Sequence):
         """A greedy actor for ``individuals`` (reads ``"observation"`` ``[K, N, n]``)."""

@@ -253,16 +253,24 @@ def make_lanes(
     return TransformedEnv(base, _LaneBatchSize(n_individuals, lanes_per_individual))
 
 
-def reseed(env: EnvBase, seed: int) -> None:
+def reseed(env: EnvBase, seed: int, *, common: bool = False) -> None:
     """Make the next reset of every lane of ``env`` (:func:`make_lanes`) use the seeds
     ``lane_seeds(seed, K*N)``, as if the lanes had just been built with ``seed``.
 
     The run loop calls this before each training or assessment call with a seed derived from
     the run seed and a call counter, so that a run resumed from a checkpoint replays exactly the
     episodes of an uninterrupted run (no env generator state needs to be saved).
+
+    ``common=True``: common random numbers. Lane ``j`` of every individual gets the seed
+    ``lane_seeds(seed, N)[j]``, so all K individuals start from the same states (paired
+    comparisons).
     """
     vec = env.base_env._env if isinstance(env, TransformedEnv) else env._env
-    seeds = lane_seeds(seed, len(vec.envs))
+    if common:
+        k, n = _lane_shape(env)
+        seeds = lane_seeds(seed, n) * k  # lanes are individual-major: lane k * N + j
+    else:
+        seeds = lane_seeds(seed, len(vec.envs))
     for lane, lane_seed in zip(vec.envs, seeds, strict=True):
         lane._pending_seed = lane_seed
 

@@ -8,6 +8,7 @@ An individual is a list of A DEAP trees (one per action or output) with a two-ob
 
 from __future__ import annotations
 
+import math
 import random
 from collections.abc import Sequence
 from functools import partial
@@ -23,6 +24,8 @@ __all__ = [
     "init_population",
     "make_toolbox",
     "max_height",
+    "perturb_constants",
+    "perturb_value",
     "select_nsga2",
     "vary",
 ]
@@ -89,6 +92,33 @@ def gaussian_constant_mutation(
                 new.value = float(node.value + random.gauss(0.0, scale))
                 tree[i] = new
     return (individual,)
+
+
+def perturb_value(value: float, *, log_sigma: float, sigma: float) -> float:
+    """One step of the constant search: with probability 1/2 a log-scale step
+    ``value * exp(N(0, log_sigma))`` (same sign, any magnitude in a few steps), else an additive
+    one ``value + N(0, sigma * (|value| + 0.1))`` (can cross zero)."""
+    if random.random() < 0.5:
+        return float(value * math.exp(random.gauss(0.0, log_sigma)))
+    return float(value + random.gauss(0.0, sigma * (abs(value) + 0.1)))
+
+
+def perturb_constants(
+    individual: Individual, *, rate: float, log_sigma: float, sigma: float
+) -> bool:
+    """Change each constant of ``individual`` with probability ``rate`` (at least one) by
+    :func:`perturb_value`, in place; False when it has no constants."""
+    places = [(tree, i) for tree in individual for i, node in enumerate(tree)
+              if isinstance(type(node), gp.MetaEphemeral)]
+    if not places:
+        return False
+    chosen = [place for place in places if random.random() < rate] or [random.choice(places)]
+    for tree, i in chosen:
+        node = tree[i]
+        new = type(node).__new__(type(node))
+        new.value = perturb_value(node.value, log_sigma=log_sigma, sigma=sigma)
+        tree[i] = new
+    return True
 
 
 def _crossover(ind1: Individual, ind2: Individual) -> tuple[Individual, Individual]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import dataclasses
 import json
 import os
 import random
@@ -31,6 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import get_logger
 
 from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
+from gp_torchrl.constant_search import ConstantSearchSettings, constant_search_settings
 from gp_torchrl.envs import assess, make_lanes, reseed
 from gp_torchrl.export import save_individuals
 from gp_torchrl.gpdqn import GPDQN, dqn_settings
@@ -98,7 +100,8 @@ def probe_env(env_id: str) -> tuple[int, int]:
 # every key the code reads, per config node: any other key is a ConfigError (a key that no code
 # reads would silently do nothing)
 _TREE_ALGO = {"name", "primitives", "constant_range", "constant_mutation_rate", "constant_sigma"}
-_BASELINE = {"reevaluation", "final_pick", "final_pick_share", "final_pick_min_episodes"}
+_BASELINE = {"reevaluation", "constant_search", "final_pick", "final_pick_share",
+             "final_pick_min_episodes"}
 KNOWN_KEYS = {
     "": {"env", "algo", "buffer", "target", "seed", "device", "final_eval_episodes", "threads",
          "progress", "logger", "evolution", "resume"},
@@ -107,7 +110,7 @@ KNOWN_KEYS = {
                   "height_limit", "init_min_depth", "init_max_depth"},
     "algo@gpdqn": _TREE_ALGO | {"train_episodes", "eval_episodes", "lanes_per_individual",
                                 "train_survivors", "reassess_episodes", "lamarckian",
-                                "constant_relative", "dqn"},
+                                "constant_relative", "constant_search", "dqn"},
     "algo@treegp": _TREE_ALGO | _BASELINE | {"node_replacement_rate"},
     "algo@lineargp": _BASELINE | {"name", "operators", "calculation_registers", "constants",
                                   "init_min_length", "init_max_length", "max_length",
@@ -212,6 +215,10 @@ def validate(cfg: DictConfig) -> None:
             _integer(cfg, key, minimum=0)
         if evo.init_max_depth < evo.init_min_depth:
             raise ConfigError("evolution.init_max_depth must be >= init_min_depth")
+    try:
+        constant_search_settings(cfg.algo.get("constant_search"))
+    except (TypeError, ValueError) as error:
+        raise ConfigError(f"algo.constant_search: {error}") from None
     if cfg.algo.name == "gpdqn":
         _check_gpdqn(cfg)
     else:
@@ -294,7 +301,10 @@ _NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo
 # keys added to the config after runs were made, each with the value under which the code
 # computes what it computed before the key existed: a checkpoint written before the key (so
 # without it) resumes under that value, and only under that value
-_ADDED_LATER = {"algo.dqn.train_freq": 1}
+_ADDED_LATER = {
+    "algo.dqn.train_freq": 1,
+    "algo.constant_search": dataclasses.asdict(ConstantSearchSettings()),  # top 0: off
+}
 
 
 # the budgets: a run may resume under other values of these when they would have let it reach

@@ -34,6 +34,7 @@ from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from gp_torchrl.actors import make_policy_actor, make_q_actor
 from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
+from gp_torchrl.constant_search import constant_search_settings
 from gp_torchrl.envs import EpisodeTracker, TrackEpisodes
 from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2, vary
 from gp_torchrl.forest import Forest
@@ -413,11 +414,14 @@ class GPDQN(Algorithm):
     def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:
         algo, evo = cfg.algo, cfg.evolution
         per_individual = algo.train_episodes + algo.eval_episodes
+        search = constant_search_settings(algo.get("constant_search"))
         if generation == 0:
-            return evo.mu * per_individual
+            return evo.mu * per_individual + search.episodes_at_most(evo.mu)
+        search_at_most = search.episodes_at_most(evo.mu + evo.lambda_)
         if algo.train_survivors:  # survivors are trained and assessed afresh
-            return (evo.lambda_ + evo.mu) * per_individual
-        return evo.lambda_ * per_individual + evo.mu * (algo.get("reassess_episodes") or 0)
+            return (evo.lambda_ + evo.mu) * per_individual + search_at_most
+        return (evo.lambda_ * per_individual + evo.mu * (algo.get("reassess_episodes") or 0)
+                + search_at_most)
 
     def recommend(self, population: list):
         """The highest fitness, then the simplest; with ``reassess_episodes``, among those
@@ -436,6 +440,7 @@ class GPDQN(Algorithm):
             max_depth=evo.init_max_depth,
         )
         self._train_and_assess(population)
+        self._search_constants(population)
         return population
 
     def next_generation(self, population: list, generation: int) -> list:
@@ -446,7 +451,14 @@ class GPDQN(Algorithm):
         else:
             self._train_and_assess(offspring)
             self._reassess(population)
-        return select_nsga2(population + offspring, evo.mu)
+        pool = population + offspring
+        self._search_constants(pool)
+        return select_nsga2(pool, evo.mu)
+
+    def _search_constants(self, pool: list) -> None:
+        """The constant search (``algo.constant_search``) on the greedy policies of ``pool``,
+        after training: a kept mutant is a new individual of the searched constants."""
+        self.constant_search.run(pool, lambda ind: _set_fitness(ind, diverged=False))
 
 
 def _set_fitness(ind, diverged: bool) -> None:

@@ -101,7 +101,7 @@ from omegaconf import OmegaConf
 from torch import nn
 
 from gp_torchrl.actors import make_policy_actor
-from gp_torchrl.evolution import ReturnComplexityFitness
+from gp_torchrl.evolution import ReturnComplexityFitness, perturb_value
 from gp_torchrl.export import (
     _number,
     _RoundedPrinter,
@@ -137,6 +137,7 @@ __all__ = [
     "make_spec",
     "make_toolbox",
     "mutate",
+    "perturb_constants",
     "program_from_dict",
     "program_to_dict",
     "random_instruction",
@@ -589,6 +590,34 @@ def _random_source(spec: LinearGPSpec) -> int:
     return random.randrange(n_var)
 
 
+def _used_constants(program: Program, effective: Sequence[int]) -> list[int]:
+    """The constants read by the ``effective`` instructions: per instruction the index (into
+    ``spec.constants``) of its first constant operand, in program order."""
+    first = program.spec.constant_offset
+    used = []
+    for i in effective:
+        const = [r for r in _sources(program[i]) if r >= first]
+        if const:
+            used.append(const[0] - first)
+    return used
+
+
+def perturb_constants(program: Program, *, rate: float, log_sigma: float,
+                      sigma: float) -> bool:
+    """Change each constant read by an effective instruction with probability ``rate`` (at
+    least one) by ``evolution.perturb_value``, in place (the program's spec); False when no
+    effective instruction reads a constant."""
+    used = sorted(set(_used_constants(program, effective_instructions(program))))
+    if not used:
+        return False
+    chosen = [c for c in used if random.random() < rate] or [random.choice(used)]
+    values = list(program.spec.constants)
+    for c in chosen:
+        values[c] = perturb_value(values[c], log_sigma=log_sigma, sigma=sigma)
+    program.spec = dataclasses.replace(program.spec, constants=tuple(values))
+    return True
+
+
 def _mut_modify(program: Program, weights: Sequence[float], constant_sigma: float) -> None:
     """Change one effective instruction (any one if none is effective), Videau's mutInstr:
     its registers, its op or a constant, chosen with ``weights``."""
@@ -616,14 +645,7 @@ def _mut_modify(program: Program, weights: Sequence[float], constant_sigma: floa
                 ins = ins._replace(dest=random.randrange(spec.n_calc))
             program[index] = ins._replace(op=random.choice(spec.value_ops))
     else:
-        # constants read by effective instructions: per instruction its first constant operand
-        first = spec.constant_offset
-        used = []
-        for i in effective:
-            sources = _sources(program[i])
-            const = [r for r in sources if r >= first]
-            if const:
-                used.append(const[0] - first)
+        used = _used_constants(program, effective)
         if used:
             c = random.choice(used)
             values = list(spec.constants)
@@ -1316,6 +1338,16 @@ class LinearGP(ReevaluatedAlgorithm):
 
     def policy(self, individuals):
         return make_policy_actor(ProgramBatch(list(individuals), device=self.ctx.device))
+
+    def perturbed(self, ind):
+        search = self.constant_search.settings
+        mutant = self.toolbox.clone(ind)
+        if not perturb_constants(mutant, rate=search.rate, log_sigma=search.log_sigma,
+                                 sigma=search.sigma):
+            return None
+        del mutant.fitness.values
+        mutant.returns = []
+        return mutant
 
     def select(self, pool: list, k: int) -> list:
         """``k`` survivors by tournament; a program chosen twice is cloned (with its returns),

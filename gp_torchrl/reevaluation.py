@@ -30,6 +30,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from gp_torchrl.algorithm import Algorithm
+from gp_torchrl.constant_search import constant_search_settings
 from gp_torchrl.evolution import vary
 
 __all__ = [
@@ -98,11 +99,14 @@ def reevaluation_settings(node) -> ReevaluationSettings:
 
 def episodes_per_generation(cfg, generation: int) -> int:
     """Episodes of one generation of a config (``evolution`` and ``algo.reevaluation``): one per
-    new individual, plus ``budget * parallel_update`` (capped by the pool size)."""
+    new individual, plus ``budget * parallel_update`` (capped by the pool size), plus at most
+    those of the constant search (``algo.constant_search``, off by default)."""
     evo = cfg.evolution
     settings = reevaluation_settings(cfg.algo.reevaluation)
     new, pool = (evo.mu, evo.mu) if generation == 0 else (evo.lambda_, evo.mu + evo.lambda_)
-    return new + settings.budget(generation) * min(settings.parallel_update, pool)
+    search = constant_search_settings(cfg.algo.get("constant_search"))
+    return (new + settings.budget(generation) * min(settings.parallel_update, pool)
+            + search.episodes_at_most(pool))
 
 
 AssessFn = Callable[[Sequence, int], list[list[float]]]
@@ -122,7 +126,7 @@ class Reevaluation:
         self._assess = assess
         self._complexity_of = complexity_of
 
-    def _set_fitness(self, ind, budget: int, offset: int) -> None:
+    def set_fitness(self, ind, budget: int, offset: int) -> None:
         value = ucb_fitness(ind.returns, budget, offset, self.settings.exploration_c)
         if not math.isfinite(value):
             value = -1e9  # NaN/inf returns: worst (finite, so NSGA-II can sort it)
@@ -136,7 +140,7 @@ class Reevaluation:
             ind.returns = []
         for ind, new in zip(individuals, self._assess(individuals, 1), strict=True):
             ind.returns.extend(new)
-            self._set_fitness(ind, budget, offset=0)
+            self.set_fitness(ind, budget, offset=0)
 
     def rounds(self, pool: Sequence, offsets: Sequence[int], budget: int) -> int:
         """``budget`` rounds over ``pool``; ``offsets[i]``: episodes ``pool[i]`` had before this
@@ -144,7 +148,7 @@ class Reevaluation:
         if budget == 0 or not pool:
             return 0
         for ind, offset in zip(pool, offsets, strict=True):
-            self._set_fitness(ind, budget, offset)  # the budget enters the UCB bonus
+            self.set_fitness(ind, budget, offset)  # the budget enters the UCB bonus
         take = min(self.settings.parallel_update, len(pool))
         order = list(range(len(pool)))  # heap insertion order, for ties
         counter = len(pool)
@@ -155,7 +159,7 @@ class Reevaluation:
             results = self._assess([pool[i] for i in chosen], 1)
             for i, new in zip(chosen, results, strict=True):
                 pool[i].returns.extend(new)
-                self._set_fitness(pool[i], budget, offsets[i])
+                self.set_fitness(pool[i], budget, offsets[i])
                 order[i] = counter  # pushed back behind the others
                 counter += 1
             episodes += take
@@ -219,11 +223,18 @@ class ReevaluatedAlgorithm(Algorithm):
         result = self.ctx.assess(self.policy(individuals), len(individuals), 1, episodes)
         return [[float(r) for r in row] for row in result.returns.tolist()]
 
+    def _search_constants(self, pool: list, offsets: Sequence[int], budget: int) -> None:
+        """The constant search over ``pool`` (``offsets``: as for the rounds; mutants: 0)."""
+        offset_of = {id(ind): offset for ind, offset in zip(pool, offsets, strict=True)}
+        self.constant_search.run(pool, lambda ind: self.reevaluation.set_fitness(
+            ind, budget, offset_of.get(id(ind), 0)))
+
     def initial_population(self) -> list:
         population = self.new_individuals(self.cfg.evolution.mu)
         budget = self.settings.budget(0)
         self.reevaluation.assess_new(population, budget)
         self.reevaluation.rounds(population, [0] * len(population), budget)
+        self._search_constants(population, [0] * len(population), budget)
         return population
 
     def next_generation(self, population: list, generation: int) -> list:
@@ -233,7 +244,9 @@ class ReevaluatedAlgorithm(Algorithm):
         offspring = vary(population, self.toolbox, evo.lambda_, evo.cxpb, evo.mutpb)
         self.reevaluation.assess_new(offspring, budget)
         pool = population + offspring
-        self.reevaluation.rounds(pool, offsets + [0] * len(offspring), budget)
+        offsets += [0] * len(offspring)
+        self.reevaluation.rounds(pool, offsets, budget)
+        self._search_constants(pool, offsets, budget)
         return self.select(pool, evo.mu)
 
     def recommend(self, population: list):

@@ -10,6 +10,13 @@ reassess_episodes: null      # else: this many more greedy episodes per survivor
                              # added to its returns (null or 0: none, as the thesis); best.json
                              # then recommends among the individuals re-assessed at least once
 lamarckian: true             # write trained constants back into the trees
+constant_search:             # memetic, off by default (not in the thesis): each generation the
+  top: 0                     #   `top` fittest with constants get `steps` paired (1+1) steps: a
+  steps: 1                   #   mutant of the (trained) constants and its parent on `episodes`
+  episodes: 50               #   common start states each, greedy; the mutant replaces the parent
+  rate: 0.7                  #   if at least as good. Each constant changes with probability
+  log_sigma: 0.5             #   `rate` (one at least), by c * exp(N(0, log_sigma)) or
+  sigma: 0.1                 #   c + N(0, sigma (|c| + 0.1)) (gp_torchrl/constant_search.py)
 constant_mutation_rate: 0.2  # share of mutations that perturb constants (else subtree mutation)
 constant_sigma: 0.1          # Gaussian constant mutation: c + N(0, sigma * |c|) ...
 constant_relative: true      # ... or, when false, c + N(0, sigma)

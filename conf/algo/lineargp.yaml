@@ -16,6 +16,13 @@ algo:
     p_swap: 0.1
     p_modify: 0.5              # register, op or constant (+ N(0, constant_sigma)) change
     constant_sigma: 1.0
+  constant_search:              # memetic, off by default (not in Videau's code): each generation
+    top: 0                     #   the `top` fittest with constants get `steps` paired (1+1) steps:
+    steps: 1                   #   a mutant of the constants and its parent on `episodes` common
+    episodes: 50               #   start states each; the mutant replaces the parent if at least
+    rate: 0.7                  #   as good. Each constant changes with probability `rate` (one at
+    log_sigma: 0.5             #   least), by c * exp(N(0, log_sigma)) or c + N(0, sigma (|c| + 0.1))
+    sigma: 0.1
   final_pick: videau           # best.json: videau = the least complex among those with at least
   final_pick_share: 0.8        #   this share of the most episodes; best = the highest mean return
   final_pick_min_episodes: 10  #   among those with at least this many episodes

@@ -1,0 +1,246 @@
+"""The memetic constant search of the baselines (``algo.constant_search``): common start states,
+constant perturbation, the paired (1+1) step, and runs that use it."""
+
+import json
+import random
+
+import pytest
+import torch
+from deap import gp
+from test_reliability import RUNS, TREEGP_RUN, compose_cfg, stats_rows, train
+
+from gp_torchrl.constant_search import ConstantSearch, ConstantSearchSettings
+from gp_torchrl.envs import lane_seeds, make_lanes, reseed
+from gp_torchrl.evolution import Individual, perturb_constants, perturb_value
+from gp_torchrl.export import parse_tree, to_string
+from gp_torchrl.lineargp import (
+    Instruction,
+    Program,
+    effective_instructions,
+    make_spec,
+    reference_outputs,
+)
+from gp_torchrl.lineargp import perturb_constants as perturb_program_constants
+from gp_torchrl.primitives import make_pset
+
+
+# --- common start states --------------------------------------------------------------------------
+def first_observations(env) -> torch.Tensor:
+    return env.reset()["observation"]
+
+
+def test_common_reseed_starts_every_individual_from_the_same_states():
+    env = make_lanes("MountainCar-v0", 3, 4, seed=0)
+    try:
+        reseed(env, 7, common=True)
+        common = first_observations(env)  # [3, 4, 2]
+        reseed(env, 7)
+        plain = first_observations(env)
+    finally:
+        env.close()
+    for k in (1, 2):
+        assert torch.equal(common[k], common[0])
+    assert len(set(common[0, :, 0].tolist())) == 4  # the lanes of one individual differ
+    # lane j of every individual has the seed of lane j of the first one in a plain reseed
+    assert torch.equal(common[0], plain[0])
+    assert not torch.equal(plain[1], plain[0])
+    assert lane_seeds(7, 4) == lane_seeds(7, 12)[:4]
+
+
+# --- perturbation ---------------------------------------------------------------------------------
+PSET = make_pset(2, "small", output_type=float, constant_range=(-1.0, 1.0))
+
+
+def constants_of(ind) -> list[float]:
+    return [node.value for tree in ind for node in tree if isinstance(type(node), gp.MetaEphemeral)]
+
+
+def names_of(ind) -> list[str]:
+    return [node.name if not isinstance(type(node), gp.MetaEphemeral) else "c"
+            for tree in ind for node in tree]
+
+
+def test_tree_perturbation_changes_constants_only_and_at_least_one():
+    random.seed(3)
+    base = Individual([parse_tree("add(x0, 0.8839)", PSET), parse_tree("x1", PSET),
+                       parse_tree("div(0.2809, x1)", PSET)])
+    for rate in (0.0, 0.7, 1.0):
+        ind = Individual([gp.PrimitiveTree(list(tree)) for tree in base])
+        assert perturb_constants(ind, rate=rate, log_sigma=0.5, sigma=0.1)
+        changed = [a != b for a, b in zip(constants_of(ind), constants_of(base), strict=True)]
+        assert names_of(ind) == names_of(base)
+        assert sum(changed) >= 1
+        if rate == 0.0:
+            assert sum(changed) == 1  # none drawn: one is changed anyway
+        if rate == 1.0:
+            assert all(changed)
+    assert to_string(base) == ["add(x0, 0.8839)", "x1", "div(0.2809, x1)"]  # copies changed
+    plain = Individual([parse_tree("mul(x0, x1)", PSET)])
+    assert not perturb_constants(plain, rate=1.0, log_sigma=0.5, sigma=0.1)
+    assert to_string(plain) == ["mul(x0, x1)"]
+
+
+def test_perturb_value_takes_log_scale_and_additive_steps():
+    random.seed(0)
+    values = [perturb_value(0.5, log_sigma=0.5, sigma=0.1) for _ in range(2000)]
+    same_sign = [v for v in values if v > 0]
+    assert len(same_sign) == len(values)  # from 0.5 neither step crosses zero at these sigmas
+    ratios = sorted(v / 0.5 for v in values)
+    # log-scale steps reach factors of 2 and 1/2 (|N(0, 0.5)| > ln 2 about 17 % of them)
+    assert ratios[0] < 0.5 and ratios[-1] > 2.0
+    # at zero a log-scale step stays there, an additive one (N(0, sigma * 0.1)) leaves it
+    at_zero = [perturb_value(0.0, log_sigma=0.5, sigma=0.1) for _ in range(50)]
+    assert 0.0 in at_zero and any(v != 0.0 for v in at_zero)
+    assert max(abs(v) for v in at_zero) < 0.1
+
+
+def test_linear_gp_perturbation_changes_only_the_constants_effective_code_reads():
+    random.seed(1)
+    spec = make_spec(2, 3, ops="small")
+    first = spec.constant_offset
+    program = Program([
+        Instruction("mul", 3, 1, first + 4),  # intron: r3 is no output and never read
+        Instruction("sub", 2, 5, first + 1),  # r2 = x1 - c1 (x0, x1: registers 4, 5)
+        Instruction("add", 0, 2, first + 6),  # r0 = r2 + c6
+    ], spec)
+    assert effective_instructions(program) == [1, 2]
+    obs = torch.randn(16, 2).double().numpy()
+    before = reference_outputs(program, obs)
+    mutant = Program(list(program), spec)
+    assert perturb_program_constants(mutant, rate=1.0, log_sigma=0.5, sigma=0.1)
+    assert list(mutant) == list(program)
+    changed = [i for i, (a, b) in enumerate(zip(mutant.spec.constants, spec.constants,
+                                                strict=True)) if a != b]
+    assert changed == [1, 6]  # c4 is read only by the intron
+    assert not (reference_outputs(mutant, obs) == before).all()
+    no_constants = Program([Instruction("add", 0, 4, 5)], spec)
+    assert not perturb_program_constants(no_constants, rate=1.0, log_sigma=0.5, sigma=0.1)
+    assert no_constants.spec == spec
+
+
+# --- the paired step on hand-made individuals -----------------------------------------------------
+class Knob(Individual):
+    """An individual with one constant ``c`` (or none); every episode returns ``-|c - 3|``."""
+
+    def __init__(self, c: float | None):
+        super().__init__([])
+        self.c = c
+
+
+def scripted(steps: list[float]):
+    """``perturbed``: adds the next of ``steps`` to the constant (None without one)."""
+    queue = list(steps)
+
+    def perturbed(ind):
+        return None if ind.c is None else Knob(ind.c + queue.pop(0))
+
+    return perturbed
+
+
+def paired(log):
+    def assess(individuals, episodes):
+        log.append(([ind.c for ind in individuals], episodes))
+        return [[-abs(ind.c - 3.0)] * episodes for ind in individuals]
+
+    return assess
+
+
+def set_mean(ind):
+    ind.fitness.values = (sum(ind.returns) / len(ind.returns), 1.0)
+
+
+def make_pool(values, fitnesses):
+    pool = [Knob(c) for c in values]
+    for ind, fitness in zip(pool, fitnesses, strict=True):
+        ind.returns = [fitness]
+        set_mean(ind)
+    return pool
+
+
+def test_the_search_takes_the_fittest_with_constants_and_keeps_mutants_at_least_as_good():
+    log = []
+    # fitness order: no-constant (10), c=0 (5), c=6 (4), c=2 (1): the top 2 with constants are
+    # c=0 and c=6
+    pool = make_pool([None, 0.0, 2.0, 6.0], [10.0, 5.0, 1.0, 4.0])
+    # step 1: 0 -> 1 (better), 6 -> 9 (worse); step 2: 1 -> 5 (equal: |5-3| = |1-3|, kept),
+    # 6 -> 3 (better)
+    search = ConstantSearch(ConstantSearchSettings(top=2, steps=2, episodes=3),
+                            scripted([1.0, 3.0, 4.0, -3.0]), paired(log))
+    originals = list(pool)
+    episodes = search.run(pool, set_mean)
+    assert episodes == 2 * 2 * 3 * 2
+    # one batch per step: the parents, then their mutants, 3 paired episodes each
+    assert log == [([0.0, 6.0, 1.0, 9.0], 3), ([1.0, 6.0, 5.0, 3.0], 3)]
+    assert pool[0] is originals[0] and pool[2] is originals[2]  # not searched
+    assert [ind.c for ind in pool] == [None, 5.0, 2.0, 3.0]
+    assert pool[1].returns == [-2.0] * 3  # a kept mutant has its own paired returns only
+    assert pool[3].returns == [0.0] * 3
+    assert pool[3].fitness.values == (0.0, 1.0)
+    # the parent c=6 stayed after step 1: its paired episodes were added to its returns
+    assert originals[3].returns == [4.0, -3.0, -3.0, -3.0]
+
+
+def test_the_search_is_off_at_top_zero_and_skips_a_pool_without_constants():
+    log = []
+    pool = make_pool([0.0, 1.0], [1.0, 2.0])
+    off = ConstantSearch(ConstantSearchSettings(top=0), scripted([]), paired(log))
+    assert off.run(pool, set_mean) == 0 and log == []
+    none = make_pool([None, None], [1.0, 2.0])
+    search = ConstantSearch(ConstantSearchSettings(top=3, steps=2), scripted([]), paired(log))
+    assert search.run(none, set_mean) == 0 and log == []
+
+
+@pytest.mark.parametrize("bad", [dict(top=-1), dict(steps=0), dict(episodes=0), dict(rate=1.5),
+                                 dict(log_sigma=-0.1), dict(sigma=-1.0)])
+def test_search_settings_reject_impossible_values(bad):
+    with pytest.raises(ValueError):
+        ConstantSearchSettings(**bad)
+
+
+# --- runs -----------------------------------------------------------------------------------------
+SEARCH = ["algo.constant_search.top=2", "algo.constant_search.steps=2",
+          "algo.constant_search.episodes=3"]
+
+
+@pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp"])
+def test_a_run_with_the_search_counts_its_episodes_and_replays_exactly(algo, tmp_path):
+    from gp_torchrl.experiment import ALGORITHMS
+
+    base = [o for o in RUNS[algo] if "generations" not in o]
+    run = [*base, "evolution.generations=4", *SEARCH]
+    needed = ALGORITHMS[algo].episodes_needed
+    cfg = compose_cfg(run)
+    train(tmp_path / "search", run)
+    train(tmp_path / "plain", [*base, "evolution.generations=4"])
+    with_search = [int(row["episodes"]) for row in stats_rows(tmp_path / "search")]
+    without = [int(row["episodes"]) for row in stats_rows(tmp_path / "plain")]
+    per_generation = [b - a for a, b in zip([0, *with_search], with_search, strict=False)]
+    for generation, episodes in enumerate(per_generation):
+        # at most the bound; below it by whole searches (2 x 3 paired episodes x 2 steps) of
+        # individuals without constants
+        shortfall = needed(cfg, generation) - episodes
+        assert shortfall >= 0 and shortfall % (2 * 3 * 2) == 0, (generation, shortfall)
+    assert with_search[-1] > without[-1]  # the search ran
+    assert json.loads((tmp_path / "search" / "best.json").read_text())["algo"] == algo
+    # the same run again, and as 2 generations extended to 4: identical
+    train(tmp_path / "again", run)
+    train(tmp_path / "extended", [*base, "evolution.generations=2", *SEARCH])
+    train(tmp_path / "extended", run)
+    for other in ("again", "extended"):
+        for name in ("pareto.json", "best.json"):
+            assert ((tmp_path / other / name).read_bytes()
+                    == (tmp_path / "search" / name).read_bytes()), (other, name)
+
+
+def test_a_checkpoint_from_before_the_search_existed_resumes_only_with_it_off():
+    from omegaconf import OmegaConf
+
+    from gp_torchrl.experiment import _run_config
+
+    cfg = compose_cfg(TREEGP_RUN)
+    assert cfg.algo.constant_search.top == 0
+    old = OmegaConf.to_container(cfg, resolve=True)
+    del old["algo"]["constant_search"]
+    assert _run_config(old) == _run_config(cfg)
+    cfg.algo.constant_search.top = 2
+    assert _run_config(old) != _run_config(cfg)
