@@ -13,6 +13,7 @@ checkpoint form, and the greedy policy used for the final re-measurement.
 from __future__ import annotations
 
 import math
+import random
 from collections.abc import Sequence
 
 import numpy as np
@@ -96,6 +97,7 @@ class Algorithm:
     name = ""
     pset = None
     primitives: Sequence[str] = ()
+    perturb_constants = staticmethod(perturb_constants)  # of an individual, in place
 
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         self.cfg, self.ctx = cfg, ctx
@@ -125,11 +127,19 @@ class Algorithm:
 
     def perturbed(self, ind):
         """For the constant search (``algo.constant_search``): a new individual, the assessed
-        trees of ``ind`` with their constants changed, or None when they have none."""
+        trees of ``ind`` with their constants changed (or, with probability ``mutation_rate``,
+        changed by the algorithm's mutation), or None when that cannot change it."""
         search = self.constant_search.settings
         mutant = Individual(gp.PrimitiveTree(list(tree)) for tree in ind.assessed_trees)
-        if not perturb_constants(mutant, rate=search.rate, log_sigma=search.log_sigma,
-                                 sigma=search.sigma):
+        return self._perturb(mutant, search)
+
+    def _perturb(self, mutant, search):
+        """``mutant`` (a fresh copy) changed in place for :meth:`perturbed`, or None."""
+        if search.mutation_rate > 0 and random.random() < search.mutation_rate:
+            (mutant,) = self.toolbox.mutate(mutant)
+            return mutant
+        if not self.perturb_constants(mutant, rate=search.rate, log_sigma=search.log_sigma,
+                                      sigma=search.sigma):
             return None
         return mutant
 

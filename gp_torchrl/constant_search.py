@@ -30,6 +30,7 @@ class ConstantSearchSettings:
     rate: float = 0.7  # probability that a constant changes in a step (at least one does)
     log_sigma: float = 0.5  # a change is c * exp(N(0, log_sigma)) or, as often, ...
     sigma: float = 0.1  # ... c + N(0, sigma * (|c| + 0.1))
+    mutation_rate: float = 0.0  # share of mutants made by the algorithm's mutation instead
 
     def __post_init__(self):
         if self.top < 0 or self.steps < 1 or self.episodes < 1:
@@ -38,6 +39,8 @@ class ConstantSearchSettings:
         if not 0 <= self.rate <= 1 or self.log_sigma < 0 or self.sigma < 0:
             raise ValueError(f"need 0 <= rate <= 1 and sigmas >= 0, got rate {self.rate}, "
                              f"log_sigma {self.log_sigma}, sigma {self.sigma}")
+        if not 0 <= self.mutation_rate <= 1:
+            raise ValueError(f"need 0 <= mutation_rate <= 1, got {self.mutation_rate}")
 
     def episodes_at_most(self, pool: int) -> int:
         """Episodes of one generation's search over a pool of ``pool`` individuals, at most

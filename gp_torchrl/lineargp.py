@@ -1317,6 +1317,7 @@ class LinearGP(ReevaluatedAlgorithm):
     complex among the programs with at least ``final_pick_share`` of the most episodes."""
 
     name = "lineargp"
+    perturb_constants = staticmethod(perturb_constants)
 
     def __init__(self, cfg, ctx):
         super().__init__(cfg, ctx)
@@ -1340,14 +1341,7 @@ class LinearGP(ReevaluatedAlgorithm):
         return make_policy_actor(ProgramBatch(list(individuals), device=self.ctx.device))
 
     def perturbed(self, ind):
-        search = self.constant_search.settings
-        mutant = self.toolbox.clone(ind)
-        if not perturb_constants(mutant, rate=search.rate, log_sigma=search.log_sigma,
-                                 sigma=search.sigma):
-            return None
-        del mutant.fitness.values
-        mutant.returns = []
-        return mutant
+        return self._perturb(Program(ind, ind.spec), self.constant_search.settings)
 
     def select(self, pool: list, k: int) -> list:
         """``k`` survivors by tournament; a program chosen twice is cloned (with its returns),

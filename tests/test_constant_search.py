@@ -118,6 +118,31 @@ def test_linear_gp_perturbation_changes_only_the_constants_effective_code_reads(
     assert no_constants.spec == spec
 
 
+@pytest.mark.parametrize("algo", ["treegp", "lineargp"])
+def test_mutation_rate_makes_mutants_by_the_algorithms_own_mutation(algo):
+    from gp_torchrl.algorithm import RunContext
+    from gp_torchrl.experiment import ALGORITHMS
+
+    cfg = compose_cfg([f"algo={algo}", "env=mountaincar"])
+    ctx = RunContext(cfg, n_inputs=2, n_actions=3)
+    algorithm = ALGORITHMS[algo](cfg, ctx)
+    random.seed(5)
+    if algo == "treegp":
+        ind = Individual([parse_tree(text, algorithm.pset) for text in ("x0", "x1", "x0")])
+        shape = lambda i: to_string(i)  # noqa: E731
+    else:
+        spec = algorithm.spec
+        ind = Program([Instruction("add", 0, 4, 5), Instruction("sub", 2, 5, 4)], spec)
+        shape = lambda p: (list(p), p.spec)  # noqa: E731
+    before = shape(ind)
+    assert algorithm.perturbed(ind) is None  # no constants, no mutation
+    algorithm.constant_search.settings.mutation_rate = 1.0
+    mutants = [algorithm.perturbed(ind) for _ in range(10)]
+    assert shape(ind) == before  # the parent is untouched
+    assert all(m is not None and m is not ind and not m.returns for m in mutants)
+    assert any(shape(m) != before for m in mutants)
+
+
 # --- the paired step on hand-made individuals -----------------------------------------------------
 class Knob(Individual):
     """An individual with one constant ``c`` (or none); every episode returns ``-|c - 3|``."""

@@ -16,7 +16,8 @@ constant_search:             # memetic, off by default (not in the thesis): each
   episodes: 50               #   common start states each, greedy; the mutant replaces the parent
   rate: 0.7                  #   if at least as good. Each constant changes with probability
   log_sigma: 0.5             #   `rate` (one at least), by c * exp(N(0, log_sigma)) or
-  sigma: 0.1                 #   c + N(0, sigma (|c| + 0.1)) (gp_torchrl/constant_search.py)
+  sigma: 0.1                 #   c + N(0, sigma (|c| + 0.1)) (gp_torchrl/constant_search.py);
+  mutation_rate: 0.0         #   or, this share of the mutants, by the mutation of evolution
 constant_mutation_rate: 0.2  # share of mutations that perturb constants (else subtree mutation)
 constant_sigma: 0.1          # Gaussian constant mutation: c + N(0, sigma * |c|) ...
 constant_relative: true      # ... or, when false, c + N(0, sigma)
