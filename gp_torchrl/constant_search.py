@@ -73,6 +73,14 @@ class ConstantSearch:
         self._perturbed = perturbed
         self._assess_paired = assess_paired
 
+    def _mutant(self, ind, tries: int = 100):
+        """``perturbed(ind)``, drawn again while it is None (at most ``tries`` times)."""
+        for _ in range(tries):
+            mutant = self._perturbed(ind)
+            if mutant is not None:
+                return mutant
+        return None
+
     def run(self, pool: list, set_fitness: Callable) -> int:
         """Search in place over ``pool`` (its entries may be replaced); ``set_fitness(ind)``
         recomputes a fitness from ``ind.returns``. Returns the number of episodes run."""
@@ -89,9 +97,13 @@ class ConstantSearch:
                 places.append(i)
                 mutants.append(mutant)
         episodes = 0
-        for step in range(settings.steps if places else 0):
-            if step:
-                mutants = [self._perturbed(pool[i]) for i in places]
+        for step in range(settings.steps):
+            if step:  # a kept mutant of the mutation may have no constants: then draw again
+                drawn = [(i, self._mutant(pool[i])) for i in places]
+                places = [i for i, mutant in drawn if mutant is not None]
+                mutants = [mutant for _, mutant in drawn if mutant is not None]
+            if not places:
+                break
             parents = [pool[i] for i in places]
             results = self._assess_paired(parents + mutants, settings.episodes)
             for j, i in enumerate(places):

@@ -215,6 +215,26 @@ def test_the_search_is_off_at_top_zero_and_skips_a_pool_without_constants():
     assert search.run(none, set_mean) == 0 and log == []
 
 
+def test_a_kept_mutant_without_constants_leaves_the_search_for_later_steps():
+    """A mutant of the algorithm's mutation may have no constants: once kept, later steps have
+    nothing to perturb there, and the search goes on with the other places."""
+    log = []
+    pool = make_pool([0.0, 6.0], [5.0, 4.0])
+
+    def perturbed(ind):
+        if getattr(ind, "frozen", False):
+            return None
+        mutant = Knob(ind.c + 1.0)
+        mutant.frozen = ind.c == 0.0  # the first place's mutant has no constants
+        return mutant
+
+    search = ConstantSearch(ConstantSearchSettings(top=2, steps=3, episodes=2), perturbed,
+                            paired(log))
+    assert search.run(pool, set_mean) == 2 * 2 * 2 + 2 * 1 * 2 * 2
+    assert [len(batch) for batch, _ in log] == [4, 2, 2]
+    assert [ind.c for ind in pool] == [1.0, 6.0]  # 0 -> 1 kept; 6 -> 7 never better
+
+
 @pytest.mark.parametrize("bad", [dict(top=-1), dict(steps=0), dict(episodes=0), dict(rate=1.5),
                                  dict(log_sigma=-0.1), dict(sigma=-1.0)])
 def test_search_settings_reject_impossible_values(bad):
