@@ -10,6 +10,7 @@ evolution:
   lambda_: 50
   generations: 50
   max_episodes: null
+  max_frames: null
   cxpb: 0.1
   mutpb: 0.9
   height_limit: 17
@@ -28,6 +29,14 @@ algo:
   constant_mutation_rate: 0.2
   constant_sigma: 0.1
   node_replacement_rate: 0.4
+  constant_search:
+    top: 8
+    steps: 4
+    episodes: 50
+    rate: 0.7
+    log_sigma: 0.5
+    sigma: 0.1
+    mutation_rate: 0.5
   final_pick: best
   final_pick_share: 0.8
   final_pick_min_episodes: 10
