@@ -13,3 +13,13 @@ algo:
   # best.json: the highest mean return among those with >= 10 episodes (Videau's pick, the least
   # complex among the most re-assessed, chose an early x3 > x0 at 128 on CartPole seed 0)
   final_pick: best
+  # the memetic constant search (gp_torchrl/constant_search.py; not in Videau's code): each
+  # generation the 8 fittest get 4 paired (1+1) steps on 50 common start states, half of the
+  # mutants by constant steps, half by the mutation. Without it every seed stopped at the
+  # bang-bang "push with the velocity" (-118 to -136): the start direction needs a threshold on
+  # the position near -0.49 that noisy selection does not climb to (README).
+  constant_search:
+    top: 8
+    steps: 4
+    episodes: 50
+    mutation_rate: 0.5

@@ -10,6 +10,7 @@ evolution:
   lambda_: 50
   generations: 50
   max_episodes: null
+  max_frames: null
   cxpb: 0.0
   mutpb: 1.0
   height_limit: 8
@@ -44,6 +45,14 @@ algo:
     p_swap: 0.1
     p_modify: 0.5
     constant_sigma: 1.0
+  constant_search:
+    top: 8
+    steps: 4
+    episodes: 50
+    rate: 0.7
+    log_sigma: 0.5
+    sigma: 0.1
+    mutation_rate: 0.5
   final_pick: best
   final_pick_share: 0.8
   final_pick_min_episodes: 10
