@@ -123,7 +123,10 @@ class _LaneSyncVectorEnv(SyncVectorEnv):
         if mask is None or mask.all():
             return super().step(actions)
         infos: dict[str, Any] = {}
-        for i in np.flatnonzero(mask):
+        # a Box observation is written row by row, only for the lanes that stepped (the others
+        # keep theirs), rather than restacked for all lanes
+        rows = isinstance(self.single_observation_space, gym.spaces.Box)
+        for i in np.flatnonzero(mask).tolist():
             assert not self._autoreset_envs[i], "step on a done lane without a reset"
             (
                 self._env_obs[i],
@@ -132,14 +135,18 @@ class _LaneSyncVectorEnv(SyncVectorEnv):
                 self._truncations[i],
                 env_info,
             ) = self.envs[i].step(actions[i])
-            infos = self._add_info(infos, env_info, i)
+            if env_info:
+                infos = self._add_info(infos, env_info, i)
+            if rows:
+                self._observations[i] = self._env_obs[i]
         paused = ~mask
         self._rewards[paused] = 0.0
         self._terminations[paused] = False
         self._truncations[paused] = False
-        self._observations = concatenate(
-            self.single_observation_space, self._env_obs, self._observations
-        )
+        if not rows:
+            self._observations = concatenate(
+                self.single_observation_space, self._env_obs, self._observations
+            )
         self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
         return (
             deepcopy(self._observations) if self.copy else self._observations,

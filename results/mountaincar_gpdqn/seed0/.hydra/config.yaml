@@ -4,12 +4,13 @@ final_eval_episodes: 100
 threads: 1
 progress: false
 logger: csv
-resume: false
+resume: true
 evolution:
   mu: 20
   lambda_: 20
   generations: 30
   max_episodes: null
+  max_frames: null
   cxpb: 0.3
   mutpb: 0.6
   height_limit: 8
@@ -29,7 +30,16 @@ algo:
   eval_episodes: 20
   lanes_per_individual: 4
   train_survivors: false
+  reassess_episodes: null
   lamarckian: true
+  constant_search:
+    top: 8
+    steps: 4
+    episodes: 50
+    rate: 0.7
+    log_sigma: 0.5
+    sigma: 0.1
+    mutation_rate: 0.5
   constant_mutation_rate: 0.2
   constant_sigma: 0.1
   constant_relative: true
@@ -37,6 +47,7 @@ algo:
     gamma: 0.99
     lr: 0.01
     batch_size: 64
+    train_freq: 1
     updates_per_step: 1
     loss: l2
     grad_clip: 10.0
