@@ -2,7 +2,7 @@
 
 Selection on a few noisy episodes per individual cannot climb a narrow peak of return in a
 constant that lies behind a valley: on MountainCar-v0 the start direction hangs on a threshold of
-the position, and a constant off it by 0.05 costs 5-10 of return (README). This search, once per
+the position, and a constant 0.03-0.04 off it costs 3-6 of return (README). This search, once per
 generation (``algo.constant_search``, off by default: ``top: 0``), compares each of the fittest
 individuals with a mutant of its constants on the same start states, where small differences are
 measured without the noise of the starts, and keeps the mutant when it is at least as good.
@@ -58,13 +58,14 @@ def constant_search_settings(node) -> ConstantSearchSettings:
 class ConstantSearch:
     """A paired (1+1) search on the constants of the fittest, once per generation (memetic).
 
-    Each step, each of the
-    ``top`` fittest individuals that have constants (ranked by fitness, once per generation)
-    gets a mutant (``perturbed(ind)``: a new individual with its constants changed, None when it
-    has none); parents and mutants run ``episodes`` episodes each on common start states
-    (episode j of every one of them from the same seed), and a mutant at least as good as its
-    parent on them (ties accepted: plateaus are crossed) replaces it, with those returns. A
-    parent that stays keeps its new returns. All of a step's episodes run in one batch.
+    The places searched are those of the ``top`` fittest individuals (ranked once per
+    generation) for which ``perturbed(ind)`` gives a mutant: a new individual with its
+    constants changed (or, a share ``mutation_rate`` of the time, changed by the algorithm's
+    mutation), None when it cannot be changed. Each step, parents and mutants run ``episodes``
+    episodes each on common start states (episode j of every one of them from the same seed),
+    all in one batch, and a mutant at least as good as its parent on them (ties accepted:
+    plateaus are crossed) replaces it, with those returns. A parent that stays keeps its new
+    returns.
     """
 
     def __init__(self, settings: ConstantSearchSettings, perturbed: Callable,

@@ -16,7 +16,7 @@ algo:
   # the memetic constant search (gp_torchrl/constant_search.py; not in Videau's code): each
   # generation the 8 fittest get 4 paired (1+1) steps on 50 common start states, half of the
   # mutants by constant steps, half by the mutation. Without it every seed stopped at the
-  # bang-bang "push with the velocity" (-118 to -136): the start direction needs a threshold on
+  # bang-bang "push with the velocity" (-117 to -136): the start direction needs a threshold on
   # the position near -0.49 that noisy selection does not climb to (README).
   constant_search:
     top: 8
