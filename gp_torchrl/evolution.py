@@ -88,10 +88,16 @@ def gaussian_constant_mutation(
         for i, node in enumerate(tree):
             if isinstance(type(node), gp.MetaEphemeral) and random.random() < rate:
                 scale = sigma * abs(node.value) if relative else sigma
-                new = type(node).__new__(type(node))
-                new.value = float(node.value + random.gauss(0.0, scale))
-                tree[i] = new
+                _set_constant(tree, i, node.value + random.gauss(0.0, scale))
     return (individual,)
+
+
+def _set_constant(tree: gp.PrimitiveTree, i: int, value: float) -> None:
+    """Give constant node ``i`` of ``tree`` a new value: a copy of the node, as DEAP's
+    ephemerals are shared between trees by reference."""
+    new = type(tree[i]).__new__(type(tree[i]))
+    new.value = float(value)
+    tree[i] = new
 
 
 def perturb_value(value: float, *, log_sigma: float, sigma: float) -> float:
@@ -114,10 +120,7 @@ def perturb_constants(
         return False
     chosen = [place for place in places if random.random() < rate] or [random.choice(places)]
     for tree, i in chosen:
-        node = tree[i]
-        new = type(node).__new__(type(node))
-        new.value = perturb_value(node.value, log_sigma=log_sigma, sigma=sigma)
-        tree[i] = new
+        _set_constant(tree, i, perturb_value(tree[i].value, log_sigma=log_sigma, sigma=sigma))
     return True
 
 

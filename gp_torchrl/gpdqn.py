@@ -457,8 +457,10 @@ class GPDQN(Algorithm):
 
     def _search_constants(self, pool: list) -> None:
         """The constant search (``algo.constant_search``) on the greedy policies of ``pool``,
-        after training: a kept mutant is a new individual of the searched constants."""
-        self.constant_search.run(pool, lambda ind: _set_fitness(ind, diverged=False))
+        after training: a kept mutant is a new individual of the searched constants (not
+        diverged); a parent that stays keeps its mark."""
+        self.constant_search.run(pool, lambda ind: _set_fitness(
+            ind, ind.fitness.valid and ind.fitness.values[0] == DIVERGED_RETURN))
 
 
 def _set_fitness(ind, diverged: bool) -> None:
