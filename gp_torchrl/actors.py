@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
@@ -50,6 +51,14 @@ class ArgmaxAction(nn.Module):
         if outputs.shape[-1] == 1:
             return (outputs[..., 0] != 0).long()
         return outputs.argmax(dim=-1)
+
+    @staticmethod
+    def numpy(outputs: np.ndarray) -> np.ndarray:
+        """:meth:`forward` on a numpy array (the same actions, NaN included: numpy's argmax,
+        as torch's, takes the first NaN as the maximum)."""
+        if outputs.shape[-1] == 1:
+            return (outputs[..., 0] != 0).astype(np.int64)
+        return outputs.argmax(axis=-1)
 
 
 def make_policy_actor(

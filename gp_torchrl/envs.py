@@ -523,19 +523,26 @@ def assess(
 
     ``direct`` (default): on a :func:`make_lanes` env, step its gymnasium vector env directly
     instead of through torchrl's ``step_and_maybe_reset`` (whose per-call overhead dominates
-    narrow batches): the same resets, paused lanes, float32 observations and rewards, and the
-    same episodes, returns and frames as the torchrl loop (``direct=False``; a test holds them
-    equal), several times faster. Any other env takes the torchrl loop.
+    narrow batches), with the accounting in numpy and, for a
+    :func:`~gp_torchrl.actors.make_policy_actor` Forest, the compiled evaluator called on the
+    numpy observations: the same paused lanes, float32 observations and rewards, and the same
+    episodes, returns and frames as the torchrl loop (``direct=False``; a test holds them
+    equal), several times faster. Only the lanes that start another episode are reset (lanes
+    done with their individual's quota are left for the next full reset). Any other env takes
+    the torchrl loop.
     """
     k, n = _lane_shape(env)
-    tracker = EpisodeTracker(k, n, n_episodes, device=env.device or "cpu")
     on_cpu = env.device is None or env.device.type == "cpu"
     vec = _lane_vector_env(env) if direct and on_cpu else None
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         if vec is not None:
-            _assess_direct(vec, policy, tracker, k, n, max_steps)
-        else:
-            _assess_torchrl(env, policy, tracker, max_steps)
+            accounts = _LaneAccounts(k, n, _quota(n_episodes, k))
+            _assess_direct(vec, policy, accounts, k, n, max_steps)
+            return Assessment(returns=torch.from_numpy(accounts.returns),
+                              lengths=torch.from_numpy(accounts.lengths),
+                              frames=accounts.frames)
+        tracker = EpisodeTracker(k, n, n_episodes, device=env.device or "cpu")
+        _assess_torchrl(env, policy, tracker, max_steps)
     return Assessment(
         returns=tracker.returns.cpu(), lengths=tracker.lengths.cpu(), frames=int(tracker.frames)
     )
@@ -587,33 +594,121 @@ def _tensor_chain(policy):
     return chain
 
 
-def _assess_direct(vec: _LaneSyncVectorEnv, policy, tracker: EpisodeTracker, k: int, n: int,
+class _LaneAccounts:
+    """:class:`EpisodeTracker`'s accounting (the same rules) in numpy, for :func:`assess`'s direct
+    loop: on a few dozen lanes a numpy op costs a fraction of a torch op's call overhead, and the
+    narrow steps of an assessment's last episodes are where its time goes. Returns and lengths are
+    ``[K, E_max]`` (NaN / 0 where not complete); the direct-vs-torchrl test holds them equal."""
+
+    def __init__(self, k: int, n: int, quota: np.ndarray):
+        self.quota = quota  # [K] int64
+        n_slots = int(quota.max()) if k else 0
+        lane = np.broadcast_to(np.arange(n), (k, n))
+        self.active = lane < quota[:, None]  # [K, N]
+        self.slot = np.where(self.active, lane, n_slots)  # the episode slot each lane runs
+        self.started = self.active.sum(1)
+        self.completed = np.zeros(k, dtype=np.int64)
+        self.lane_return = np.zeros((k, n), dtype=np.float64)
+        self.lane_length = np.zeros((k, n), dtype=np.int64)
+        self.returns = np.full((k, n_slots), np.nan, dtype=np.float64)
+        self.lengths = np.zeros((k, n_slots), dtype=np.int64)
+        self.frames = 0
+        self.n_active = int(self.active.sum())
+
+    def update(self, reward: np.ndarray, done: np.ndarray) -> np.ndarray | None:
+        """One step: ``reward`` (float32), ``done`` ``[K, N]``. Returns the ``[K, N]`` lanes that
+        start a new episode (to be reset), or None when no counted episode ended."""
+        active = self.active
+        self.lane_return += np.where(active, reward, 0.0)
+        self.lane_length += active
+        self.frames += self.n_active
+        ended = done & active
+        if not ended.any():
+            return None
+        rows, lanes = np.nonzero(ended)
+        slots = self.slot[rows, lanes]
+        self.returns[rows, slots] = self.lane_return[rows, lanes]
+        self.lengths[rows, slots] = self.lane_length[rows, lanes]
+        self.completed += ended.sum(1)
+        self.lane_return[ended] = 0.0
+        self.lane_length[ended] = 0
+        rank = ended.cumsum(1) - 1  # rank of an ended lane among its individual's
+        restart = ended & (rank < (self.quota - self.started)[:, None])
+        self.slot = np.where(restart, self.started[:, None] + rank, self.slot)
+        self.started += restart.sum(1)
+        self.active = (active & ~ended) | restart
+        self.n_active = int(self.active.sum())
+        return restart
+
+
+def _quota(n_episodes: int | Tensor, k: int) -> np.ndarray:
+    """``[K]`` int64 quotas (as :class:`EpisodeTracker` takes them)."""
+    quota = np.array(torch.as_tensor(n_episodes, dtype=torch.long).expand(k).cpu())
+    if (quota < 0).any():
+        raise ValueError(f"episode quotas must be >= 0, got {quota.tolist()}")
+    return quota
+
+
+def _array_chain(policy, n: int):
+    """``[K*N, n]`` float32 numpy observations -> ``[K*N]`` numpy actions, for the policy
+    :func:`~gp_torchrl.actors.make_policy_actor` builds around a module that binds a numpy
+    evaluator (:meth:`Forest.numpy_forward <gp_torchrl.forest.Forest.numpy_forward>`): the same
+    actions as the actor's, without a tensor per call. None for any other policy."""
+    if _tensor_chain(policy) is None:
+        return None
+    from gp_torchrl.actors import ArgmaxAction
+
+    modules = [module.module for module in policy.module]
+    if len(modules) != 2 or type(modules[1]) is not ArgmaxAction:
+        return None
+    outputs = modules[0]
+    if not hasattr(outputs, "numpy_forward"):
+        return None
+    forward = outputs.numpy_forward(n)
+    if forward is None:
+        return None
+
+    def chain(observation: np.ndarray) -> np.ndarray:
+        return ArgmaxAction.numpy(forward(observation)).reshape(-1)
+
+    return chain
+
+
+def _assess_direct(vec: _LaneSyncVectorEnv, policy, accounts: _LaneAccounts, k: int, n: int,
                    max_steps) -> None:
     """:func:`assess`'s loop on the vector env itself (what torchrl's loop does, minus its
     per-call machinery): a full reset, then per step the policy on a ``[K, N]`` tensordict (or,
-    for a chain of plain modules, on the observation tensor itself: :func:`_tensor_chain`),
-    ``step`` with the paused lanes masked, and a partial reset of the lanes that are done."""
-    obs, _ = vec.reset()
+    for a chain of plain modules, on the observation tensor itself, :func:`_tensor_chain`, or
+    on the numpy array, :func:`_array_chain`), ``step`` with the paused lanes masked, and a
+    partial reset of the lanes that start another episode. (A lane that ends its individual's
+    last episode is not reset, as it is not simulated again before the next full reset: the
+    same episodes as torchrl's loop, which resets it.)"""
     td = TensorDict({}, batch_size=[k, n])
-    chain = _tensor_chain(policy)
-    steps = 0
-    while not tracker.finished:
-        _check_steps(steps, max_steps)
-        observation = torch.as_tensor(obs, dtype=torch.float32).reshape(k, n, -1)
-        if chain is not None:
-            actions = chain(observation).reshape(-1).cpu().numpy()
-        else:
-            td.set("observation", observation)
-            actions = policy(td).get("action").reshape(-1).cpu().numpy()
-        vec.step_mask = tracker.active.reshape(-1).numpy()
-        try:
+    array_chain = _array_chain(policy, n)
+    chain = None if array_chain is not None else _tensor_chain(policy)
+    copy, vec.copy = vec.copy, False  # each observation is read before the next step
+    try:
+        obs, _ = vec.reset()
+        steps = 0
+        while accounts.n_active:
+            _check_steps(steps, max_steps)
+            if array_chain is not None:
+                actions = array_chain(obs.astype(np.float32, copy=False))
+            elif chain is not None:
+                observation = torch.as_tensor(obs, dtype=torch.float32).reshape(k, n, -1)
+                actions = chain(observation).reshape(-1).cpu().numpy()
+            else:
+                observation = torch.as_tensor(obs, dtype=torch.float32).reshape(k, n, -1)
+                td.set("observation", observation)
+                actions = policy(td).get("action").reshape(-1).cpu().numpy()
+            vec.step_mask = accounts.active.reshape(-1)
             obs, reward, terminated, truncated, _ = vec.step(actions)
-        finally:
-            vec.step_mask = None
-        done = np.logical_or(terminated, truncated)
-        # rewards pass through float32 as torchrl's reward spec makes them
-        tracker.update(torch.from_numpy(reward.astype(np.float32)).reshape(k, n),
-                       torch.from_numpy(done).reshape(k, n))
-        if done.any():  # as torchrl's partial reset: every done lane starts afresh
-            obs, _ = vec.reset(options={"reset_mask": done})
-        steps += 1
+            # rewards pass through float32 as torchrl's reward spec makes them
+            restart = accounts.update(reward.astype(np.float32).reshape(k, n),
+                                      (terminated | truncated).reshape(k, n))
+            if restart is not None and restart.any():
+                vec.step_mask = None
+                obs, _ = vec.reset(options={"reset_mask": restart.reshape(-1)})
+            steps += 1
+    finally:
+        vec.step_mask, vec.copy = None, copy

@@ -758,14 +758,52 @@ class Forest(nn.Module):
             return None
         return _native.load()
 
-    def _native_forward(self, module, constants, observation, per_individual) -> torch.Tensor:
-        """``[K, B, A]`` from the compiled evaluator (no autograd)."""
-        program = self._native_program
-        if program is None:
-            program = self._native_program = _native.build_program(
+    def _native_program_for(self, constants: torch.Tensor) -> _native.NativeProgram:
+        if self._native_program is None:
+            self._native_program = _native.build_program(
                 self._native_raw, _OPS, _ARITIES, constants.shape[1],
                 (_LEAF_CONST, _LEAF_FIXED, _LEAF_VAR), _N_LEAF_KINDS,
             )
+        return self._native_program
+
+    def numpy_forward(self, rows: int):
+        """The compiled evaluator bound to this forest's current constants, as a function of
+        numpy observations ``[K * rows, n_inputs]`` (row ``k * rows + j``: individual k's row
+        j) returning ``[K, rows, A]`` numpy outputs, the values :meth:`forward` gives; or None
+        where :meth:`forward` would not run the compiled evaluator (a CUDA forest, a dtype it
+        does not take, the evaluator unavailable).
+
+        For narrow calls in a loop (an assessment's steps): no tensors are made per call. The
+        output array is reused by the next call, and the constants are the ones at binding
+        time (no autograd)."""
+        constants = self.constants.detach()
+        module = self._native_module(constants)
+        if module is None:
+            return None
+        program = self._native_program_for(constants)
+        constants = constants.contiguous()
+        dtype = np.float64 if constants.dtype is torch.float64 else np.float32
+        out = np.empty((self.n_individuals, rows, self.n_outputs), dtype=dtype)
+        shape = (self.n_individuals * rows, self.n_inputs)
+        fixed = (constants.dtype is torch.float64, program.code_ptr, program.tree_start_ptr,
+                 program.n_trees, self.n_outputs, program.n_slots, self.n_inputs, rows,
+                 max(1, int(self.native_chunk)), constants.data_ptr(), program.literals_ptr)
+        eps = (DIV_EPS, LOG_EPS, EXP_MAX)
+
+        def forward(observation: np.ndarray) -> np.ndarray:
+            observation = np.ascontiguousarray(observation, dtype=dtype)
+            if observation.shape != shape:
+                raise ValueError(f"expected observations of shape {shape}, got "
+                                 f"{observation.shape}")
+            module.evaluate(*fixed, observation.ctypes.data, True, out.ctypes.data, *eps)
+            return out
+
+        forward.constants = constants  # (kept alive with the function)
+        return forward
+
+    def _native_forward(self, module, constants, observation, per_individual) -> torch.Tensor:
+        """``[K, B, A]`` from the compiled evaluator (no autograd)."""
+        program = self._native_program_for(constants)
         if not observation.is_cpu:  # the torch path would copy it over as well
             observation = observation.cpu()
         if per_individual and observation.dim() > 3:

@@ -2,6 +2,7 @@
 
 import random
 
+import numpy as np
 import pytest
 import torch
 from deap import gp
@@ -181,3 +182,19 @@ def test_argmax_ties_go_to_the_lowest_index():
 
     outputs = torch.tensor([[1.0, 3.0, 3.0], [2.0, 2.0, 2.0]])
     assert ArgmaxAction()(outputs).tolist() == [1, 0]
+
+
+def test_argmax_on_numpy_arrays_gives_the_tensor_actions():
+    """ArgmaxAction.numpy (the direct assessment loop's) equals forward: ties, NaN (the first
+    NaN counts as the maximum in both), infinities, one bool output (non-zero, NaN included)."""
+    from gp_torchrl import ArgmaxAction
+
+    nan, inf = float("nan"), float("inf")
+    several = np.array([[1.0, 3.0, 3.0], [2.0, 2.0, 2.0], [1.0, nan, 5.0], [nan, nan, 0.0],
+                        [-inf, -inf, -inf], [inf, 0.0, inf], [0.5, -1.0, 0.25]], dtype=np.float32)
+    single = np.array([[0.0], [1.0], [-0.0], [nan], [2.5], [-inf]], dtype=np.float32)
+    for outputs in (several, single, several.reshape(7, 1, 3), several.astype(np.float64)):
+        expected = ArgmaxAction()(torch.from_numpy(outputs))
+        actions = ArgmaxAction.numpy(outputs)
+        assert actions.dtype == np.int64
+        assert actions.tolist() == expected.tolist()

@@ -10,7 +10,14 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from gp_torchrl import Forest, make_policy_actor, make_pset, parse_tree
-from gp_torchrl.envs import Assessment, EpisodeTracker, assess, lane_seeds, make_lanes
+from gp_torchrl.envs import (
+    Assessment,
+    EpisodeTracker,
+    _LaneAccounts,
+    assess,
+    lane_seeds,
+    make_lanes,
+)
 
 torch.set_num_threads(1)
 
@@ -214,6 +221,16 @@ def test_tracker_exact_quota(n_lanes):
     counted = batched.update_rollout(rewards.permute(1, 2, 0), dones.permute(1, 2, 0))
     assert counted.shape == (k, n_lanes, 200) and int(counted.sum()) == frames
     assert torch.equal(batched.returns.nan_to_num(-99), tracker.returns.nan_to_num(-99))
+    accounts = _LaneAccounts(k, n_lanes, quota.numpy())  # the direct loop's numpy twin
+    for t in range(steps):
+        restart = accounts.update(rewards[t].numpy(), dones[t].numpy())
+        if restart is not None:  # the lanes that start another episode: ended and under quota
+            assert not (restart & ~dones[t].numpy()).any()
+    assert accounts.n_active == 0 and accounts.frames == frames
+    assert accounts.completed.tolist() == quota.tolist()
+    assert np.array_equal(np.nan_to_num(accounts.returns, nan=-99),
+                          tracker.returns.nan_to_num(-99).numpy())
+    assert np.array_equal(accounts.lengths, tracker.lengths.numpy())
 
 
 def test_tracker_ignores_frozen_lanes():
@@ -342,3 +359,40 @@ def test_direct_loop_calls_a_plain_policy_chain_on_tensors_and_anything_else_by_
         assert torch.equal(chain(observation), expected)
     assert _tensor_chain(make_q_actor(forest)) is None
     assert _tensor_chain(actor.module[0]) is None  # not a sequence
+
+
+def test_direct_loop_runs_a_forest_policy_on_numpy_arrays(monkeypatch):
+    """make_policy_actor(Forest) in the direct loop: the compiled evaluator bound once
+    (Forest.numpy_forward) and ArgmaxAction.numpy on the vector env's ``[K*N, n]`` arrays give
+    the actor's own actions, for argmax over several trees and for one bool tree; anything else
+    (a Q-actor, a Linear GP module, a Forest without the compiled evaluator) gets None and
+    takes the tensor paths."""
+    import random
+
+    from tensordict import TensorDict
+
+    from gp_torchrl import make_q_actor
+    from gp_torchrl.envs import _array_chain
+    from gp_torchrl.evolution import init_population
+    from gp_torchrl.lineargp import LinearGPSpec, ProgramBatch, random_program
+
+    k, n = 5, 3
+    observation = torch.randn(k, n, 4)
+    random.seed(4)
+    for pset, n_trees in ((make_pset(4, "small", constant_range=(-2.0, 2.0)), 2),
+                          (make_pset(4, "small", output_type=bool), 1)):
+        forest = Forest(init_population(pset, k, n_trees, min_depth=1, max_depth=4), pset)
+        actor = make_policy_actor(forest)
+        chain = _array_chain(actor, n)
+        with torch.no_grad():
+            expected = actor(TensorDict({"observation": observation}, [k, n]))["action"]
+        actions = chain(observation.reshape(k * n, 4).numpy())
+        assert actions.shape == (k * n,)
+        assert actions.tolist() == expected.reshape(-1).tolist()
+    assert _array_chain(make_q_actor(forest), n) is None
+    monkeypatch.setattr(Forest, "native", False)
+    assert _array_chain(actor, n) is None
+    monkeypatch.undo()
+    spec = LinearGPSpec(n_inputs=4, n_outputs=2, n_calc=3, constants=(1.0,), ops=("add", "mul"))
+    programs = [random_program(spec, 1, 4) for _ in range(k)]
+    assert _array_chain(make_policy_actor(ProgramBatch(programs)), n) is None

@@ -1145,6 +1145,38 @@ def test_native_follows_new_constants_and_copies():
         assert not torch.equal(clone(X), after)
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_numpy_forward_gives_forwards_outputs(dtype):
+    """Forest.numpy_forward (the direct assessment loop's): numpy observations ``[K * rows, n]``
+    -> the very ``[K, rows, A]`` outputs of ``forward`` on ``[K, rows, n]`` (the same compiled
+    evaluator), float32 observations converted as forward converts them; constants as bound;
+    a wrong shape raises; None where forward would not run the compiled evaluator."""
+    require_native()
+    pset = PSETS["all"]
+    k, rows = 7, 5
+    forest = Forest(random_population(pset, k, 3, seed=21, max_depth=6), pset, dtype=dtype)
+    rng = np.random.default_rng(3)
+    X = np.stack([edge_observations(rows, N_INPUTS, rng) for _ in range(k)]).astype(np.float32)
+    forward = forest.numpy_forward(rows)
+    out = forward(X.reshape(k * rows, N_INPUTS))
+    with torch.no_grad():
+        expected = forest(torch.as_tensor(X).to(dtype))
+    assert out.shape == (k, rows, 3)
+    assert out.dtype == (np.float64 if dtype == F64 else np.float32)
+    assert _same(torch.from_numpy(out.copy()), expected).all()
+    other = X[::-1].copy()
+    again = forward(other.reshape(k * rows, N_INPUTS))
+    assert again is out  # the output array is reused
+    with torch.no_grad():
+        assert _same(torch.from_numpy(again.copy()), forest(torch.as_tensor(other).to(dtype))).all()
+    with pytest.raises(ValueError, match="shape"):
+        forward(X.reshape(k * rows, N_INPUTS)[:-1])
+    with pytest.raises(ValueError, match="shape"):
+        forward(X)  # [K, rows, n]: the flat layout is required
+    forest.native = False
+    assert forest.numpy_forward(rows) is None
+
+
 def test_native_is_only_used_without_gradients(monkeypatch):
     """Grad mode with a trainable constant or observation: the torch autograd path. No grad
     mode, or nothing that requires grad: the compiled one. Other devices and dtypes: torch."""
