@@ -25,7 +25,7 @@ from torchrl.envs import EnvBase
 from gp_torchrl.actors import make_policy_actor
 from gp_torchrl.constant_search import ConstantSearch, constant_search_settings
 from gp_torchrl.envs import Assessment, assess, make_lanes, reseed
-from gp_torchrl.evolution import Individual, perturb_constants
+from gp_torchrl.evolution import Individual, insert_linear, perturb_constants
 from gp_torchrl.export import individual_to_dict, parse_tree, to_string
 from gp_torchrl.forest import Forest
 
@@ -128,7 +128,8 @@ class Algorithm:
     def perturbed(self, ind):
         """For the constant search (``algo.constant_search``): a new individual, the assessed
         trees of ``ind`` with their constants changed (or, with probability ``mutation_rate``,
-        changed by the algorithm's mutation), or None when that cannot change it."""
+        changed by the algorithm's mutation, or else, with probability ``insert_rate``, by
+        :func:`~gp_torchrl.evolution.insert_linear`), or None when that cannot change it."""
         search = self.constant_search.settings
         mutant = Individual(gp.PrimitiveTree(list(tree)) for tree in ind.assessed_trees)
         return self._perturb(mutant, search)
@@ -137,6 +138,9 @@ class Algorithm:
         """``mutant`` (a fresh copy) changed in place for :meth:`perturbed`, or None."""
         if search.mutation_rate > 0 and random.random() < search.mutation_rate:
             (mutant,) = self.toolbox.mutate(mutant)
+            return mutant
+        if search.insert_rate > 0 and random.random() < search.insert_rate and insert_linear(
+                mutant, self.pset, height_limit=self.cfg.evolution.height_limit):
             return mutant
         if not self.perturb_constants(mutant, rate=search.rate, log_sigma=search.log_sigma,
                                       sigma=search.sigma):

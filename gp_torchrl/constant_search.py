@@ -31,6 +31,9 @@ class ConstantSearchSettings:
     log_sigma: float = 0.5  # a change is c * exp(N(0, log_sigma)) or, as often, ...
     sigma: float = 0.1  # ... c + N(0, sigma * (|c| + 0.1))
     mutation_rate: float = 0.0  # share of mutants made by the algorithm's mutation instead
+    insert_rate: float = 0.0  # of the others, share made by inserting add(s, c) or mul(s, c)
+    ties: str = "accept"  # a mutant as good as its parent: accept, or only if not more complex
+
 
     def __post_init__(self):
         if self.top < 0 or self.steps < 1 or self.episodes < 1:
@@ -39,8 +42,11 @@ class ConstantSearchSettings:
         if not 0 <= self.rate <= 1 or self.log_sigma < 0 or self.sigma < 0:
             raise ValueError(f"need 0 <= rate <= 1 and sigmas >= 0, got rate {self.rate}, "
                              f"log_sigma {self.log_sigma}, sigma {self.sigma}")
-        if not 0 <= self.mutation_rate <= 1:
-            raise ValueError(f"need 0 <= mutation_rate <= 1, got {self.mutation_rate}")
+        if self.ties not in ("accept", "simpler"):
+            raise ValueError(f"ties must be 'accept' or 'simpler', got {self.ties!r}")
+        if not 0 <= self.mutation_rate <= 1 or not 0 <= self.insert_rate <= 1:
+            raise ValueError(f"need 0 <= mutation_rate, insert_rate <= 1, got "
+                             f"{self.mutation_rate} and {self.insert_rate}")
 
     def episodes_at_most(self, pool: int) -> int:
         """Episodes of one generation's search over a pool of ``pool`` individuals, at most
@@ -61,11 +67,14 @@ class ConstantSearch:
     The places searched are those of the ``top`` fittest individuals (ranked once per
     generation) for which ``perturbed(ind)`` gives a mutant: a new individual with its
     constants changed (or, a share ``mutation_rate`` of the time, changed by the algorithm's
-    mutation), None when it cannot be changed. Each step, parents and mutants run ``episodes``
-    episodes each on common start states (episode j of every one of them from the same seed),
-    all in one batch, and a mutant at least as good as its parent on them (ties accepted:
-    plateaus are crossed) replaces it, with those returns. A parent that stays keeps its new
-    returns.
+    mutation; or, a share ``insert_rate`` of the other times, for trees, with ``add(s, c)`` or
+    ``mul(s, c)`` put in place of a random subtree ``s``, c a new constant:
+    :func:`~gp_torchrl.evolution.insert_linear`), None when it cannot be changed. Each step,
+    parents and mutants run ``episodes`` episodes each on common start states (episode j of
+    every one of them from the same seed), all in one batch, and a mutant at least as good as
+    its parent on them replaces it, with those returns (ties accepted, so that plateaus are
+    crossed; with ``ties="simpler"`` only by a mutant not more complex, so that neutral growth
+    is not). A parent that stays keeps its new returns.
     """
 
     def __init__(self, settings: ConstantSearchSettings, perturbed: Callable,
@@ -109,8 +118,14 @@ class ConstantSearch:
             results = self._assess_paired(parents + mutants, settings.episodes)
             for j, i in enumerate(places):
                 mine, theirs = results[j], results[len(places) + j]
-                if np.mean(theirs) >= np.mean(mine):
-                    mutants[j].returns = list(theirs)
+                gain = np.mean(theirs) - np.mean(mine)
+                mutants[j].returns = list(theirs)
+                if gain == 0 and settings.ties == "simpler":
+                    set_fitness(mutants[j])  # its complexity, to compare
+                    keep = mutants[j].fitness.values[1] <= pool[i].fitness.values[1]
+                else:
+                    keep = gain >= 0
+                if keep:
                     pool[i] = mutants[j]
                 else:
                     pool[i].returns.extend(mine)

@@ -22,6 +22,7 @@ __all__ = [
     "ReturnComplexityFitness",
     "gaussian_constant_mutation",
     "init_population",
+    "insert_linear",
     "make_toolbox",
     "max_height",
     "perturb_constants",
@@ -122,6 +123,52 @@ def perturb_constants(
     for tree, i in chosen:
         _set_constant(tree, i, perturb_value(tree[i].value, log_sigma=log_sigma, sigma=sigma))
     return True
+
+
+def insert_linear(individual: Individual, pset, *, height_limit: int) -> bool:
+    """Put ``add(s, c)`` or ``mul(s, c)`` (as often) in place of a random float-valued subtree
+    ``s`` that reads an input (uniform over all such subtrees of the individual), ``c`` a new
+    constant drawn as an initial one; in place. A shift or a scale of an existing term: where
+    ``s`` matters little to the argmax (a wide range of ``c``) the policy stays the same, and
+    the constant search may then tune ``c``. False (nothing changed) when no subtree fits under
+    ``height_limit`` or the primitive set lacks ``add``/``mul`` or constants."""
+    prims = {p.name: p for p in pset.primitives.get(float, ())
+             if p.name in ("add", "mul") and list(p.args) == [float, float]}
+    constants = [t for t in pset.terminals.get(float, ()) if isinstance(t, gp.MetaEphemeral)]
+    if not prims or not constants:
+        return False
+    inputs = set(pset.arguments)
+    places = [(a, i) for a, tree in enumerate(individual) for i, node in enumerate(tree)
+              if node.ret is float and any(n.name in inputs for n in tree[tree.searchSubtree(i)])
+              and _depth(tree, i) + _height(tree, i) < height_limit]
+    if not places:
+        return False
+    a, i = random.choice(places)
+    prim = prims[random.choice(sorted(prims))]
+    tree = individual[a]
+    where = tree.searchSubtree(i)
+    tree[where] = [prim, *tree[where], random.choice(constants)()]
+    return True
+
+
+def _height(tree: gp.PrimitiveTree, i: int) -> int:
+    """Height of the subtree at node ``i``."""
+    return gp.PrimitiveTree(tree[tree.searchSubtree(i)]).height
+
+
+def _depth(tree: gp.PrimitiveTree, i: int) -> int:
+    """Depth of node ``i`` (the root: 0)."""
+    depth, stack = 0, []
+    for j, node in enumerate(tree[: i + 1]):
+        depth = len(stack)
+        if j == i:
+            return depth
+        stack.append(node.arity)
+        while stack and stack[-1] == 0:
+            stack.pop()
+            if stack:
+                stack[-1] -= 1
+    return depth
 
 
 def _crossover(ind1: Individual, ind2: Individual) -> tuple[Individual, Individual]:

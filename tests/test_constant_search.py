@@ -11,7 +11,7 @@ from test_reliability import RUNS, TREEGP_RUN, compose_cfg, stats_rows, train
 
 from gp_torchrl.constant_search import ConstantSearch, ConstantSearchSettings
 from gp_torchrl.envs import lane_seeds, make_lanes, reseed
-from gp_torchrl.evolution import Individual, perturb_constants, perturb_value
+from gp_torchrl.evolution import Individual, insert_linear, perturb_constants, perturb_value
 from gp_torchrl.export import parse_tree, to_string
 from gp_torchrl.lineargp import (
     Instruction,
@@ -143,6 +143,79 @@ def test_mutation_rate_makes_mutants_by_the_algorithms_own_mutation(algo):
     assert any(shape(m) != before for m in mutants)
 
 
+def which_insertion(before: gp.PrimitiveTree, after: gp.PrimitiveTree):
+    """``(position, primitive name, constant)`` when ``after`` is ``before`` with the subtree at
+    ``position`` replaced by ``prim(subtree, constant)``, else None."""
+    def same(nodes, others):
+        def key(node):
+            return node.name, getattr(node, "value", None)
+        return [key(n) for n in nodes] == [key(n) for n in others]
+
+    for i in range(len(before)):
+        where = before.searchSubtree(i)
+        end = where.stop + 1
+        head, body, tail = before[:i], before[where], before[where.stop:]
+        if (len(after) == len(before) + 2 and after[i].name in ("add", "mul")
+                and same(after[:i], head) and same(after[i + 1:end], body)
+                and isinstance(type(after[end]), gp.MetaEphemeral)
+                and same(after[end + 1:], tail)):
+            return i, after[i].name, after[end].value
+    return None
+
+
+def test_insert_linear_shifts_or_scales_a_subtree_that_reads_an_input():
+    """insert_linear: add(s, c) or mul(s, c) in place of one random float subtree s that reads an
+    input (never above a constant-only subtree, never a bool one), c a new constant in the
+    constant range, within the height limit; both kinds and every such place get drawn; False,
+    with nothing changed, where no place fits."""
+    pset = make_pset(2, "small", constant_range=(-1.0, 1.0))
+    texts = ("x0", "add(x1, 0.5)", "if_then_else(gt(x0, 0.25), x1, 2.0)")
+    base = [parse_tree(text, pset) for text in texts]
+    seen = set()
+    random.seed(11)
+    for _ in range(300):
+        ind = Individual(gp.PrimitiveTree(list(tree)) for tree in base)
+        assert insert_linear(ind, pset, height_limit=17)
+        changed = [a for a in range(3) if to_string(ind[a]) != to_string(base[a])]
+        assert len(changed) == 1
+        a = changed[0]
+        found = which_insertion(base[a], ind[a])
+        assert found is not None, to_string(ind[a])
+        i, name, c = found
+        assert -1.0 <= c <= 1.0
+        seen.add((a, i, name))
+    # the float places reading an input: tree 0: x0; tree 1: the add and its x1; tree 2: the
+    # root, gt's x0 and the x1 (not gt itself: bool; not the constants: they read nothing)
+    places = {(0, 0), (1, 0), (1, 1), (2, 0), (2, 2), (2, 4)}
+    assert seen == {(a, i, name) for a, i in places for name in ("add", "mul")}
+    ind = Individual([parse_tree("add(x0, x1)", pset)])  # height 1: no place under a limit of 1
+    assert not insert_linear(ind, pset, height_limit=1)
+    assert to_string(ind) == ["add(x0, x1)"]
+    assert insert_linear(ind, pset, height_limit=2)
+    assert ind[0].height == 2
+    assert not insert_linear(Individual([parse_tree("0.5", pset)]), pset, height_limit=17)
+
+
+def test_insert_rate_makes_mutants_by_insertion_and_is_for_trees_only():
+    from gp_torchrl.algorithm import RunContext
+    from gp_torchrl.experiment import ALGORITHMS, ConfigError, validate
+
+    cfg = compose_cfg(["algo=gpdqn", "env=mountaincar"])
+    algorithm = ALGORITHMS["gpdqn"](cfg, RunContext(cfg, n_inputs=2, n_actions=3))
+    ind = Individual([parse_tree(text, algorithm.pset) for text in ("x0", "x1", "x0")])
+    algorithm.constant_search.settings.mutation_rate = 0.0
+    assert algorithm.perturbed(ind) is None  # no constants, no insertion
+    algorithm.constant_search.settings.insert_rate = 1.0
+    random.seed(2)
+    mutants = [algorithm.perturbed(ind) for _ in range(10)]
+    assert to_string(ind) == ["x0", "x1", "x0"]  # the parent is untouched
+    assert all(sum(map(len, m)) == 5 for m in mutants)
+    cfg = compose_cfg(["algo=lineargp", "env=mountaincar",
+                       "++algo.constant_search.insert_rate=0.5"])
+    with pytest.raises(ConfigError, match="insert_rate"):
+        validate(cfg)
+
+
 # --- the paired step on hand-made individuals -----------------------------------------------------
 class Knob(Individual):
     """An individual with one constant ``c`` (or none); every episode returns ``-|c - 3|``."""
@@ -205,6 +278,29 @@ def test_the_search_takes_the_fittest_with_constants_and_keeps_mutants_at_least_
     assert originals[3].returns == [4.0, -3.0, -3.0, -3.0]
 
 
+@pytest.mark.parametrize("ties", ["accept", "simpler"])
+def test_ties_are_accepted_or_only_from_a_mutant_not_more_complex(ties):
+    """ties="simpler": a mutant as good as its parent replaces it only if its complexity (here
+    |c|) is not higher; a better one always does. ties="accept" (the default) keeps every tie."""
+    def set_fitness(ind):
+        ind.fitness.values = (sum(ind.returns) / len(ind.returns), abs(ind.c))
+
+    pool = [Knob(1.0), Knob(5.0)]  # both 2 from c = 3
+    for ind in pool:
+        ind.returns = [-2.0]
+        set_fitness(ind)
+    # step 1: 1 -> 5 (a tie, more complex), 5 -> 1 (a tie, simpler); step 2: from 1 (simpler) or
+    # 5 (accept) +2.5 -> 3.5 (better) or 7.5 (worse), and 1 -> 1 (a tie, as complex)
+    search = ConstantSearch(ConstantSearchSettings(top=2, steps=2, episodes=2, ties=ties),
+                            scripted([4.0, -4.0, 2.5, 0.0]), paired([]))
+    search.run(pool, set_fitness)
+    if ties == "simpler":
+        assert [ind.c for ind in pool] == [3.5, 1.0]
+    else:
+        assert [ind.c for ind in pool] == [5.0, 1.0]
+    assert pool[0].fitness.values[1] == abs(pool[0].c)
+
+
 def test_the_search_is_off_at_top_zero_and_skips_a_pool_without_constants():
     log = []
     pool = make_pool([0.0, 1.0], [1.0, 2.0])
@@ -236,7 +332,8 @@ def test_a_kept_mutant_without_constants_leaves_the_search_for_later_steps():
 
 
 @pytest.mark.parametrize("bad", [dict(top=-1), dict(steps=0), dict(episodes=0), dict(rate=1.5),
-                                 dict(log_sigma=-0.1), dict(sigma=-1.0)])
+                                 dict(log_sigma=-0.1), dict(sigma=-1.0), dict(mutation_rate=1.1),
+                                 dict(insert_rate=-0.5), dict(ties="never")])
 def test_search_settings_reject_impossible_values(bad):
     with pytest.raises(ValueError):
         ConstantSearchSettings(**bad)
@@ -289,3 +386,22 @@ def test_a_checkpoint_from_before_the_search_existed_resumes_only_with_it_off():
     assert _run_config(old) == _run_config(cfg)
     cfg.algo.constant_search.top = 2
     assert _run_config(old) != _run_config(cfg)
+
+
+@pytest.mark.parametrize(("key", "before", "other"),
+                         [("insert_rate", 0.0, 0.5), ("ties", "accept", "simpler")])
+def test_a_search_from_before_a_later_key_resumes_only_with_its_old_behaviour(key, before, other):
+    """A checkpoint whose constant search had no insert_rate or ties (on or off) resumes under
+    insert_rate 0 and ties accept, and only under them."""
+    from omegaconf import OmegaConf
+
+    from gp_torchrl.experiment import _run_config
+
+    for top in (0, 8):
+        cfg = compose_cfg([*TREEGP_RUN, f"algo.constant_search.top={top}"])
+        assert cfg.algo.constant_search[key] == before
+        old = OmegaConf.to_container(cfg, resolve=True)
+        del old["algo"]["constant_search"][key]
+        assert _run_config(old) == _run_config(cfg)
+        cfg.algo.constant_search[key] = other
+        assert _run_config(old) != _run_config(cfg)

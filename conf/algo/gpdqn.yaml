@@ -18,6 +18,9 @@ constant_search:             # memetic, off by default (not in the thesis): each
   log_sigma: 0.5             #   `rate` (one at least), by c * exp(N(0, log_sigma)) or
   sigma: 0.1                 #   c + N(0, sigma (|c| + 0.1)) (gp_torchrl/constant_search.py);
   mutation_rate: 0.0         #   or, this share of the mutants, by the mutation of evolution
+  insert_rate: 0.0           #   or, this share of the others, by add(s, c) / mul(s, c) in place
+                             #   of a random subtree s (c a new constant; evolution.insert_linear)
+  ties: accept               #   accept a tie, or (simpler) only from a mutant not more complex
 constant_mutation_rate: 0.2  # share of mutations that perturb constants (else subtree mutation)
 constant_sigma: 0.1          # Gaussian constant mutation: c + N(0, sigma * |c|) ...
 constant_relative: true      # ... or, when false, c + N(0, sigma)

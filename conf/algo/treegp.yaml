@@ -16,6 +16,9 @@ algo:
     log_sigma: 0.5             #   least), by c * exp(N(0, log_sigma)) or c + N(0, sigma (|c| + 0.1))
     sigma: 0.1
     mutation_rate: 0.0         #   or, this share of the mutants, by the algorithm's mutation
+    insert_rate: 0.0           #   or, this share of the others, by add(s, c) / mul(s, c) in
+                               #   place of a random subtree s (c a new constant)
+    ties: accept               #   accept a tie, or (simpler) only from a mutant not more complex
   final_pick: videau           # best.json: videau = the least complex among those with at least
   final_pick_share: 0.8        #   this share of the most episodes; best = the highest mean return
   final_pick_min_episodes: 10  #   among those with at least this many episodes
