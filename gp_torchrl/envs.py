@@ -88,6 +88,7 @@ class _SeedFirstReset(gym.Wrapper):
     def __init__(self, env: gym.Env, seed: int):
         super().__init__(env)
         self._pending_seed: int | None = seed
+        self.step = env.step  # (steps go straight to the env: one call less per lane-step)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if seed is None:
@@ -122,12 +123,17 @@ class _LaneSyncVectorEnv(SyncVectorEnv):
         mask = self.step_mask
         if mask is None or mask.all():
             return super().step(actions)
+        # the paused lanes: reward 0, not terminated, not truncated, their observation kept
+        self._rewards.fill(0.0)
+        self._terminations.fill(False)
+        self._truncations.fill(False)
         infos: dict[str, Any] = {}
-        # a Box observation is written row by row, only for the lanes that stepped (the others
-        # keep theirs), rather than restacked for all lanes
+        # a Box observation is written row by row, only for the lanes that stepped, rather than
+        # restacked for all lanes
         rows = isinstance(self.single_observation_space, gym.spaces.Box)
         for i in np.flatnonzero(mask).tolist():
-            assert not self._autoreset_envs[i], "step on a done lane without a reset"
+            if self._autoreset_envs[i]:
+                raise AssertionError("step on a done lane without a reset")
             (
                 self._env_obs[i],
                 self._rewards[i],
@@ -139,17 +145,16 @@ class _LaneSyncVectorEnv(SyncVectorEnv):
                 infos = self._add_info(infos, env_info, i)
             if rows:
                 self._observations[i] = self._env_obs[i]
-        paused = ~mask
-        self._rewards[paused] = 0.0
-        self._terminations[paused] = False
-        self._truncations[paused] = False
         if not rows:
             self._observations = concatenate(
                 self.single_observation_space, self._env_obs, self._observations
             )
         self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
+        if not self.copy:  # (the direct assessment loop reads them before the next step)
+            return (self._observations, self._rewards, self._terminations, self._truncations,
+                    infos)
         return (
-            deepcopy(self._observations) if self.copy else self._observations,
+            deepcopy(self._observations),
             np.copy(self._rewards),
             np.copy(self._terminations),
             np.copy(self._truncations),
