@@ -20,6 +20,11 @@ element by element (VML's array calls, SLEEF's exp with a padded tail, ``std::``
 not depend on the chunk size, the batch size or a row's position. Without VML / SLEEF (other CPUs
 or torch builds): ``std::sin``, ``std::exp``, ``std::log``.
 
+The same module holds a plain interpreter of Linear GP register programs (``evaluate_lgp``,
+``ProgramBatch.numpy_forward``): program by program, row by row, instruction by instruction, for
+the ops whose IEEE results are exact (+, -, *, protected /, the comparisons, ifneg and the
+branches), so it gives ``ProgramBatch``'s torch outputs bit for bit.
+
 The module is compiled with ``torch.utils.cpp_extension.load_inline`` at first use (1.5-3 s on
 this project's machines: the source includes only ``Python.h``, no torch headers; it links
 libtorch_cpu for VML and SLEEF) and cached by torch in its extensions folder (default
@@ -293,8 +298,106 @@ PyObject* evaluate(PyObject*, PyObject* args) {
   Py_RETURN_NONE;
 }
 
+// Linear GP register programs (gp_torchrl.lineargp.ProgramBatch's semantics, instruction for
+// instruction, for the ops whose IEEE results are exact: + - * protected /, the comparisons,
+// ifneg and the branches). code: [n, 4] int32 rows op, dest, a, b of the intron-free programs,
+// program k from start[k] to start[k + 1]; a branch guards the next instruction, consecutive
+// branches chain (and).
+enum LgpOp { L_ADD, L_SUB, L_MUL, L_DIV, L_GT, L_LT, L_IFNEG, L_IF_GT, L_IF_LT };
+
+struct LgpArgs {
+  const int32_t* code;
+  const int32_t* start;
+  long n_programs, n_registers, n_calc, n_inputs, n_outputs, rows;
+  int threshold;
+  const void* constants;  // [K, n_constants]
+  const void* obs;  // [K * rows, n_inputs]
+  void* out;  // [K, rows, n_outputs]
+  double div_eps, limit;
+};
+
+template <class T> void run_lgp(const LgpArgs& g) {
+  const long n_reg = g.n_registers, n_in = g.n_inputs, n_calc = g.n_calc;
+  const long n_const = n_reg - n_calc - n_in;
+  T* r = static_cast<T*>(std::malloc(sizeof(T) * (n_reg > 0 ? n_reg : 1)));
+  if (r == nullptr) throw std::bad_alloc();
+  const T* constants = static_cast<const T*>(g.constants);
+  const T* obs = static_cast<const T*>(g.obs);
+  T* out = static_cast<T*>(g.out);
+  const T div_eps = T(g.div_eps), limit = T(g.limit), zero = T(0), one = T(1);
+  for (long k = 0; k < g.n_programs; ++k) {
+    for (long row = 0; row < g.rows; ++row) {
+      for (long i = 0; i < n_calc; ++i) r[i] = zero;
+      const T* x = obs + (k * g.rows + row) * n_in;
+      for (long i = 0; i < n_in; ++i) r[n_calc + i] = x[i];
+      for (long i = 0; i < n_const; ++i) r[n_calc + n_in + i] = constants[k * n_const + i];
+      bool guard = true, after_branch = false;
+      for (long i = g.start[k]; i < g.start[k + 1]; ++i) {
+        const int32_t* c = g.code + 4 * i;
+        const T a = r[c[2]], b = r[c[3]];
+        if (c[0] == L_IF_GT || c[0] == L_IF_LT) {
+          const bool holds = c[0] == L_IF_GT ? a > b : b > a;
+          guard = after_branch ? (guard && holds) : holds;
+          after_branch = true;
+          continue;
+        }
+        T v;
+        switch (c[0]) {
+          case L_ADD: v = a + b; break;
+          case L_SUB: v = a - b; break;
+          case L_MUL: v = a * b; break;
+          case L_DIV: { const T q = a / b; v = std::fabs(b) <= div_eps ? one : q; break; }
+          case L_GT: v = a > b ? one : zero; break;
+          case L_LT: v = b > a ? one : zero; break;
+          default: v = a > b ? -a : a; break;  // L_IFNEG
+        }
+        if (c[0] != L_GT && c[0] != L_LT)  // clamp(-limit, limit); NaN stays NaN
+          v = v < -limit ? -limit : (v > limit ? limit : v);
+        if (!after_branch || guard) r[c[1]] = v;
+        after_branch = false;
+      }
+      T* o = out + (k * g.rows + row) * g.n_outputs;
+      for (long i = 0; i < g.n_outputs; ++i)
+        o[i] = g.threshold ? (r[i] > zero ? one : zero) : r[i];
+    }
+  }
+  std::free(r);
+}
+
+PyObject* evaluate_lgp(PyObject*, PyObject* args) {
+  LgpArgs g;
+  int is_double;
+  unsigned long long code, start, constants, obs, out;
+  if (!PyArg_ParseTuple(args, "pKKllllllpKKKdd", &is_double, &code, &start, &g.n_programs,
+                        &g.n_registers, &g.n_calc, &g.n_inputs, &g.n_outputs, &g.rows,
+                        &g.threshold, &constants, &obs, &out, &g.div_eps, &g.limit))
+    return nullptr;
+  if (g.n_programs < 0 || g.rows < 0 || g.n_outputs < 1 || g.n_outputs > g.n_calc ||
+      g.n_registers < g.n_calc + g.n_inputs) {
+    PyErr_SetString(PyExc_ValueError, "evaluate_lgp: bad sizes");
+    return nullptr;
+  }
+  g.code = reinterpret_cast<const int32_t*>(code);
+  g.start = reinterpret_cast<const int32_t*>(start);
+  g.constants = reinterpret_cast<const void*>(constants);
+  g.obs = reinterpret_cast<const void*>(obs);
+  g.out = reinterpret_cast<void*>(out);
+  bool failed = false;
+  Py_BEGIN_ALLOW_THREADS
+  try {
+    if (is_double) run_lgp<double>(g); else run_lgp<float>(g);
+  } catch (...) {
+    failed = true;
+  }
+  Py_END_ALLOW_THREADS
+  if (failed) return PyErr_NoMemory();
+  Py_RETURN_NONE;
+}
+
 PyMethodDef methods[] = {
   {"evaluate", evaluate, METH_VARARGS, "Run a compiled forest program (see gp_torchrl._native)."},
+  {"evaluate_lgp", evaluate_lgp, METH_VARARGS,
+   "Run Linear GP register programs (see gp_torchrl._native)."},
   {nullptr, nullptr, 0, nullptr},
 };
 

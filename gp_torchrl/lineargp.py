@@ -830,6 +830,8 @@ _TORCH_OPS = {
     "gt": lambda a, b: (a > b).to(a.dtype),  # lt and the branches are compiled to a > b
 }
 _BOUNDED_OPS = frozenset({"sin", "exp", "log", "gt", "lt"})  # results never need clipping
+NATIVE_LGP_OPS = ("add", "sub", "mul", "div", "gt", "lt", "ifneg", "if_gt", "if_lt")
+"""The ops of :meth:`ProgramBatch.numpy_forward` (C++; the order of its ``LgpOp`` codes)."""
 _SWAPPED = {"lt": "gt", "if_lt": "if_gt"}  # a < b is b > a: one comparison kernel for both
 
 
@@ -997,6 +999,48 @@ class ProgramBatch(nn.Module):
     def extra_repr(self) -> str:
         return (f"programs={self.n_programs}, inputs={self.n_inputs}, outputs={self.n_outputs}, "
                 f"steps={self.n_steps}, threshold={self.threshold}")
+
+    def numpy_forward(self, rows: int):
+        """The programs as a compiled (C++) interpreter of numpy observations ``[K * rows,
+        n_inputs]`` (row ``k * rows + j``: program k's row j) returning ``[K, rows, A]`` numpy
+        outputs, the values :meth:`forward` gives, bit for bit; or None where it cannot: an
+        instruction outside :data:`NATIVE_LGP_OPS` (whose IEEE results are exact: sin, exp, log,
+        pow and mod are left to torch), a CUDA batch, or the compiled evaluator unavailable
+        (see :mod:`gp_torchrl._native`). For narrow calls in a loop (an assessment's steps): the
+        output array is reused by the next call."""
+        from gp_torchrl import _native
+
+        constants = self.constants
+        ops = {ins.op for program in self.effective for ins in program}
+        if (not constants.is_cpu or constants.dtype not in (torch.float32, torch.float64)
+                or not ops <= set(NATIVE_LGP_OPS) or not _native.enabled()):
+            return None
+        module = _native.load()
+        if module is None:
+            return None
+        code = np.array([(NATIVE_LGP_OPS.index(ins.op), ins.dest, ins.a, _sources(ins)[-1])
+                         for program in self.effective for ins in program],
+                        dtype=np.int32).reshape(-1, 4)
+        start = np.cumsum([0] + [len(p) for p in self.effective]).astype(np.int32)
+        dtype = np.float64 if constants.dtype is torch.float64 else np.float32
+        values = np.ascontiguousarray(constants.numpy(), dtype=dtype)
+        out = np.empty((self.n_programs, rows, self.n_outputs), dtype=dtype)
+        shape = (self.n_programs * rows, self.n_inputs)
+        fixed = (dtype is np.float64, code.ctypes.data, start.ctypes.data, self.n_programs,
+                 self.n_registers, self.n_calc, self.n_inputs, self.n_outputs, rows,
+                 bool(self.threshold), values.ctypes.data)
+
+        def forward(observation: np.ndarray) -> np.ndarray:
+            observation = np.ascontiguousarray(observation, dtype=dtype)
+            if observation.shape != shape:
+                raise ValueError(f"expected observations of shape {shape}, got "
+                                 f"{observation.shape}")
+            module.evaluate_lgp(*fixed, observation.ctypes.data, out.ctypes.data, DIV_EPS,
+                                REGISTER_LIMIT)
+            return out
+
+        forward.arrays = (code, start, values)  # (kept alive with the function)
+        return forward
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         """``[K, *batch, n_inputs]`` or ``[B, n_inputs]`` observations -> ``[K, *batch, A]``."""

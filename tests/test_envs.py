@@ -361,12 +361,13 @@ def test_direct_loop_calls_a_plain_policy_chain_on_tensors_and_anything_else_by_
     assert _tensor_chain(actor.module[0]) is None  # not a sequence
 
 
-def test_direct_loop_runs_a_forest_policy_on_numpy_arrays(monkeypatch):
+def test_direct_loop_runs_forest_and_program_policies_on_numpy_arrays(monkeypatch):
     """make_policy_actor(Forest) in the direct loop: the compiled evaluator bound once
     (Forest.numpy_forward) and ArgmaxAction.numpy on the vector env's ``[K*N, n]`` arrays give
-    the actor's own actions, for argmax over several trees and for one bool tree; anything else
-    (a Q-actor, a Linear GP module, a Forest without the compiled evaluator) gets None and
-    takes the tensor paths."""
+    the actor's own actions, for argmax over several trees and for one bool tree, and so does a
+    Linear GP ProgramBatch of the ops its compiled interpreter takes; anything else (a Q-actor,
+    a Forest without the compiled evaluator, Linear GP programs with sin) gets None and takes
+    the tensor paths."""
     import random
 
     from tensordict import TensorDict
@@ -395,4 +396,11 @@ def test_direct_loop_runs_a_forest_policy_on_numpy_arrays(monkeypatch):
     monkeypatch.undo()
     spec = LinearGPSpec(n_inputs=4, n_outputs=2, n_calc=3, constants=(1.0,), ops=("add", "mul"))
     programs = [random_program(spec, 1, 4) for _ in range(k)]
+    actor = make_policy_actor(ProgramBatch(programs))  # ProgramBatch.numpy_forward: its ops
+    with torch.no_grad():
+        expected = actor(TensorDict({"observation": observation}, [k, n]))["action"]
+    chain = _array_chain(actor, n)
+    assert chain(observation.reshape(k * n, 4).numpy()).tolist() == expected.reshape(-1).tolist()
+    spec = LinearGPSpec(n_inputs=4, n_outputs=2, n_calc=3, constants=(1.0,), ops=("sin",))
+    programs = [random_program(spec, 1, 4) for _ in range(k)]  # sin: left to torch
     assert _array_chain(make_policy_actor(ProgramBatch(programs)), n) is None

@@ -257,6 +257,48 @@ def test_branches_guard_rows_independently():
     np.testing.assert_array_equal(out[1, :, 0], reference_outputs(other, X[::-1])[:, 0])
 
 
+@pytest.mark.parametrize("threshold", [False, True])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
+def test_numpy_forward_gives_forwards_outputs_bit_for_bit(threshold, dtype):
+    """ProgramBatch.numpy_forward (the compiled interpreter of the direct assessment loop) on
+    300 random programs of its ops (branches, chains, protected division at its guard, the
+    register limit) with edge observations and constants: the very outputs of forward, NaN and
+    infinities included; its output array is reused; wrong shapes raise; programs with an op
+    it leaves to torch (sin) give None."""
+    from gp_torchrl import _native
+    from gp_torchrl.lineargp import NATIVE_LGP_OPS
+
+    assert _native.load() is not None, _native._state["error"]  # CI has g++: never skip
+    spec = LinearGPSpec(n_inputs=3, n_outputs=1 if threshold else 2, n_calc=4,
+                        constants=EDGE_CONSTANTS, ops=NATIVE_LGP_OPS, threshold=threshold,
+                        max_length=40)
+    programs = random_population(spec, 300, seed=31 + threshold)
+    rng = np.random.default_rng(5)
+    rows = 9
+    X = np.stack([edge_observations(rng, rows, 3) for _ in programs]).astype(np.float32)
+    batch = ProgramBatch(programs, dtype=dtype)
+    forward = batch.numpy_forward(rows)
+    out = forward(X.reshape(-1, 3))
+    with torch.no_grad():
+        expected = batch(torch.as_tensor(X)).numpy()
+    assert out.shape == expected.shape == (300, rows, spec.n_outputs)
+    assert out.dtype == expected.dtype
+    same = (out == expected) | (np.isnan(out) & np.isnan(expected))
+    assert same.all(), np.argwhere(~same)[:5]
+    if not threshold:  # large values were reached
+        assert np.abs(expected[np.isfinite(expected)]).max() > 1e6
+    else:
+        assert set(np.unique(out)) == {0.0, 1.0}
+    again = forward(X[::-1].reshape(-1, 3).copy())
+    assert again is out
+    with torch.no_grad():
+        np.testing.assert_array_equal(again, batch(torch.as_tensor(X[::-1].copy())).numpy())
+    with pytest.raises(ValueError, match="shape"):
+        forward(X)
+    spec = dataclasses.replace(spec, ops=("add", "sin"))
+    assert ProgramBatch(random_population(spec, 20, seed=3)).numpy_forward(rows) is None
+
+
 def test_program_batch_shapes_errors_and_moves():
     spec = make_spec(3, 3, ops="all")
     programs = random_population(spec, 6, seed=3, max_length=12)
