@@ -265,6 +265,20 @@ template <class T> void run(const Args& g) {
   std::free(mem);
 }
 
+// f() with the GIL released; None, or MemoryError when it threw (bad_alloc)
+template <class F> PyObject* released(F f) {
+  bool failed = false;
+  Py_BEGIN_ALLOW_THREADS
+  try {
+    f();
+  } catch (...) {
+    failed = true;
+  }
+  Py_END_ALLOW_THREADS
+  if (failed) return PyErr_NoMemory();
+  Py_RETURN_NONE;
+}
+
 PyObject* evaluate(PyObject*, PyObject* args) {
   Args g;
   int is_double;
@@ -284,18 +298,11 @@ PyObject* evaluate(PyObject*, PyObject* args) {
   g.literals = reinterpret_cast<const double*>(literals);
   g.obs = reinterpret_cast<const void*>(obs);
   g.out = reinterpret_cast<void*>(out);
-  bool failed = false;
-  Py_BEGIN_ALLOW_THREADS
-  try {
+  return released([&] {
     if (g.batch > 0) {
       if (is_double) run<double>(g); else run<float>(g);
     }
-  } catch (...) {
-    failed = true;
-  }
-  Py_END_ALLOW_THREADS
-  if (failed) return PyErr_NoMemory();
-  Py_RETURN_NONE;
+  });
 }
 
 // Linear GP register programs (gp_torchrl.lineargp.ProgramBatch's semantics, instruction for
@@ -382,16 +389,9 @@ PyObject* evaluate_lgp(PyObject*, PyObject* args) {
   g.constants = reinterpret_cast<const void*>(constants);
   g.obs = reinterpret_cast<const void*>(obs);
   g.out = reinterpret_cast<void*>(out);
-  bool failed = false;
-  Py_BEGIN_ALLOW_THREADS
-  try {
+  return released([&] {
     if (is_double) run_lgp<double>(g); else run_lgp<float>(g);
-  } catch (...) {
-    failed = true;
-  }
-  Py_END_ALLOW_THREADS
-  if (failed) return PyErr_NoMemory();
-  Py_RETURN_NONE;
+  });
 }
 
 PyMethodDef methods[] = {
