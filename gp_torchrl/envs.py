@@ -529,8 +529,9 @@ def assess(
     ``direct`` (default): on a :func:`make_lanes` env, step its gymnasium vector env directly
     instead of through torchrl's ``step_and_maybe_reset`` (whose per-call overhead dominates
     narrow batches), with the accounting in numpy and, for a
-    :func:`~gp_torchrl.actors.make_policy_actor` Forest, the compiled evaluator called on the
-    numpy observations: the same paused lanes, float32 observations and rewards, and the same
+    :func:`~gp_torchrl.actors.make_policy_actor` policy around a Forest or a Linear GP
+    ``ProgramBatch``, their compiled evaluator called on the numpy observations
+    (:func:`_array_chain`): the same paused lanes, float32 observations and rewards, and the same
     episodes, returns and frames as the torchrl loop (``direct=False``; a test holds them
     equal), several times faster. Only the lanes that start another episode are reset (lanes
     done with their individual's quota are left for the next full reset). Any other env takes
