@@ -1439,7 +1439,8 @@ def baselines_args(parser: argparse.ArgumentParser) -> None:
                              "evolution.lambda_)")
     parser.add_argument("--envs", default=",".join(BASELINE_ENVS),
                         help=f"comma-separated conf/env names (default {','.join(BASELINE_ENVS)})")
-    parser.add_argument("--algo", default="treegp", choices=("treegp", "lineargp"))
+    parser.add_argument("--algo", default="both", choices=("both", "treegp", "lineargp"),
+                        help="whose assessment: Tree GP, Linear GP or both (default)")
 
 
 def _baseline_populations(algorithm, k: int, env_name: str, algo: str) -> dict[str, list]:
@@ -1543,18 +1544,21 @@ def bench_baselines(args) -> int:
     """Tree GP / Linear GP assessment frames/s vs raw SyncVectorEnv on the same lanes."""
     torch.set_num_threads(1)
     min_time = 0.3 if args.quick else 2.0
+    algos = ("treegp", "lineargp") if args.algo == "both" else (args.algo,)
     rows, notes = [], []
-    for name in args.envs.split(","):
-        env_rows, env_notes = _bench_baseline_env(name, args, min_time)
-        rows += env_rows
-        notes += env_notes
-    print(f"{args.algo} assessment (1 episode per individual, K lanes, greedy, exact episode "
-          f"accounting) vs raw gymnasium SyncVectorEnv of K lanes (random actions, autoreset), "
-          f"medians of {args.repeats} interleaved repeats of >= {min_time} s")
+    for algo in algos:
+        for name in args.envs.split(","):
+            one = argparse.Namespace(**{**vars(args), "algo": algo})
+            env_rows, env_notes = _bench_baseline_env(name, one, min_time)
+            rows += [[algo, *row] for row in env_rows]
+            notes += [f"{algo}: {note}" for note in env_notes]
+    print(f"{' and '.join(algos)} assessment (1 episode per individual, K lanes, greedy, exact "
+          f"episode accounting) vs raw gymnasium SyncVectorEnv of K lanes (random actions, "
+          f"autoreset), medians of {args.repeats} interleaved repeats of >= {min_time} s")
     for note in notes:
         print(f"- {note}")
-    print_table(["env", "population", "lanes", "assess frames/s", "raw frames/s", "ratio",
-                 "target", "result"], rows, markdown=True)
+    print_table(["algo", "env", "population", "lanes", "assess frames/s", "raw frames/s",
+                 "ratio", "target", "result"], rows, markdown=True)
     return 0  # a missed speed target is reported, not an error
 
 # --- CLI -----------------------------------------------------------------------------------------
