@@ -34,7 +34,6 @@ class ConstantSearchSettings:
     insert_rate: float = 0.0  # of the others, share made by inserting add(s, c) or mul(s, c)
     ties: str = "accept"  # a mutant as good as its parent: accept, or only if not more complex
 
-
     def __post_init__(self):
         if self.top < 0 or self.steps < 1 or self.episodes < 1:
             raise ValueError(f"need top >= 0, steps >= 1 and episodes >= 1, got {self.top}, "

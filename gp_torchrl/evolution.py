@@ -138,9 +138,10 @@ def insert_linear(individual: Individual, pset, *, height_limit: int) -> bool:
     if not prims or not constants:
         return False
     inputs = set(pset.arguments)
-    places = [(a, i) for a, tree in enumerate(individual) for i, node in enumerate(tree)
+    places = [(a, i) for a, tree in enumerate(individual)
+              for i, (node, depth) in enumerate(zip(tree, _depths(tree), strict=True))
               if node.ret is float and any(n.name in inputs for n in tree[tree.searchSubtree(i)])
-              and _depth(tree, i) + _height(tree, i) < height_limit]
+              and depth + _height(tree, i) < height_limit]
     if not places:
         return False
     a, i = random.choice(places)
@@ -156,19 +157,17 @@ def _height(tree: gp.PrimitiveTree, i: int) -> int:
     return gp.PrimitiveTree(tree[tree.searchSubtree(i)]).height
 
 
-def _depth(tree: gp.PrimitiveTree, i: int) -> int:
-    """Depth of node ``i`` (the root: 0)."""
-    depth, stack = 0, []
-    for j, node in enumerate(tree[: i + 1]):
-        depth = len(stack)
-        if j == i:
-            return depth
-        stack.append(node.arity)
-        while stack and stack[-1] == 0:
-            stack.pop()
-            if stack:
-                stack[-1] -= 1
-    return depth
+def _depths(tree: gp.PrimitiveTree) -> list[int]:
+    """The depth of every node (the root: 0), in the tree's prefix order."""
+    depths, pending = [], []  # pending: children still to come of each open ancestor
+    for node in tree:
+        depths.append(len(pending))
+        pending.append(node.arity)
+        while pending and pending[-1] == 0:
+            pending.pop()
+            if pending:
+                pending[-1] -= 1
+    return depths
 
 
 def _crossover(ind1: Individual, ind2: Individual) -> tuple[Individual, Individual]:
