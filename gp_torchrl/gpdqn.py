@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -35,7 +35,13 @@ from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 from gp_torchrl.actors import make_policy_actor, make_q_actor
 from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
 from gp_torchrl.constant_search import constant_search_settings
-from gp_torchrl.envs import EpisodeTracker, TrackEpisodes
+from gp_torchrl.envs import (
+    EpisodeTracker,
+    TrackEpisodes,
+    _lane_vector_env,
+    _LaneAccounts,
+    _quota,
+)
 from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2, vary
 from gp_torchrl.forest import Forest
 from gp_torchrl.primitives import make_pset, resolve_names
@@ -228,6 +234,7 @@ def train_population(
     target: TargetSettings,
     device: str | torch.device = "cpu",
     lamarckian: bool = True,
+    direct: bool = True,
 ) -> TrainResult:
     """Train K individuals with DQN for exactly ``train_episodes`` episodes each.
 
@@ -242,6 +249,14 @@ def train_population(
     rollout after every step (a :class:`~gp_torchrl.envs.TrackEpisodes` transform on a copy of
     ``env``'s transforms; ``env`` itself is not changed), so lanes pause the step after their
     individual has its episodes and epsilon follows the completed episodes step by step.
+
+    ``direct`` (default): on a CPU :func:`~gp_torchrl.envs.make_lanes` env, the steps are
+    gathered by stepping its gymnasium vector env directly (:func:`_collect_direct`) instead of
+    through the ``Collector``: the policy is the Forest's compiled evaluator on the numpy
+    observations, exploration draws what ``EGreedyModule`` draws, and the episode accounting
+    runs in numpy. The batches, updates and results are the collector's bit for bit (a test
+    holds them equal); the per-step machinery of torchrl's env and collector is what it saves.
+    Any other env, or ``direct=False``, takes the collector.
     """
     if not (isinstance(dqn.train_freq, int) and dqn.train_freq >= 1):
         raise ValueError(f"algo.dqn.train_freq must be an integer >= 1, got {dqn.train_freq!r}")
@@ -316,6 +331,38 @@ def train_population(
         updater.step()
         updates += 1
 
+    def learn(data: TensorDictBase, counted: torch.Tensor) -> None:
+        """One batch ``[K, N, T]`` of T env steps: into the buffer, then the updates."""
+        buffer.add(data, counted)
+        if buffer.ready():
+            # an individual with all its episodes (before this batch) is done
+            learning = counted.flatten(1).any(dim=1)
+            for _ in range(dqn.updates_per_step):
+                update(learning)
+
+    def result(frames: int, episodes: int, returns: torch.Tensor) -> TrainResult:
+        with torch.no_grad():
+            diverged.logical_or_(~torch.isfinite(forest.constants).all(dim=1))
+        forest.write_back()
+        return TrainResult(frames=frames, episodes=episodes, updates=updates,
+                           diverged=diverged.cpu(), returns=returns.cpu(),
+                           trained=forest.individuals)
+
+    vec = _lane_vector_env(env) if direct and torch.device(device).type == "cpu" else None
+    on_cpu = env.device is None or env.device.type == "cpu"
+    greedy = forest.numpy_forward(n) if vec is not None and on_cpu else None
+    if greedy is not None:
+        accounts = _LaneAccounts(k, n, _quota(train_episodes, k))
+
+        def follow_completed() -> None:  # (the collector path's follow_epsilon)
+            explore.eps.copy_(_epsilon(dqn, torch.from_numpy(accounts.completed),
+                                       train_episodes)[:, None])
+
+        _collect_direct(vec, greedy, explore.eps, accounts, follow_completed, learn,
+                        k, n, steps_per_batch)
+        returns = torch.from_numpy(accounts.returns)
+        return result(accounts.frames, int(accounts.completed.sum()), returns)
+
     # train_freq env steps of all K x N lanes per collector batch: the episode quotas are
     # checked after every step (tracking), so each individual trains on exactly its episodes.
     collector = Collector(  # (a CUDA population: the collector moves steps to its device)
@@ -325,28 +372,73 @@ def train_population(
     )
     try:
         for data in collector:  # [K, N, T]
-            counted = tracking.take(steps_per_batch)  # [K, N, T]
-            buffer.add(data, counted)
-            if buffer.ready():
-                # an individual with all its episodes (before this batch) is done
-                learning = counted.flatten(1).any(dim=1)
-                for _ in range(dqn.updates_per_step):
-                    update(learning)
+            learn(data, tracking.take(steps_per_batch))  # counted: [K, N, T]
             if tracker.finished:
                 break
     finally:
         collector.shutdown()
-    with torch.no_grad():
-        diverged |= ~torch.isfinite(forest.constants).all(dim=1)
-    forest.write_back()
-    return TrainResult(
-        frames=int(tracker.frames),
-        episodes=tracker.episodes,
-        updates=updates,
-        diverged=diverged.cpu(),
-        returns=tracker.returns.cpu(),
-        trained=forest.individuals,
-    )
+    return result(int(tracker.frames), tracker.episodes, tracker.returns)
+
+
+def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: _LaneAccounts, on_episode_end,
+                    learn, k: int, n: int, steps_per_batch: int) -> None:
+    """:func:`train_population`'s steps without the collector: what its rollout does, on the
+    vector env itself.
+
+    Per step: the greedy actions of the compiled evaluator ``greedy`` (``[K*N, n]`` numpy ->
+    ``[K, N, A]``) on the current observations; epsilon-greedy with ``EGreedyModule``'s draws in
+    its order (``torch.rand([K, N]) < eps``, then the random actions ``torch.randint``), so the
+    torch random stream is the collector's; the step with the paused lanes masked; the numpy
+    accounting (:class:`~gp_torchrl.envs._LaneAccounts`); the transition as a ``[K, N]``
+    tensordict of the keys and dtypes the collector gives; a reset of the lanes whose counted
+    episode ended (torchrl resets those). Every ``steps_per_batch`` steps, ``learn`` gets the
+    ``[K, N, T]`` batch and its counted mask. Once every individual has its episodes, the
+    last batch is filled with steps of all lanes paused (as the collector's is) and learned.
+    """
+    n_actions = int(vec.single_action_space.n)
+    copy, vec.copy = vec.copy, False  # every array is copied or read before the next step
+    steps: list[TensorDictBase] = []
+    counted_steps: list[np.ndarray] = []
+    try:
+        obs, _ = vec.reset()
+        # the collector's setup runs the policy once on the first observations (a probe of its
+        # outputs), drawing one exploration pair: drawn here too, for the collector's stream
+        torch.rand(k, n), torch.randint(0, n_actions, (k, n))
+        while accounts.n_active or steps:
+            observation = np.array(obs, dtype=np.float32).reshape(k, n, -1)
+            action = torch.from_numpy(greedy(observation.reshape(k * n, -1)).argmax(axis=-1))
+            explore = torch.rand(k, n) < eps  # EGreedyModule: rand < eps, then spec.rand()
+            action = torch.where(explore, torch.randint(0, n_actions, (k, n)), action)
+            counted = accounts.active
+            vec.step_mask = counted.reshape(-1)
+            obs, reward, terminated, truncated, _ = vec.step(action.numpy().reshape(-1))
+            reward = reward.astype(np.float32).reshape(k, n)
+            terminated = terminated.reshape(k, n)
+            done = terminated | truncated.reshape(k, n)
+            ended = done & counted
+            accounts.update(reward, done)
+            steps.append(TensorDict({
+                "observation": torch.from_numpy(observation),
+                "action": action,
+                "next": TensorDict({
+                    "observation": torch.from_numpy(np.array(obs, dtype=np.float32)
+                                                    .reshape(k, n, -1)),
+                    "reward": torch.from_numpy(reward[..., None]),
+                    "done": torch.from_numpy(done[..., None]),
+                    "terminated": torch.from_numpy(terminated[..., None].copy()),
+                }, batch_size=[k, n]),
+            }, batch_size=[k, n]))
+            counted_steps.append(counted)
+            if ended.any():
+                on_episode_end()
+                vec.step_mask = None
+                obs, _ = vec.reset(options={"reset_mask": ended.reshape(-1)})
+            if len(steps) == steps_per_batch:
+                batch = steps[0][..., None] if steps_per_batch == 1 else torch.stack(steps, -1)
+                learn(batch, torch.from_numpy(np.stack(counted_steps, axis=-1)))
+                steps, counted_steps = [], []
+    finally:
+        vec.step_mask, vec.copy = None, copy
 
 
 

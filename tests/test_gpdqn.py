@@ -385,21 +385,49 @@ def test_buffers_store_multi_step_batches_step_by_step(mode):
         assert torch.equal(owner, torch.arange(K, dtype=torch.float32)[:, None].expand_as(owner))
 
 
-def cartpole_generation(mode: str, train_freq: int, episodes: int = 3, updates_per_step: int = 1):
+def cartpole_generation(mode: str, train_freq: int, episodes: int = 3, updates_per_step: int = 1,
+                        *, env_id: str = "CartPole-v1", target: str = "soft",
+                        direct: bool = True):
     random.seed(0)
     torch.manual_seed(0)
-    env = make_lanes("CartPole-v1", 4, 2, seed=0, max_episode_steps=50)
-    pset = make_pset(4)
-    population = [Individual(t) for t in init_population(pset, 4, 2, min_depth=1, max_depth=3)]
+    env = make_lanes(env_id, 4, 2, seed=0, max_episode_steps=50)
+    n_inputs, n_actions = int(env.observation_spec["observation"].shape[-1]), int(
+        env.full_action_spec["action"].space.n)
+    pset = make_pset(n_inputs)
+    population = [Individual(t) for t in
+                  init_population(pset, 4, n_actions, min_depth=1, max_depth=3)]
     try:
         return train_population(
             population, pset, env, train_episodes=episodes,
             dqn=DQNSettings(batch_size=16, train_freq=train_freq,
                             updates_per_step=updates_per_step),
-            replay=ReplaySettings(mode, capacity=1000, warmup=16), target=TargetSettings("soft"),
+            replay=ReplaySettings(mode, capacity=1000, warmup=16),
+            target=TargetSettings(target, interval=5), direct=direct,
         )
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("mode", ["none", "individual", "shared"])
+@pytest.mark.parametrize(("train_freq", "target", "env_id"), [
+    (1, "hard", "CartPole-v1"), (3, "soft", "CartPole-v1"), (1, "soft", "LunarLander-v3")])
+def test_direct_steps_train_as_the_collector_does_bit_for_bit(mode, train_freq, target, env_id):
+    """The direct loop (the default) and torchrl's Collector give the same episodes, updates,
+    trained constants and torch random stream."""
+    runs = []
+    for direct in (False, True):
+        result = cartpole_generation(mode, train_freq, episodes=4, env_id=env_id, target=target,
+                                     direct=direct)
+        runs.append((result, [str(tree) for ind in result.trained for tree in ind],
+                     torch.rand(3)))
+    (collected, trees_c, rng_c), (direct, trees_d, rng_d) = runs
+    assert collected.updates > 0 and collected.episodes == 4 * 4
+    assert (direct.frames, direct.episodes, direct.updates) == (
+        collected.frames, collected.episodes, collected.updates)
+    assert torch.equal(direct.returns, collected.returns)
+    assert torch.equal(direct.diverged, collected.diverged)
+    assert trees_d == trees_c  # the trained constants, written back
+    assert torch.equal(rng_d, rng_c)
 
 
 @pytest.mark.parametrize("mode", ["none", "individual", "shared"])
