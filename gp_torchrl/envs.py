@@ -606,11 +606,12 @@ class _LaneAccounts:
     narrow steps of an assessment's last episodes are where its time goes. Returns and lengths are
     ``[K, E_max]`` (NaN / 0 where not complete); the direct-vs-torchrl test holds them equal."""
 
-    def __init__(self, k: int, n: int, quota: np.ndarray):
+    def __init__(self, k: int, n: int, quota: np.ndarray, *, idle: bool = False):
         self.quota = quota  # [K] int64
         n_slots = int(quota.max()) if k else 0
         lane = np.broadcast_to(np.arange(n), (k, n))
-        self.active = lane < quota[:, None]  # [K, N]
+        # idle: no lane starts an episode (a scheduler starts them, :meth:`start`)
+        self.active = (lane < quota[:, None]) & (not idle)  # [K, N]
         self.slot = np.where(self.active, lane, n_slots)  # the episode slot each lane runs
         self.started = self.active.sum(1)
         self.completed = np.zeros(k, dtype=np.int64)
@@ -645,6 +646,16 @@ class _LaneAccounts:
         self.active = (active & ~ended) | restart
         self.n_active = int(self.active.sum())
         return restart
+
+    def start(self, rows: np.ndarray, lanes: np.ndarray) -> None:
+        """Idle lanes ``(rows, lanes)`` start their individuals' next episodes (pairs sorted by
+        row; an individual's lanes take its next episode slots in that order)."""
+        first = np.searchsorted(rows, rows)  # the first pair of each row
+        self.slot[rows, lanes] = self.started[rows] + np.arange(len(rows)) - first
+        self.started += np.bincount(rows, minlength=len(self.started))
+        self.active = self.active.copy()  # (a mask handed out before stays as it was)
+        self.active[rows, lanes] = True
+        self.n_active = int(self.active.sum())
 
 
 def _quota(n_episodes: int | Tensor, k: int) -> np.ndarray:

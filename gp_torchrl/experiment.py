@@ -109,7 +109,7 @@ KNOWN_KEYS = {
     "evolution": {"mu", "lambda_", "generations", "max_episodes", "max_frames", "cxpb", "mutpb",
                   "height_limit", "init_min_depth", "init_max_depth"},
     "algo@gpdqn": _TREE_ALGO | {"train_episodes", "eval_episodes", "lanes_per_individual",
-                                "train_survivors", "reassess_episodes", "lamarckian",
+                                "lane_pool", "train_survivors", "reassess_episodes", "lamarckian",
                                 "constant_relative", "constant_search", "dqn"},
     "algo@treegp": _TREE_ALGO | _BASELINE | {"node_replacement_rate"},
     "algo@lineargp": _BASELINE | {"name", "operators", "calculation_registers", "constants",
@@ -142,6 +142,10 @@ def _check_gpdqn(cfg: DictConfig) -> None:
         _integer(cfg, key)
     if OmegaConf.select(cfg, "algo.dqn.train_freq") is not None:  # (older configs lack it)
         _integer(cfg, "algo.dqn.train_freq")
+    if cfg.algo.get("lane_pool") is not None:
+        _integer(cfg, "algo.lane_pool")
+        if str(cfg.get("device", "cpu")) != "cpu":
+            raise ConfigError("algo.lane_pool runs on the CPU only (device=cpu)")
     if cfg.buffer.mode not in ("none", "individual", "shared"):
         raise ConfigError(f"unknown buffer mode {cfg.buffer.mode!r}: none, individual or shared")
     if cfg.target.mode not in ("hard", "soft"):

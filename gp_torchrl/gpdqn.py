@@ -235,6 +235,7 @@ def train_population(
     device: str | torch.device = "cpu",
     lamarckian: bool = True,
     direct: bool = True,
+    lanes_per_individual: int | None = None,
 ) -> TrainResult:
     """Train K individuals with DQN for exactly ``train_episodes`` episodes each.
 
@@ -257,39 +258,31 @@ def train_population(
     runs in numpy. The batches, updates and results are the collector's bit for bit (a test
     holds them equal); the per-step machinery of torchrl's env and collector is what it saves.
     Any other env, or ``direct=False``, takes the collector.
+
+    ``lanes_per_individual`` (N, optional; the direct loop only): the env's lanes, whatever its
+    batch size, form a pool shared by the K individuals, each running at most N of them at a
+    time (:class:`_LanePool`): a lane whose individual has started all its episodes goes to one
+    that has not. Without it, the env is ``[K, N]`` and individual k owns lanes ``[k, :]``.
     """
     if not (isinstance(dqn.train_freq, int) and dqn.train_freq >= 1):
         raise ValueError(f"algo.dqn.train_freq must be an integer >= 1, got {dqn.train_freq!r}")
-    k, n = env.batch_size
+    if lanes_per_individual is None:
+        k, n = env.batch_size
+        if k != len(individuals):
+            raise ValueError(f"an env of batch size [K, N] = {list(env.batch_size)} for "
+                             f"{len(individuals)} individuals")
+    else:
+        k, n = len(individuals), lanes_per_individual
+        if n < 1:
+            raise ValueError(f"lanes_per_individual must be >= 1, got {n}")
     steps_per_batch = dqn.train_freq
     if not lamarckian:
         individuals = [copy.deepcopy(list(ind)) for ind in individuals]
     forest = Forest(individuals, pset, device=device)
     actor = make_q_actor(forest, action_space="categorical")
-    explore = EGreedyModule(
-        env.full_action_spec["action"], eps_init=dqn.eps_start, eps_end=dqn.eps_end
-    )
-    # EGreedyModule draws rand([K, N]) < eps: a [K, 1] eps gives every individual its own
+    # epsilon per individual, [K, 1] (EGreedyModule's draws are rand([K, N]) < eps): each its own
     # schedule, driven by its own completed episodes (see _epsilon), not by env steps
-    explore.eps = torch.full((k, 1), dqn.eps_start, device=device)
-    tracker = EpisodeTracker(k, n, train_episodes, device=device)
-    seen_changes = [tracker.changes]
-
-    def follow_epsilon(tracker: EpisodeTracker) -> None:
-        """After every env step: each individual's epsilon from its completed episodes (they
-        only change when an episode ends)."""
-        if tracker.changes != seen_changes[0]:
-            seen_changes[0] = tracker.changes
-            explore.eps.copy_(_epsilon(dqn, tracker.completed, train_episodes)[:, None])
-
-    tracking = TrackEpisodes(tracker, on_update=follow_epsilon)
-    # (auto-unwrapped: a new env on the same base env with env's transforms then tracking)
-    tracked_env = TransformedEnv(env, tracking, auto_unwrap=True)
-    # lanes whose individual has all its episodes are paused (not simulated): "_step" = active
-    pause_done_lanes = TensorDictModule(
-        _ActiveLanes(tracker), in_keys=["observation"], out_keys=["_step"]
-    )
-    policy = TensorDictSequential(actor, explore, pause_done_lanes)
+    eps = torch.full((k, 1), dqn.eps_start, device=device)
     loss_module = DQNLoss(
         actor,
         delay_value=True,
@@ -317,7 +310,7 @@ def train_population(
         if bad.any():  # the deadly triad: mark, stop training, keep the others going
             diverged.logical_or_(bad)
             per_individual = torch.where(bad, 0.0, per_individual)
-        optimizer.zero_grad(set_to_none=True)  # (backward then writes the grad, no zero-fill)
+        forest.constants.grad = None  # (zero_grad(set_to_none): backward writes it afresh)
         per_individual.sum().backward()
         grad = forest.constants.grad
         grad.masked_fill_(diverged[:, None] | ~torch.isfinite(grad), 0.0)
@@ -352,17 +345,43 @@ def train_population(
     on_cpu = env.device is None or env.device.type == "cpu"
     greedy = forest.numpy_forward(n) if vec is not None and on_cpu else None
     if greedy is not None:
-        accounts = _LaneAccounts(k, n, _quota(train_episodes, k))
+        pooled = lanes_per_individual is not None
+        accounts = _LaneAccounts(k, n, _quota(train_episodes, k), idle=pooled)
 
-        def follow_completed() -> None:  # (the collector path's follow_epsilon)
-            explore.eps.copy_(_epsilon(dqn, torch.from_numpy(accounts.completed),
-                                       train_episodes)[:, None])
+        def follow_completed() -> None:  # after a step where episodes ended
+            eps.copy_(_epsilon(dqn, torch.from_numpy(accounts.completed), train_episodes)[:, None])
 
-        _collect_direct(vec, greedy, explore.eps, accounts, follow_completed, learn,
-                        k, n, steps_per_batch)
+        _collect_direct(vec, greedy, eps, accounts, follow_completed, learn,
+                        k, n, steps_per_batch,
+                        _LanePool(accounts, len(vec.envs)) if pooled else None)
         returns = torch.from_numpy(accounts.returns)
         return result(accounts.frames, int(accounts.completed.sum()), returns)
 
+    if lanes_per_individual is not None:
+        raise ValueError("a lane pool (lanes_per_individual) needs the direct loop: a CPU "
+                         "make_lanes env, a CPU Forest with its compiled evaluator")
+    explore = EGreedyModule(
+        env.full_action_spec["action"], eps_init=dqn.eps_start, eps_end=dqn.eps_end
+    )
+    explore.eps = eps
+    tracker = EpisodeTracker(k, n, train_episodes, device=device)
+    seen_changes = [tracker.changes]
+
+    def follow_epsilon(tracker: EpisodeTracker) -> None:
+        """After every env step: each individual's epsilon from its completed episodes (they
+        only change when an episode ends)."""
+        if tracker.changes != seen_changes[0]:
+            seen_changes[0] = tracker.changes
+            eps.copy_(_epsilon(dqn, tracker.completed, train_episodes)[:, None])
+
+    tracking = TrackEpisodes(tracker, on_update=follow_epsilon)
+    # (auto-unwrapped: a new env on the same base env with env's transforms then tracking)
+    tracked_env = TransformedEnv(env, tracking, auto_unwrap=True)
+    # lanes whose individual has all its episodes are paused (not simulated): "_step" = active
+    pause_done_lanes = TensorDictModule(
+        _ActiveLanes(tracker), in_keys=["observation"], out_keys=["_step"]
+    )
+    policy = TensorDictSequential(actor, explore, pause_done_lanes)
     # train_freq env steps of all K x N lanes per collector batch: the episode quotas are
     # checked after every step (tracking), so each individual trains on exactly its episodes.
     collector = Collector(  # (a CUDA population: the collector moves steps to its device)
@@ -380,8 +399,58 @@ def train_population(
     return result(int(tracker.frames), tracker.episodes, tracker.returns)
 
 
+class _LanePool:
+    """``L`` env lanes shared by K individuals of N slots each (``algo.lane_pool``).
+
+    A lane runs one episode of one individual at a time, in one of the individual's N slots
+    (the ``[K, N]`` layout the Forest, the buffers and the loss see). When a lane's episode
+    ends, it goes on with its individual while that one has episodes to start (as bound lanes
+    do); otherwise it is free, and free lanes go to the individuals with the most episodes
+    still to start that have a free slot (the r-th new lane of an individual counts as having
+    r fewer to start; ties: the lower index). So no lane idles while an individual waits for
+    its episodes, and a generation is not held to the pace of its longest-running individual
+    on N fixed lanes. Each individual still trains on exactly its episodes, in start order.
+    """
+
+    def __init__(self, accounts: _LaneAccounts, n_lanes: int):
+        self.accounts = accounts
+        self.k, self.n = accounts.active.shape
+        self.lane_slot = np.full(n_lanes, -1, dtype=np.int64)  # flat slot k * N + j, -1 free
+        self.slot_lane = np.full(self.k * self.n, -1, dtype=np.int64)
+
+    def assign(self, free: np.ndarray) -> np.ndarray:
+        """Give the free lanes ``free`` (ascending) to the individuals as the rule says; returns
+        the lanes that start an episode (to be reset). Vectorised: one sort, no loop."""
+        acc, k, n = self.accounts, self.k, self.n
+        occupied = (self.slot_lane >= 0).reshape(k, n)
+        to_start = acc.quota - acc.started
+        room = np.minimum(to_start, n - occupied.sum(1))
+        total = int(room.sum())
+        take = min(len(free), total)
+        if take == 0:
+            return free[:0]
+        who = np.repeat(np.arange(k), room)  # one entry per lane an individual could take
+        rank = np.arange(total) - np.repeat(np.cumsum(room) - room, room)
+        chosen = who[np.lexsort((who, rank - to_start[who]))[:take]]
+        counts = np.bincount(chosen, minlength=k)
+        rows, cols = np.nonzero(~occupied)  # free slots, by individual then slot
+        first = np.searchsorted(rows, np.arange(k))
+        use = np.arange(len(rows)) - first[rows] < counts[rows]
+        rows, cols = rows[use], cols[use]
+        lanes = free[:take]
+        acc.start(rows, cols)
+        self.lane_slot[lanes] = rows * n + cols
+        self.slot_lane[rows * n + cols] = lanes
+        return lanes
+
+    def release(self, lanes: np.ndarray) -> None:
+        self.slot_lane[self.lane_slot[lanes]] = -1
+        self.lane_slot[lanes] = -1
+
+
 def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: _LaneAccounts, on_episode_end,
-                    learn, k: int, n: int, steps_per_batch: int) -> None:
+                    learn, k: int, n: int, steps_per_batch: int,
+                    pool: _LanePool | None = None) -> None:
     """:func:`train_population`'s steps without the collector: what its rollout does, on the
     vector env itself.
 
@@ -394,6 +463,11 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: _LaneAccounts, on_
     episode ended (torchrl resets those). Every ``steps_per_batch`` steps, ``learn`` gets the
     ``[K, N, T]`` batch and its counted mask. Once every individual has its episodes, the
     last batch is filled with steps of all lanes paused (as the collector's is) and learned.
+
+    With a ``pool`` (:class:`_LanePool`) the vector env's lanes are not bound to slots: each
+    step gathers the lanes' observations into their slots and the slots' actions back to the
+    lanes; a slot without a lane keeps its last observation and does not count. Only the lanes
+    that start an episode are reset.
     """
     n_actions = int(vec.single_action_space.n)
     copy, vec.copy = vec.copy, False  # every array is copied or read before the next step
@@ -401,45 +475,78 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: _LaneAccounts, on_
     counted_steps: list[np.ndarray] = []
     try:
         obs, _ = vec.reset()
-        # the collector's setup runs the policy once on the first observations (a probe of its
-        # outputs), drawing one exploration pair: drawn here too, for the collector's stream
-        torch.rand(k, n), torch.randint(0, n_actions, (k, n))
+        if pool is None:
+            # the collector's setup runs the policy once on the first observations (a probe of
+            # its outputs), drawing one exploration pair: drawn here too, for its stream
+            torch.rand(k, n), torch.randint(0, n_actions, (k, n))
+        else:
+            pool.assign(np.arange(len(vec.envs)))
+            slot_obs = np.zeros((k * n, obs.shape[-1]), dtype=np.float32)
         while accounts.n_active or steps:
-            observation = np.array(obs, dtype=np.float32).reshape(k, n, -1)
-            action = torch.from_numpy(greedy(observation.reshape(k * n, -1)).argmax(axis=-1))
+            if pool is None:
+                observation = np.array(obs, dtype=np.float32)
+            else:
+                running = pool.lane_slot >= 0
+                slots = pool.lane_slot[running]
+                slot_obs[slots] = obs[running]
+                observation = slot_obs.copy()
+            action = torch.from_numpy(greedy(observation).argmax(axis=-1))
             explore = torch.rand(k, n) < eps  # EGreedyModule: rand < eps, then spec.rand()
             action = torch.where(explore, torch.randint(0, n_actions, (k, n)), action)
             counted = accounts.active
-            vec.step_mask = counted.reshape(-1)
-            obs, reward, terminated, truncated, _ = vec.step(action.numpy().reshape(-1))
-            reward = reward.astype(np.float32).reshape(k, n)
-            terminated = terminated.reshape(k, n)
-            done = terminated | truncated.reshape(k, n)
+            if pool is None:
+                vec.step_mask = counted.reshape(-1)
+                obs, reward, terminated, truncated, _ = vec.step(action.numpy().reshape(-1))
+                reward = reward.astype(np.float32).reshape(k, n)
+                terminated = terminated.reshape(k, n).copy()
+                done = terminated | truncated.reshape(k, n)
+                next_obs = np.array(obs, dtype=np.float32)
+            else:
+                vec.step_mask = running
+                lane_action = np.zeros(len(running), dtype=np.int64)
+                lane_action[running] = action.numpy().reshape(-1)[slots]
+                obs, lane_reward, lane_term, lane_trunc, _ = vec.step(lane_action)
+                reward = np.zeros(k * n, dtype=np.float32)
+                reward[slots] = lane_reward[running]
+                terminated = np.zeros(k * n, dtype=bool)
+                terminated[slots] = lane_term[running]
+                done = terminated.copy()
+                done[slots] |= lane_trunc[running]
+                reward, terminated, done = (a.reshape(k, n) for a in (reward, terminated, done))
+                next_obs = slot_obs.copy()
+                next_obs[slots] = obs[running]
             ended = done & counted
-            accounts.update(reward, done)
+            restart = accounts.update(reward, done)
             steps.append(TensorDict({
-                "observation": torch.from_numpy(observation),
+                "observation": torch.from_numpy(observation.reshape(k, n, -1)),
                 "action": action,
                 "next": TensorDict({
-                    "observation": torch.from_numpy(np.array(obs, dtype=np.float32)
-                                                    .reshape(k, n, -1)),
+                    "observation": torch.from_numpy(next_obs.reshape(k, n, -1)),
                     "reward": torch.from_numpy(reward[..., None]),
                     "done": torch.from_numpy(done[..., None]),
-                    "terminated": torch.from_numpy(terminated[..., None].copy()),
+                    "terminated": torch.from_numpy(terminated[..., None]),
                 }, batch_size=[k, n]),
             }, batch_size=[k, n]))
             counted_steps.append(counted)
             if ended.any():
                 on_episode_end()
+                if pool is None:
+                    reset = ended.reshape(-1)
+                else:  # lanes that go on in their slot, and freed lanes given to others
+                    reset = np.zeros(len(vec.envs), dtype=bool)
+                    reset[pool.slot_lane[restart.reshape(-1)]] = True
+                    freed = np.sort(pool.slot_lane[(ended & ~restart).reshape(-1)])
+                    pool.release(freed)
+                    reset[pool.assign(freed)] = True
                 vec.step_mask = None
-                obs, _ = vec.reset(options={"reset_mask": ended.reshape(-1)})
+                if reset.any():
+                    obs, _ = vec.reset(options={"reset_mask": reset})
             if len(steps) == steps_per_batch:
                 batch = steps[0][..., None] if steps_per_batch == 1 else torch.stack(steps, -1)
                 learn(batch, torch.from_numpy(np.stack(counted_steps, axis=-1)))
                 steps, counted_steps = [], []
     finally:
         vec.step_mask, vec.copy = None, copy
-
 
 
 # --- the evolutionary loop (driven by gp_torchrl.experiment.run) ------------------------------
@@ -470,10 +577,12 @@ class GPDQN(Algorithm):
             return
         algo, ctx = self.cfg.algo, self.ctx
         k, lanes = len(individuals), algo.lanes_per_individual
+        pool = algo.get("lane_pool")  # L lanes shared by all, N at most per individual
         result = train_population(
-            individuals, self.pset, ctx.lanes(k, lanes), train_episodes=algo.train_episodes,
-            dqn=self.dqn, replay=self.replay, target=self.target, device=ctx.device,
-            lamarckian=algo.lamarckian,
+            individuals, self.pset, ctx.lanes(1, pool) if pool else ctx.lanes(k, lanes),
+            train_episodes=algo.train_episodes, dqn=self.dqn, replay=self.replay,
+            target=self.target, device=ctx.device, lamarckian=algo.lamarckian,
+            lanes_per_individual=lanes if pool else None,
         )
         ctx.count(result.episodes, result.frames, int(result.diverged.sum()))
         # greedy: the argmax of the Q-values (make_policy_actor, which the direct assessment

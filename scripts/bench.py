@@ -892,6 +892,11 @@ def gpdqn_args(parser: argparse.ArgumentParser) -> None:
                         help=f"comma-separated conf/env names (default {','.join(GPDQN_ENVS)})")
     parser.add_argument("--train-freq", type=int, default=None,
                         help="env steps per collector batch (default: algo.dqn.train_freq)")
+    parser.add_argument("--pool", type=int, default=None, metavar="L",
+                        help="L env lanes shared by all individuals, at most N each (default: "
+                             "algo.lane_pool; 0: lanes bound to individuals)")
+    parser.add_argument("--collector", action="store_true",
+                        help="gather the steps with torchrl's Collector, not the direct loop")
     parser.add_argument("--split-runs", type=int, default=None,
                         help="instrumented runs per env for the time split (default 3, quick 1)")
     parser.add_argument("--profile", type=int, default=0, metavar="N",
@@ -906,7 +911,7 @@ class GpdqnCase:
     env_id: str
     max_episode_steps: int
     k: int  # individuals (evolution.mu)
-    n: int  # lanes per individual
+    n: int  # lanes per individual (with a pool: at most)
     episodes: int
     n_actions: int
     pset: object
@@ -915,6 +920,16 @@ class GpdqnCase:
     replay: object
     target: object
     notes: list[str]
+    pool: int | None = None  # L lanes shared by all individuals (algo.lane_pool)
+    direct: bool = True  # the direct loop (else torchrl's Collector)
+
+    @property
+    def lanes(self) -> int:
+        return self.pool or self.k * self.n
+
+    @property
+    def layout(self) -> str:
+        return f"pool {self.pool} (N<={self.n})" if self.pool else f"{self.k}x{self.n}={self.lanes}"
 
 
 def _gpdqn_case(name: str, args) -> GpdqnCase:
@@ -948,15 +963,20 @@ def _gpdqn_case(name: str, args) -> GpdqnCase:
     random.seed(args.seed)
     population = init_population(pset, k, n_actions, min_depth=evo.init_min_depth,
                                  max_depth=evo.init_max_depth)
+    pool = args.pool if args.pool is not None else algo.get("lane_pool")
+    pool = pool or None
     notes = [
-        f"{cfg.env.id}: K={k} individuals x N={n} lanes, {episodes} training episodes each, "
+        f"{cfg.env.id}: K={k} individuals x N={n} lanes"
+        f"{f' (at most, from a pool of {pool})' if pool else ''}, "
+        f"{episodes} training episodes each, "
+        f"{'torchrl Collector' if args.collector else 'direct loop'}, "
         f"max_episode_steps={max_steps}; {dqn}; {replay}; {target}; "
         f"make_pset({n_inputs}, {algo.primitives!r}), random.seed({args.seed}), "
         f"init_population(..., min_depth={evo.init_min_depth}, max_depth={evo.init_max_depth}): "
         f"{sum(len(t) for ind in population for t in ind)} nodes in {k * n_actions} trees"
     ]
     return GpdqnCase(name, cfg.env.id, max_steps, k, n, episodes, n_actions, pset, population,
-                     dqn, replay, target, notes)
+                     dqn, replay, target, notes, pool, not args.collector)
 
 
 def _gpdqn_train(case: GpdqnCase, seed: int):
@@ -970,15 +990,16 @@ def _gpdqn_train(case: GpdqnCase, seed: int):
     from gp_torchrl.envs import make_lanes
     from gp_torchrl.gpdqn import train_population
 
-    env = make_lanes(case.env_id, case.k, case.n, seed=2 * seed,
-                     max_episode_steps=case.max_episode_steps)
+    shape = (1, case.pool) if case.pool else (case.k, case.n)
+    env = make_lanes(case.env_id, *shape, seed=2 * seed, max_episode_steps=case.max_episode_steps)
     individuals = copy.deepcopy(case.population)
     torch.manual_seed(seed)
     try:
         t0 = time.perf_counter()
         result = train_population(
             individuals, case.pset, env, train_episodes=case.episodes, dqn=case.dqn,
-            replay=case.replay, target=case.target,
+            replay=case.replay, target=case.target, direct=case.direct,
+            lanes_per_individual=case.n if case.pool else None,
         )
         wall = time.perf_counter() - t0
     finally:
@@ -987,10 +1008,11 @@ def _gpdqn_train(case: GpdqnCase, seed: int):
 
 
 def _raw_stepper(case: GpdqnCase, seed: int):
-    """Raw gymnasium ``SyncVectorEnv`` of K*N lanes (default autoreset), random actions."""
+    """Raw gymnasium ``SyncVectorEnv`` of K*N lanes (or the pool's L; default autoreset),
+    random actions."""
     import gymnasium as gym
 
-    lanes = case.k * case.n
+    lanes = case.lanes
     vec = gym.vector.SyncVectorEnv(
         [lambda: gym.make(case.env_id, max_episode_steps=case.max_episode_steps)
          for _ in range(lanes)]
@@ -1143,12 +1165,16 @@ GPDQN_PARTS = (
      "isfinite checks, grad masking"),
     ("loop", "replay add", "_Replay.add: select keys, weight entry, [K, N, T] batch to the "
      "buffer's layout"),
-    ("loop", "episode tracker", "EpisodeTracker.update, every env step, inside env.step (the "
+    ("loop", "episode tracker", "_LaneAccounts.update (direct loop) or EpisodeTracker.update "
+     "(collector: every env step, inside env.step, the "
      "TrackEpisodes transform)"),
     ("loop", "epsilon schedule", "gpdqn._epsilon: per-individual epsilon from completed episodes "
      "(recomputed after the steps where an episode ended)"),
     ("loop", "tensordict reads", "TensorDict __getitem__ in train_population's own code "
      "(update(): batch['weight'])"),
+    ("loop", "direct loop", "_collect_direct's own work: the compiled greedy policy on numpy "
+     "observations, exploration draws, lane pool gathers, the step's transition tensordict"),
+    ("loop", "lane pool", "_LanePool.assign/release: free lanes to the individuals"),
     ("loop", "train loop glue", "the rest of train_population's loop (tracking.take, "
      "buffer.ready, tracker.finished, resuming the collector generator)"),
     ("setup", "setup: Forest compile", "Forest(...) of the K individuals"),
@@ -1217,6 +1243,10 @@ def _instrument(timer: PartTimer) -> None:
         if "step" in cls.__dict__:
             timer.wrap(cls, "step", outer_update, span_end="update")
     timer.wrap(envs.EpisodeTracker, "update", "episode tracker")
+    timer.wrap(envs._LaneAccounts, "update", "episode tracker")
+    timer.wrap(gpdqn, "_collect_direct", "direct loop")
+    timer.wrap(gpdqn._LanePool, "assign", "lane pool")
+    timer.wrap(gpdqn._LanePool, "release", "lane pool")
     timer.wrap(TensorDictBase, "__getitem__",
                lambda s: "tensordict reads" if s == ["root"] else None)
     timer.wrap(gpdqn, "_epsilon", "epsilon schedule")
@@ -1247,7 +1277,7 @@ def _gpdqn_split(case: GpdqnCase, seed: int, runs: int):
                 timer.exit()
         wall = sum(timer.self_s.values())
         walls.append(wall)
-        steps.append(timer.calls.get("torchrl step_mdp etc.", 0))
+        steps.append(timer.calls.get("gym step (simulator)", 0))
         parts = dict(timer.self_s)
         # update(): from replay sample to target update; its own code is in the root's time
         span = timer.spans.get("update", 0.0)
@@ -1255,7 +1285,10 @@ def _gpdqn_split(case: GpdqnCase, seed: int, runs: int):
                     if p in {name for g, name, _ in GPDQN_PARTS if g == "update"})
         glue = max(0.0, span - inner)
         parts["update() glue"] = glue
-        parts["train loop glue"] = parts.pop("root", 0.0) - glue
+        # update()'s own code runs inside the loop that calls it: the direct loop, or the root
+        caller = "direct loop" if parts.get("direct loop") else "root"
+        parts[caller] = parts.get(caller, 0.0) - glue
+        parts["train loop glue"] = parts.pop("root", 0.0)
         for p, v in parts.items():
             totals[p] = totals.get(p, 0.0) + v / runs
         for p, c in timer.calls.items():
@@ -1280,7 +1313,7 @@ def _gpdqn_measure(name: str, args, split_runs: int, raw_time: float, notes: lis
     """One env: interleaved timed repeats (GP-DQN, raw), then the instrumented split runs."""
     case = _gpdqn_case(name, args)
     notes.extend(case.notes)
-    lanes = case.k * case.n
+    lanes = case.lanes
     t_start = time.perf_counter()
     vec, raw_step = _raw_stepper(case, args.seed)
     try:
@@ -1349,9 +1382,9 @@ def bench_gpdqn(args) -> int:
         parts, calls, steps, walls, _ = split
         n_steps = statistics.median(steps)
         wall = statistics.median(walls)
-        lanes = case.k * case.n
+        lanes = case.lanes
         print()
-        print(f"## {case.env_id}: K={case.k} x N={case.n} = {lanes} lanes, "
+        print(f"## {case.env_id}: K={case.k}, lanes {case.layout}, "
               f"{case.episodes} episodes per individual")
         print(
             f"GP-DQN: {statistics.median(frames):,.0f} frames "
@@ -1418,7 +1451,7 @@ def bench_gpdqn(args) -> int:
         ratio = gp_rate / raw_rate
         target = GPDQN_TARGETS.get(case.env_id)
         verdict = "-" if target is None else ("PASS" if ratio >= target else "FAIL")
-        md.append([case.env_id, f"{case.k}x{case.n}={case.k * case.n}", f"{gp_rate:,.0f}",
+        md.append([case.env_id, case.layout, f"{gp_rate:,.0f}",
                    f"{raw_rate:,.0f}", f"{ratio:.3f}x",
                    "-" if target is None else f">= {target:g}x", f"**{verdict}**"])
     md.extend([name, "-", "-", "-", "-", "-", "**ERROR**"] for name in crashed)

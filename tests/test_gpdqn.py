@@ -474,3 +474,93 @@ def test_no_buffer_with_train_freq_trains_on_every_counted_transition_once(monke
 def test_train_freq_must_be_a_positive_integer():
     with pytest.raises(ValueError, match="train_freq must be an integer >= 1"):
         cartpole_generation("none", train_freq=0)
+
+
+def test_lane_pool_gives_free_lanes_to_the_individuals_with_the_most_episodes_to_start():
+    import numpy as np
+
+    from gp_torchrl.envs import _LaneAccounts
+    from gp_torchrl.gpdqn import _LanePool
+
+    accounts = _LaneAccounts(3, 3, np.array([5, 2, 3]), idle=True)
+    assert accounts.n_active == 0
+    pool = _LanePool(accounts, 4)
+    started = pool.assign(np.arange(4))
+    # the r-th new lane of an individual counts r episodes fewer to start: 5 4 3 | 2 1 | 3 2 1;
+    # the four highest are individual 0's three and individual 2's first (a tie goes low)
+    assert started.tolist() == [0, 1, 2, 3]
+    assert pool.lane_slot.tolist() == [0, 1, 2, 6]  # slots k * N + j
+    assert accounts.active.tolist() == [[True] * 3, [False] * 3, [True, False, False]]
+    assert accounts.started.tolist() == [3, 0, 1]
+    assert accounts.slot[0].tolist() == [0, 1, 2] and accounts.slot[2, 0] == 0
+    # individual 0 ends an episode in slot 1 and goes on there (it has two to start)
+    reward, done = np.zeros((3, 3), np.float32), np.zeros((3, 3), bool)
+    done[0, 1] = True
+    restart = accounts.update(reward, done)
+    assert restart.tolist() == [[False, True, False], [False] * 3, [False] * 3]
+    assert accounts.slot[0, 1] == 3 and accounts.started[0] == 4
+    # then slots 0 and 2 end together: slot 0 takes its last episode, slot 2's lane is free
+    done[:] = False
+    done[0, [0, 2]] = True
+    restart = accounts.update(reward, done)
+    assert restart.tolist() == [[True, False, False], [False] * 3, [False] * 3]
+    freed = pool.slot_lane[[2]]
+    assert freed.tolist() == [2]
+    pool.release(freed)
+    assert pool.assign(freed).tolist() == [2]
+    # individuals 1 and 2 both have two to start: the tie goes to the lower index
+    assert pool.lane_slot[2] == 1 * 3 + 0
+    assert accounts.started.tolist() == [5, 1, 1] and accounts.slot[1, 0] == 0
+    # nobody can take a lane any more once all have started their episodes
+    accounts.started[:] = accounts.quota
+    pool.release(np.array([3]))
+    assert pool.assign(np.array([3])).tolist() == []
+
+
+@pytest.mark.parametrize("mode", ["none", "individual", "shared"])
+def test_lane_pool_trains_exactly_its_episodes_with_at_most_n_lanes_each(mode, monkeypatch):
+    from gp_torchrl import envs, gpdqn
+
+    simulated, most = [], []
+    original_step, original_assign = envs._LaneSyncVectorEnv.step, gpdqn._LanePool.assign
+
+    def spy_step(self, actions):
+        mask = self.step_mask
+        simulated.append(len(self.envs) if mask is None else int(mask.sum()))
+        return original_step(self, actions)
+
+    def spy_assign(self, free):
+        lanes = original_assign(self, free)
+        busy = (self.slot_lane >= 0).reshape(self.k, self.n).sum(1)
+        most.append(int(busy.max()))
+        return lanes
+
+    monkeypatch.setattr(envs._LaneSyncVectorEnv, "step", spy_step)
+    monkeypatch.setattr(gpdqn._LanePool, "assign", spy_assign)
+    random.seed(0)
+    torch.manual_seed(0)
+    pset = make_pset(4)
+    population = [Individual(t) for t in init_population(pset, 5, 2, min_depth=1, max_depth=3)]
+    env = make_lanes("CartPole-v1", 1, 4, seed=0, max_episode_steps=40)  # 4 lanes for 5
+    try:
+        result = train_population(
+            population, pset, env, train_episodes=3, dqn=DQNSettings(batch_size=16),
+            replay=ReplaySettings(mode, capacity=1000, warmup=16), target=TargetSettings("soft"),
+            lanes_per_individual=2,
+        )
+    finally:
+        env.close()
+    assert result.episodes == 5 * 3 and result.returns.shape == (5, 3)
+    assert not result.returns.isnan().any()
+    # CartPole returns are lengths: every simulated lane-step counted, and only those
+    assert result.frames == int(result.returns.sum()) == sum(simulated)
+    assert result.updates > 0
+    assert max(most) <= 2
+    with pytest.raises(ValueError, match="needs the direct loop"):
+        cartpole_lanes = make_lanes("CartPole-v1", 1, 4, seed=0)
+        try:
+            train_population(population, pset, cartpole_lanes, train_episodes=1,
+                             dqn=DQNSettings(), replay=ReplaySettings("none"),
+                             target=TargetSettings("soft"), lanes_per_individual=2, direct=False)
+        finally:
+            cartpole_lanes.close()

@@ -5,6 +5,10 @@ constant_range: [-1.0, 1.0]  # initial constants ~ U(low, high)
 train_episodes: 10           # M: DQN episodes per new individual
 eval_episodes: 5             # E: greedy episodes that measure fitness
 lanes_per_individual: 4      # N: env lanes each individual runs in parallel
+lane_pool: null              # L: null binds N lanes to each individual (K x N lanes); a number
+                             # makes L lanes shared by all, at most N per individual: a lane
+                             # whose individual has started all its training episodes goes on
+                             # with another's (training only; CPU)
 train_survivors: false       # also keep training the survivors each generation
 reassess_episodes: null      # else: this many more greedy episodes per survivor each generation,
                              # added to its returns (null or 0: none, as the thesis); best.json
