@@ -122,6 +122,8 @@ void vmsLn(long long, const float*, float*, long long);
 void vmdSin(long long, const double*, double*, long long);
 void vmdExp(long long, const double*, double*, long long);
 void vmdLn(long long, const double*, double*, long long);
+void vmsCos(long long, const float*, float*, long long);
+void vmdCos(long long, const double*, double*, long long);
 }
 constexpr long long VML_MODE = 0x2 | 0x140000 | 0x100;  // VML_HA | FTZDAZ_OFF | ERRMODE_IGNORE
 inline void vsin(const float* a, float* d, long n) { vmsSin(n, a, d, VML_MODE); }
@@ -130,6 +132,8 @@ inline void vlog(const float* a, float* d, long n) { vmsLn(n, a, d, VML_MODE); }
 inline void vsin(const double* a, double* d, long n) { vmdSin(n, a, d, VML_MODE); }
 inline void vexp(const double* a, double* d, long n) { vmdExp(n, a, d, VML_MODE); }
 inline void vlog(const double* a, double* d, long n) { vmdLn(n, a, d, VML_MODE); }
+inline void vcos(const float* a, float* d, long n) { vmsCos(n, a, d, VML_MODE); }
+inline void vcos(const double* a, double* d, long n) { vmdCos(n, a, d, VML_MODE); }
 #else
 template <class T> inline void vsin(const T* a, T* d, long n) {
   for (long j = 0; j < n; ++j) d[j] = std::sin(a[j]);
@@ -137,6 +141,9 @@ template <class T> inline void vsin(const T* a, T* d, long n) {
 template <class T> inline void vexp(const T* a, T* d, long n) { sleef_exp(a, d, n); }
 template <class T> inline void vlog(const T* a, T* d, long n) {
   for (long j = 0; j < n; ++j) d[j] = std::log(a[j]);
+}
+template <class T> inline void vcos(const T* a, T* d, long n) {
+  for (long j = 0; j < n; ++j) d[j] = std::cos(a[j]);
 }
 #endif
 
@@ -156,6 +163,82 @@ struct Args {
   double div_eps, log_eps, exp_max;
 };
 
+// One instruction: node values d[0..w) from the operand rows ``ptr(row)`` (slots and inputs)
+template <class T, class Ptr>
+inline void exec(const int32_t* c, T* const d, Ptr ptr, const long w, T* const tmp,
+                 T* const tmp2, const T* constants, const double* literals, const T div_eps,
+                 const T log_eps, const T exp_max) {
+  const T zero = T(0), one = T(1);
+  switch (c[0]) {
+    case ADD: { const T *a = ptr(c[2]), *b = ptr(c[3]); LOOP d[j] = a[j] + b[j]; break; }
+    case SUB: { const T *a = ptr(c[2]), *b = ptr(c[3]); LOOP d[j] = a[j] - b[j]; break; }
+    case MUL: { const T *a = ptr(c[2]), *b = ptr(c[3]); LOOP d[j] = a[j] * b[j]; break; }
+    case DIV: {
+      const T *a = ptr(c[2]), *b = ptr(c[3]);
+      LOOP { const T q = a[j] / b[j]; d[j] = std::fabs(b[j]) <= div_eps ? one : q; }
+      break;
+    }
+    case SIN: {  // the array functions never write in place
+      vsin(ptr(c[2]), tmp, w);
+      LOOP d[j] = tmp[j];
+      break;
+    }
+    case DIF: {  // s = sigmoid(a) = 1 / (1 + exp(-a)); s * b + (1 - s) * c, term by term
+      const T *a = ptr(c[2]), *b = ptr(c[3]), *e = ptr(c[4]);
+      LOOP tmp[j] = -a[j];
+      sleef_exp(tmp, tmp, w);
+      LOOP tmp[j] = one / (one + tmp[j]);
+#if defined(__FMA__)  // as torch's mul then addcmul_ (a fused multiply-add where vectors have one)
+      LOOP d[j] = std::fma(one - tmp[j], e[j], tmp[j] * b[j]);
+#else
+      LOOP d[j] = tmp[j] * b[j] + (one - tmp[j]) * e[j];
+#endif
+      break;
+    }
+    case EXP: {  // exp(min(a, EXP_MAX)), NaN stays NaN
+      const T* a = ptr(c[2]);
+      LOOP tmp[j] = a[j] > exp_max ? exp_max : a[j];
+      vexp(tmp, d, w);
+      break;
+    }
+    case LOG: {
+      const T* a = ptr(c[2]);
+      LOOP tmp[j] = std::fabs(a[j]);
+      vlog(tmp, tmp2, w);
+      LOOP d[j] = tmp[j] <= log_eps ? zero : tmp2[j];
+      break;
+    }
+    case GT: {
+      const T *a = ptr(c[2]), *b = ptr(c[3]);
+      LOOP d[j] = a[j] > b[j] ? one : zero;
+      break;
+    }
+    case LT: {
+      const T *a = ptr(c[2]), *b = ptr(c[3]);
+      LOOP d[j] = a[j] < b[j] ? one : zero;
+      break;
+    }
+    case AND: {
+      const T *a = ptr(c[2]), *b = ptr(c[3]);
+      LOOP d[j] = (a[j] != zero) & (b[j] != zero) ? one : zero;
+      break;
+    }
+    case OR: {
+      const T *a = ptr(c[2]), *b = ptr(c[3]);
+      LOOP d[j] = (a[j] != zero) | (b[j] != zero) ? one : zero;
+      break;
+    }
+    case ITE: {
+      const T *a = ptr(c[2]), *b = ptr(c[3]), *e = ptr(c[4]);
+      LOOP d[j] = a[j] != zero ? b[j] : e[j];
+      break;
+    }
+    case FILL_C: { const T v = constants[c[2]]; LOOP d[j] = v; break; }
+    case FILL_L: { const T v = T(literals[c[2]]); LOOP d[j] = v; break; }
+    case COPY: { const T* a = ptr(c[2]); LOOP d[j] = a[j]; break; }
+  }
+}
+
 template <class T> void run(const Args& g) {
   const long ch = std::min(g.chunk, g.batch);
   const long pitch = (ch + ALIGN - 1) / ALIGN * ALIGN;
@@ -170,7 +253,6 @@ template <class T> void run(const Args& g) {
   const T* const obs = static_cast<const T*>(g.obs);
   T* const out = static_cast<T*>(g.out);
   const T div_eps = T(g.div_eps), log_eps = T(g.log_eps), exp_max = T(g.exp_max);
-  const T zero = T(0), one = T(1);
   const long n_in = g.n_inputs, n_out = g.n_outputs, batch = g.batch;
   // buffer rows: the stack slots, two scratch rows, then the chunk's inputs (feature-major)
   auto ptr = [=](int32_t row) -> const T* { return mem + row * pitch; };
@@ -188,75 +270,8 @@ template <class T> void run(const Args& g) {
       }
       for (long i = g.tree_start[t]; i < g.tree_start[t + 1]; ++i) {
         const int32_t* c = g.code + 5 * i;
-        T* const d = slots + c[1] * pitch;
-        switch (c[0]) {
-          case ADD: { const T *a = ptr(c[2]), *b = ptr(c[3]); LOOP d[j] = a[j] + b[j]; break; }
-          case SUB: { const T *a = ptr(c[2]), *b = ptr(c[3]); LOOP d[j] = a[j] - b[j]; break; }
-          case MUL: { const T *a = ptr(c[2]), *b = ptr(c[3]); LOOP d[j] = a[j] * b[j]; break; }
-          case DIV: {
-            const T *a = ptr(c[2]), *b = ptr(c[3]);
-            LOOP { const T q = a[j] / b[j]; d[j] = std::fabs(b[j]) <= div_eps ? one : q; }
-            break;
-          }
-          case SIN: {  // the array functions never write in place
-            vsin(ptr(c[2]), tmp, w);
-            LOOP d[j] = tmp[j];
-            break;
-          }
-          case DIF: {  // s = sigmoid(a) = 1 / (1 + exp(-a)); s * b + (1 - s) * c, term by term
-            const T *a = ptr(c[2]), *b = ptr(c[3]), *e = ptr(c[4]);
-            LOOP tmp[j] = -a[j];
-            sleef_exp(tmp, tmp, w);
-            LOOP tmp[j] = one / (one + tmp[j]);
-#if defined(__FMA__)  // as torch's mul then addcmul_ (a fused multiply-add where vectors have one)
-            LOOP d[j] = std::fma(one - tmp[j], e[j], tmp[j] * b[j]);
-#else
-            LOOP d[j] = tmp[j] * b[j] + (one - tmp[j]) * e[j];
-#endif
-            break;
-          }
-          case EXP: {  // exp(min(a, EXP_MAX)), NaN stays NaN
-            const T* a = ptr(c[2]);
-            LOOP tmp[j] = a[j] > exp_max ? exp_max : a[j];
-            vexp(tmp, d, w);
-            break;
-          }
-          case LOG: {
-            const T* a = ptr(c[2]);
-            LOOP tmp[j] = std::fabs(a[j]);
-            vlog(tmp, tmp2, w);
-            LOOP d[j] = tmp[j] <= log_eps ? zero : tmp2[j];
-            break;
-          }
-          case GT: {
-            const T *a = ptr(c[2]), *b = ptr(c[3]);
-            LOOP d[j] = a[j] > b[j] ? one : zero;
-            break;
-          }
-          case LT: {
-            const T *a = ptr(c[2]), *b = ptr(c[3]);
-            LOOP d[j] = a[j] < b[j] ? one : zero;
-            break;
-          }
-          case AND: {
-            const T *a = ptr(c[2]), *b = ptr(c[3]);
-            LOOP d[j] = (a[j] != zero) & (b[j] != zero) ? one : zero;
-            break;
-          }
-          case OR: {
-            const T *a = ptr(c[2]), *b = ptr(c[3]);
-            LOOP d[j] = (a[j] != zero) | (b[j] != zero) ? one : zero;
-            break;
-          }
-          case ITE: {
-            const T *a = ptr(c[2]), *b = ptr(c[3]), *e = ptr(c[4]);
-            LOOP d[j] = a[j] != zero ? b[j] : e[j];
-            break;
-          }
-          case FILL_C: { const T v = constants[c[2]]; LOOP d[j] = v; break; }
-          case FILL_L: { const T v = T(g.literals[c[2]]); LOOP d[j] = v; break; }
-          case COPY: { const T* a = ptr(c[2]); LOOP d[j] = a[j]; break; }
-        }
+        exec(c, slots + c[1] * pitch, ptr, w, tmp, tmp2, constants, g.literals, div_eps, log_eps,
+             exp_max);
       }
       T* o = out + (k * batch + r0) * n_out + t % n_out;  // the root is slot 0
       for (long j = 0; j < w; ++j) o[j * n_out] = slots[j];
@@ -394,10 +409,253 @@ PyObject* evaluate_lgp(PyObject*, PyObject* args) {
   });
 }
 
+// --- gradients: gp_torchrl.forest's reverse sweep, on the torch program's value buffer ---------
+// The sweep code is the evaluator's instruction list with rows of the torch program's buffer
+// (``_Program``: constants, literals, inputs, inner nodes): (op, own row, child rows). The
+// values are the torch forward's, so only the backward kernels run here.
+struct SweepArgs {
+  const int32_t* code;  // [n_code, 5]
+  const int32_t* place;  // [n_code, 3]: a node's position in its torch group, n_grad, n_group
+  const int32_t* tree_start;  // [n_trees + 1]
+  long n_trees, n_const, n_leaf_rows, batch;
+  const void* values;  // [n_nodes, B]: the torch forward's value buffer
+  const void* grad_roots;  // [n_trees, B]
+  void* grads;  // [n_nodes, B]: rows [0, n_const) receive the constants' gradients
+  double div_eps, log_eps, exp_max;
+};
+
+// The kernels of gp_torchrl.forest._BACKWARD, operation for operation: each child's gradient
+// from its parent's (every node has one parent, so it is written once), down to the constants;
+// literal and input rows get nothing (as the torch sweep for the constants alone)
+// torch.sigmoid runs SLEEF's exp on whole vector pairs of its tensor and std::exp on the rest
+// (ATen's vectorized_loop: 2 x Vectorized<T>::size() elements a step): the elements of the
+// torch sweep's sigmoid tensor ([n_grad, B] of the group) past the last full pair take std::exp
+#if defined(GP_SLEEF_AVX512)
+template <class T> constexpr long vector_pair() { return 2 * 64 / long(sizeof(T)); }
+#elif defined(GP_SLEEF_AVX2)
+template <class T> constexpr long vector_pair() { return 2 * 32 / long(sizeof(T)); }
+#else
+template <class T> constexpr long vector_pair() { return 1; }  // (std::exp everywhere)
+#endif
+
+template <class T> void sweep(const SweepArgs& g) {
+  const long w = g.batch, pitch = g.batch;
+  const T* const values = static_cast<const T*>(g.values);
+  T* const adj = static_cast<T*>(g.grads);
+  T* tmp = static_cast<T*>(std::aligned_alloc(64, sizeof(T) * ((w + 15) / 16 * 16)));
+  if (tmp == nullptr) throw std::bad_alloc();
+  const T* const grad_roots = static_cast<const T*>(g.grad_roots);
+  const T div_eps = T(g.div_eps), log_eps = T(g.log_eps), exp_max = T(g.exp_max);
+  const T zero = T(0), one = T(1);
+  const long n_const = g.n_const, n_leaf_rows = g.n_leaf_rows;
+  auto val = [=](int32_t r) -> const T* { return values + r * pitch; };
+  auto out = [=](int32_t r) -> T* {
+    return r >= n_const && r < n_leaf_rows ? nullptr : adj + r * pitch;
+  };
+  for (long t = 0; t < g.n_trees; ++t) {
+    const long last = g.tree_start[t + 1] - 1;  // postfix: the root comes last
+    if (T* d = out(g.code[5 * last + 1])) LOOP d[j] = grad_roots[t * w + j];
+    for (long i = last; i >= g.tree_start[t]; --i) {
+      const int32_t* c = g.code + 5 * i;
+      const T* const gr = adj + c[1] * pitch;
+      const T* const y = val(c[1]);
+      switch (c[0]) {
+        case ADD: case SUB: {
+          if (T* d = out(c[2])) LOOP d[j] = gr[j];
+          if (T* d = out(c[3])) {
+            if (c[0] == ADD) { LOOP d[j] = gr[j]; } else { LOOP d[j] = -gr[j]; }
+          }
+          break;
+        }
+        case MUL: {
+          const T *a = val(c[2]), *b = val(c[3]);
+          if (T* d = out(c[2])) LOOP d[j] = gr[j] * b[j];
+          if (T* d = out(c[3])) LOOP d[j] = gr[j] * a[j];
+          break;
+        }
+        case DIV: {  // d/da = g / b (0 where the guard returns 1.0); d/db = -(d/da * y)
+          const T* b = val(c[3]);
+          LOOP { const T q = gr[j] / b[j]; tmp[j] = std::fabs(b[j]) <= div_eps ? zero : q; }
+          if (T* d = out(c[2])) LOOP d[j] = tmp[j];
+          if (T* d = out(c[3])) LOOP d[j] = -(tmp[j] * y[j]);
+          break;
+        }
+        case SIN: {
+          if (T* d = out(c[2])) {
+            vcos(val(c[2]), tmp, w);
+            LOOP d[j] = tmp[j] * gr[j];
+          }
+          break;
+        }
+        case DIF: {  // s = sigmoid(a): d/db = g s, d/dc = g - g s, d/da = g s (1 - s) (b - c)
+          const T *a = val(c[2]), *b = val(c[3]), *e = val(c[4]);
+          T *da = out(c[2]), *db = out(c[3]), *dc = out(c[4]);
+          LOOP tmp[j] = -a[j];
+          sleef_exp(tmp, tmp, w);
+          const long first = long(g.place[3 * i]) * w, n_el = long(g.place[3 * i + 1]) * w;
+          for (long j = std::max(0L, n_el - n_el % vector_pair<T>() - first); j < w; ++j)
+            tmp[j] = std::exp(-a[j]);
+          LOOP tmp[j] = one / (one + tmp[j]);
+          for (long j = 0; j < w; ++j) {
+            const T gb = gr[j] * tmp[j];
+            const T gs = gb * (one - tmp[j]);
+#if defined(__FMA__)  // torch's mul then addcmul_(value=-1): a fused multiply-add
+            const T ga = std::fma(-gs, e[j], gs * b[j]);
+#else
+            const T ga = gs * b[j] + (-gs) * e[j];
+#endif
+            if (da) da[j] = ga;
+            if (db) db[j] = gb;
+            if (dc) dc[j] = gr[j] - gb;
+          }
+          break;
+        }
+        case EXP: {
+          const T* a = val(c[2]);
+          if (T* d = out(c[2])) LOOP d[j] = a[j] >= exp_max ? zero : gr[j] * y[j];
+          break;
+        }
+        case LOG: {
+          const T* a = val(c[2]);
+          if (T* d = out(c[2])) {
+            LOOP { const T q = gr[j] / a[j]; d[j] = std::fabs(a[j]) <= log_eps ? zero : q; }
+          }
+          break;
+        }
+        case ITE: {
+          const T* a = val(c[2]);
+          if (T* d = out(c[2])) LOOP d[j] = zero;
+          if (T* d = out(c[3])) LOOP d[j] = a[j] == zero ? zero : gr[j];
+          if (T* d = out(c[4])) LOOP d[j] = gr[j] - (a[j] == zero ? zero : gr[j]);
+          break;
+        }
+        case GT: case LT: case AND: case OR: {
+          if (T* d = out(c[2])) LOOP d[j] = zero;
+          if (T* d = out(c[3])) LOOP d[j] = zero;
+          break;
+        }
+        default: break;  // a constant's row already holds its gradient; literals, inputs: none
+      }
+    }
+  }
+  std::free(tmp);
+}
+
+PyObject* sweep_grads(PyObject*, PyObject* args) {
+  SweepArgs g;
+  int is_double;
+  unsigned long long code, place, tree_start, values, grad_roots, grads;
+  if (!PyArg_ParseTuple(args, "pKKKllllKKKddd", &is_double, &code, &place, &tree_start, &g.n_trees,
+                        &g.n_const, &g.n_leaf_rows, &g.batch, &values, &grad_roots, &grads,
+                        &g.div_eps, &g.log_eps, &g.exp_max))
+    return nullptr;
+  if (g.batch < 1 || g.n_trees < 1) {
+    PyErr_SetString(PyExc_ValueError, "sweep: bad sizes");
+    return nullptr;
+  }
+  g.code = reinterpret_cast<const int32_t*>(code);
+  g.place = reinterpret_cast<const int32_t*>(place);
+  g.tree_start = reinterpret_cast<const int32_t*>(tree_start);
+  g.values = reinterpret_cast<const void*>(values);
+  g.grad_roots = reinterpret_cast<const void*>(grad_roots);
+  g.grads = reinterpret_cast<void*>(grads);
+  return released([&] {
+    if (is_double) sweep<double>(g); else sweep<float>(g);
+  });
+}
+
+// The torch program's forward (gp_torchrl.forest._FORWARD on its (height, primitive) groups) in
+// the evaluator's kernels, tree by tree, writing every node's row of the value buffer. torch's
+// dif takes the sigmoid of its group's [n_group, B] children tensor: std::exp past the last
+// full vector pair, as above; everything else rounds as the evaluator does.
+struct RowsArgs {
+  const int32_t* code;  // [n_code, 5] the sweep code
+  const int32_t* place;  // [n_code, 3]
+  const int32_t* tree_start;
+  long n_trees, n_individuals, n_inputs, input_row, batch;
+  int per_individual;
+  const void* constants;
+  const double* literals;
+  const void* obs;  // [B, n] shared, or [K, B, n] per individual
+  void* values;  // [n_nodes, B]
+  double div_eps, log_eps, exp_max;
+};
+
+template <class T> void forward_rows(const RowsArgs& g) {
+  const long w = g.batch, n_in = g.n_inputs;
+  T* const values = static_cast<T*>(g.values);
+  const T* const obs = static_cast<const T*>(g.obs);
+  for (long k = 0; k < g.n_individuals; ++k) {  // the input rows, feature-major
+    const T* src = obs + (g.per_individual ? k : 0) * w * n_in;
+    T* dst = values + (g.input_row + k * n_in) * w;
+    for (long j = 0; j < w; ++j)
+      for (long f = 0; f < n_in; ++f) dst[f * w + j] = src[j * n_in + f];
+  }
+  const long pitch = (w + ALIGN - 1) / ALIGN * ALIGN;
+  T* mem = static_cast<T*>(std::aligned_alloc(64, sizeof(T) * 2 * pitch));
+  if (mem == nullptr) throw std::bad_alloc();
+  T* const tmp = mem;
+  T* const tmp2 = mem + pitch;
+  const T* const constants = static_cast<const T*>(g.constants);
+  const T div_eps = T(g.div_eps), log_eps = T(g.log_eps), exp_max = T(g.exp_max);
+  const T one = T(1);
+  auto ptr = [=](int32_t r) -> const T* { return values + r * w; };
+  for (long i = 0; i < g.tree_start[g.n_trees]; ++i) {
+    const int32_t* c = g.code + 5 * i;
+    T* const d = values + c[1] * w;
+    if (c[0] == COPY) continue;  // a one-variable tree: its root is the input row itself
+    if (c[0] != DIF) {
+      exec(c, d, ptr, w, tmp, tmp2, constants, g.literals, div_eps, log_eps, exp_max);
+      continue;
+    }
+    const T *a = ptr(c[2]), *b = ptr(c[3]), *e = ptr(c[4]);
+    LOOP tmp[j] = -a[j];
+    sleef_exp(tmp, tmp, w);
+    const long first = long(g.place[3 * i]) * w, n_el = long(g.place[3 * i + 2]) * w;
+    for (long j = std::max(0L, n_el - n_el % vector_pair<T>() - first); j < w; ++j)
+      tmp[j] = std::exp(-a[j]);
+    LOOP tmp[j] = one / (one + tmp[j]);
+#if defined(__FMA__)
+    LOOP d[j] = std::fma(one - tmp[j], e[j], tmp[j] * b[j]);
+#else
+    LOOP d[j] = tmp[j] * b[j] + (one - tmp[j]) * e[j];
+#endif
+  }
+  std::free(mem);
+}
+
+PyObject* evaluate_rows(PyObject*, PyObject* args) {
+  RowsArgs g;
+  int is_double;
+  unsigned long long code, place, tree_start, constants, literals, obs, values;
+  if (!PyArg_ParseTuple(args, "pKKKlllllKKKiKddd", &is_double, &code, &place, &tree_start,
+                        &g.n_trees, &g.n_individuals, &g.n_inputs, &g.input_row, &g.batch,
+                        &constants, &literals, &obs, &g.per_individual, &values, &g.div_eps,
+                        &g.log_eps, &g.exp_max))
+    return nullptr;
+  if (g.batch < 1 || g.n_trees < 1) {
+    PyErr_SetString(PyExc_ValueError, "evaluate_rows: bad sizes");
+    return nullptr;
+  }
+  g.code = reinterpret_cast<const int32_t*>(code);
+  g.place = reinterpret_cast<const int32_t*>(place);
+  g.tree_start = reinterpret_cast<const int32_t*>(tree_start);
+  g.constants = reinterpret_cast<const void*>(constants);
+  g.literals = reinterpret_cast<const double*>(literals);
+  g.obs = reinterpret_cast<const void*>(obs);
+  g.values = reinterpret_cast<void*>(values);
+  return released([&] {
+    if (is_double) forward_rows<double>(g); else forward_rows<float>(g);
+  });
+}
+
 PyMethodDef methods[] = {
   {"evaluate", evaluate, METH_VARARGS, "Run a compiled forest program (see gp_torchrl._native)."},
   {"evaluate_lgp", evaluate_lgp, METH_VARARGS,
    "Run Linear GP register programs (see gp_torchrl._native)."},
+  {"sweep", sweep_grads, METH_VARARGS, "The Forest's reverse sweep (gp_torchrl._native)."},
+  {"evaluate_rows", evaluate_rows, METH_VARARGS,
+   "The Forest's value buffer, as the torch program's (gp_torchrl._native)."},
   {nullptr, nullptr, 0, nullptr},
 };
 
@@ -436,7 +694,7 @@ _SLEEF = {  # torch's CPU capability -> (define, compiler flags, the SLEEF funct
                                    "-mfma"], ("Sleef_expf16_u10", "Sleef_expd8_u10")),
     "AVX2": ("GP_SLEEF_AVX2", ["-mavx2", "-mfma"], ("Sleef_expf8_u10", "Sleef_expd4_u10")),
 }  # fmt: skip
-_VML = ("vmsSin", "vmsExp", "vmsLn", "vmdSin", "vmdExp", "vmdLn")
+_VML = ("vmsSin", "vmsExp", "vmsLn", "vmsCos", "vmdSin", "vmdExp", "vmdLn", "vmdCos")
 
 
 def _vector_flags() -> list[str]:
@@ -518,8 +776,14 @@ class NativeProgram:
     """A Forest's instruction list for the compiled evaluator (int32 arrays, dtype-free)."""
 
     def __init__(self, code: np.ndarray, tree_start: np.ndarray, literals: np.ndarray,
-                 n_slots: int):
+                 n_slots: int, sweep_code: np.ndarray | None = None):
         self.code = np.ascontiguousarray(code, dtype=np.int32)  # [n_code, 5]
+        # the same instructions on the torch program's rows, for the reverse sweep (or None)
+        # (and each node's place in its torch group: position, the group's n_grad)
+        self.sweep_code = self.sweep_place = None
+        if sweep_code is not None:
+            self.sweep_code = np.ascontiguousarray(sweep_code[0], dtype=np.int32)
+            self.sweep_place = np.ascontiguousarray(sweep_code[1], dtype=np.int32)
         self.tree_start = np.ascontiguousarray(tree_start, dtype=np.int32)  # [n_trees + 1]
         self.literals = np.ascontiguousarray(literals, dtype=np.float64)
         if self.literals.size == 0:
@@ -530,6 +794,10 @@ class NativeProgram:
 
     def _pointers(self):
         self.code_ptr = self.code.ctypes.data
+        self.sweep_code_ptr = self.sweep_place_ptr = None
+        if self.sweep_code is not None:
+            self.sweep_code_ptr = self.sweep_code.ctypes.data
+            self.sweep_place_ptr = self.sweep_place.ctypes.data
         self.tree_start_ptr = self.tree_start.ctypes.data
         self.literals_ptr = self.literals.ctypes.data
 
@@ -539,7 +807,9 @@ class NativeProgram:
 
 
 def build_program(raw, op_names: Sequence[str], arities: np.ndarray, c_max: int,
-                  leaf_kinds: tuple[int, int, int], n_leaf_kinds: int) -> NativeProgram:
+                  leaf_kinds: tuple[int, int, int], n_leaf_kinds: int,
+                  node_rows: np.ndarray | None = None,
+                  node_place: np.ndarray | None = None) -> NativeProgram:
     """Instructions from ``gp_torchrl.forest._compile``'s arrays (vectorised, no loop per node).
 
     Nodes come tree after tree, each tree in reversed prefix order, so a stack evaluates them:
@@ -598,7 +868,18 @@ def build_program(raw, op_names: Sequence[str], arities: np.ndarray, c_max: int,
     tree_start = np.searchsorted(ids, np.concatenate([starts, [n_nodes]]))
     if len(code) and (code.max() >= 2**31 or code.min() < -(2**31)):
         raise ValueError("forest too large for the compiled evaluator's int32 instructions")
-    return NativeProgram(code, tree_start, raw["fixed_values"], n_slots)
+    # the reverse sweep's code: the same instructions on the torch program's rows (node_rows:
+    # _layout's row of every node, variables on their input rows)
+    sweep_code = None
+    if node_rows is not None:
+        row_args = args.copy()  # (fills: their constant / literal index)
+        for i in range(3):
+            has = inner & (arity > i)
+            row_args[has, i] = node_rows[children[has, i]]
+        sweep_code = np.stack([ops[ids], node_rows[ids], row_args[ids, 0], row_args[ids, 1],
+                               row_args[ids, 2]], axis=1)
+        sweep_code = (sweep_code, node_place[ids])
+    return NativeProgram(code, tree_start, raw["fixed_values"], n_slots, sweep_code)
 
 
 def evaluate(module, program: NativeProgram, constants, obs, out, per_individual: bool,
@@ -612,3 +893,35 @@ def evaluate(module, program: NativeProgram, constants, obs, out, per_individual
         constants.data_ptr(), program.literals_ptr, obs.data_ptr(), per_individual,
         out.data_ptr(), DIV_EPS, LOG_EPS, EXP_MAX,
     )
+
+
+
+def sweep(module, program: NativeProgram, values, grad_roots, n_const: int,
+          n_leaf_rows: int):
+    """The reverse sweep for the constants' gradient: ``[n_nodes, B]`` gradients (rows
+    ``[0, n_const)`` are the constants'; rows of nodes without a constant below them and of
+    literals and inputs are not meaningful) from the torch forward's ``values [n_nodes, B]`` and
+    ``grad_roots [K * A, B]``, both contiguous and of one dtype."""
+    grads = torch.empty_like(values)
+    module.sweep(
+        values.dtype is _FLOAT64, program.sweep_code_ptr, program.sweep_place_ptr,
+        program.tree_start_ptr,
+        program.n_trees, n_const, n_leaf_rows, values.shape[1], values.data_ptr(),
+        grad_roots.data_ptr(), grads.data_ptr(), DIV_EPS, LOG_EPS, EXP_MAX,
+    )
+    return grads
+
+
+def evaluate_rows(module, program: NativeProgram, constants, obs, per_individual: bool,
+                  n_nodes: int, input_row: int):
+    """The torch program's value buffer ``[n_nodes, B]`` (``gp_torchrl.forest._Program``'s rows)
+    for contiguous CPU ``obs`` ([B, n] or [K, B, n]) and ``constants``, of one dtype."""
+    batch, n_inputs = obs.shape[-2], obs.shape[-1]
+    values = constants.new_empty((n_nodes, batch))
+    module.evaluate_rows(
+        constants.dtype is _FLOAT64, program.sweep_code_ptr, program.sweep_place_ptr,
+        program.tree_start_ptr, program.n_trees, constants.shape[0], n_inputs, input_row, batch,
+        constants.data_ptr(), program.literals_ptr, obs.data_ptr(), per_individual,
+        values.data_ptr(), DIV_EPS, LOG_EPS, EXP_MAX,
+    )
+    return values

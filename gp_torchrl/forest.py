@@ -275,6 +275,8 @@ class _Program:
     groups: list[_Group]
     roots: torch.Tensor  # [K * A] row of each tree's root, individual-major
     max_children: int  # the largest group's number of children rows
+    node_rows: np.ndarray | None = None  # [n tree nodes] each node's row (the compiled sweep's)
+    node_place: np.ndarray | None = None  # [n tree nodes, 3] position in group, n_grad, n
 
     @property
     def input_rows(self) -> slice:
@@ -537,6 +539,7 @@ def _layout(raw, n_individuals: int, n_inputs: int, c_max: int, dtype, device) -
 
     n_ops = len(_OPS)
     groups = []
+    place = np.zeros((len(key), 3), dtype=np.int64)
     for start, end in zip(starts.tolist(), ends.tolist(), strict=True):
         if start == end:
             continue
@@ -545,6 +548,9 @@ def _layout(raw, n_individuals: int, n_inputs: int, c_max: int, dtype, device) -
         ids = inner[start:end]
         rows = slot[children[ids, :arity]].T  # [arity, n]
         n_grad = int(has_const[ids].sum())
+        place[ids, 0] = np.arange(end - start)
+        place[ids, 1] = n_grad
+        place[ids, 2] = end - start
         group = _Group(
             op, n_leaf_rows + start, n_leaf_rows + end, tensor(rows.reshape(-1)), n_grad,
             tensor(rows[:, :n_grad].reshape(-1)),
@@ -569,6 +575,8 @@ def _layout(raw, n_individuals: int, n_inputs: int, c_max: int, dtype, device) -
         groups=groups,
         roots=tensor(slot[raw["root_ids"]]),
         max_children=max((g.children.numel() for g in groups), default=0),
+        node_rows=slot,
+        node_place=place,
     )
 
 
@@ -604,6 +612,43 @@ class _ForestFunction(torch.autograd.Function):
         return grad_constants, grad_inputs, None, None, None
 
 
+class _CompiledForestFunction(torch.autograd.Function):
+    """:class:`_ForestFunction` for gradients to the constants alone, in the compiled evaluator:
+    the torch program's value buffer (``_native.evaluate_rows``) and its reverse sweep
+    (``_native.sweep``, the kernels of ``_BACKWARD``), with the roundings of the torch kernels,
+    so outputs and gradients are the torch path's bit for bit (a test holds them equal)."""
+
+    @staticmethod
+    def forward(ctx, constants, observation, compiled):
+        values = compiled.forward(constants.detach(), observation)
+        ctx.save_for_backward(values)
+        ctx.compiled = compiled
+        ctx.constants_shape = constants.shape
+        return values.index_select(0, compiled.roots)  # [K * A, B]
+
+    @staticmethod
+    def backward(ctx, grad_roots):
+        (values,) = ctx.saved_tensors
+        compiled = ctx.compiled
+        grads = compiled.sweep(values, grad_roots.contiguous())
+        grad_constants = values.new_zeros(ctx.constants_shape)
+        grad_constants.view(-1).index_add_(
+            0, compiled.const_src, grads[: compiled.n_const].sum(dim=1)
+        )
+        return grad_constants, None, None
+
+
+@dataclass
+class _Compiled:
+    """What :class:`_CompiledForestFunction` calls: the forward and the sweep, bound."""
+
+    forward: object
+    sweep: object
+    roots: torch.Tensor
+    const_src: torch.Tensor
+    n_const: int
+
+
 class Forest(nn.Module):
     """A population of K individuals x A GP trees as one batched, differentiable module.
 
@@ -636,7 +681,13 @@ class Forest(nn.Module):
 
     native: bool = True
     """Use the compiled CPU evaluator for no-grad forwards (when it builds, and unless the
-    environment variable ``GP_TORCHRL_NATIVE`` is 0). CUDA and gradients use the torch path."""
+    environment variable ``GP_TORCHRL_NATIVE`` is 0). CUDA uses the torch path."""
+
+    native_grad: bool = True
+    """With ``native``: a forward that needs gradients to the constants alone (observations
+    without grad) and its backward run in the compiled evaluator too (the same outputs and
+    gradients as the torch program's, bit for bit); gradients to the observations, and
+    ``native_grad = False``, run the torch program and its hand-written sweep."""
 
     native_chunk: int = 256
     """Observation rows per chunk of the compiled evaluator."""
@@ -725,10 +776,19 @@ class Forest(nn.Module):
             constants.requires_grad or observation.requires_grad
         )
         module = None if needs_grad else self._native_module(constants)
+        # gradients to the constants alone: the compiled forward and sweep, where they may run
+        compiled = None
+        if needs_grad and not observation.requires_grad:
+            compiled = self._compiled_grad(constants)
         if module is not None:
             out = self._native_forward(module, constants, observation, per_individual)
             if observation.dim() <= 3:  # already [K, B, A]
                 return out
+        elif compiled is not None:
+            obs = observation.reshape(n_individuals, -1, n_inputs) if per_individual else (
+                observation)
+            roots = _CompiledForestFunction.apply(constants, obs.contiguous(), compiled)
+            out = roots.view(n_individuals, self.n_outputs, -1).transpose(1, 2)  # [K, B, A]
         else:
             if per_individual:
                 flat = observation.reshape(n_individuals, -1, n_inputs)
@@ -758,11 +818,32 @@ class Forest(nn.Module):
             return None
         return _native.load()
 
+    def _compiled_grad(self, constants: torch.Tensor) -> _Compiled | None:
+        """The compiled forward and sweep for gradients to the constants alone, or None where
+        they may not run (see :attr:`native_grad`)."""
+        module = self._native_module(constants) if self.native_grad else None
+        if module is None:
+            return None
+        native = self._native_program_for(constants)
+        program = self._program
+        n_const, n_nodes, first_input = program.n_const, program.n_nodes, program.input_rows.start
+        n_leaf_rows = program.input_rows.stop
+
+        def forward(constants: torch.Tensor, observation: torch.Tensor) -> torch.Tensor:
+            return _native.evaluate_rows(module, native, constants.contiguous(), observation,
+                                         observation.dim() == 3, n_nodes, first_input)
+
+        def sweep(values: torch.Tensor, grad_roots: torch.Tensor) -> torch.Tensor:
+            return _native.sweep(module, native, values, grad_roots, n_const, n_leaf_rows)
+
+        return _Compiled(forward, sweep, program.roots, program.const_src, n_const)
+
     def _native_program_for(self, constants: torch.Tensor) -> _native.NativeProgram:
         if self._native_program is None:
             self._native_program = _native.build_program(
                 self._native_raw, _OPS, _ARITIES, constants.shape[1],
-                (_LEAF_CONST, _LEAF_FIXED, _LEAF_VAR), _N_LEAF_KINDS,
+                (_LEAF_CONST, _LEAF_FIXED, _LEAF_VAR), _N_LEAF_KINDS, self._program.node_rows,
+                self._program.node_place,
             )
         return self._native_program
 

@@ -1153,10 +1153,12 @@ GPDQN_PARTS = (
     ("update", "param swap (to_module)", "TensorDict.to_module + its __exit__: functional "
      "online/target params swapped into the actor"),
     ("update", "TD(0) target (rest)", "TD0Estimator.value_estimate minus the target Forest call"),
-    ("update", "Forest fwd (loss, online)", "Forest.forward with grad on observations"),
+    ("update", "Forest fwd (loss, online)", "Forest.forward with grad on observations (the "
+     "compiled value buffer, _native.evaluate_rows)"),
     ("update", "Forest fwd (loss, target)", "Forest.forward of the target params on next obs"),
     ("update", "backward (autograd rest)", "Tensor.backward minus the Forest's reverse sweep"),
-    ("update", "Forest bwd sweep", "_ForestFunction.backward (hand-written reverse sweep)"),
+    ("update", "Forest bwd sweep", "_CompiledForestFunction.backward (the compiled reverse "
+     "sweep; _ForestFunction.backward, the torch one, with Forest.native_grad off)"),
     ("update", "zero_grad", "Optimizer.zero_grad"),
     ("update", "grad clip", "_clip_per_individual"),
     ("update", "Adam step", "Adam.step (with torch.optim's hooks)"),
@@ -1217,6 +1219,7 @@ def _instrument(timer: PartTimer) -> None:
     timer.wrap_iter(Collector, "collector overhead")
     timer.wrap(forest.Forest, "forward", forest_label)
     timer.wrap(forest._ForestFunction, "backward", "Forest bwd sweep")
+    timer.wrap(forest._CompiledForestFunction, "backward", "Forest bwd sweep")
     timer.wrap(EGreedyModule, "forward",
                lambda s: "e-greedy fwd" if s and s[-1] == "policy rest" else None)
     timer.wrap(TensorDictSequential, "forward",

@@ -1177,9 +1177,59 @@ def test_numpy_forward_gives_forwards_outputs(dtype):
     assert forest.numpy_forward(rows) is None
 
 
+@pytest.mark.parametrize("pset_name", ["gpdqn", "all"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
+def test_compiled_gradients_equal_the_torch_sweep_bit_for_bit(pset_name, dtype, monkeypatch):
+    """Gradients to the constants alone (DQN's updates) run the compiled value buffer and
+    reverse sweep (``native_grad``): the very outputs and gradients of the torch program and
+    its hand-written sweep, on batches whose sizes put torch's sigmoid both in and past its
+    vector loop, shared and per-individual observations, edge values included."""
+    require_native()
+    exact = _uses_torchs_vector_math()  # else std:: functions: a few roundings apart
+    calls = []
+    real = _native.evaluate_rows
+    monkeypatch.setattr(_native, "evaluate_rows", lambda *a: (calls.append(1), real(*a))[1])
+    pset = PSETS[pset_name]
+    rng = np.random.default_rng(7)
+    compiled_runs = 0
+    for seed, k, batch in [(1, 1, 1), (2, 5, 3), (3, 9, 16), (4, 4, 33), (5, 13, 64), (6, 3, 130)]:
+        forest = Forest(random_population(pset, k, 3, seed=seed, max_depth=6), pset, dtype=dtype)
+        for shared in (False, True):
+            shape = (batch,) if shared else (k, batch)
+            X = torch.as_tensor(np.stack([edge_observations(batch, N_INPUTS, rng)
+                                          for _ in range(1 if shared else k)]), dtype=dtype)
+            X = X.reshape(*shape, N_INPUTS)
+            weight = torch.as_tensor(rng.normal(size=(k, batch, 3)), dtype=dtype)
+            results = []
+            for native_grad in (False, True):
+                forest.native_grad = native_grad
+                forest.constants.grad = None
+                before = len(calls)
+                out = forest(X)
+                compiled_runs += len(calls) - before
+                assert (len(calls) > before) == native_grad
+                (torch.nan_to_num(out, nan=0.0, posinf=1e6, neginf=-1e6) * weight).sum().backward()
+                results.append((out.detach(), forest.constants.grad.clone()))
+            (out_t, grad_t), (out_c, grad_c) = results
+            if exact:
+                assert _same(out_c, out_t).all()
+                assert _same(grad_c, grad_t).all(), (seed, shared)
+            else:
+                torch.testing.assert_close(out_c, out_t, rtol=1e-4, atol=1e-6, equal_nan=True)
+                torch.testing.assert_close(grad_c, grad_t, rtol=1e-4, atol=1e-5, equal_nan=True)
+    assert compiled_runs == 12
+    # gradients to the observations: the torch program
+    forest.native_grad = True
+    before = len(calls)
+    forest(torch.randn(3, N_INPUTS, dtype=dtype, requires_grad=True)).sum().backward()
+    assert len(calls) == before
+
+
 def test_native_is_only_used_without_gradients(monkeypatch):
-    """Grad mode with a trainable constant or observation: the torch autograd path. No grad
-    mode, or nothing that requires grad: the compiled one. Other devices and dtypes: torch."""
+    """Grad mode with a trainable constant or observation: autograd (the torch program, or for
+    gradients to the constants alone the compiled one of the next test), not the no-grad
+    evaluator. No grad mode, or nothing that requires grad: the compiled one. Other devices
+    and dtypes: torch."""
     require_native()
     calls = []
     real = _native.evaluate

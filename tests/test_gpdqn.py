@@ -233,6 +233,20 @@ def test_train_script_end_to_end_writes_every_output(tmp_path):
     assert len(logged.strip().splitlines()) == 3  # torchrl CSVLogger: one row per generation
 
 
+def test_train_script_with_a_lane_pool_counts_the_same_episodes(tmp_path):
+    run_dir = train_tiny(tmp_path, "evolution.generations=1", "final_eval_episodes=2",
+                         "algo.lane_pool=3")  # 3 lanes for 4 individuals, 2 at most each
+    rows = (run_dir / "stats.csv").read_text().splitlines()
+    assert [int(r.split(",")[1]) for r in rows[1:]] == [16, 32]
+    assert json.loads((run_dir / "best.json").read_text())["episodes"] == 2
+    bad = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "train.py"), "algo.lane_pool=0",
+         f"hydra.run.dir={tmp_path / 'bad'}"],
+        capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert bad.returncode == 2 and "algo.lane_pool must be an integer >= 1" in bad.stderr
+    assert not (tmp_path / "bad").exists()
+
+
 def test_survivors_reassessed_each_generation_accumulate_their_returns(tmp_path):
     run_dir = train_tiny(tmp_path, "evolution.generations=3", "algo.reassess_episodes=3",
                          "final_eval_episodes=2")
