@@ -171,6 +171,17 @@ class _Replay:
         elif counted.any():
             self.buffer.extend(batch.permute(2, 0, 1)[counted.permute(2, 0, 1)])
 
+    def add_step(self, step: TensorDictBase, counted: torch.Tensor) -> None:
+        """One step ``[K, N]`` holding exactly the transition keys (the direct loop's): what
+        :meth:`add` stores for it, without the key selection and reshapes."""
+        step["weight"] = counted.to(torch.float32)
+        if self.mode == "none":
+            self.last = step
+        elif self.mode == "individual":
+            self.buffer.add(step)
+        elif counted.any():
+            self.buffer.extend(step[counted])
+
     def ready(self) -> bool:
         if self.mode == "none":
             return self.last is not None
@@ -325,8 +336,12 @@ def train_population(
         updates += 1
 
     def learn(data: TensorDictBase, counted: torch.Tensor) -> None:
-        """One batch ``[K, N, T]`` of T env steps: into the buffer, then the updates."""
-        buffer.add(data, counted)
+        """One batch ``[K, N, T]`` of T env steps (or one step ``[K, N]`` of the direct loop,
+        exactly the transition keys): into the buffer, then the updates."""
+        if data.batch_dims == 2:
+            buffer.add_step(data, counted)
+        else:
+            buffer.add(data, counted)
         if buffer.ready():
             # an individual with all its episodes (before this batch) is done
             learning = counted.flatten(1).any(dim=1)
@@ -541,9 +556,10 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: _LaneAccounts, on_
                 vec.step_mask = None
                 if reset.any():
                     obs, _ = vec.reset(options={"reset_mask": reset})
-            if len(steps) == steps_per_batch:
-                batch = steps[0][..., None] if steps_per_batch == 1 else torch.stack(steps, -1)
-                learn(batch, torch.from_numpy(np.stack(counted_steps, axis=-1)))
+            if steps_per_batch == 1:  # (the step as it is: no time dimension to stack)
+                learn(steps.pop(), torch.from_numpy(counted_steps.pop()))
+            elif len(steps) == steps_per_batch:
+                learn(torch.stack(steps, -1), torch.from_numpy(np.stack(counted_steps, axis=-1)))
                 steps, counted_steps = [], []
     finally:
         vec.step_mask, vec.copy = None, copy

@@ -1165,8 +1165,8 @@ GPDQN_PARTS = (
     ("update", "target update", "HardUpdate/SoftUpdate.step"),
     ("update", "update() glue", "the rest of gpdqn's update(): weights, loss reduction, "
      "isfinite checks, grad masking"),
-    ("loop", "replay add", "_Replay.add: select keys, weight entry, [K, N, T] batch to the "
-     "buffer's layout"),
+    ("loop", "replay add", "_Replay.add / add_step: select keys, weight entry, [K, N, T] batch "
+     "to the buffer's layout"),
     ("loop", "episode tracker", "_LaneAccounts.update (direct loop) or EpisodeTracker.update "
      "(collector: every env step, inside env.step, the "
      "TrackEpisodes transform)"),
@@ -1226,6 +1226,7 @@ def _instrument(timer: PartTimer) -> None:
                lambda s: "policy rest" if s and s[-1] == "collector overhead" else None)
     timer.wrap(gpdqn._Replay, "sample", "replay sample", span_start="update")
     timer.wrap(gpdqn._Replay, "add", "replay add")
+    timer.wrap(gpdqn._Replay, "add_step", "replay add")
     timer.wrap(DQNLoss, "forward", "DQNLoss fwd (rest)")
     def swap_label(stack):  # (a swap-out, __exit__, calls to_module itself: one call)
         if "DQNLoss fwd (rest)" in stack and stack[-1] != "param swap (to_module)":
