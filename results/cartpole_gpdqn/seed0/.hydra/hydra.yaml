@@ -118,7 +118,6 @@ hydra:
     - algo=gpdqn
     - seed=0
     - progress=False
-    - resume=False
   job:
     name: train
     chdir: false

@@ -2,4 +2,3 @@
 - algo=gpdqn
 - seed=0
 - progress=False
-- resume=False

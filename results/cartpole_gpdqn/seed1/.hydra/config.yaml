@@ -4,12 +4,13 @@ final_eval_episodes: 100
 threads: 1
 progress: false
 logger: csv
-resume: false
+resume: true
 evolution:
   mu: 20
   lambda_: 20
   generations: 40
   max_episodes: null
+  max_frames: null
   cxpb: 0.3
   mutpb: 0.6
   height_limit: 8
@@ -27,9 +28,21 @@ algo:
   - 1.0
   train_episodes: 10
   eval_episodes: 10
-  lanes_per_individual: 4
+  lanes_per_individual: 10
+  lane_pool: 160
   train_survivors: false
+  reassess_episodes: null
   lamarckian: true
+  constant_search:
+    top: 0
+    steps: 1
+    episodes: 50
+    rate: 0.7
+    log_sigma: 0.5
+    sigma: 0.1
+    mutation_rate: 0.0
+    insert_rate: 0.0
+    ties: accept
   constant_mutation_rate: 0.2
   constant_sigma: 0.1
   constant_relative: true
@@ -37,6 +50,7 @@ algo:
     gamma: 0.99
     lr: 0.01
     batch_size: 64
+    train_freq: 8
     updates_per_step: 1
     loss: l2
     grad_clip: 10.0
@@ -47,4 +61,4 @@ buffer:
   mode: none
 target:
   mode: hard
-  interval: 200
+  interval: 25

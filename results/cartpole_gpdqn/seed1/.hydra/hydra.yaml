@@ -118,13 +118,12 @@ hydra:
     - algo=gpdqn
     - seed=1
     - progress=False
-    - resume=False
   job:
     name: train
     chdir: false
     override_dirname: ''
-    id: '0'
-    num: 0
+    id: '1'
+    num: 1
     config_name: config
     env_set: {}
     env_copy: []

@@ -2,4 +2,3 @@
 - algo=gpdqn
 - seed=1
 - progress=False
-- resume=False

@@ -118,13 +118,12 @@ hydra:
     - algo=gpdqn
     - seed=2
     - progress=False
-    - resume=False
   job:
     name: train
     chdir: false
     override_dirname: ''
-    id: '1'
-    num: 1
+    id: '2'
+    num: 2
     config_name: config
     env_set: {}
     env_copy: []

@@ -2,4 +2,3 @@
 - algo=gpdqn
 - seed=2
 - progress=False
-- resume=False

@@ -118,13 +118,12 @@ hydra:
     - algo=gpdqn
     - seed=3
     - progress=False
-    - resume=False
   job:
     name: train
     chdir: false
     override_dirname: ''
-    id: '1'
-    num: 1
+    id: '3'
+    num: 3
     config_name: config
     env_set: {}
     env_copy: []

@@ -2,4 +2,3 @@
 - algo=gpdqn
 - seed=3
 - progress=False
-- resume=False

@@ -118,13 +118,12 @@ hydra:
     - algo=gpdqn
     - seed=4
     - progress=False
-    - resume=False
   job:
     name: train
     chdir: false
     override_dirname: ''
-    id: '2'
-    num: 2
+    id: '4'
+    num: 4
     config_name: config
     env_set: {}
     env_copy: []

@@ -2,4 +2,3 @@
 - algo=gpdqn
 - seed=4
 - progress=False
-- resume=False
