@@ -118,6 +118,15 @@ class _LaneSyncVectorEnv(SyncVectorEnv):
     """
 
     step_mask: np.ndarray | None = None
+    _obs_filled = False
+
+    def reset(self, *, seed=None, options=None):
+        if not self._obs_filled:  # a masked reset restacks every lane, also one never reset
+            space = self.single_observation_space
+            self._env_obs = [np.zeros(space.shape, space.dtype) if obs is None else obs
+                             for obs in self._env_obs]
+            self._obs_filled = True
+        return super().reset(seed=seed, options=options)
 
     def step(self, actions):
         mask = self.step_mask

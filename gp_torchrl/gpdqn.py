@@ -475,9 +475,12 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: _LaneAccounts, on_
     torch random stream is the collector's; the step with the paused lanes masked; the numpy
     accounting (:class:`~gp_torchrl.envs._LaneAccounts`); the transition as a ``[K, N]``
     tensordict of the keys and dtypes the collector gives; a reset of the lanes whose counted
-    episode ended (torchrl resets those). Every ``steps_per_batch`` steps, ``learn`` gets the
-    ``[K, N, T]`` batch and its counted mask. Once every individual has its episodes, the
-    last batch is filled with steps of all lanes paused (as the collector's is) and learned.
+    episode ended and that start another (torchrl resets every lane whose episode ended, and
+    all lanes at the start: the lanes it resets and this loop does not are never stepped again
+    in the call, so only their weight-0 transitions differ). Every ``steps_per_batch`` steps,
+    ``learn`` gets the ``[K, N, T]`` batch (one step: ``[K, N]``) and its counted mask. Once
+    every individual has its episodes, the last batch is filled with steps of all lanes paused
+    (as the collector's is) and learned.
 
     With a ``pool`` (:class:`_LanePool`) the vector env's lanes are not bound to slots: each
     step gathers the lanes' observations into their slots and the slots' actions back to the
@@ -489,13 +492,20 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: _LaneAccounts, on_
     steps: list[TensorDictBase] = []
     counted_steps: list[np.ndarray] = []
     try:
-        obs, _ = vec.reset()
+        if pool is None:
+            starting = accounts.active.reshape(-1)
+        else:
+            starting = np.zeros(len(vec.envs), dtype=bool)
+            starting[pool.assign(np.arange(len(vec.envs)))] = True
+        # only the lanes that start an episode are reset (a Lunar Lander reset costs about
+        # 0.8 ms); the others, not run in this call, show zeros
+        obs, _ = vec.reset() if starting.all() else vec.reset(options={"reset_mask": starting})
+        obs[~starting] = 0.0
         if pool is None:
             # the collector's setup runs the policy once on the first observations (a probe of
             # its outputs), drawing one exploration pair: drawn here too, for its stream
             torch.rand(k, n), torch.randint(0, n_actions, (k, n))
         else:
-            pool.assign(np.arange(len(vec.envs)))
             slot_obs = np.zeros((k * n, obs.shape[-1]), dtype=np.float32)
         while accounts.n_active or steps:
             if pool is None:
@@ -545,8 +555,8 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: _LaneAccounts, on_
             counted_steps.append(counted)
             if ended.any():
                 on_episode_end()
-                if pool is None:
-                    reset = ended.reshape(-1)
+                if pool is None:  # the lanes that go on (one ending its last episode waits)
+                    reset = restart.reshape(-1)
                 else:  # lanes that go on in their slot, and freed lanes given to others
                     reset = np.zeros(len(vec.envs), dtype=bool)
                     reset[pool.slot_lane[restart.reshape(-1)]] = True
