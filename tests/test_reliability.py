@@ -801,8 +801,7 @@ def test_a_checkpoint_from_before_a_config_key_existed_resumes_only_under_its_ol
     same run as train_freq 1 (what the code computed before), and another run for any other."""
     from gp_torchrl.experiment import _run_config
 
-    cfg = compose_cfg(GPDQN_RUN)
-    assert cfg.algo.dqn.train_freq == 1
+    cfg = compose_cfg([*GPDQN_RUN, "algo.dqn.train_freq=1"])  # (the tuned CartPole uses 8)
     old = OmegaConf.to_container(cfg, resolve=True)
     del old["algo"]["dqn"]["train_freq"]
     assert _run_config(old) == _run_config(cfg)

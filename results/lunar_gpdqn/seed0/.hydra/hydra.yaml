@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/${env.name}_${algo.name}_seed${seed}/${hydra.job.override_dirname}
   sweep:
-    dir: results
+    dir: /tmp/s7/lt2
     subdir: ${env.name}_${algo.name}/seed${seed}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
@@ -110,7 +110,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=results
+    - hydra.sweep.dir=/tmp/s7/lt2
     - hydra.sweep.subdir=${env.name}_${algo.name}/seed${seed}
     - hydra.mode=MULTIRUN
     task:
@@ -151,7 +151,7 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/results/lunar_gpdqn/seed0
+    output_dir: /tmp/s7/lt2/lunar_gpdqn/seed0
     choices:
       target: hard
       algo: gpdqn

@@ -29,9 +29,20 @@ algo:
   train_episodes: 2
   eval_episodes: 20
   lanes_per_individual: 4
+  lane_pool: null
   train_survivors: false
   reassess_episodes: 10
   lamarckian: true
+  constant_search:
+    top: 0
+    steps: 1
+    episodes: 50
+    rate: 0.7
+    log_sigma: 0.5
+    sigma: 0.1
+    mutation_rate: 0.0
+    insert_rate: 0.0
+    ties: accept
   constant_mutation_rate: 0.2
   constant_sigma: 0.1
   constant_relative: true
@@ -39,7 +50,7 @@ algo:
     gamma: 0.99
     lr: 0.01
     batch_size: 64
-    train_freq: 1
+    train_freq: 2
     updates_per_step: 1
     loss: l2
     grad_clip: 10.0
@@ -50,4 +61,4 @@ buffer:
   mode: none
 target:
   mode: hard
-  interval: 200
+  interval: 100
