@@ -50,7 +50,7 @@ algo:
     gamma: 0.99
     lr: 0.01
     batch_size: 64
-    train_freq: 8
+    train_freq: 16
     updates_per_step: 1
     loss: l2
     grad_clip: 10.0
@@ -61,4 +61,4 @@ buffer:
   mode: none
 target:
   mode: hard
-  interval: 25
+  interval: 12
