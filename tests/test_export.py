@@ -430,16 +430,24 @@ def test_to_sympy_is_cheap_on_deep_trees():
 
 # --- fuzzing --------------------------------------------------------------------------------------
 def _parse_or_reject(text: str, pset) -> None:
-    start = time.perf_counter()
-    try:
-        tree = parse_tree(text, pset)
-    except TreeParseError as err:
-        assert "\n" not in str(err)
-    else:
-        assert to_string(tree) == str(tree)
-        assert tree[0].ret == pset.ret and len(tree) == len(tree[: tree.searchSubtree(0).stop])
-        assert_same_tree(parse_tree(to_string(tree), pset), tree)
-    assert time.perf_counter() - start < 0.1
+    def check() -> None:
+        try:
+            tree = parse_tree(text, pset)
+        except TreeParseError as err:
+            assert "\n" not in str(err)
+        else:
+            assert to_string(tree) == str(tree)
+            assert tree[0].ret == pset.ret and len(tree) == len(tree[: tree.searchSubtree(0).stop])
+            assert_same_tree(parse_tree(to_string(tree), pset), tree)
+
+    # no blow-up: under 0.1 s in at least one of three tries (a pause of the shared machine,
+    # seen once at 0.23 s, hits one try; a slow parse is slow every time)
+    for _ in range(3):
+        start = time.perf_counter()
+        check()
+        if time.perf_counter() - start < 0.1:
+            return
+    raise AssertionError(f"parsing {text!r} took 0.1 s or more three times")
 
 
 @settings(max_examples=300, deadline=None)
