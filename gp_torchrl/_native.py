@@ -438,6 +438,16 @@ template <class T> constexpr long vector_pair() { return 2 * 32 / long(sizeof(T)
 template <class T> constexpr long vector_pair() { return 1; }  // (std::exp everywhere)
 #endif
 
+// s[0..w) = torch.sigmoid of a[0..w), elements [first, first + w) of a tensor of n_el elements
+template <class T> inline void torch_sigmoid(const T* a, T* s, long w, long first, long n_el) {
+  const T one = T(1);
+  LOOP s[j] = -a[j];
+  sleef_exp(s, s, w);
+  for (long j = std::max(0L, n_el - n_el % vector_pair<T>() - first); j < w; ++j)
+    s[j] = std::exp(-a[j]);
+  LOOP s[j] = one / (one + s[j]);
+}
+
 template <class T> void sweep(const SweepArgs& g) {
   const long w = g.batch, pitch = g.batch;
   const T* const values = static_cast<const T*>(g.values);
@@ -490,12 +500,7 @@ template <class T> void sweep(const SweepArgs& g) {
         case DIF: {  // s = sigmoid(a): d/db = g s, d/dc = g - g s, d/da = g s (1 - s) (b - c)
           const T *a = val(c[2]), *b = val(c[3]), *e = val(c[4]);
           T *da = out(c[2]), *db = out(c[3]), *dc = out(c[4]);
-          LOOP tmp[j] = -a[j];
-          sleef_exp(tmp, tmp, w);
-          const long first = long(g.place[3 * i]) * w, n_el = long(g.place[3 * i + 1]) * w;
-          for (long j = std::max(0L, n_el - n_el % vector_pair<T>() - first); j < w; ++j)
-            tmp[j] = std::exp(-a[j]);
-          LOOP tmp[j] = one / (one + tmp[j]);
+          torch_sigmoid(a, tmp, w, long(g.place[3 * i]) * w, long(g.place[3 * i + 1]) * w);
           for (long j = 0; j < w; ++j) {
             const T gb = gr[j] * tmp[j];
             const T gs = gb * (one - tmp[j]);
@@ -609,12 +614,7 @@ template <class T> void forward_rows(const RowsArgs& g) {
       continue;
     }
     const T *a = ptr(c[2]), *b = ptr(c[3]), *e = ptr(c[4]);
-    LOOP tmp[j] = -a[j];
-    sleef_exp(tmp, tmp, w);
-    const long first = long(g.place[3 * i]) * w, n_el = long(g.place[3 * i + 2]) * w;
-    for (long j = std::max(0L, n_el - n_el % vector_pair<T>() - first); j < w; ++j)
-      tmp[j] = std::exp(-a[j]);
-    LOOP tmp[j] = one / (one + tmp[j]);
+    torch_sigmoid(a, tmp, w, long(g.place[3 * i]) * w, long(g.place[3 * i + 2]) * w);
 #if defined(__FMA__)
     LOOP d[j] = std::fma(one - tmp[j], e[j], tmp[j] * b[j]);
 #else
@@ -776,14 +776,15 @@ class NativeProgram:
     """A Forest's instruction list for the compiled evaluator (int32 arrays, dtype-free)."""
 
     def __init__(self, code: np.ndarray, tree_start: np.ndarray, literals: np.ndarray,
-                 n_slots: int, sweep_code: np.ndarray | None = None):
+                 n_slots: int, sweep_code: np.ndarray | None = None,
+                 sweep_place: np.ndarray | None = None):
         self.code = np.ascontiguousarray(code, dtype=np.int32)  # [n_code, 5]
         # the same instructions on the torch program's rows, for the reverse sweep (or None)
-        # (and each node's place in its torch group: position, the group's n_grad)
+        # (and each node's place in its torch group: position, the group's n_grad, its size)
         self.sweep_code = self.sweep_place = None
         if sweep_code is not None:
-            self.sweep_code = np.ascontiguousarray(sweep_code[0], dtype=np.int32)
-            self.sweep_place = np.ascontiguousarray(sweep_code[1], dtype=np.int32)
+            self.sweep_code = np.ascontiguousarray(sweep_code, dtype=np.int32)
+            self.sweep_place = np.ascontiguousarray(sweep_place, dtype=np.int32)
         self.tree_start = np.ascontiguousarray(tree_start, dtype=np.int32)  # [n_trees + 1]
         self.literals = np.ascontiguousarray(literals, dtype=np.float64)
         if self.literals.size == 0:
@@ -870,7 +871,7 @@ def build_program(raw, op_names: Sequence[str], arities: np.ndarray, c_max: int,
         raise ValueError("forest too large for the compiled evaluator's int32 instructions")
     # the reverse sweep's code: the same instructions on the torch program's rows (node_rows:
     # _layout's row of every node, variables on their input rows)
-    sweep_code = None
+    sweep_code = sweep_place = None
     if node_rows is not None:
         row_args = args.copy()  # (fills: their constant / literal index)
         for i in range(3):
@@ -878,8 +879,8 @@ def build_program(raw, op_names: Sequence[str], arities: np.ndarray, c_max: int,
             row_args[has, i] = node_rows[children[has, i]]
         sweep_code = np.stack([ops[ids], node_rows[ids], row_args[ids, 0], row_args[ids, 1],
                                row_args[ids, 2]], axis=1)
-        sweep_code = (sweep_code, node_place[ids])
-    return NativeProgram(code, tree_start, raw["fixed_values"], n_slots, sweep_code)
+        sweep_place = node_place[ids]
+    return NativeProgram(code, tree_start, raw["fixed_values"], n_slots, sweep_code, sweep_place)
 
 
 def evaluate(module, program: NativeProgram, constants, obs, out, per_individual: bool,

@@ -601,10 +601,7 @@ class _ForestFunction(torch.autograd.Function):
         grads = program.backward(values, gathered, grad_roots.contiguous(), all_rows=need_inputs)
         grad_constants = grad_inputs = None
         if need_constants:
-            grad_constants = values.new_zeros(ctx.constants_shape)
-            grad_constants.view(-1).index_add_(
-                0, program.const_src, grads[: program.n_const].sum(dim=1)
-            )
+            grad_constants = _constant_gradients(program, grads, ctx.constants_shape)
         if need_inputs:
             grad_inputs = grads[program.input_rows]
             if not ctx.per_individual:  # shared inputs: sum over individuals
@@ -624,18 +621,21 @@ class _CompiledForestFunction(torch.autograd.Function):
         ctx.save_for_backward(values)
         ctx.compiled = compiled
         ctx.constants_shape = constants.shape
-        return values.index_select(0, compiled.roots)  # [K * A, B]
+        return values.index_select(0, compiled.program.roots)  # [K * A, B]
 
     @staticmethod
     def backward(ctx, grad_roots):
         (values,) = ctx.saved_tensors
         compiled = ctx.compiled
         grads = compiled.sweep(values, grad_roots.contiguous())
-        grad_constants = values.new_zeros(ctx.constants_shape)
-        grad_constants.view(-1).index_add_(
-            0, compiled.const_src, grads[: compiled.n_const].sum(dim=1)
-        )
-        return grad_constants, None, None
+        return _constant_gradients(compiled.program, grads, ctx.constants_shape), None, None
+
+
+def _constant_gradients(program: _Program, grads: torch.Tensor, shape) -> torch.Tensor:
+    """``[K, C_max]`` gradients of the constants from a sweep's ``grads [n_nodes, B]``."""
+    grad_constants = grads.new_zeros(shape)
+    grad_constants.view(-1).index_add_(0, program.const_src, grads[: program.n_const].sum(dim=1))
+    return grad_constants
 
 
 @dataclass
@@ -644,9 +644,7 @@ class _Compiled:
 
     forward: object
     sweep: object
-    roots: torch.Tensor
-    const_src: torch.Tensor
-    n_const: int
+    program: _Program
 
 
 class Forest(nn.Module):
@@ -826,17 +824,16 @@ class Forest(nn.Module):
             return None
         native = self._native_program_for(constants)
         program = self._program
-        n_const, n_nodes, first_input = program.n_const, program.n_nodes, program.input_rows.start
-        n_leaf_rows = program.input_rows.stop
+        n_nodes, rows = program.n_nodes, program.input_rows
 
         def forward(constants: torch.Tensor, observation: torch.Tensor) -> torch.Tensor:
             return _native.evaluate_rows(module, native, constants.contiguous(), observation,
-                                         observation.dim() == 3, n_nodes, first_input)
+                                         observation.dim() == 3, n_nodes, rows.start)
 
         def sweep(values: torch.Tensor, grad_roots: torch.Tensor) -> torch.Tensor:
-            return _native.sweep(module, native, values, grad_roots, n_const, n_leaf_rows)
+            return _native.sweep(module, native, values, grad_roots, program.n_const, rows.stop)
 
-        return _Compiled(forward, sweep, program.roots, program.const_src, n_const)
+        return _Compiled(forward, sweep, program)
 
     def _native_program_for(self, constants: torch.Tensor) -> _native.NativeProgram:
         if self._native_program is None:

@@ -157,23 +157,23 @@ class _Replay:
     def add(self, batch: TensorDictBase, counted: torch.Tensor) -> None:
         """``batch``: ``[K, N, T]`` transitions (T env steps, time last, as a collector batch)
         or one step ``[K, N]``; ``counted``: bool of the same shape."""
-        if batch.batch_dims == 2:  # one step
-            batch, counted = batch.unsqueeze(-1), counted[..., None]
         batch = batch.select(*_TRANSITION_KEYS)
+        if batch.batch_dims == 3 and batch.shape[-1] == 1:  # (indexing beats a reshape)
+            batch, counted = batch[..., 0], counted[..., 0]
+        if batch.batch_dims == 2:
+            self.add_step(batch, counted)
+            return
         batch["weight"] = counted.to(torch.float32)
-        if self.mode == "none":  # (one step: indexing is cheaper than a reshape)
-            self.last = batch[..., 0] if batch.shape[-1] == 1 else batch.reshape(self.k, -1)
+        if self.mode == "none":
+            self.last = batch.reshape(self.k, -1)
         elif self.mode == "individual":
-            if batch.shape[-1] == 1:
-                self.buffer.add(batch[..., 0])
-            else:
-                self.buffer.extend(batch.permute(2, 0, 1))  # [T, K, N]: step by step
+            self.buffer.extend(batch.permute(2, 0, 1))  # [T, K, N]: step by step
         elif counted.any():
             self.buffer.extend(batch.permute(2, 0, 1)[counted.permute(2, 0, 1)])
 
     def add_step(self, step: TensorDictBase, counted: torch.Tensor) -> None:
-        """One step ``[K, N]`` holding exactly the transition keys (the direct loop's): what
-        :meth:`add` stores for it, without the key selection and reshapes."""
+        """One step ``[K, N]`` holding exactly the transition keys (the direct loop's, or
+        :meth:`add`'s after its key selection)."""
         step["weight"] = counted.to(torch.float32)
         if self.mode == "none":
             self.last = step
@@ -266,8 +266,9 @@ def train_population(
     gathered by stepping its gymnasium vector env directly (:func:`_collect_direct`) instead of
     through the ``Collector``: the policy is the Forest's compiled evaluator on the numpy
     observations, exploration draws what ``EGreedyModule`` draws, and the episode accounting
-    runs in numpy. The batches, updates and results are the collector's bit for bit (a test
-    holds them equal); the per-step machinery of torchrl's env and collector is what it saves.
+    runs in numpy. The updates and results are the collector's bit for bit (a test holds them
+    equal; only transitions of weight 0 can differ, see :func:`_collect_direct`); the per-step
+    machinery of torchrl's env and collector is what it saves.
     Any other env, or ``direct=False``, takes the collector.
 
     ``lanes_per_individual`` (N, optional; the direct loop only): the env's lanes, whatever its
