@@ -129,7 +129,8 @@ class Algorithm:
         """For the constant search (``algo.constant_search``): a new individual, the assessed
         trees of ``ind`` with their constants changed (or, with probability ``mutation_rate``,
         changed by the algorithm's mutation, or else, with probability ``insert_rate``, by
-        :func:`~gp_torchrl.evolution.insert_linear`), or None when that cannot change it."""
+        :meth:`insert_term`, or else, with probability ``shrink_rate``, by :meth:`shrink`), or
+        None when that cannot change it."""
         search = self.constant_search.settings
         mutant = Individual(gp.PrimitiveTree(list(tree)) for tree in ind.assessed_trees)
         return self._perturb(mutant, search)
@@ -139,13 +140,32 @@ class Algorithm:
         if search.mutation_rate > 0 and random.random() < search.mutation_rate:
             (mutant,) = self.toolbox.mutate(mutant)
             return mutant
-        if search.insert_rate > 0 and random.random() < search.insert_rate and insert_linear(
-                mutant, self.pset, height_limit=self.cfg.evolution.height_limit):
+        if search.insert_rate > 0 and random.random() < search.insert_rate and self.insert_term(
+                mutant):
+            return mutant
+        if search.shrink_rate > 0 and random.random() < search.shrink_rate and self.shrink(
+                mutant):
             return mutant
         if not self.perturb_constants(mutant, rate=search.rate, log_sigma=search.log_sigma,
                                       sigma=search.sigma):
             return None
         return mutant
+
+    def insert_term(self, mutant) -> bool:
+        """For the constant search's ``insert_rate``: a new constant term in ``mutant``, in
+        place (trees: :func:`~gp_torchrl.evolution.insert_linear`); False when none fits."""
+        return insert_linear(mutant, self.pset, height_limit=self.cfg.evolution.height_limit)
+
+    def shrink(self, mutant) -> bool:
+        """For the constant search's ``shrink_rate``: DEAP's ``gp.mutShrink`` (a branch replaced
+        by one of its arguments, never the root) on a random tree of ``mutant`` that it can
+        shrink, in place; False when none can be."""
+        for a in random.sample(range(len(mutant)), len(mutant)):
+            before = list(mutant[a])
+            gp.mutShrink(mutant[a])
+            if list(mutant[a]) != before:
+                return True
+        return False
 
     def _assess_paired(self, individuals: Sequence, episodes: int) -> list[list[float]]:
         """One greedy episode on each of ``episodes`` lanes per individual, lane j of every

@@ -26,31 +26,34 @@ class ConstantSearchSettings:
 
     top: int = 0  # individuals searched per generation: the fittest that have constants
     steps: int = 1  # (1+1) steps per generation for each of them
-    episodes: int = 50  # paired episodes per step, for the parent and for its mutant
+    episodes: int = 50  # paired episodes per step, for the parent and for each of its mutants
+    mutants: int = 1  # mutants per place and step: the best of them is compared with the parent
     rate: float = 0.7  # probability that a constant changes in a step (at least one does)
     log_sigma: float = 0.5  # a change is c * exp(N(0, log_sigma)) or, as often, ...
     sigma: float = 0.1  # ... c + N(0, sigma * (|c| + 0.1))
     mutation_rate: float = 0.0  # share of mutants made by the algorithm's mutation instead
-    insert_rate: float = 0.0  # of the others, share made by inserting add(s, c) or mul(s, c)
+    insert_rate: float = 0.0  # of the others, share made by inserting a new constant term
+    shrink_rate: float = 0.0  # of the others, share made by shrinking (a branch or instruction)
     ties: str = "accept"  # a mutant as good as its parent: accept, or only if not more complex
 
     def __post_init__(self):
-        if self.top < 0 or self.steps < 1 or self.episodes < 1:
-            raise ValueError(f"need top >= 0, steps >= 1 and episodes >= 1, got {self.top}, "
-                             f"{self.steps} and {self.episodes}")
+        if self.top < 0 or self.steps < 1 or self.episodes < 1 or self.mutants < 1:
+            raise ValueError(f"need top >= 0, steps >= 1, episodes >= 1 and mutants >= 1, got "
+                             f"{self.top}, {self.steps}, {self.episodes} and {self.mutants}")
         if not 0 <= self.rate <= 1 or self.log_sigma < 0 or self.sigma < 0:
             raise ValueError(f"need 0 <= rate <= 1 and sigmas >= 0, got rate {self.rate}, "
                              f"log_sigma {self.log_sigma}, sigma {self.sigma}")
         if self.ties not in ("accept", "simpler"):
             raise ValueError(f"ties must be 'accept' or 'simpler', got {self.ties!r}")
-        if not 0 <= self.mutation_rate <= 1 or not 0 <= self.insert_rate <= 1:
-            raise ValueError(f"need 0 <= mutation_rate, insert_rate <= 1, got "
-                             f"{self.mutation_rate} and {self.insert_rate}")
+        shares = (self.mutation_rate, self.insert_rate, self.shrink_rate)
+        if not all(0 <= share <= 1 for share in shares):
+            raise ValueError(f"need 0 <= mutation_rate, insert_rate, shrink_rate <= 1, got "
+                             f"{self.mutation_rate}, {self.insert_rate} and {self.shrink_rate}")
 
     def episodes_at_most(self, pool: int) -> int:
         """Episodes of one generation's search over a pool of ``pool`` individuals, at most
         (fewer when fewer of the fittest have constants)."""
-        return 2 * min(self.top, pool) * self.episodes * self.steps
+        return (1 + self.mutants) * min(self.top, pool) * self.episodes * self.steps
 
 
 def constant_search_settings(node) -> ConstantSearchSettings:
@@ -64,16 +67,22 @@ class ConstantSearch:
     """A paired (1+1) search on the constants of the fittest, once per generation (memetic).
 
     The places searched are those of the ``top`` fittest individuals (ranked once per
-    generation) for which ``perturbed(ind)`` gives a mutant: a new individual with its
-    constants changed (or, a share ``mutation_rate`` of the time, changed by the algorithm's
-    mutation; or, a share ``insert_rate`` of the other times, for trees, with ``add(s, c)`` or
-    ``mul(s, c)`` put in place of a random subtree ``s``, c a new constant:
-    :func:`~gp_torchrl.evolution.insert_linear`), None when it cannot be changed. Each step,
-    parents and mutants run ``episodes`` episodes each on common start states (episode j of
-    every one of them from the same seed), all in one batch, and a mutant at least as good as
-    its parent on them replaces it, with those returns (ties accepted, so that plateaus are
-    crossed; with ``ties="simpler"`` only by a mutant not more complex, so that neutral growth
-    is not). A parent that stays keeps its new returns.
+    generation) for which ``perturbed(ind)`` gives a mutant, None when it cannot be changed. A
+    mutant is a new individual with its constants changed; or, a share ``mutation_rate`` of the
+    time, changed by the algorithm's mutation; or, a share ``insert_rate`` of the other times,
+    with a new constant term: for trees ``add(s, c)`` or ``mul(s, c)`` put in place of a random
+    subtree ``s`` (:func:`~gp_torchrl.evolution.insert_linear`), for Linear GP an instruction
+    ``r = x + c`` or ``r = x * c`` (:func:`~gp_torchrl.lineargp.insert_input_term`), c a new
+    constant; or, a share ``shrink_rate`` of the remaining times, made smaller: for trees by
+    DEAP's ``gp.mutShrink``, for Linear GP by deleting an effective instruction, so that ties
+    also let complexity fall.
+
+    Each step, parents and ``mutants`` mutants per parent (a (1+lambda) step; 1 by default) run
+    ``episodes`` episodes each on common start states (episode j of every one of them from the
+    same seed), all in one batch. The best mutant of a parent on them (the first of the best)
+    replaces the parent when at least as good, with those returns (ties accepted, so that
+    plateaus are crossed; with ``ties="simpler"`` only by a mutant not more complex, so that
+    neutral growth is not). A parent that stays keeps its new returns.
     """
 
     def __init__(self, settings: ConstantSearchSettings, perturbed: Callable,
@@ -113,21 +122,30 @@ class ConstantSearch:
                 mutants = [mutant for _, mutant in drawn if mutant is not None]
             if not places:
                 break
+            groups = [[mutant, *(m for m in (self._mutant(pool[i])
+                                             for _ in range(settings.mutants - 1))
+                                 if m is not None)]
+                      for i, mutant in zip(places, mutants, strict=True)]
+            flat = [mutant for group in groups for mutant in group]
             parents = [pool[i] for i in places]
-            results = self._assess_paired(parents + mutants, settings.episodes)
+            results = self._assess_paired(parents + flat, settings.episodes)
+            offset = len(places)
             for j, i in enumerate(places):
-                mine, theirs = results[j], results[len(places) + j]
+                mine, scores = results[j], results[offset:offset + len(groups[j])]
+                offset += len(groups[j])
+                best = max(range(len(scores)), key=lambda b: np.mean(scores[b]))  # the first
+                mutant, theirs = groups[j][best], scores[best]
                 gain = np.mean(theirs) - np.mean(mine)
-                mutants[j].returns = list(theirs)
+                mutant.returns = list(theirs)
                 if gain == 0 and settings.ties == "simpler":
-                    set_fitness(mutants[j])  # its complexity, to compare
-                    keep = mutants[j].fitness.values[1] <= pool[i].fitness.values[1]
+                    set_fitness(mutant)  # its complexity, to compare
+                    keep = mutant.fitness.values[1] <= pool[i].fitness.values[1]
                 else:
                     keep = gain >= 0
                 if keep:
-                    pool[i] = mutants[j]
+                    pool[i] = mutant
                 else:
                     pool[i].returns.extend(mine)
                 set_fitness(pool[i])
-            episodes += 2 * len(places) * settings.episodes
+            episodes += (len(places) + len(flat)) * settings.episodes
         return episodes

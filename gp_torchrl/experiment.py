@@ -220,12 +220,9 @@ def validate(cfg: DictConfig) -> None:
         if evo.init_max_depth < evo.init_min_depth:
             raise ConfigError("evolution.init_max_depth must be >= init_min_depth")
     try:
-        search = constant_search_settings(cfg.algo.get("constant_search"))
+        constant_search_settings(cfg.algo.get("constant_search"))
     except (TypeError, ValueError) as error:
         raise ConfigError(f"algo.constant_search: {error}") from None
-    if search.insert_rate > 0 and cfg.algo.name == "lineargp":
-        raise ConfigError("algo.constant_search.insert_rate: an insertion into trees (Tree GP, "
-                          "GP-DQN); Linear GP's mutants come from its constants or its mutation")
     if cfg.algo.name == "gpdqn":
         _check_gpdqn(cfg)
     else:
@@ -310,12 +307,14 @@ _NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo
 # without it) resumes under that value, and only under that value
 _ADDED_LATER = {
     "algo.dqn.train_freq": 1,
-    # (before the whole search: the searches of older checkpoints lack these two)
+    # (before the whole search: the searches of older checkpoints lack these four)
     "algo.constant_search.insert_rate": 0.0,
+    "algo.constant_search.shrink_rate": 0.0,
+    "algo.constant_search.mutants": 1,
     "algo.constant_search.ties": "accept",
     "algo.constant_search": {key: value for key, value in  # top 0: off
                              dataclasses.asdict(ConstantSearchSettings()).items()
-                             if key not in ("insert_rate", "ties")},
+                             if key not in ("insert_rate", "shrink_rate", "mutants", "ties")},
 }
 
 

@@ -130,10 +130,12 @@ __all__ = [
     "ProgramParseError",
     "check_program",
     "complexity",
+    "delete_effective",
     "effective_instructions",
     "formula_size",
     "formula_strings",
     "init_population",
+    "insert_input_term",
     "make_spec",
     "make_toolbox",
     "mutate",
@@ -568,6 +570,17 @@ def _mut_insert(program: Program) -> None:
     program.insert(index, ins)
 
 
+def delete_effective(program: Program) -> bool:
+    """Delete a uniformly chosen effective instruction, in place (a smaller program, unlike
+    :func:`_mut_delete`, which may only remove an intron); False at ``min_length`` or when no
+    instruction is effective."""
+    effective = effective_instructions(program)
+    if len(program) <= program.spec.min_length or not effective:
+        return False
+    del program[random.choice(effective)]
+    return True
+
+
 def _mut_swap(program: Program) -> None:
     """Swap two effective instructions (probability 1/2, if more than two), else an effective
     one with any one (Videau's mutSwap on the effective indices)."""
@@ -615,6 +628,39 @@ def perturb_constants(program: Program, *, rate: float, log_sigma: float,
     for c in chosen:
         values[c] = perturb_value(values[c], log_sigma=log_sigma, sigma=sigma)
     program.spec = dataclasses.replace(program.spec, constants=tuple(values))
+    return True
+
+
+def insert_input_term(program: Program, constant_range: tuple[float, float]) -> bool:
+    """Insert ``r[d] = x_i + c`` or ``r[d] = x_i * c`` (as often) at a uniform position, in
+    place: the Linear GP counterpart of :func:`gp_torchrl.evolution.insert_linear`, a shifted or
+    scaled input as a new term. ``d`` is drawn from the calculation registers live there (so the
+    term reaches an output), ``x_i`` is a uniform input and ``c`` a constant register that no
+    effective instruction reads, set to a new constant uniform on ``constant_range``. Where the
+    term matters little to the argmax the policy stays the same, and the constant search may
+    then tune ``c``. False (nothing changed) at ``max_length``, without ``add``/``mul`` among the
+    spec's ops, without a free constant register, or where no register is live. Never right
+    after a branch (it would guard the new term instead of the instruction it guarded)."""
+    spec = program.spec
+    ops = [op for op in ("add", "mul") if op in spec.value_ops]
+    first = spec.constant_offset
+    read = {r - first for i in effective_instructions(program) for r in _sources(program[i])
+            if r >= first}
+    free = [c for c in range(spec.n_constants) if c not in read]
+    if len(program) >= spec.max_length or not ops or not free:
+        return False
+    places = [i for i in range(len(program) + 1) if i == 0 or not _is_branch(program[i - 1])]
+    index = random.choice(places)
+    live = _live_calc_after(program, index - 1)
+    if not live:
+        return False
+    c = random.choice(free)
+    values = list(spec.constants)
+    values[c] = random.uniform(*constant_range)
+    program.insert(index, Instruction(random.choice(ops), random.choice(live),
+                                      spec.input_offset + random.randrange(spec.n_inputs),
+                                      first + c))
+    program.spec = dataclasses.replace(spec, constants=tuple(values))
     return True
 
 
@@ -1386,6 +1432,16 @@ class LinearGP(ReevaluatedAlgorithm):
 
     def perturbed(self, ind):
         return self._perturb(Program(ind, ind.spec), self.constant_search.settings)
+
+    def insert_term(self, mutant) -> bool:
+        """:func:`insert_input_term`, its constant uniform between the smallest and the largest
+        of ``algo.constants``."""
+        constants = self.cfg.algo.constants
+        return bool(constants) and insert_input_term(mutant, (min(constants), max(constants)))
+
+    def shrink(self, mutant) -> bool:
+        """:func:`delete_effective`."""
+        return delete_effective(mutant)
 
     def select(self, pool: list, k: int) -> list:
         """``k`` survivors by tournament; a program chosen twice is cloned (with its returns),

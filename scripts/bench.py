@@ -898,7 +898,8 @@ def gpdqn_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--collector", action="store_true",
                         help="gather the steps with torchrl's Collector, not the direct loop")
     parser.add_argument("--split-runs", type=int, default=None,
-                        help="instrumented runs per env for the time split (default 3, quick 1)")
+                        help="instrumented runs per env for the time split (default 3, quick 1; "
+                             "0: no split)")
     parser.add_argument("--profile", type=int, default=0, metavar="N",
                         help="also print the top N functions of one cProfile'd run per env")
 
@@ -1337,7 +1338,7 @@ def _gpdqn_measure(name: str, args, split_runs: int, raw_time: float, notes: lis
     raw_t = Timing(statistics.median(raw_runs), raw_runs, raw_calls)
     gp_rate = statistics.median(f / w for f, w in zip(frames, gp_runs, strict=True))
     raw_rate = lanes / raw_t.median
-    split = _gpdqn_split(case, args.seed, split_runs)
+    split = _gpdqn_split(case, args.seed, split_runs) if split_runs > 0 else None
     print(f"# {case.env_id} done in {time.perf_counter() - t_start:.1f} s", flush=True)
     if args.profile:
         _gpdqn_profile(case, args.seed, args.profile)
@@ -1383,9 +1384,6 @@ def bench_gpdqn(args) -> int:
             print(f"# {name} CRASHED", flush=True)
 
     for case, result, gp_t, raw_t, gp_rate, raw_rate, frames, split in results:
-        parts, calls, steps, walls, _ = split
-        n_steps = statistics.median(steps)
-        wall = statistics.median(walls)
         lanes = case.lanes
         print()
         print(f"## {case.env_id}: K={case.k}, lanes {case.layout}, "
@@ -1403,6 +1401,11 @@ def bench_gpdqn(args) -> int:
             f"{raw_t.calls_per_repeat} steps/repeat -> {raw_rate:,.0f} frames/s; "
             f"ratio {gp_rate / raw_rate:.3f}x"
         )
+        if split is None:  # --split-runs 0
+            continue
+        parts, calls, steps, walls, _ = split
+        n_steps = statistics.median(steps)
+        wall = statistics.median(walls)
         used = statistics.median(frames) / (n_steps * lanes) if n_steps else float("nan")
         print(
             f"time split ({len(walls)} instrumented run(s), {fmt_time(wall)} wall, "

@@ -16,7 +16,9 @@ from gp_torchrl.export import parse_tree, to_string
 from gp_torchrl.lineargp import (
     Instruction,
     Program,
+    delete_effective,
     effective_instructions,
+    insert_input_term,
     make_spec,
     reference_outputs,
 )
@@ -196,9 +198,64 @@ def test_insert_linear_shifts_or_scales_a_subtree_that_reads_an_input():
     assert not insert_linear(Individual([parse_tree("0.5", pset)]), pset, height_limit=17)
 
 
-def test_insert_rate_makes_mutants_by_insertion_and_is_for_trees_only():
+def test_insert_input_term_adds_a_shifted_or_scaled_input_that_reaches_an_output():
+    """insert_input_term: one new instruction r[d] = x_i + c or x_i * c, d live at its place
+    (so it is effective), never right after a branch, c a constant register no effective
+    instruction read, set uniform on the range; every place, input, op and free constant gets
+    drawn; nothing else changes. False, with nothing changed, where nothing fits."""
+    spec = make_spec(2, 3, ops="small", max_length=6)
+    first, x0 = spec.constant_offset, spec.input_offset
+    program = Program([
+        Instruction("mul", 3, x0, first + 4),      # intron: r3 is never read
+        Instruction("if_gt", 0, x0 + 1, first),    # guards the next one
+        Instruction("sub", 2, x0 + 1, first + 1),  # r2 = x1 - c1 (if x1 > c0)
+        Instruction("add", 0, 2, first + 6),       # r0 = r2 + c6
+    ], spec)
+    free = {c for c in range(spec.n_constants) if c not in (0, 1, 6)}  # c4: the intron's
+    seen = set()
+    random.seed(5)
+    for _ in range(600):
+        mutant = Program(list(program), spec)
+        assert insert_input_term(mutant, (2.0, 3.0))
+        assert len(mutant) == len(program) + 1
+        index = next(i for i in range(len(mutant))
+                     if i == len(program) or mutant[i] != program[i])
+        assert list(mutant[:index]) + list(mutant[index + 1:]) == list(program)
+        ins = mutant[index]
+        assert index != 2  # right after the branch
+        assert ins.op in ("add", "mul") and ins.a in (x0, x0 + 1)
+        c = ins.b - first
+        assert c in free
+        assert 2.0 <= mutant.spec.constants[c] <= 3.0
+        assert [v for i, v in enumerate(mutant.spec.constants) if i != c] == \
+            [v for i, v in enumerate(spec.constants) if i != c]
+        assert index in effective_instructions(mutant)
+        seen.add((index, ins.dest, ins.op, ins.a, c))
+    # the calculation registers live at the places 0, 1, 3 and 4: r0 is written by the last
+    # instruction, r2 only under the branch (so it stays live before it)
+    expected_dests = {0: {1, 2}, 1: {1, 2}, 3: {1, 2}, 4: {0, 1, 2}}
+    assert {(i, d) for i, d, *_ in seen} == {(i, d) for i, ds in expected_dests.items()
+                                             for d in ds}
+    assert {(op, a, c) for *_, op, a, c in seen} == {
+        (op, a, c) for op in ("add", "mul") for a in (x0, x0 + 1) for c in free}
+    full = Program(list(program) + [Instruction("add", 1, x0, first)] * 2, spec)  # length 6
+    assert not insert_input_term(full, (2.0, 3.0))
+    assert list(full) == list(program) + [Instruction("add", 1, x0, first)] * 2
+    small = make_spec(2, 3, ops="small", constants=(1.0, 2.0))
+    x0, first = small.input_offset, small.constant_offset
+    busy = Program([Instruction("add", 0, x0, first), Instruction("mul", 1, x0, first + 1)],
+                   small)
+    assert not insert_input_term(busy, (2.0, 3.0))  # every constant is read
+    assert len(busy) == 2 and busy.spec == small
+    no_add = make_spec(2, 3, ops=("sub", "div"))
+    x0 = no_add.input_offset
+    assert not insert_input_term(Program([Instruction("sub", 0, x0, x0 + 1)], no_add),
+                                 (2.0, 3.0))
+
+
+def test_insert_rate_makes_mutants_by_insertion():
     from gp_torchrl.algorithm import RunContext
-    from gp_torchrl.experiment import ALGORITHMS, ConfigError, validate
+    from gp_torchrl.experiment import ALGORITHMS, validate
 
     cfg = compose_cfg(["algo=gpdqn", "env=mountaincar"])
     algorithm = ALGORITHMS["gpdqn"](cfg, RunContext(cfg, n_inputs=2, n_actions=3))
@@ -211,9 +268,65 @@ def test_insert_rate_makes_mutants_by_insertion_and_is_for_trees_only():
     assert to_string(ind) == ["x0", "x1", "x0"]  # the parent is untouched
     assert all(sum(map(len, m)) == 5 for m in mutants)
     cfg = compose_cfg(["algo=lineargp", "env=mountaincar",
-                       "++algo.constant_search.insert_rate=0.5"])
-    with pytest.raises(ConfigError, match="insert_rate"):
-        validate(cfg)
+                       "++algo.constant_search.insert_rate=1.0",
+                       "algo.constant_search.mutation_rate=0.0", "algo.constants=[4.0,50.0]"])
+    validate(cfg)  # (Linear GP's insertion: insert_input_term, its range that of the constants)
+    algorithm = ALGORITHMS["lineargp"](cfg, RunContext(cfg, n_inputs=2, n_actions=3))
+    spec = algorithm.spec
+    x0 = spec.input_offset
+    program = Program([Instruction("add", 0, x0, x0 + 1)], spec)  # reads no constant
+    for _ in range(10):
+        mutant = algorithm.perturbed(program)
+        assert len(mutant) == 2
+        new = next(ins for ins in mutant if ins != program[0])
+        changed = [c for c in range(2) if mutant.spec.constants[c] != spec.constants[c]]
+        assert [spec.constant_offset + c for c in changed] == [new.b]
+        assert 4.0 <= mutant.spec.constants[changed[0]] <= 50.0
+    assert list(program) == [Instruction("add", 0, x0, x0 + 1)] and program.spec == spec
+
+
+def test_shrink_rate_makes_smaller_mutants():
+    """shrink_rate: trees by DEAP's mutShrink (a non-root branch replaced by one of its
+    arguments) on a tree that can shrink; Linear GP by deleting an effective instruction (never
+    an intron, never below min_length); None where nothing can shrink and nothing else is left."""
+    from gp_torchrl.algorithm import RunContext
+    from gp_torchrl.experiment import ALGORITHMS
+
+    cfg = compose_cfg(["algo=gpdqn", "env=mountaincar", "algo.constant_search.shrink_rate=1.0",
+                       "algo.constant_search.mutation_rate=0.0"])
+    algorithm = ALGORITHMS["gpdqn"](cfg, RunContext(cfg, n_inputs=2, n_actions=3))
+    texts = ["x0", "add(mul(x0, x1), x1)", "sub(x1, x0)"]  # only the mul can go
+    ind = Individual([parse_tree(text, algorithm.pset) for text in texts])
+    random.seed(3)
+    shrunk = {tuple(to_string(algorithm.perturbed(ind))) for _ in range(40)}
+    assert shrunk == {("x0", "add(x0, x1)", "sub(x1, x0)"), ("x0", "add(x1, x1)", "sub(x1, x0)")}
+    assert to_string(ind) == texts
+    assert algorithm.perturbed(Individual([parse_tree("add(x0, x1)", algorithm.pset)])) is None
+
+    spec = make_spec(2, 3, ops="small", min_length=2)
+    first, x0 = spec.constant_offset, spec.input_offset
+    program = Program([
+        Instruction("mul", 3, x0, first + 4),   # intron
+        Instruction("sub", 2, x0 + 1, first),   # r2 = x1 - c0
+        Instruction("add", 0, 2, first + 1),    # r0 = r2 + c1
+    ], spec)
+    deleted = set()
+    for _ in range(40):
+        mutant = Program(list(program), spec)
+        assert delete_effective(mutant)
+        assert len(mutant) == 2 and mutant[0] == program[0]
+        deleted.update(set(program[1:]) - set(mutant))
+    assert deleted == set(program[1:])
+    at_min = Program(list(program[1:]), spec)
+    assert not delete_effective(at_min) and len(at_min) == 2
+    no_effect = Program([Instruction("mul", 3, x0, first)] * 3, spec)
+    assert not delete_effective(no_effect) and len(no_effect) == 3
+    cfg = compose_cfg(["algo=lineargp", "env=mountaincar", "algo.constant_search.shrink_rate=1.0",
+                       "algo.constant_search.mutation_rate=0.0"])
+    algorithm = ALGORITHMS["lineargp"](cfg, RunContext(cfg, n_inputs=2, n_actions=3))
+    program = Program(list(program), algorithm.spec)
+    assert all(len(algorithm.perturbed(program)) == 2 for _ in range(5))
+    assert len(program) == 3
 
 
 # --- the paired step on hand-made individuals -----------------------------------------------------
@@ -278,6 +391,29 @@ def test_the_search_takes_the_fittest_with_constants_and_keeps_mutants_at_least_
     assert originals[3].returns == [4.0, -3.0, -3.0, -3.0]
 
 
+def test_several_mutants_per_place_compete_and_the_best_stands_for_them():
+    """mutants=3: each place's first mutant, then its other two, all in the step's one batch;
+    the best of the three (the first of the best) is compared with the parent."""
+    log = []
+    pool = make_pool([0.0, 6.0], [5.0, 4.0])
+    # each step draws every place's first mutant, then each place's others. Step 1: c=0 -> 0.5,
+    # c=6 -> 5, then 2.5 and 3.5 for c=0 (tied at |c - 3| = 0.5: the first, 2.5, stands and is
+    # kept), 7 and 8 for c=6 (5 stands and is kept). Step 2: from 2.5 -> 3, 1, 2 (3 is kept);
+    # from 5 -> 9, 9, 9 (worse: 5 stays)
+    search = ConstantSearch(ConstantSearchSettings(top=2, steps=2, episodes=2, mutants=3),
+                            scripted([0.5, -1.0, 2.5, 3.5, 1.0, 2.0,
+                                      0.5, 4.0, -1.5, -0.5, 4.0, 4.0]), paired(log))
+    episodes = search.run(pool, set_mean)
+    assert log == [([0.0, 6.0, 0.5, 2.5, 3.5, 5.0, 7.0, 8.0], 2),
+                   ([2.5, 5.0, 3.0, 1.0, 2.0, 9.0, 9.0, 9.0], 2)]
+    assert episodes == (2 + 6) * 2 * 2
+    assert episodes == ConstantSearchSettings(top=2, steps=2, episodes=2,
+                                              mutants=3).episodes_at_most(2)
+    assert [ind.c for ind in pool] == [3.0, 5.0]
+    assert pool[0].returns == [0.0, 0.0]
+    assert pool[1].returns == [-2.0] * 4  # the mutant of step 1's, then its stay's
+
+
 @pytest.mark.parametrize("ties", ["accept", "simpler"])
 def test_ties_are_accepted_or_only_from_a_mutant_not_more_complex(ties):
     """ties="simpler": a mutant as good as its parent replaces it only if its complexity (here
@@ -333,7 +469,8 @@ def test_a_kept_mutant_without_constants_leaves_the_search_for_later_steps():
 
 @pytest.mark.parametrize("bad", [dict(top=-1), dict(steps=0), dict(episodes=0), dict(rate=1.5),
                                  dict(log_sigma=-0.1), dict(sigma=-1.0), dict(mutation_rate=1.1),
-                                 dict(insert_rate=-0.5), dict(ties="never")])
+                                 dict(insert_rate=-0.5), dict(shrink_rate=2.0), dict(mutants=0),
+                                 dict(ties="never")])
 def test_search_settings_reject_impossible_values(bad):
     with pytest.raises(ValueError):
         ConstantSearchSettings(**bad)
@@ -389,10 +526,12 @@ def test_a_checkpoint_from_before_the_search_existed_resumes_only_with_it_off():
 
 
 @pytest.mark.parametrize(("key", "before", "other"),
-                         [("insert_rate", 0.0, 0.5), ("ties", "accept", "simpler")])
+                         [("insert_rate", 0.0, 0.5), ("shrink_rate", 0.0, 0.5),
+                          ("mutants", 1, 4), ("ties", "accept", "simpler")])
 def test_a_search_from_before_a_later_key_resumes_only_with_its_old_behaviour(key, before, other):
-    """A checkpoint whose constant search had no insert_rate or ties (on or off) resumes under
-    insert_rate 0 and ties accept, and only under them."""
+    """A checkpoint whose constant search had no insert_rate, shrink_rate, mutants or ties (on
+    or off) resumes under insert_rate 0, shrink_rate 0, mutants 1 and ties accept, and only
+    under them."""
     from omegaconf import OmegaConf
 
     from gp_torchrl.experiment import _run_config

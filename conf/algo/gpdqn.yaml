@@ -18,12 +18,15 @@ constant_search:             # memetic, off by default (not in the thesis): each
   top: 0                     #   `top` fittest with constants get `steps` paired (1+1) steps: a
   steps: 1                   #   mutant of the (trained) constants and its parent on `episodes`
   episodes: 50               #   common start states each, greedy; the mutant replaces the parent
-  rate: 0.7                  #   if at least as good. Each constant changes with probability
+  mutants: 1                 #   if at least as good (mutants > 1: the best of that many per
+  rate: 0.7                  #   step, (1+lambda) steps). Each constant changes with probability
   log_sigma: 0.5             #   `rate` (one at least), by c * exp(N(0, log_sigma)) or
   sigma: 0.1                 #   c + N(0, sigma (|c| + 0.1)) (gp_torchrl/constant_search.py);
   mutation_rate: 0.0         #   or, this share of the mutants, by the mutation of evolution
   insert_rate: 0.0           #   or, this share of the others, by add(s, c) / mul(s, c) in place
                              #   of a random subtree s (c a new constant; evolution.insert_linear)
+  shrink_rate: 0.0           #   or, this share of the others, by DEAP's mutShrink (on a tie the
+                             #   smaller mutant is kept: complexity can fall)
   ties: accept               #   accept a tie, or (simpler) only from a mutant not more complex
 constant_mutation_rate: 0.2  # share of mutations that perturb constants (else subtree mutation)
 constant_sigma: 0.1          # Gaussian constant mutation: c + N(0, sigma * |c|) ...

@@ -12,12 +12,14 @@ algo:
     top: 0                     #   the `top` fittest with constants get `steps` paired (1+1) steps:
     steps: 1                   #   a mutant of the constants and its parent on `episodes` common
     episodes: 50               #   start states each; the mutant replaces the parent if at least
-    rate: 0.7                  #   as good. Each constant changes with probability `rate` (one at
+    mutants: 1                 #   as good (mutants > 1: the best of that many, (1+lambda) steps).
+    rate: 0.7                  #   Each constant changes with probability `rate` (one at
     log_sigma: 0.5             #   least), by c * exp(N(0, log_sigma)) or c + N(0, sigma (|c| + 0.1))
     sigma: 0.1
     mutation_rate: 0.0         #   or, this share of the mutants, by the algorithm's mutation
     insert_rate: 0.0           #   or, this share of the others, by add(s, c) / mul(s, c) in
                                #   place of a random subtree s (c a new constant)
+    shrink_rate: 0.0           #   or, this share of the others, by DEAP's mutShrink
     ties: accept               #   accept a tie, or (simpler) only from a mutant not more complex
   final_pick: videau           # best.json: videau = the least complex among those with at least
   final_pick_share: 0.8        #   this share of the most episodes; best = the highest mean return
