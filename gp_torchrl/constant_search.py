@@ -35,6 +35,7 @@ class ConstantSearchSettings:
     insert_rate: float = 0.0  # of the others, share made by inserting a new constant term
     shrink_rate: float = 0.0  # of the others, share made by shrinking (a branch or instruction)
     ties: str = "accept"  # a mutant as good as its parent: accept, or only if not more complex
+    max_complexity: int | None = None  # no mutant above it (nor above a parent already above)
 
     def __post_init__(self):
         if self.top < 0 or self.steps < 1 or self.episodes < 1 or self.mutants < 1:
@@ -43,6 +44,11 @@ class ConstantSearchSettings:
         if not 0 <= self.rate <= 1 or self.log_sigma < 0 or self.sigma < 0:
             raise ValueError(f"need 0 <= rate <= 1 and sigmas >= 0, got rate {self.rate}, "
                              f"log_sigma {self.log_sigma}, sigma {self.sigma}")
+        if self.max_complexity is not None and (isinstance(self.max_complexity, bool) or not
+                                                isinstance(self.max_complexity, int)
+                                                or self.max_complexity < 1):
+            raise ValueError(f"max_complexity must be a positive integer or None, got "
+                             f"{self.max_complexity!r}")
         if self.ties not in ("accept", "simpler"):
             raise ValueError(f"ties must be 'accept' or 'simpler', got {self.ties!r}")
         shares = (self.mutation_rate, self.insert_rate, self.shrink_rate)
@@ -83,6 +89,11 @@ class ConstantSearch:
     replaces the parent when at least as good, with those returns (ties accepted, so that
     plateaus are crossed; with ``ties="simpler"`` only by a mutant not more complex, so that
     neutral growth is not). A parent that stays keeps its new returns.
+
+    With ``max_complexity``, a mutant more complex than both that limit and its parent is drawn
+    again, as one that cannot be made: the search then never grows an individual past the limit
+    (one already above it, from evolution, may still have its constants tuned or be shrunk).
+    Individuals give their complexity as ``ind.complexity``.
     """
 
     def __init__(self, settings: ConstantSearchSettings, perturbed: Callable,
@@ -91,11 +102,16 @@ class ConstantSearch:
         self._perturbed = perturbed
         self._assess_paired = assess_paired
 
+    def _too_complex(self, mutant, ind) -> bool:
+        limit = self.settings.max_complexity
+        return limit is not None and mutant.complexity > max(limit, ind.complexity)
+
     def _mutant(self, ind, tries: int = 100):
-        """``perturbed(ind)``, drawn again while it is None (at most ``tries`` times)."""
+        """``perturbed(ind)``, drawn again while it is None or too complex (at most ``tries``
+        times)."""
         for _ in range(tries):
             mutant = self._perturbed(ind)
-            if mutant is not None:
+            if mutant is not None and not self._too_complex(mutant, ind):
                 return mutant
         return None
 
@@ -110,7 +126,9 @@ class ConstantSearch:
         for i in ranked:
             if len(places) == settings.top:
                 break
-            mutant = self._perturbed(pool[i])
+            mutant = self._perturbed(pool[i])  # None: ind cannot be changed
+            if mutant is not None and self._too_complex(mutant, pool[i]):
+                mutant = self._mutant(pool[i])
             if mutant is not None:
                 places.append(i)
                 mutants.append(mutant)

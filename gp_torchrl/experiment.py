@@ -302,19 +302,24 @@ _NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo
                     "algo.final_pick_share", "algo.final_pick_min_episodes")
 
 
+# the constant search's keys added after the search itself
+_SEARCH_KEYS_ADDED_LATER = ("insert_rate", "shrink_rate", "mutants", "ties", "max_complexity")
+
+
 # keys added to the config after runs were made, each with the value under which the code
 # computes what it computed before the key existed: a checkpoint written before the key (so
 # without it) resumes under that value, and only under that value
 _ADDED_LATER = {
     "algo.dqn.train_freq": 1,
-    # (before the whole search: the searches of older checkpoints lack these four)
+    # (before the whole search: the searches of older checkpoints lack these five)
     "algo.constant_search.insert_rate": 0.0,
     "algo.constant_search.shrink_rate": 0.0,
     "algo.constant_search.mutants": 1,
     "algo.constant_search.ties": "accept",
+    "algo.constant_search.max_complexity": None,
     "algo.constant_search": {key: value for key, value in  # top 0: off
                              dataclasses.asdict(ConstantSearchSettings()).items()
-                             if key not in ("insert_rate", "shrink_rate", "mutants", "ties")},
+                             if key not in _SEARCH_KEYS_ADDED_LATER},
 }
 
 

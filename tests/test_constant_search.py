@@ -260,9 +260,10 @@ def test_insert_rate_makes_mutants_by_insertion():
     cfg = compose_cfg(["algo=gpdqn", "env=mountaincar"])
     algorithm = ALGORITHMS["gpdqn"](cfg, RunContext(cfg, n_inputs=2, n_actions=3))
     ind = Individual([parse_tree(text, algorithm.pset) for text in ("x0", "x1", "x0")])
-    algorithm.constant_search.settings.mutation_rate = 0.0
+    settings = algorithm.constant_search.settings  # (the tuned MountainCar search's, changed)
+    settings.mutation_rate = settings.insert_rate = settings.shrink_rate = 0.0
     assert algorithm.perturbed(ind) is None  # no constants, no insertion
-    algorithm.constant_search.settings.insert_rate = 1.0
+    settings.insert_rate = 1.0
     random.seed(2)
     mutants = [algorithm.perturbed(ind) for _ in range(10)]
     assert to_string(ind) == ["x0", "x1", "x0"]  # the parent is untouched
@@ -293,7 +294,8 @@ def test_shrink_rate_makes_smaller_mutants():
     from gp_torchrl.experiment import ALGORITHMS
 
     cfg = compose_cfg(["algo=gpdqn", "env=mountaincar", "algo.constant_search.shrink_rate=1.0",
-                       "algo.constant_search.mutation_rate=0.0"])
+                       "algo.constant_search.mutation_rate=0.0",
+                       "algo.constant_search.insert_rate=0.0"])
     algorithm = ALGORITHMS["gpdqn"](cfg, RunContext(cfg, n_inputs=2, n_actions=3))
     texts = ["x0", "add(mul(x0, x1), x1)", "sub(x1, x0)"]  # only the mul can go
     ind = Individual([parse_tree(text, algorithm.pset) for text in texts])
@@ -467,10 +469,47 @@ def test_a_kept_mutant_without_constants_leaves_the_search_for_later_steps():
     assert [ind.c for ind in pool] == [1.0, 6.0]  # 0 -> 1 kept; 6 -> 7 never better
 
 
+class SizedKnob(Knob):
+    """A Knob whose complexity is |c|."""
+
+    @property
+    def complexity(self) -> float:
+        return abs(self.c)
+
+
+def test_max_complexity_redraws_mutants_that_grow_past_it_or_past_their_parent():
+    """max_complexity=4 (complexity |c|): c=0 -> 6 is drawn again (6 > 4) and -> 2 is assessed;
+    c=6, already above the limit, may not grow (-> 7 is drawn again) but may move to 5."""
+    log = []
+    pool = [SizedKnob(0.0), SizedKnob(6.0)]
+    for ind in pool:
+        ind.returns = [-abs(ind.c - 3.0)]
+        set_mean(ind)
+
+    def perturbed(ind):
+        return SizedKnob(ind.c + queue.pop(0))
+
+    queue = [6.0, 2.0, 1.0, -1.0]
+    search = ConstantSearch(ConstantSearchSettings(top=2, steps=1, episodes=1, max_complexity=4),
+                            perturbed, paired(log))
+    search.run(pool, set_mean)
+    assert log == [([0.0, 6.0, 2.0, 5.0], 1)]
+    assert [ind.c for ind in pool] == [2.0, 5.0] and queue == []
+    unlimited = [SizedKnob(0.0)]
+    unlimited[0].returns = [-3.0]
+    set_mean(unlimited[0])
+    queue = [6.0]
+    ConstantSearch(ConstantSearchSettings(top=1, steps=1, episodes=1), perturbed,
+                   paired(log)).run(unlimited, set_mean)
+    assert log[-1] == ([0.0, 6.0], 1)  # without the limit, 6 is assessed (and as good: kept)
+    assert unlimited[0].c == 6.0
+
+
 @pytest.mark.parametrize("bad", [dict(top=-1), dict(steps=0), dict(episodes=0), dict(rate=1.5),
                                  dict(log_sigma=-0.1), dict(sigma=-1.0), dict(mutation_rate=1.1),
                                  dict(insert_rate=-0.5), dict(shrink_rate=2.0), dict(mutants=0),
-                                 dict(ties="never")])
+                                 dict(ties="never"), dict(max_complexity=0),
+                                 dict(max_complexity=2.5), dict(max_complexity=True)])
 def test_search_settings_reject_impossible_values(bad):
     with pytest.raises(ValueError):
         ConstantSearchSettings(**bad)
@@ -527,11 +566,12 @@ def test_a_checkpoint_from_before_the_search_existed_resumes_only_with_it_off():
 
 @pytest.mark.parametrize(("key", "before", "other"),
                          [("insert_rate", 0.0, 0.5), ("shrink_rate", 0.0, 0.5),
-                          ("mutants", 1, 4), ("ties", "accept", "simpler")])
+                          ("mutants", 1, 4), ("ties", "accept", "simpler"),
+                          ("max_complexity", None, 30)])
 def test_a_search_from_before_a_later_key_resumes_only_with_its_old_behaviour(key, before, other):
-    """A checkpoint whose constant search had no insert_rate, shrink_rate, mutants or ties (on
-    or off) resumes under insert_rate 0, shrink_rate 0, mutants 1 and ties accept, and only
-    under them."""
+    """A checkpoint whose constant search had no insert_rate, shrink_rate, mutants, ties or
+    max_complexity (on or off) resumes under insert_rate 0, shrink_rate 0, mutants 1, ties
+    accept and no complexity limit, and only under them."""
     from omegaconf import OmegaConf
 
     from gp_torchrl.experiment import _run_config

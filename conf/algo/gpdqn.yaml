@@ -28,6 +28,7 @@ constant_search:             # memetic, off by default (not in the thesis): each
   shrink_rate: 0.0           #   or, this share of the others, by DEAP's mutShrink (on a tie the
                              #   smaller mutant is kept: complexity can fall)
   ties: accept               #   accept a tie, or (simpler) only from a mutant not more complex
+  max_complexity: null       #   else: no mutant grows past this complexity (or its parent's)
 constant_mutation_rate: 0.2  # share of mutations that perturb constants (else subtree mutation)
 constant_sigma: 0.1          # Gaussian constant mutation: c + N(0, sigma * |c|) ...
 constant_relative: true      # ... or, when false, c + N(0, sigma)
