@@ -167,6 +167,56 @@ class Algorithm:
                 return True
         return False
 
+    # --- the final pruning (``final_prune``) ---
+    def smaller_variants(self, ind) -> list:
+        """Every individual one edit smaller than ``ind``: in one of its (assessed) trees one
+        node replaced by one of its arguments of the node's type (the root too), each distinct
+        variant once."""
+        variants, seen = [], {self.key(ind)}
+        trees = [gp.PrimitiveTree(list(tree)) for tree in ind.assessed_trees]
+        for a, tree in enumerate(trees):
+            for i, node in enumerate(tree):
+                end = tree.searchSubtree(i).stop
+                child = i + 1
+                for arg_type in getattr(node, "args", ()):
+                    child_end = tree.searchSubtree(child).stop
+                    if arg_type == node.ret:
+                        new = tree[:i] + tree[child:child_end] + tree[end:]
+                        variant = Individual(
+                            gp.PrimitiveTree(new) if b == a else gp.PrimitiveTree(list(other))
+                            for b, other in enumerate(trees))
+                        if self.key(variant) not in seen:
+                            seen.add(self.key(variant))
+                            variants.append(variant)
+                    child = child_end
+        return variants
+
+    def prune(self, ind, episodes: int, max_steps: int):
+        """``ind`` made smaller while its greedy policy does not lose return: each step, it and
+        all its :meth:`smaller_variants` run ``episodes`` paired episodes (common start states,
+        one batch), and the least complex variant whose mean is at least its own (then the
+        highest mean, then the first) takes its place, with those returns. Stops when none is,
+        or after ``max_steps`` steps. Returns the pruned individual (``ind`` itself when nothing
+        was removed) and the number of steps that removed something."""
+        current, removed = ind, 0
+        for _ in range(max_steps):
+            variants = self.smaller_variants(current)
+            if not variants:
+                break
+            results = self._assess_paired([current, *variants], episodes)
+            mine = float(np.mean(results[0]))
+            kept = [(variant.complexity, -float(np.mean(returns)), k)
+                    for k, (variant, returns) in enumerate(zip(variants, results[1:],
+                                                              strict=True))
+                    if np.mean(returns) >= mine]
+            if not kept:
+                break
+            k = min(kept)[2]
+            current = variants[k]
+            current.returns = list(results[1 + k])
+            removed += 1
+        return current, removed
+
     def _assess_paired(self, individuals: Sequence, episodes: int) -> list[list[float]]:
         """One greedy episode on each of ``episodes`` lanes per individual, lane j of every
         individual from the same seed (common random numbers)."""

@@ -104,7 +104,8 @@ _BASELINE = {"reevaluation", "constant_search", "final_pick", "final_pick_share"
              "final_pick_min_episodes"}
 KNOWN_KEYS = {
     "": {"env", "algo", "buffer", "target", "seed", "device", "final_eval_episodes", "threads",
-         "progress", "logger", "evolution", "resume"},
+         "progress", "logger", "evolution", "resume", "final_prune"},
+    "final_prune": {"episodes", "max_steps"},
     "env": {"name", "id", "max_episode_steps"},
     "evolution": {"mu", "lambda_", "generations", "max_episodes", "max_frames", "cxpb", "mutpb",
                   "height_limit", "init_min_depth", "init_max_depth"},
@@ -120,7 +121,7 @@ KNOWN_KEYS = {
 
 def _check_keys(cfg: DictConfig) -> None:
     nodes = {"": cfg, "env": cfg.env, "evolution": cfg.evolution,
-             f"algo@{cfg.algo.name}": cfg.algo}
+             f"algo@{cfg.algo.name}": cfg.algo, "final_prune": cfg.get("final_prune") or {}}
     for name, node in nodes.items():
         known = KNOWN_KEYS[name]
         unknown = sorted(set(node.keys()) - known)
@@ -201,6 +202,9 @@ def validate(cfg: DictConfig) -> None:
         _integer(cfg, key)
     for key in ("evolution.generations", "final_eval_episodes", "seed"):
         _integer(cfg, key, minimum=0)
+    if cfg.get("final_prune") is not None:
+        _integer(cfg, "final_prune.episodes", minimum=0)
+        _integer(cfg, "final_prune.max_steps")
     _integer(cfg, "threads")
     evo = cfg.evolution
     _probability(cfg, "evolution.cxpb")
@@ -299,7 +303,7 @@ def make_logger(cfg: DictConfig, out_dir: Path):
 # keys that do not change what the generations compute: a finished run resumed with other values
 # only redoes its final outputs (e.g. another final pick or more final episodes)
 _NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo.final_pick",
-                    "algo.final_pick_share", "algo.final_pick_min_episodes")
+                    "algo.final_pick_share", "algo.final_pick_min_episodes", "final_prune")
 
 
 # the constant search's keys added after the search itself
@@ -446,7 +450,9 @@ def _log_row(generation: int, population: list, totals: dict, wall_s: float) -> 
 
 def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_dir: Path):
     """``pareto.json`` (the non-dominated set, each individual once) and ``best.json`` (the
-    recommended individual, re-measured on ``final_eval_episodes`` fresh episodes)."""
+    recommended individual, pruned with ``final_prune`` if on, re-measured on
+    ``final_eval_episodes`` fresh episodes; a pruning's episodes, frames and time are in its
+    ``pruned`` record, not in ``stats.csv``)."""
     front = tools.sortNondominated(population, len(population), first_front_only=True)[0]
     front = sorted(front, key=lambda ind: (-ind.fitness.values[0], ind.fitness.values[1]))
     unique = {}
@@ -455,7 +461,19 @@ def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_
             unique.setdefault(algorithm.key(ind), ind)
     save_individuals(out_dir / "pareto.json", [algorithm.entry(ind) for ind in unique.values()])
     best = algorithm.recommend(population)
-    entry = algorithm.entry(best, fitness_return_mean=best.fitness.values[0])
+    extra = {"fitness_return_mean": best.fitness.values[0]}
+    prune = cfg.get("final_prune")
+    if prune is not None and prune.episodes > 0:
+        before, start = dict(algorithm.ctx.totals), time.perf_counter()
+        complexity = best.complexity
+        best, steps = algorithm.prune(best, prune.episodes, prune.max_steps)
+        extra["pruned"] = {
+            "from_complexity": int(complexity), "steps": steps,
+            "episodes": algorithm.ctx.totals["episodes"] - before["episodes"],
+            "frames": algorithm.ctx.totals["frames"] - before["frames"],
+            "wall_s": round(time.perf_counter() - start, 3),
+        }
+    entry = algorithm.entry(best, **extra)
     if cfg.final_eval_episodes > 0:
         lanes = min(cfg.final_eval_episodes, 50)
         env = make_lanes(cfg.env.id, 1, lanes, seed=0, max_episode_steps=cfg.env.max_episode_steps)

@@ -1443,6 +1443,18 @@ class LinearGP(ReevaluatedAlgorithm):
         """:func:`delete_effective`."""
         return delete_effective(mutant)
 
+    def smaller_variants(self, ind) -> list:
+        """Every program one effective instruction shorter (none at ``min_length``), each
+        distinct one once."""
+        if len(ind) <= ind.spec.min_length:
+            return []
+        variants = {}
+        for i in effective_instructions(ind):
+            variant = Program([ins for j, ins in enumerate(ind) if j != i], ind.spec)
+            variants.setdefault(self.key(variant), variant)
+        variants.pop(self.key(ind), None)
+        return list(variants.values())
+
     def select(self, pool: list, k: int) -> list:
         """``k`` survivors by tournament; a program chosen twice is cloned (with its returns),
         so that no two places of the population are one object."""

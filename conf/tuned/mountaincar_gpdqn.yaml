@@ -6,10 +6,18 @@ evolution:
 algo:
   eval_episodes: 20
   # the memetic constant search (gp_torchrl/constant_search.py; not in the thesis): each
-  # generation the 8 fittest greedy policies get 4 paired (1+1) steps on 50 common start states,
-  # half of the mutants by constant steps, half by the mutation (README, MountainCar)
+  # generation the 4 fittest greedy policies get 4 paired (1+4) steps on 50 common start states
+  # (the best of 4 mutants against the parent). Half of the mutants come from the mutation; of
+  # the others 30 % insert a new constant term (add(s, c) / mul(s, c)), 30 % of the rest shrink
+  # (mutShrink: complexity can fall on ties), the rest are constant steps (README, MountainCar)
   constant_search:
-    top: 8
+    top: 4
     steps: 4
     episodes: 50
+    mutants: 4
     mutation_rate: 0.5
+    insert_rate: 0.3
+    shrink_rate: 0.3
+# best.json's pick pruned: nodes replaced by an argument while 50 paired episodes lose nothing
+final_prune:
+  episodes: 50

@@ -1,6 +1,9 @@
 seed: 2
 device: cpu
 final_eval_episodes: 100
+final_prune:
+  episodes: 50
+  max_steps: 20
 threads: 1
 progress: false
 logger: csv
@@ -29,17 +32,23 @@ algo:
   train_episodes: 10
   eval_episodes: 20
   lanes_per_individual: 4
+  lane_pool: null
   train_survivors: false
   reassess_episodes: null
   lamarckian: true
   constant_search:
-    top: 8
+    top: 4
     steps: 4
     episodes: 50
+    mutants: 4
     rate: 0.7
     log_sigma: 0.5
     sigma: 0.1
     mutation_rate: 0.5
+    insert_rate: 0.3
+    shrink_rate: 0.3
+    ties: accept
+    max_complexity: null
   constant_mutation_rate: 0.2
   constant_sigma: 0.1
   constant_relative: true
