@@ -176,6 +176,17 @@ class Run:
         """The last stats.csv row (empty if none)."""
         return {k: v[-1] for k, v in self.stats.items() if v}
 
+    @property
+    def totals(self) -> dict[str, float]:
+        """The last stats.csv row with best.json's final pruning added (its ``pruned`` record's
+        episodes, frames and wall_s: spent after that row)."""
+        totals = self.last
+        pruned = (self.best or {}).get("pruned") or {}
+        for key in ("episodes", "frames", "wall_s"):
+            if key in totals and _finite(pruned.get(key)):
+                totals[key] += pruned[key]
+        return totals
+
 
 def find_runs(root: str | Path) -> list[Path]:
     """Every folder at or below ``root`` holding ``stats.csv`` and ``.hydra/config.yaml``."""
@@ -442,7 +453,8 @@ def _fmt_time(seconds: Sequence[float]) -> str:
 
 def results_table(groups: dict[tuple[str, str], Sequence[Run]]) -> str:
     """Markdown table, one row per (env, algo): seeds; best.json return and complexity, mean ±
-    sample std over seeds; episodes used (stats.csv's last row) and wall time, means."""
+    sample std over seeds; episodes used (stats.csv's last row, plus a final pruning's) and
+    wall time, means."""
     lines = [
         "| env | algo | seeds | return (best.json) | complexity (best.json) "
         "| episodes used | wall time |",
@@ -450,7 +462,7 @@ def results_table(groups: dict[tuple[str, str], Sequence[Run]]) -> str:
     ]
     for (env_id, algo), runs in groups.items():
         best = [r.best for r in runs if r.best is not None]
-        episodes = [r.last.get("episodes", math.nan) for r in runs]
+        episodes = [r.totals.get("episodes", math.nan) for r in runs]
         episodes = [e for e in episodes if _finite(e)]
         episodes_text = f"{statistics.mean(episodes):.0f}" if episodes else "n/a"
         lines.append(
@@ -458,7 +470,7 @@ def results_table(groups: dict[tuple[str, str], Sequence[Run]]) -> str:
             f"| {_fmt([b.get('return_mean') for b in best])} "
             f"| {_fmt([b.get('complexity') for b in best])} "
             f"| {episodes_text} "
-            f"| {_fmt_time([r.last.get('wall_s', math.nan) for r in runs])} |"
+            f"| {_fmt_time([r.totals.get('wall_s', math.nan) for r in runs])} |"
         )
     return "\n".join(lines)
 
@@ -519,8 +531,9 @@ def write_report(root: str | Path, out: str | Path | None = None, band: str = "s
         "",
         "Return and complexity: best.json (the recommended individual, re-measured on fresh "
         "episodes), mean ± sample std over seeds. Episodes used: cumulative env episodes "
-        "(training and assessment) at the last generation of stats.csv, mean over seeds. "
-        "Wall time: stats.csv's last wall_s, mean over seeds.",
+        "(training and assessment) at the last generation of stats.csv, plus best.json's final "
+        "pruning if any, mean over seeds. Wall time: stats.csv's last wall_s (plus the "
+        "pruning's), mean over seeds.",
         "",
     ]
     for (env_id, algo), group in groups.items():

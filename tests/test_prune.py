@@ -187,3 +187,17 @@ def test_bad_prune_settings_fail_fast(bad, tmp_path):
     done = train(tmp_path / "run", [*RUNS["gpdqn"], bad], ok=False, timeout=120)
     assert done.returncode != 0 and "final_prune" in done.stderr
     assert not (tmp_path / "run" / "stats.csv").exists()
+
+
+def test_the_report_table_adds_the_pruning_to_the_runs_totals():
+    from gp_torchrl.reporting import Run, results_table
+
+    stats = {"episodes": [50.0, 100.0], "frames": [9000.0, 20000.0], "wall_s": [30.0, 60.0]}
+    best = {"return_mean": -110.0, "complexity": 9,
+            "pruned": {"episodes": 50, "frames": 6000, "wall_s": 30.0}}
+    run = Run(Path("r"), "MountainCar-v0", "mountaincar", "gpdqn", 0, stats, best=best)
+    assert run.totals == {"episodes": 150.0, "frames": 26000.0, "wall_s": 90.0}
+    assert run.last == {"episodes": 100.0, "frames": 20000.0, "wall_s": 60.0}
+    row = results_table({("MountainCar-v0", "gpdqn"): [run]}).splitlines()[-1]
+    assert "| 150 |" in row and "1.5 min" in row
+
