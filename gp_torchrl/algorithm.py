@@ -84,10 +84,12 @@ class RunContext:
         self.count(result.episodes, result.frames)
         return result
 
-    def close(self) -> None:
-        for env in self._lanes.values():
-            env.close()
-        self._lanes.clear()
+    def close(self, *shapes: tuple[int, int]) -> None:
+        """Close the envs of ``shapes`` (``(k, n)``; a later call builds them again), or all."""
+        for shape in shapes or list(self._lanes):
+            env = self._lanes.pop(shape, None)
+            if env is not None:
+                env.close()
 
 
 class Algorithm:
@@ -204,6 +206,7 @@ class Algorithm:
             if not variants:
                 break
             results = self._assess_paired([current, *variants], episodes)
+            self.ctx.close((1 + len(variants), episodes))  # a shape per step: not kept
             mine = float(np.mean(results[0]))
             kept = [(variant.complexity, -float(np.mean(returns)), k)
                     for k, (variant, returns) in enumerate(zip(variants, results[1:],

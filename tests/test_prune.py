@@ -130,6 +130,17 @@ def test_prune_takes_a_better_variant_even_if_it_is_not_the_simplest():
     assert to_string(pruned) == ["x1", "x1", "x0"] and steps == 1
 
 
+def test_prune_on_real_episodes_closes_each_steps_envs():
+    """Each step's batch has its own shape ([1 + variants, episodes]): its env is not kept."""
+    algorithm = algorithm_for(["algo=gpdqn", "env=mountaincar", "env.max_episode_steps=30"],
+                              2, 3)
+    ind = individual(algorithm, ["x0", "add(mul(x0, x1), x1)", "sub(x1, x0)"])
+    pruned, steps = algorithm.prune(ind, episodes=2, max_steps=3)
+    assert algorithm.ctx._lanes == {}
+    assert algorithm.ctx.totals["episodes"] >= 2 * (1 + 6) and pruned.returns
+    algorithm.ctx.close()
+
+
 # --- runs and config ------------------------------------------------------------------------------
 @pytest.mark.parametrize("algo", ["gpdqn", "lineargp"])
 def test_a_finished_run_pruned_again_only_redoes_best_json_and_counts_the_pruning(algo,
