@@ -256,6 +256,24 @@ def vary(
     return offspring
 
 
-def select_nsga2(individuals: Sequence[Individual], k: int) -> list[Individual]:
-    """``k`` survivors by NSGA-II on (mean return, complexity) (``tools.selNSGA2``)."""
-    return tools.selNSGA2(list(individuals), k)
+def select_nsga2(individuals: Sequence[Individual], k: int, *,
+                 distinct: bool = False) -> list[Individual]:
+    """``k`` survivors by NSGA-II on (mean return, complexity) (``tools.selNSGA2``).
+
+    ``distinct`` (``evolution.distinct_objectives``): an individual whose fitness equals that of
+    one before it in ``individuals`` is a duplicate, chosen only when the distinct ones are
+    fewer than ``k`` (then by NSGA-II among the duplicates), as pymoo's ``eliminate_duplicates``
+    does. Without it, copies of one point (say many trivial policies at the worst return and the
+    least complexity) are all on the first front and can fill the population.
+    """
+    individuals = list(individuals)
+    if not distinct:
+        return tools.selNSGA2(individuals, k)
+    seen, firsts, duplicates = set(), [], []
+    for ind in individuals:
+        values = ind.fitness.values
+        (duplicates if values in seen else firsts).append(ind)
+        seen.add(values)
+    if len(firsts) >= k:
+        return tools.selNSGA2(firsts, k)
+    return firsts + tools.selNSGA2(duplicates, k - len(firsts))

@@ -108,7 +108,7 @@ KNOWN_KEYS = {
     "final_prune": {"episodes", "max_steps"},
     "env": {"name", "id", "max_episode_steps"},
     "evolution": {"mu", "lambda_", "generations", "max_episodes", "max_frames", "cxpb", "mutpb",
-                  "height_limit", "init_min_depth", "init_max_depth"},
+                  "height_limit", "init_min_depth", "init_max_depth", "distinct_objectives"},
     "algo@gpdqn": _TREE_ALGO | {"train_episodes", "eval_episodes", "lanes_per_individual",
                                 "lane_pool", "train_survivors", "reassess_episodes", "lamarckian",
                                 "constant_relative", "constant_search", "dqn"},
@@ -179,6 +179,9 @@ def _check_lineargp(cfg: DictConfig) -> None:
     algo = cfg.algo
     if cfg.evolution.cxpb != 0:
         raise ConfigError("Linear GP is mutation only: set evolution.cxpb=0")
+    if cfg.evolution.get("distinct_objectives", False):
+        raise ConfigError("evolution.distinct_objectives is for NSGA-II (gpdqn, treegp); Linear "
+                          "GP chooses its survivors by tournaments")
     for key in ("algo.calculation_registers", "algo.init_min_length", "algo.init_max_length",
                 "algo.max_length", "algo.tournament_size"):
         _integer(cfg, key)
@@ -315,6 +318,7 @@ _SEARCH_KEYS_ADDED_LATER = ("insert_rate", "shrink_rate", "mutants", "ties", "ma
 # without it) resumes under that value, and only under that value
 _ADDED_LATER = {
     "algo.dqn.train_freq": 1,
+    "evolution.distinct_objectives": False,
     # (before the whole search: the searches of older checkpoints lack these five)
     "algo.constant_search.insert_rate": 0.0,
     "algo.constant_search.shrink_rate": 0.0,

@@ -681,7 +681,12 @@ class GPDQN(Algorithm):
             self._reassess(population)
         pool = population + offspring
         self._search_constants(pool)
-        return select_nsga2(pool, evo.mu)
+        return self.select(pool, evo.mu)
+
+    def select(self, pool: list, k: int) -> list:
+        """``k`` survivors of ``pool`` by NSGA-II (``evolution.distinct_objectives``)."""
+        return select_nsga2(pool, k, distinct=self.cfg.evolution.get("distinct_objectives",
+                                                                     False))
 
     def _search_constants(self, pool: list) -> None:
         """The constant search (``algo.constant_search``) on the greedy policies of ``pool``,

@@ -59,4 +59,4 @@ class TreeGP(ReevaluatedAlgorithm):
                                max_depth=evo.init_max_depth)
 
     def select(self, pool: list, k: int) -> list:
-        return select_nsga2(pool, k)
+        return select_nsga2(pool, k, distinct=self.cfg.evolution.get("distinct_objectives", False))

@@ -47,6 +47,64 @@ def test_nsga2_fills_from_the_next_front_by_crowding():
     assert fourth in [(40, 5), (90, 12)]
 
 
+def test_nsga2_with_distinct_objectives_takes_copies_of_a_point_last():
+    # ten copies of the trivial (-200, 3) and of (-120, 20) beside five distinct dominated points
+    fitnesses = ([(-200, 3)] * 10 + [(-110, 30)] + [(-120, 20)] * 3
+                 + [(-150, 25), (-130, 40), (-160, 35), (-140, 45), (-125, 50)])
+    population = hand_made(fitnesses)
+    plain = select_nsga2(population, 6)
+    # DEAP's NSGA-II: every copy is on the first front, which fills the six places
+    assert sorted(ind.fitness.values for ind in plain).count((-200, 3)) >= 3
+    survivors = select_nsga2(population, 6, distinct=True)
+    values = [ind.fitness.values for ind in survivors]
+    assert len(set(values)) == 6  # one of each point first
+    assert {(-200, 3), (-110, 30), (-120, 20)} <= set(values)
+    # the copy kept is the first one of its point in the pool
+    assert survivors[values.index((-200, 3))] is population[0]
+    assert survivors[values.index((-120, 20))] is population[11]
+
+
+def test_nsga2_with_distinct_objectives_fills_with_copies_when_points_run_out():
+    fitnesses = [(-200, 3)] * 5 + [(-110, 30), (-120, 20), (-120, 20)]
+    population = hand_made(fitnesses)
+    survivors = select_nsga2(population, 5, distinct=True)
+    values = sorted(ind.fitness.values for ind in survivors)
+    assert len(survivors) == len({id(ind) for ind in survivors}) == 5
+    # the three points, then two copies chosen by NSGA-II among the copies
+    assert {(-200, 3), (-110, 30), (-120, 20)} <= set(values)
+    assert population[0] in survivors and population[5] in survivors and population[6] in survivors
+
+
+def test_distinct_objectives_is_the_survivor_choice_of_gpdqn_and_treegp_not_lineargp():
+    from pathlib import Path
+
+    import pytest
+    from hydra import compose, initialize_config_dir
+
+    from gp_torchrl.algorithm import RunContext
+    from gp_torchrl.experiment import ALGORITHMS, ConfigError, validate
+
+    conf = Path(__file__).resolve().parent.parent / "conf"
+    population = hand_made([(-200, 3)] * 6 + [(-110, 30), (-120, 20), (-150, 25)])
+    for algo in ("gpdqn", "treegp"):
+        chosen = {}
+        for distinct in (False, True):
+            with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+                cfg = compose("config", overrides=[
+                    "env=mountaincar", f"algo={algo}",
+                    f"evolution.distinct_objectives={str(distinct).lower()}"])
+            validate(cfg)
+            algorithm = ALGORITHMS[algo](cfg, RunContext(cfg, 2, 3))
+            chosen[distinct] = [ind.fitness.values for ind in algorithm.select(population, 4)]
+        assert chosen[False].count((-200, 3)) >= 2, algo  # DEAP's: copies on the first front
+        assert len(set(chosen[True])) == 4, algo
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        cfg = compose("config", overrides=["algo=lineargp", "evolution.distinct_objectives=true"])
+        assert compose("config", overrides=["env=mountaincar"]).evolution.distinct_objectives
+    with pytest.raises(ConfigError, match="distinct_objectives is for NSGA-II"):
+        validate(cfg)
+
+
 def test_vary_makes_lambda_new_individuals_within_the_height_limit():
     random.seed(0)
     pset = make_pset(4)

@@ -3,6 +3,10 @@
 # Returns vary a lot with the start position: more assessment episodes make selection reliable.
 evolution:
   generations: 30
+  # NSGA-II takes copies of one (return, complexity) only after every distinct point: without it
+  # copies of the trivial policies at -200 and complexity 3 filled 16 to 18 of the 20 places in
+  # four of five seeds (README)
+  distinct_objectives: true
 algo:
   eval_episodes: 20
   # the memetic constant search (gp_torchrl/constant_search.py; not in the thesis): each
