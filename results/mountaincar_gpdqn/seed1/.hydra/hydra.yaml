@@ -134,8 +134,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: ''
-    id: train_2
-    num: 2
+    id: train_1
+    num: 1
     config_name: config
     env_set: {}
     env_copy: []

@@ -134,8 +134,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: ''
-    id: train_3
-    num: 3
+    id: train_2
+    num: 2
     config_name: config
     env_set: {}
     env_copy: []

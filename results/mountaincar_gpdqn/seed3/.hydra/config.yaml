@@ -17,6 +17,7 @@ evolution:
   cxpb: 0.3
   mutpb: 0.6
   height_limit: 8
+  distinct_objectives: true
   init_min_depth: 1
   init_max_depth: 3
 env:

@@ -134,8 +134,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: ''
-    id: train_0
-    num: 0
+    id: train_4
+    num: 4
     config_name: config
     env_set: {}
     env_copy: []
