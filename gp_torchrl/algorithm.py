@@ -144,6 +144,8 @@ class Algorithm:
             return mutant
         if search.insert_rate > 0 and random.random() < search.insert_rate and self.insert_term(
                 mutant):
+            if search.insert_grid:
+                mutant.grid = self.insert_grid(mutant, search.insert_grid)
             return mutant
         if search.shrink_rate > 0 and random.random() < search.shrink_rate and self.shrink(
                 mutant):
@@ -157,6 +159,11 @@ class Algorithm:
         """For the constant search's ``insert_rate``: a new constant term in ``mutant``, in
         place (trees: :func:`~gp_torchrl.evolution.insert_linear`); False when none fits."""
         return insert_linear(mutant, self.pset, height_limit=self.cfg.evolution.height_limit)
+
+    def insert_grid(self, mutant, n: int) -> list:
+        """For ``insert_grid``: ``n`` copies of a mutant :meth:`insert_term` made, its new
+        constant at ``n`` evenly spaced values of the insertion's range (Linear GP only)."""
+        raise NotImplementedError(f"{self.name}: insert_grid is not implemented (Linear GP has it)")
 
     def shrink(self, mutant) -> bool:
         """For the constant search's ``shrink_rate``: DEAP's ``gp.mutShrink`` (a branch replaced

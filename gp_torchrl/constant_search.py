@@ -36,6 +36,7 @@ class ConstantSearchSettings:
     shrink_rate: float = 0.0  # of the others, share made by shrinking (a branch or instruction)
     ties: str = "accept"  # a mutant as good as its parent: accept, or only if not more complex
     max_complexity: int | None = None  # no mutant above it (nor above a parent already above)
+    insert_grid: int = 0  # >= 2: an inserted constant takes this many values of a grid at once
 
     def __post_init__(self):
         if self.top < 0 or self.steps < 1 or self.episodes < 1 or self.mutants < 1:
@@ -49,6 +50,10 @@ class ConstantSearchSettings:
                                                 or self.max_complexity < 1):
             raise ValueError(f"max_complexity must be a positive integer or None, got "
                              f"{self.max_complexity!r}")
+        if isinstance(self.insert_grid, bool) or not isinstance(self.insert_grid, int) or not (
+                self.insert_grid == 0 or self.insert_grid >= 2):
+            raise ValueError(f"insert_grid must be 0 (off) or an integer >= 2, got "
+                             f"{self.insert_grid!r}")
         if self.ties not in ("accept", "simpler"):
             raise ValueError(f"ties must be 'accept' or 'simpler', got {self.ties!r}")
         shares = (self.mutation_rate, self.insert_rate, self.shrink_rate)
@@ -59,7 +64,8 @@ class ConstantSearchSettings:
     def episodes_at_most(self, pool: int) -> int:
         """Episodes of one generation's search over a pool of ``pool`` individuals, at most
         (fewer when fewer of the fittest have constants)."""
-        return (1 + self.mutants) * min(self.top, pool) * self.episodes * self.steps
+        per_mutant = max(1, self.insert_grid)  # an insertion stands for its whole grid
+        return (1 + self.mutants * per_mutant) * min(self.top, pool) * self.episodes * self.steps
 
 
 def constant_search_settings(node) -> ConstantSearchSettings:
@@ -94,6 +100,12 @@ class ConstantSearch:
     again, as one that cannot be made: the search then never grows an individual past the limit
     (one already above it, from evolution, may still have its constants tuned or be shrunk).
     Individuals give their complexity as ``ind.complexity``.
+
+    With ``insert_grid: G`` (Linear GP), an inserted constant is not one random value: the
+    insertion comes as G mutants, its constant at G evenly spaced values over the insertion's
+    range (``perturbed`` gives them as the mutant's ``grid``), all in the step's batch, and
+    the best of them stands for it, so that a narrow window of the new constant is found
+    in one step.
     """
 
     def __init__(self, settings: ConstantSearchSettings, perturbed: Callable,
@@ -105,6 +117,11 @@ class ConstantSearch:
     def _too_complex(self, mutant, ind) -> bool:
         limit = self.settings.max_complexity
         return limit is not None and mutant.complexity > max(limit, ind.complexity)
+
+    @staticmethod
+    def _family(mutant) -> list:
+        """The mutants one draw stands for: an insertion's grid, else the mutant itself."""
+        return getattr(mutant, "grid", None) or [mutant]
 
     def _mutant(self, ind, tries: int = 100):
         """``perturbed(ind)``, drawn again while it is None or too complex (at most ``tries``
@@ -140,9 +157,9 @@ class ConstantSearch:
                 mutants = [mutant for _, mutant in drawn if mutant is not None]
             if not places:
                 break
-            groups = [[mutant, *(m for m in (self._mutant(pool[i])
-                                             for _ in range(settings.mutants - 1))
-                                 if m is not None)]
+            groups = [[member for m in [mutant, *(self._mutant(pool[i])
+                                                  for _ in range(settings.mutants - 1))]
+                       if m is not None for member in self._family(m)]
                       for i, mutant in zip(places, mutants, strict=True)]
             flat = [mutant for group in groups for mutant in group]
             parents = [pool[i] for i in places]

@@ -227,9 +227,12 @@ def validate(cfg: DictConfig) -> None:
         if evo.init_max_depth < evo.init_min_depth:
             raise ConfigError("evolution.init_max_depth must be >= init_min_depth")
     try:
-        constant_search_settings(cfg.algo.get("constant_search"))
+        search = constant_search_settings(cfg.algo.get("constant_search"))
     except (TypeError, ValueError) as error:
         raise ConfigError(f"algo.constant_search: {error}") from None
+    if search.insert_grid and cfg.algo.name != "lineargp":
+        raise ConfigError("algo.constant_search.insert_grid is Linear GP's (its inserted "
+                          "constant registers); trees have none: set it to 0")
     if cfg.algo.name == "gpdqn":
         _check_gpdqn(cfg)
     else:
@@ -310,7 +313,8 @@ _NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo
 
 
 # the constant search's keys added after the search itself
-_SEARCH_KEYS_ADDED_LATER = ("insert_rate", "shrink_rate", "mutants", "ties", "max_complexity")
+_SEARCH_KEYS_ADDED_LATER = ("insert_rate", "shrink_rate", "mutants", "ties", "max_complexity",
+                            "insert_grid")
 
 
 # keys added to the config after runs were made, each with the value under which the code
@@ -319,12 +323,13 @@ _SEARCH_KEYS_ADDED_LATER = ("insert_rate", "shrink_rate", "mutants", "ties", "ma
 _ADDED_LATER = {
     "algo.dqn.train_freq": 1,
     "evolution.distinct_objectives": False,
-    # (before the whole search: the searches of older checkpoints lack these five)
+    # (before the whole search: the searches of older checkpoints lack these six)
     "algo.constant_search.insert_rate": 0.0,
     "algo.constant_search.shrink_rate": 0.0,
     "algo.constant_search.mutants": 1,
     "algo.constant_search.ties": "accept",
     "algo.constant_search.max_complexity": None,
+    "algo.constant_search.insert_grid": 0,
     "algo.constant_search": {key: value for key, value in  # top 0: off
                              dataclasses.asdict(ConstantSearchSettings()).items()
                              if key not in _SEARCH_KEYS_ADDED_LATER},

@@ -640,7 +640,8 @@ def insert_input_term(program: Program, constant_range: tuple[float, float]) -> 
     term matters little to the argmax the policy stays the same, and the constant search may
     then tune ``c``. False (nothing changed) at ``max_length``, without ``add``/``mul`` among the
     spec's ops, without a free constant register, or where no register is live. Never right
-    after a branch (it would guard the new term instead of the instruction it guarded)."""
+    after a branch (it would guard the new term instead of the instruction it guarded). The
+    constant register it set is left as ``program.inserted_constant``."""
     spec = program.spec
     ops = [op for op in ("add", "mul") if op in spec.value_ops]
     first = spec.constant_offset
@@ -661,6 +662,7 @@ def insert_input_term(program: Program, constant_range: tuple[float, float]) -> 
                                       spec.input_offset + random.randrange(spec.n_inputs),
                                       first + c))
     program.spec = dataclasses.replace(spec, constants=tuple(values))
+    program.inserted_constant = c
     return True
 
 
@@ -1438,6 +1440,21 @@ class LinearGP(ReevaluatedAlgorithm):
         of ``algo.constants``."""
         constants = self.cfg.algo.constants
         return bool(constants) and insert_input_term(mutant, (min(constants), max(constants)))
+
+    def insert_grid(self, mutant, n: int) -> list:
+        """``n`` copies of ``mutant`` (just made by :meth:`insert_term`), the constant register
+        its new instruction reads set to ``n`` evenly spaced values from the smallest to the
+        largest of ``algo.constants``."""
+        register = mutant.inserted_constant
+        constants = self.cfg.algo.constants
+        grid = np.linspace(min(constants), max(constants), n)
+        copies = []
+        for value in grid.tolist():
+            values = list(mutant.spec.constants)
+            values[register] = value
+            copies.append(Program(mutant, dataclasses.replace(mutant.spec,
+                                                              constants=tuple(values))))
+        return copies
 
     def shrink(self, mutant) -> bool:
         """:func:`delete_effective`."""

@@ -286,6 +286,37 @@ def test_insert_rate_makes_mutants_by_insertion():
     assert list(program) == [Instruction("add", 0, x0, x0 + 1)] and program.spec == spec
 
 
+def test_insert_grid_gives_an_insertion_as_copies_at_evenly_spaced_constants():
+    from gp_torchrl.algorithm import RunContext
+    from gp_torchrl.experiment import ALGORITHMS, ConfigError, validate
+
+    cfg = compose_cfg(["algo=lineargp", "env=mountaincar",
+                       "++algo.constant_search.insert_rate=1.0",
+                       "algo.constant_search.mutation_rate=0.0", "algo.constants=[1.0,3.0]",
+                       "algo.constant_search.insert_grid=5"])
+    validate(cfg)
+    algorithm = ALGORITHMS["lineargp"](cfg, RunContext(cfg, n_inputs=2, n_actions=3))
+    spec = algorithm.spec
+    x0 = spec.input_offset
+    program = Program([Instruction("add", 0, x0, x0 + 1)], spec)  # reads no constant
+    random.seed(4)
+    for _ in range(5):
+        mutant = algorithm.perturbed(program)
+        assert len(mutant.grid) == 5
+        register = mutant.inserted_constant
+        for copy, value in zip(mutant.grid, [1.0, 1.5, 2.0, 2.5, 3.0], strict=True):
+            assert list(copy) == list(mutant)  # the same instructions, the new one included
+            assert copy.spec.constants[register] == value
+            others = [c for i, c in enumerate(copy.spec.constants) if i != register]
+            assert others == [c for i, c in enumerate(spec.constants) if i != register]
+            assert not hasattr(copy, "grid")
+    assert list(program) == [Instruction("add", 0, x0, x0 + 1)] and program.spec == spec
+    # trees have no constant register to lay on a grid: a config error before any work
+    for algo in ("gpdqn", "treegp"):
+        with pytest.raises(ConfigError, match="insert_grid is Linear GP's"):
+            validate(compose_cfg([f"algo={algo}", "++algo.constant_search.insert_grid=4"]))
+
+
 def test_shrink_rate_makes_smaller_mutants():
     """shrink_rate: trees by DEAP's mutShrink (a non-root branch replaced by one of its
     arguments) on a tree that can shrink; Linear GP by deleting an effective instruction (never
@@ -416,6 +447,31 @@ def test_several_mutants_per_place_compete_and_the_best_stands_for_them():
     assert pool[1].returns == [-2.0] * 4  # the mutant of step 1's, then its stay's
 
 
+def test_an_insertion_grid_runs_in_the_steps_batch_and_its_best_member_stands_for_it():
+    """A drawn mutant with a ``grid`` stands for the grid's members: they all run in the step's
+    batch beside the other mutants, and the best of the place's mutants is compared with the
+    parent; the episodes count every member."""
+    log = []
+    pool = make_pool([0.0, 6.0], [5.0, 4.0])
+    queue = [0.5, 1.0, 4.0, 5.0]
+
+    def perturbed(ind):
+        mutant = Knob(ind.c + queue.pop(0))
+        if ind.c == 0.0:  # c=0's mutant comes with a grid over [2, 4]
+            mutant.grid = [Knob(2.0), Knob(2.9), Knob(4.0)]
+        return mutant
+
+    settings = ConstantSearchSettings(top=2, steps=1, episodes=2, mutants=2, insert_grid=3)
+    search = ConstantSearch(settings, perturbed, paired(log))
+    episodes = search.run(pool, set_mean)
+    # the first mutants (c=0: a grid of 2, 2.9, 4; c=6: 7), then the second ones (c=0: a grid
+    # again; c=6: 11)
+    assert log == [([0.0, 6.0, 2.0, 2.9, 4.0, 2.0, 2.9, 4.0, 7.0, 11.0], 2)]
+    assert episodes == (2 + 8) * 2
+    assert episodes <= settings.episodes_at_most(2) == (1 + 2 * 3) * 2 * 2
+    assert [ind.c for ind in pool] == [2.9, 6.0]
+
+
 @pytest.mark.parametrize("ties", ["accept", "simpler"])
 def test_ties_are_accepted_or_only_from_a_mutant_not_more_complex(ties):
     """ties="simpler": a mutant as good as its parent replaces it only if its complexity (here
@@ -509,7 +565,9 @@ def test_max_complexity_redraws_mutants_that_grow_past_it_or_past_their_parent()
                                  dict(log_sigma=-0.1), dict(sigma=-1.0), dict(mutation_rate=1.1),
                                  dict(insert_rate=-0.5), dict(shrink_rate=2.0), dict(mutants=0),
                                  dict(ties="never"), dict(max_complexity=0),
-                                 dict(max_complexity=2.5), dict(max_complexity=True)])
+                                 dict(max_complexity=2.5), dict(max_complexity=True),
+                                 dict(insert_grid=1), dict(insert_grid=-2),
+                                 dict(insert_grid=2.5), dict(insert_grid=True)])
 def test_search_settings_reject_impossible_values(bad):
     with pytest.raises(ValueError):
         ConstantSearchSettings(**bad)
@@ -584,3 +642,17 @@ def test_a_search_from_before_a_later_key_resumes_only_with_its_old_behaviour(ke
         assert _run_config(old) == _run_config(cfg)
         cfg.algo.constant_search[key] = other
         assert _run_config(old) != _run_config(cfg)
+
+
+def test_a_linear_gp_search_from_before_insert_grid_resumes_only_without_the_grid():
+    from omegaconf import OmegaConf
+
+    from gp_torchrl.experiment import _run_config
+
+    cfg = compose_cfg([*RUNS["lineargp"], "algo.constant_search.top=8"])
+    assert cfg.algo.constant_search.insert_grid == 0
+    old = OmegaConf.to_container(cfg, resolve=True)
+    del old["algo"]["constant_search"]["insert_grid"]
+    assert _run_config(old) == _run_config(cfg)
+    cfg.algo.constant_search.insert_grid = 32
+    assert _run_config(old) != _run_config(cfg)

@@ -30,6 +30,8 @@ algo:
     shrink_rate: 0.0           #   or, this share of the others, by deleting an effective line
     ties: accept               #   accept a tie, or (simpler) only from a mutant not more complex
     max_complexity: null       #   else: no mutant grows past this complexity (or its parent's)
+    insert_grid: 0             #   >= 2: an insertion's constant takes that many evenly spaced
+                               #   values of the constants' range at once, the best one kept
   final_pick: videau           # best.json: videau = the least complex among those with at least
   final_pick_share: 0.8        #   this share of the most episodes; best = the highest mean return
   final_pick_min_episodes: 10  #   among those with at least this many episodes
