@@ -18,13 +18,8 @@ algo:
   # mutants by constant steps, half by the mutation. Without it every seed stopped at the
   # bang-bang "push with the velocity" (-117 to -136): the start direction needs a threshold on
   # the position near -0.49 that noisy selection does not climb to (README).
-  # 10 % of the others insert a term r = x + c or r = x * c whose new constant c comes as 32
-  # mutants at once, c evenly spaced over the constants' range 1 .. 10: the best of them stands
-  # for the insertion (the threshold needs c within about 0.1 of 1.49, README)
   constant_search:
     top: 8
     steps: 4
     episodes: 50
     mutation_rate: 0.5
-    insert_rate: 0.1
-    insert_grid: 32
