@@ -270,7 +270,8 @@ def test_insert_rate_makes_mutants_by_insertion():
     assert all(sum(map(len, m)) == 5 for m in mutants)
     cfg = compose_cfg(["algo=lineargp", "env=mountaincar",
                        "++algo.constant_search.insert_rate=1.0",
-                       "algo.constant_search.mutation_rate=0.0", "algo.constants=[4.0,50.0]"])
+                       "algo.constant_search.mutation_rate=0.0", "algo.constants=[4.0,50.0]",
+                       "algo.constant_search.insert_grid=0"])
     validate(cfg)  # (Linear GP's insertion: insert_input_term, its range that of the constants)
     algorithm = ALGORITHMS["lineargp"](cfg, RunContext(cfg, n_inputs=2, n_actions=3))
     spec = algorithm.spec
@@ -355,7 +356,8 @@ def test_shrink_rate_makes_smaller_mutants():
     no_effect = Program([Instruction("mul", 3, x0, first)] * 3, spec)
     assert not delete_effective(no_effect) and len(no_effect) == 3
     cfg = compose_cfg(["algo=lineargp", "env=mountaincar", "algo.constant_search.shrink_rate=1.0",
-                       "algo.constant_search.mutation_rate=0.0"])
+                       "algo.constant_search.mutation_rate=0.0",
+                       "algo.constant_search.insert_rate=0.0"])
     algorithm = ALGORITHMS["lineargp"](cfg, RunContext(cfg, n_inputs=2, n_actions=3))
     program = Program(list(program), algorithm.spec)
     assert all(len(algorithm.perturbed(program)) == 2 for _ in range(5))

@@ -5,7 +5,18 @@ hydra:
     dir: results
     subdir: ${env.name}_${algo.name}/seed${seed}
   launcher:
-    _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
+    _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
+    n_jobs: 2
+    backend: null
+    prefer: processes
+    require: null
+    verbose: 0
+    timeout: null
+    pre_dispatch: 2*n_jobs
+    batch_size: auto
+    temp_folder: null
+    max_nbytes: null
+    mmap_mode: r
   sweeper:
     _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
     max_batch_size: null
@@ -112,6 +123,7 @@ hydra:
     hydra:
     - hydra.sweep.dir=results
     - hydra.sweep.subdir=${env.name}_${algo.name}/seed${seed}
+    - hydra/launcher=local
     - hydra.mode=MULTIRUN
     task:
     - env=mountaincar
@@ -122,8 +134,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: ''
-    id: '1'
-    num: 1
+    id: train_0
+    num: 0
     config_name: config
     env_set: {}
     env_copy: []
@@ -165,6 +177,6 @@ hydra:
       hydra/hydra_help: default
       hydra/help: default
       hydra/sweeper: basic
-      hydra/launcher: basic
+      hydra/launcher: local
       hydra/output: default
   verbose: false

@@ -1,6 +1,9 @@
 seed: 3
 device: cpu
 final_eval_episodes: 100
+final_prune:
+  episodes: 0
+  max_steps: 20
 threads: 1
 progress: false
 logger: csv
@@ -8,12 +11,13 @@ resume: true
 evolution:
   mu: 50
   lambda_: 50
-  generations: 50
+  generations: 25
   max_episodes: null
   max_frames: null
   cxpb: 0.0
   mutpb: 1.0
   height_limit: 8
+  distinct_objectives: false
   init_min_depth: 1
   init_max_depth: 3
 env:
@@ -49,10 +53,16 @@ algo:
     top: 8
     steps: 4
     episodes: 50
+    mutants: 1
     rate: 0.7
     log_sigma: 0.5
     sigma: 0.1
     mutation_rate: 0.5
+    insert_rate: 0.1
+    shrink_rate: 0.0
+    ties: accept
+    max_complexity: null
+    insert_grid: 32
   final_pick: best
   final_pick_share: 0.8
   final_pick_min_episodes: 10

@@ -1,9 +1,9 @@
 hydra:
   run:
-    dir: outputs/${env.name}_${algo.name}_seed${seed}/${hydra.job.override_dirname}
+    dir: /tmp/s10/lgp_grid/seed4
   sweep:
-    dir: results
-    subdir: ${env.name}_${algo.name}/seed${seed}
+    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${env.name}_${algo.name}_seed${seed}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
   sweeper:
@@ -104,26 +104,26 @@ hydra:
       - file
     disable_existing_loggers: false
   env: {}
-  mode: MULTIRUN
+  mode: RUN
   searchpath: []
   callbacks: {}
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=results
-    - hydra.sweep.subdir=${env.name}_${algo.name}/seed${seed}
-    - hydra.mode=MULTIRUN
+    - hydra.run.dir=/tmp/s10/lgp_grid/seed4
+    - hydra.mode=RUN
     task:
     - env=mountaincar
     - algo=lineargp
     - seed=4
-    - progress=False
+    - progress=false
+    - evolution.generations=25
   job:
     name: train
     chdir: false
-    override_dirname: ''
-    id: '4'
-    num: 4
+    override_dirname: evolution.generations=25
+    id: ???
+    num: ???
     config_name: config
     env_set: {}
     env_copy: []
@@ -151,7 +151,7 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/results/mountaincar_lineargp/seed4
+    output_dir: /tmp/s10/lgp_grid/seed4
     choices:
       target: hard
       algo: lineargp

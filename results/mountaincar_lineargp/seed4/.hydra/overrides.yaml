@@ -1,4 +1,5 @@
 - env=mountaincar
 - algo=lineargp
 - seed=4
-- progress=False
+- progress=false
+- evolution.generations=25
