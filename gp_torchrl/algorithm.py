@@ -176,6 +176,40 @@ class Algorithm:
                 return True
         return False
 
+    # --- the final validation (``final_validation``) ---
+    def final_candidate(self, ind) -> bool:
+        """Whether ``ind`` may stand beside the recommended pick in the final validation."""
+        return True
+
+    def final_candidates(self, population: Sequence, first, k: int) -> list:
+        """``first`` (the recommended pick), then the fittest others of ``population`` (highest
+        mean return, then the least complex; each distinct individual once, diverged ones and
+        those :meth:`final_candidate` rejects left out), ``k`` at most in all."""
+        chosen, seen = [first], {self.key(first)}
+        for ind in sorted(population, key=lambda ind: (-ind.fitness.values[0],
+                                                       ind.fitness.values[1])):  # stable
+            if len(chosen) >= k:
+                break
+            key = self.key(ind)
+            if key in seen or ind.fitness.values[0] <= DIVERGED_RETURN or not \
+                    self.final_candidate(ind):
+                continue
+            seen.add(key)
+            chosen.append(ind)
+        return chosen
+
+    def validate(self, candidates: Sequence, episodes: int) -> tuple:
+        """``candidates`` on ``episodes`` paired episodes each (common start states, one batch,
+        its env closed after): the one with the highest mean (then the least complex, then the
+        first), its place in ``candidates`` and that mean. Its returns and fitness stay those of
+        the run."""
+        results = self._assess_paired(candidates, episodes)
+        self.ctx.close((len(candidates), episodes))  # a shape of its own: not kept
+        means = [float(np.mean(returns)) for returns in results]
+        rank = max(range(len(candidates)), key=lambda i: (
+            means[i], -candidates[i].fitness.values[1], -i))
+        return candidates[rank], rank, means[rank]
+
     # --- the final pruning (``final_prune``) ---
     def smaller_variants(self, ind) -> list:
         """Every individual one edit smaller than ``ind``: in one of its (assessed) trees one

@@ -104,8 +104,9 @@ _BASELINE = {"reevaluation", "constant_search", "final_pick", "final_pick_share"
              "final_pick_min_episodes"}
 KNOWN_KEYS = {
     "": {"env", "algo", "buffer", "target", "seed", "device", "final_eval_episodes", "threads",
-         "progress", "logger", "evolution", "resume", "final_prune"},
+         "progress", "logger", "evolution", "resume", "final_prune", "final_validation"},
     "final_prune": {"episodes", "max_steps"},
+    "final_validation": {"candidates", "episodes"},
     "env": {"name", "id", "max_episode_steps"},
     "evolution": {"mu", "lambda_", "generations", "max_episodes", "max_frames", "cxpb", "mutpb",
                   "height_limit", "init_min_depth", "init_max_depth", "distinct_objectives"},
@@ -121,7 +122,8 @@ KNOWN_KEYS = {
 
 def _check_keys(cfg: DictConfig) -> None:
     nodes = {"": cfg, "env": cfg.env, "evolution": cfg.evolution,
-             f"algo@{cfg.algo.name}": cfg.algo, "final_prune": cfg.get("final_prune") or {}}
+             f"algo@{cfg.algo.name}": cfg.algo, "final_prune": cfg.get("final_prune") or {},
+             "final_validation": cfg.get("final_validation") or {}}
     for name, node in nodes.items():
         known = KNOWN_KEYS[name]
         unknown = sorted(set(node.keys()) - known)
@@ -208,6 +210,9 @@ def validate(cfg: DictConfig) -> None:
     if cfg.get("final_prune") is not None:
         _integer(cfg, "final_prune.episodes", minimum=0)
         _integer(cfg, "final_prune.max_steps")
+    if cfg.get("final_validation") is not None:
+        _integer(cfg, "final_validation.candidates", minimum=0)
+        _integer(cfg, "final_validation.episodes")
     _integer(cfg, "threads")
     evo = cfg.evolution
     _probability(cfg, "evolution.cxpb")
@@ -309,7 +314,8 @@ def make_logger(cfg: DictConfig, out_dir: Path):
 # keys that do not change what the generations compute: a finished run resumed with other values
 # only redoes its final outputs (e.g. another final pick or more final episodes)
 _NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo.final_pick",
-                    "algo.final_pick_share", "algo.final_pick_min_episodes", "final_prune")
+                    "algo.final_pick_share", "algo.final_pick_min_episodes", "final_prune",
+                    "final_validation")
 
 
 # the constant search's keys added after the search itself
@@ -459,9 +465,10 @@ def _log_row(generation: int, population: list, totals: dict, wall_s: float) -> 
 
 def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_dir: Path):
     """``pareto.json`` (the non-dominated set, each individual once) and ``best.json`` (the
-    recommended individual, pruned with ``final_prune`` if on, re-measured on
-    ``final_eval_episodes`` fresh episodes; a pruning's episodes, frames and time are in its
-    ``pruned`` record, not in ``stats.csv``)."""
+    recommended individual, checked against the next fittest with ``final_validation`` if on,
+    pruned with ``final_prune`` if on, re-measured on ``final_eval_episodes`` fresh episodes; the
+    episodes, frames and time of a validation and of a pruning are in their ``validated`` and
+    ``pruned`` records, not in ``stats.csv``)."""
     front = tools.sortNondominated(population, len(population), first_front_only=True)[0]
     front = sorted(front, key=lambda ind: (-ind.fitness.values[0], ind.fitness.values[1]))
     unique = {}
@@ -470,7 +477,23 @@ def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_
             unique.setdefault(algorithm.key(ind), ind)
     save_individuals(out_dir / "pareto.json", [algorithm.entry(ind) for ind in unique.values()])
     best = algorithm.recommend(population)
+    validated = None
+    validation = cfg.get("final_validation")
+    if validation is not None and validation.candidates > 1:
+        before, start = dict(algorithm.ctx.totals), time.perf_counter()
+        candidates = algorithm.final_candidates(population, best, validation.candidates)
+        rank, mean = 0, None  # a pick alone is not run
+        if len(candidates) > 1:
+            best, rank, mean = algorithm.validate(candidates, validation.episodes)
+        validated = {
+            "candidates": len(candidates), "rank": rank, "return_mean": mean,
+            "episodes": algorithm.ctx.totals["episodes"] - before["episodes"],
+            "frames": algorithm.ctx.totals["frames"] - before["frames"],
+            "wall_s": round(time.perf_counter() - start, 3),
+        }
     extra = {"fitness_return_mean": best.fitness.values[0]}
+    if validated is not None:
+        extra["validated"] = validated
     prune = cfg.get("final_prune")
     if prune is not None and prune.episodes > 0:
         before, start = dict(algorithm.ctx.totals), time.perf_counter()

@@ -249,6 +249,10 @@ class ReevaluatedAlgorithm(Algorithm):
         self._search_constants(pool, offsets, budget)
         return self.select(pool, evo.mu)
 
+    def final_candidate(self, ind) -> bool:
+        """At least ``algo.final_pick_min_episodes`` episodes (as the ``best`` pick asks)."""
+        return len(ind.returns) >= self.cfg.algo.final_pick_min_episodes
+
     def recommend(self, population: list):
         algo = self.cfg.algo
         return recommend(population, algo.final_pick, algo.final_pick_share,

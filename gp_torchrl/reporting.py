@@ -178,13 +178,15 @@ class Run:
 
     @property
     def totals(self) -> dict[str, float]:
-        """The last stats.csv row with best.json's final pruning added (its ``pruned`` record's
-        episodes, frames and wall_s: spent after that row)."""
+        """The last stats.csv row with best.json's final validation and pruning added (their
+        ``validated`` and ``pruned`` records' episodes, frames and wall_s: spent after that
+        row)."""
         totals = self.last
-        pruned = (self.best or {}).get("pruned") or {}
-        for key in ("episodes", "frames", "wall_s"):
-            if key in totals and _finite(pruned.get(key)):
-                totals[key] += pruned[key]
+        for record in ("validated", "pruned"):
+            after = (self.best or {}).get(record) or {}
+            for key in ("episodes", "frames", "wall_s"):
+                if key in totals and _finite(after.get(key)):
+                    totals[key] += after[key]
         return totals
 
 

@@ -3,8 +3,8 @@
 `python scripts/results_table.py results/` finds every run folder below the given ones (a folder
 with best.json and stats.csv), groups them by (env, algo) and prints a Markdown table: mean +- std
 over seeds of best.json's re-measured return and its complexity, episodes and frames used
-(stats.csv's last row, plus best.json's final pruning if it was pruned: its `pruned` record)
-and wall time.
+(stats.csv's last row, plus best.json's final validation and pruning where they ran: its
+`validated` and `pruned` records) and wall time.
 """
 
 from __future__ import annotations
@@ -31,16 +31,17 @@ def summarise(folder: Path) -> dict:
     best = json.loads((folder / "best.json").read_text())
     with (folder / "stats.csv").open() as f:
         last = list(csv.DictReader(f))[-1]
-    pruned = best.get("pruned") or {}  # the final pruning ran after stats.csv's last row
+    # the final validation and pruning ran after stats.csv's last row
+    after = [best.get(record) or {} for record in ("validated", "pruned")]
     return {
         "env": best["env"],
         "algo": best["algo"],
         "return": float(best["return_mean"]),
         "complexity": int(best["complexity"]),
         "final_episodes": int(best["episodes"]),
-        "episodes": int(last["episodes"]) + int(pruned.get("episodes", 0)),
-        "frames": int(last["frames"]) + int(pruned.get("frames", 0)),
-        "wall_s": float(last["wall_s"]) + float(pruned.get("wall_s", 0.0)),
+        "episodes": int(last["episodes"]) + sum(int(r.get("episodes", 0)) for r in after),
+        "frames": int(last["frames"]) + sum(int(r.get("frames", 0)) for r in after),
+        "wall_s": float(last["wall_s"]) + sum(float(r.get("wall_s", 0.0)) for r in after),
         "formula": best.get("formula"),
         "folder": folder,
     }
