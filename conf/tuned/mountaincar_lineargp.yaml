@@ -18,13 +18,19 @@ algo:
   # mutants by constant steps, half by the mutation. Without it every seed stopped at the
   # bang-bang "push with the velocity" (-117 to -136): the start direction needs a threshold on
   # the position near -0.49 that noisy selection does not climb to (README).
-  # 10 % of the others insert a term r = x + c or r = x * c whose new constant c comes as 32
-  # mutants at once, c evenly spaced over the constants' range 1 .. 10: the best of them stands
-  # for the insertion (the threshold needs c within about 0.05 of 1.49, README)
+  # 15 % of the others insert a term r = x + c or r = x * c whose new constant c comes as 96
+  # mutants at once, c evenly spaced over the constants' range 1 .. 10 (0.095 apart): the best
+  # of them stands for the insertion (the threshold needs c within about 0.05 of its value,
+  # README). 20 paired episodes a step (MountainCar's return hangs on the start position alone)
+  # pay for the larger grid.
   constant_search:
     top: 8
     steps: 4
-    episodes: 50
+    episodes: 20
     mutation_rate: 0.5
-    insert_rate: 0.1
-    insert_grid: 32
+    insert_rate: 0.15
+    insert_grid: 96
+# best.json: the pick and the 9 next fittest run 100 paired fresh episodes, the best mean is kept
+final_validation:
+  candidates: 10
+  episodes: 100
