@@ -3,7 +3,7 @@
 evolution:
   mu: 50
   lambda_: 50
-  generations: 25               # (50 before insert_grid)
+  generations: 50
 algo:
   init_min_length: 5           # Videau's 2..5 instruction programs shrink under deletion (0.6 vs
   init_max_length: 15          # insertion 0.3): seen stuck at one instruction and ~210 on CartPole
