@@ -1,6 +1,9 @@
 seed: 0
 device: cpu
 final_eval_episodes: 100
+final_validation:
+  candidates: 10
+  episodes: 100
 final_prune:
   episodes: 0
   max_steps: 20
@@ -11,7 +14,7 @@ resume: true
 evolution:
   mu: 50
   lambda_: 50
-  generations: 25
+  generations: 50
   max_episodes: null
   max_frames: null
   cxpb: 0.0
@@ -52,17 +55,17 @@ algo:
   constant_search:
     top: 8
     steps: 4
-    episodes: 50
+    episodes: 20
     mutants: 1
     rate: 0.7
     log_sigma: 0.5
     sigma: 0.1
     mutation_rate: 0.5
-    insert_rate: 0.1
+    insert_rate: 0.15
     shrink_rate: 0.0
     ties: accept
     max_complexity: null
-    insert_grid: 32
+    insert_grid: 96
   final_pick: best
   final_pick_share: 0.8
   final_pick_min_episodes: 10

@@ -1,11 +1,22 @@
 hydra:
   run:
-    dir: /tmp/s10/lgp_grid/seed0
+    dir: outputs/${env.name}_${algo.name}_seed${seed}/${hydra.job.override_dirname}
   sweep:
-    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra.job.num}_${env.name}_${algo.name}_seed${seed}
+    dir: results
+    subdir: ${env.name}_${algo.name}/seed${seed}
   launcher:
-    _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
+    _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
+    n_jobs: 2
+    backend: null
+    prefer: processes
+    require: null
+    verbose: 0
+    timeout: null
+    pre_dispatch: 2*n_jobs
+    batch_size: auto
+    temp_folder: null
+    max_nbytes: null
+    mmap_mode: r
   sweeper:
     _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
     max_batch_size: null
@@ -104,26 +115,27 @@ hydra:
       - file
     disable_existing_loggers: false
   env: {}
-  mode: RUN
+  mode: MULTIRUN
   searchpath: []
   callbacks: {}
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.run.dir=/tmp/s10/lgp_grid/seed0
-    - hydra.mode=RUN
+    - hydra.sweep.dir=results
+    - hydra.sweep.subdir=${env.name}_${algo.name}/seed${seed}
+    - hydra/launcher=local
+    - hydra.mode=MULTIRUN
     task:
     - env=mountaincar
     - algo=lineargp
     - seed=0
-    - progress=false
-    - evolution.generations=25
+    - progress=False
   job:
     name: train
     chdir: false
-    override_dirname: evolution.generations=25
-    id: ???
-    num: ???
+    override_dirname: ''
+    id: train_0
+    num: 0
     config_name: config
     env_set: {}
     env_copy: []
@@ -140,18 +152,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /tmp/s11/wt3
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/main/conf
+    - path: /tmp/s11/wt3/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /tmp/s10/lgp_grid/seed0
+    output_dir: /tmp/s11/wt3/results/mountaincar_lineargp/seed0
     choices:
       target: hard
       algo: lineargp
@@ -165,6 +177,6 @@ hydra:
       hydra/hydra_help: default
       hydra/help: default
       hydra/sweeper: basic
-      hydra/launcher: basic
+      hydra/launcher: local
       hydra/output: default
   verbose: false

@@ -1,5 +1,4 @@
 - env=mountaincar
 - algo=lineargp
 - seed=0
-- progress=false
-- evolution.generations=25
+- progress=False

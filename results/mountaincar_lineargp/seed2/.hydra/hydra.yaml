@@ -134,8 +134,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: ''
-    id: train_1
-    num: 1
+    id: train_2
+    num: 2
     config_name: config
     env_set: {}
     env_copy: []
@@ -152,18 +152,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /tmp/s11/wt3
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/main/conf
+    - path: /tmp/s11/wt3/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/results/mountaincar_lineargp/seed2
+    output_dir: /tmp/s11/wt3/results/mountaincar_lineargp/seed2
     choices:
       target: hard
       algo: lineargp

@@ -1,9 +1,9 @@
 hydra:
   run:
-    dir: /tmp/s10/lgp_grid/seed4
+    dir: outputs/${env.name}_${algo.name}_seed${seed}/${hydra.job.override_dirname}
   sweep:
-    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra.job.num}_${env.name}_${algo.name}_seed${seed}
+    dir: results
+    subdir: ${env.name}_${algo.name}/seed${seed}
   launcher:
     _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
   sweeper:
@@ -104,26 +104,26 @@ hydra:
       - file
     disable_existing_loggers: false
   env: {}
-  mode: RUN
+  mode: MULTIRUN
   searchpath: []
   callbacks: {}
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.run.dir=/tmp/s10/lgp_grid/seed4
-    - hydra.mode=RUN
+    - hydra.sweep.dir=results
+    - hydra.sweep.subdir=${env.name}_${algo.name}/seed${seed}
+    - hydra.mode=MULTIRUN
     task:
     - env=mountaincar
     - algo=lineargp
     - seed=4
-    - progress=false
-    - evolution.generations=25
+    - progress=False
   job:
     name: train
     chdir: false
-    override_dirname: evolution.generations=25
-    id: ???
-    num: ???
+    override_dirname: ''
+    id: '0'
+    num: 0
     config_name: config
     env_set: {}
     env_copy: []
@@ -140,18 +140,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /tmp/s11/wt3
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/main/conf
+    - path: /tmp/s11/wt3/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /tmp/s10/lgp_grid/seed4
+    output_dir: /tmp/s11/wt3/results/mountaincar_lineargp/seed4
     choices:
       target: hard
       algo: lineargp
