@@ -11,8 +11,8 @@ defaults:
 seed: 0
 device: cpu
 final_eval_episodes: 100   # best.json is re-measured on this many fresh episodes
-final_validation:          # before that, best.json's pick checked on fresh episodes (off at
-  candidates: 0            #   candidates 0): it and the next fittest (this many in all) run
+final_validation:          # before that, best.json's pick checked on fresh episodes (off below
+  candidates: 0            #   2 candidates): it and the next fittest (this many in all) run
   episodes: 100            #   this many paired episodes each, and the highest mean is the pick
 final_prune:               # then best.json's pick made smaller (off at episodes 0): each
   episodes: 0              #   step it and every variant one edit smaller run this many paired
