@@ -14,7 +14,7 @@ resume: true
 evolution:
   mu: 50
   lambda_: 50
-  generations: 50
+  generations: 25
   max_episodes: null
   max_frames: null
   cxpb: 0.0
@@ -61,7 +61,7 @@ algo:
     log_sigma: 0.5
     sigma: 0.1
     mutation_rate: 0.5
-    insert_rate: 0.15
+    insert_rate: 0.3
     shrink_rate: 0.0
     ties: accept
     max_complexity: null

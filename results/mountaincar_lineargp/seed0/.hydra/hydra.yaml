@@ -152,18 +152,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /tmp/s11/wt3
+    cwd: /tmp/s12/wt
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /tmp/s11/wt3/conf
+    - path: /tmp/s12/wt/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /tmp/s11/wt3/results/mountaincar_lineargp/seed0
+    output_dir: /tmp/s12/wt/results/mountaincar_lineargp/seed0
     choices:
       target: hard
       algo: lineargp

@@ -5,7 +5,18 @@ hydra:
     dir: results
     subdir: ${env.name}_${algo.name}/seed${seed}
   launcher:
-    _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
+    _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
+    n_jobs: 2
+    backend: null
+    prefer: processes
+    require: null
+    verbose: 0
+    timeout: null
+    pre_dispatch: 2*n_jobs
+    batch_size: auto
+    temp_folder: null
+    max_nbytes: null
+    mmap_mode: r
   sweeper:
     _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
     max_batch_size: null
@@ -112,6 +123,7 @@ hydra:
     hydra:
     - hydra.sweep.dir=results
     - hydra.sweep.subdir=${env.name}_${algo.name}/seed${seed}
+    - hydra/launcher=local
     - hydra.mode=MULTIRUN
     task:
     - env=mountaincar
@@ -122,8 +134,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: ''
-    id: '0'
-    num: 0
+    id: train_4
+    num: 4
     config_name: config
     env_set: {}
     env_copy: []
@@ -140,18 +152,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /tmp/s11/wt3
+    cwd: /tmp/s12/wt
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /tmp/s11/wt3/conf
+    - path: /tmp/s12/wt/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /tmp/s11/wt3/results/mountaincar_lineargp/seed4
+    output_dir: /tmp/s12/wt/results/mountaincar_lineargp/seed4
     choices:
       target: hard
       algo: lineargp
@@ -165,6 +177,6 @@ hydra:
       hydra/hydra_help: default
       hydra/help: default
       hydra/sweeper: basic
-      hydra/launcher: basic
+      hydra/launcher: local
       hydra/output: default
   verbose: false
