@@ -51,7 +51,7 @@ from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS
 
 _FLOAT64 = torch.float64
 
-__all__ = ["NATIVE_OPS", "NativeProgram", "build_program", "enabled", "load"]
+__all__ = ["NATIVE_OPS", "DataPointer", "NativeProgram", "build_program", "enabled", "load"]
 
 ENV_VAR = "GP_TORCHRL_NATIVE"
 
@@ -805,6 +805,22 @@ class NativeProgram:
     def __setstate__(self, state):  # copies and unpickled programs hold new arrays
         self.__dict__.update(state)
         self._pointers()
+
+
+class DataPointer:
+    """``array.ctypes.data`` with the last array's value kept: reading ``ndarray.ctypes`` costs
+    about a microsecond, and the loops of an assessment pass the same observation buffer at
+    every step. The array is held, so the same object means the same memory."""
+
+    __slots__ = ("array", "pointer")
+
+    def __init__(self):
+        self.array, self.pointer = None, 0
+
+    def __call__(self, array: np.ndarray) -> int:
+        if array is not self.array:
+            self.array, self.pointer = array, array.ctypes.data
+        return self.pointer
 
 
 def build_program(raw, op_names: Sequence[str], arities: np.ndarray, c_max: int,

@@ -114,11 +114,23 @@ class _LaneSyncVectorEnv(SyncVectorEnv):
     While ``step_mask`` (``[n_lanes]`` bool numpy array) is set, ``step`` only steps the lanes where
     it is True; a paused lane keeps its observation and returns reward 0, not terminated, not
     truncated. This is what keeps frozen lanes (individuals past their episode quota) from
-    costing simulator time.
+    costing simulator time. The mask is read when it is set (a loop that keeps one mask for
+    many steps sets it once); to change it, set a new one.
     """
 
-    step_mask: np.ndarray | None = None
+    _step_mask: np.ndarray | None = None
+    _step_lanes: list[int] | None = None  # the lanes the mask steps; None: all of them
     _obs_filled = False
+
+    @property
+    def step_mask(self) -> np.ndarray | None:
+        return self._step_mask
+
+    @step_mask.setter
+    def step_mask(self, mask: np.ndarray | None) -> None:
+        self._step_mask = mask
+        lanes = None if mask is None else np.flatnonzero(mask)
+        self._step_lanes = None if lanes is None or len(lanes) == mask.size else lanes.tolist()
 
     def reset(self, *, seed=None, options=None):
         if not self._obs_filled:  # a masked reset restacks every lane, also one never reset
@@ -129,8 +141,8 @@ class _LaneSyncVectorEnv(SyncVectorEnv):
         return super().reset(seed=seed, options=options)
 
     def step(self, actions):
-        mask = self.step_mask
-        if mask is None or mask.all():
+        lanes = self._step_lanes
+        if lanes is None:
             return super().step(actions)
         # the paused lanes: reward 0, not terminated, not truncated, their observation kept
         self._rewards.fill(0.0)
@@ -140,7 +152,7 @@ class _LaneSyncVectorEnv(SyncVectorEnv):
         # a Box observation is written row by row, only for the lanes that stepped, rather than
         # restacked for all lanes
         rows = isinstance(self.single_observation_space, gym.spaces.Box)
-        for i in np.flatnonzero(mask).tolist():
+        for i in lanes:
             if self._autoreset_envs[i]:
                 raise AssertionError("step on a done lane without a reset")
             (
@@ -625,7 +637,8 @@ class _LaneAccounts:
         self.started = self.active.sum(1)
         self.completed = np.zeros(k, dtype=np.int64)
         self.lane_return = np.zeros((k, n), dtype=np.float64)
-        self.lane_length = np.zeros((k, n), dtype=np.int64)
+        self.steps = 0  # updates so far; a lane's episode length is steps - lane_start
+        self.lane_start = np.zeros((k, n), dtype=np.int64)
         self.returns = np.full((k, n_slots), np.nan, dtype=np.float64)
         self.lengths = np.zeros((k, n_slots), dtype=np.int64)
         self.frames = 0
@@ -635,21 +648,25 @@ class _LaneAccounts:
         """One step: ``reward`` (float32), ``done`` ``[K, N]``. Returns the ``[K, N]`` lanes that
         start a new episode (to be reset), or None when no counted episode ended."""
         active = self.active
-        self.lane_return += np.where(active, reward, 0.0)
-        self.lane_length += active
+        # (the few ops of a step where no episode ends: most steps, and on narrow steps each
+        # numpy call counts; np.count_nonzero costs a fraction of ndarray.any)
+        np.add(self.lane_return, reward, out=self.lane_return, where=active)
+        self.steps += 1
         self.frames += self.n_active
+        if not np.count_nonzero(done):
+            return None
         ended = done & active
-        if not ended.any():
+        if not np.count_nonzero(ended):
             return None
         rows, lanes = np.nonzero(ended)
         slots = self.slot[rows, lanes]
         self.returns[rows, slots] = self.lane_return[rows, lanes]
-        self.lengths[rows, slots] = self.lane_length[rows, lanes]
+        self.lengths[rows, slots] = self.steps - self.lane_start[rows, lanes]
         self.completed += ended.sum(1)
         self.lane_return[ended] = 0.0
-        self.lane_length[ended] = 0
         rank = ended.cumsum(1) - 1  # rank of an ended lane among its individual's
         restart = ended & (rank < (self.quota - self.started)[:, None])
+        self.lane_start[restart] = self.steps
         self.slot = np.where(restart, self.started[:, None] + rank, self.slot)
         self.started += restart.sum(1)
         self.active = (active & ~ended) | restart
@@ -662,6 +679,7 @@ class _LaneAccounts:
         first = np.searchsorted(rows, rows)  # the first pair of each row
         self.slot[rows, lanes] = self.started[rows] + np.arange(len(rows)) - first
         self.started += np.bincount(rows, minlength=len(self.started))
+        self.lane_start[rows, lanes] = self.steps
         self.active = self.active.copy()  # (a mask handed out before stays as it was)
         self.active[rows, lanes] = True
         self.n_active = int(self.active.sum())
@@ -715,7 +733,7 @@ def _assess_direct(vec: _LaneSyncVectorEnv, policy, accounts: _LaneAccounts, k: 
     copy, vec.copy = vec.copy, False  # each observation is read before the next step
     try:
         obs, _ = vec.reset()
-        steps = 0
+        steps, active = 0, None
         while accounts.n_active:
             _check_steps(steps, max_steps)
             if array_chain is not None:
@@ -727,12 +745,14 @@ def _assess_direct(vec: _LaneSyncVectorEnv, policy, accounts: _LaneAccounts, k: 
                 observation = torch.as_tensor(obs, dtype=torch.float32).reshape(k, n, -1)
                 td.set("observation", observation)
                 actions = policy(td).get("action").reshape(-1).cpu().numpy()
-            vec.step_mask = accounts.active.reshape(-1)
+            if vec.step_mask is None or accounts.active is not active:  # (set once per mask)
+                active = accounts.active
+                vec.step_mask = active.reshape(-1)
             obs, reward, terminated, truncated, _ = vec.step(actions)
             # rewards pass through float32 as torchrl's reward spec makes them
             restart = accounts.update(reward.astype(np.float32).reshape(k, n),
                                       (terminated | truncated).reshape(k, n))
-            if restart is not None and restart.any():
+            if restart is not None and np.count_nonzero(restart):
                 vec.step_mask = None
                 obs, _ = vec.reset(options={"reset_mask": restart.reshape(-1)})
             steps += 1

@@ -867,13 +867,14 @@ class Forest(nn.Module):
                  program.n_trees, self.n_outputs, program.n_slots, self.n_inputs, rows,
                  max(1, int(self.native_chunk)), constants.data_ptr(), program.literals_ptr)
         eps = (DIV_EPS, LOG_EPS, EXP_MAX)
+        out_ptr, obs_ptr = out.ctypes.data, _native.DataPointer()
 
         def forward(observation: np.ndarray) -> np.ndarray:
             observation = np.ascontiguousarray(observation, dtype=dtype)
             if observation.shape != shape:
                 raise ValueError(f"expected observations of shape {shape}, got "
                                  f"{observation.shape}")
-            module.evaluate(*fixed, observation.ctypes.data, True, out.ctypes.data, *eps)
+            module.evaluate(*fixed, obs_ptr(observation), True, out_ptr, *eps)
             return out
 
         forward.constants = constants  # (kept alive with the function)

@@ -1077,14 +1077,14 @@ class ProgramBatch(nn.Module):
         fixed = (dtype is np.float64, code.ctypes.data, start.ctypes.data, self.n_programs,
                  self.n_registers, self.n_calc, self.n_inputs, self.n_outputs, rows,
                  bool(self.threshold), values.ctypes.data)
+        out_ptr, obs_ptr = out.ctypes.data, _native.DataPointer()
 
         def forward(observation: np.ndarray) -> np.ndarray:
             observation = np.ascontiguousarray(observation, dtype=dtype)
             if observation.shape != shape:
                 raise ValueError(f"expected observations of shape {shape}, got "
                                  f"{observation.shape}")
-            module.evaluate_lgp(*fixed, observation.ctypes.data, out.ctypes.data, DIV_EPS,
-                                REGISTER_LIMIT)
+            module.evaluate_lgp(*fixed, obs_ptr(observation), out_ptr, DIV_EPS, REGISTER_LIMIT)
             return out
 
         forward.arrays = (code, start, values)  # (kept alive with the function)

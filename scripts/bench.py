@@ -1514,13 +1514,27 @@ def _baseline_populations(algorithm, k: int, env_name: str, algo: str) -> dict[s
     return populations
 
 
-def _frames_per_second(fn: Callable[[], int], min_time: float) -> tuple[float, float]:
-    """(frames/s, frames per call) of calling ``fn`` (returns its frames) for ``min_time`` s."""
-    frames, calls, t0 = 0, 0, time.perf_counter()
-    while time.perf_counter() - t0 < min_time:
-        frames += fn()
-        calls += 1
-    return frames / (time.perf_counter() - t0), frames / calls
+BASELINE_SLICES = 10  # ours and raw alternate this many times within one repeat
+
+
+def _paired_rates(ours: Callable[[], int], raw: Callable[[], int], min_time: float,
+                  slices: int = BASELINE_SLICES) -> tuple[float, float, float]:
+    """(ours frames/s, raw frames/s, ours frames per call): ``ours`` and ``raw`` (each returns
+    its frames) called in turn for ``min_time / slices`` s each, ``slices`` times, so that the
+    shared machine's changes of speed, which last seconds, fall on both alike."""
+    totals = {"ours": [0, 0.0, 0], "raw": [0, 0.0, 0]}  # frames, seconds, calls
+    for _ in range(slices):
+        for name, fn in (("ours", ours), ("raw", raw)):
+            total, t0 = totals[name], time.perf_counter()
+            while True:
+                total[0] += fn()
+                total[2] += 1
+                elapsed = time.perf_counter() - t0
+                if elapsed >= min_time / slices:
+                    break
+            total[1] += elapsed
+    (frames, seconds, calls), (raw_frames, raw_seconds, _) = totals["ours"], totals["raw"]
+    return frames / seconds, raw_frames / raw_seconds, frames / calls
 
 
 def _bench_baseline_env(name: str, args, min_time: float) -> tuple[list, list]:
@@ -1562,14 +1576,15 @@ def _bench_baseline_env(name: str, args, min_time: float) -> tuple[list, list]:
             return assess(env, policy, 1).frames
 
         ours()  # warm-up
-        ours_rates, raw_rates, per_call = [], [], []
-        for _ in range(args.repeats):  # interleaved repeats
-            rate, frames = _frames_per_second(ours, min_time)
+        ours_rates, raw_rates, ratios, per_call = [], [], [], []
+        for _ in range(args.repeats):
+            rate, raw_rate, frames = _paired_rates(ours, raw, min_time)
             ours_rates.append(rate)
+            raw_rates.append(raw_rate)
+            ratios.append(rate / raw_rate)
             per_call.append(frames)
-            raw_rates.append(_frames_per_second(raw, min_time)[0])
         ours_rate, raw_rate = statistics.median(ours_rates), statistics.median(raw_rates)
-        ratio = ours_rate / raw_rate
+        ratio = statistics.median(ratios)  # of the repeats' own ratios
         rows.append([cfg.env.id, label, f"K={k}", f"{ours_rate:,.0f}", f"{raw_rate:,.0f}",
                      f"{ratio:.2f}x", f">= {BASELINE_TARGET:g}x",
                      f"**{'PASS' if ratio >= BASELINE_TARGET else 'FAIL'}**"])
@@ -1594,7 +1609,9 @@ def bench_baselines(args) -> int:
             notes += [f"{algo}: {note}" for note in env_notes]
     print(f"{' and '.join(algos)} assessment (1 episode per individual, K lanes, greedy, exact "
           f"episode accounting) vs raw gymnasium SyncVectorEnv of K lanes (random actions, "
-          f"autoreset), medians of {args.repeats} interleaved repeats of >= {min_time} s")
+          f"autoreset); each of {args.repeats} repeats alternates the two {BASELINE_SLICES} "
+          f"times for >= {min_time / BASELINE_SLICES:g} s each; the medians of the repeats' "
+          f"rates, and of their ratios")
     for note in notes:
         print(f"- {note}")
     print_table(["algo", "env", "population", "lanes", "assess frames/s", "raw frames/s",
