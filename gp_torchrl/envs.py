@@ -687,7 +687,7 @@ class _LaneAccounts:
 
 def _quota(n_episodes: int | Tensor, k: int) -> np.ndarray:
     """``[K]`` int64 quotas (as :class:`EpisodeTracker` takes them)."""
-    quota = np.array(torch.as_tensor(n_episodes, dtype=torch.long).expand(k).cpu())
+    quota = np.array(torch.as_tensor(n_episodes, dtype=torch.long).expand(k).cpu().numpy())
     if (quota < 0).any():
         raise ValueError(f"episode quotas must be >= 0, got {quota.tolist()}")
     return quota
