@@ -1517,23 +1517,27 @@ def _baseline_populations(algorithm, k: int, env_name: str, algo: str) -> dict[s
 BASELINE_SLICES = 10  # ours and raw alternate this many times within one repeat
 
 
+def _run_for(fn: Callable[[], int], seconds: float) -> tuple[int, int, float]:
+    """(frames, calls, elapsed s) of calling ``fn`` (returns its frames) for ``seconds``."""
+    frames, calls, t0 = 0, 0, time.perf_counter()
+    while True:
+        frames += fn()
+        calls += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= seconds:
+            return frames, calls, elapsed
+
+
 def _paired_rates(ours: Callable[[], int], raw: Callable[[], int], min_time: float,
                   slices: int = BASELINE_SLICES) -> tuple[float, float, float]:
     """(ours frames/s, raw frames/s, ours frames per call): ``ours`` and ``raw`` (each returns
     its frames) called in turn for ``min_time / slices`` s each, ``slices`` times, so that the
     shared machine's changes of speed, which last seconds, fall on both alike."""
-    totals = {"ours": [0, 0.0, 0], "raw": [0, 0.0, 0]}  # frames, seconds, calls
+    ours_total, raw_total = np.zeros(3), np.zeros(3)  # frames, calls, seconds
     for _ in range(slices):
-        for name, fn in (("ours", ours), ("raw", raw)):
-            total, t0 = totals[name], time.perf_counter()
-            while True:
-                total[0] += fn()
-                total[2] += 1
-                elapsed = time.perf_counter() - t0
-                if elapsed >= min_time / slices:
-                    break
-            total[1] += elapsed
-    (frames, seconds, calls), (raw_frames, raw_seconds, _) = totals["ours"], totals["raw"]
+        ours_total += _run_for(ours, min_time / slices)
+        raw_total += _run_for(raw, min_time / slices)
+    (frames, calls, seconds), (raw_frames, _, raw_seconds) = ours_total, raw_total
     return frames / seconds, raw_frames / raw_seconds, frames / calls
 
 
