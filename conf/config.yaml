@@ -2,11 +2,13 @@
 defaults:
   - _self_              # first: the groups below (an algo's evolution sizes, tuned files) override it
   - env: cartpole
+  - teacher: null       # algo=distill's neural teacher (conf/teacher: ppo, dqn, file)
   - algo: gpdqn
   - buffer: ${env}      # the environment's best buffer (conf/buffer/<env>.yaml); or none, individual, shared
   - target: hard
   # per-environment best settings (conf/tuned/<env>_<algo>.yaml), applied over the defaults above
   - optional tuned: ${env}_${algo}
+  - optional teacher/tuned@teacher: ${teacher}_${env}   # per-environment teacher settings
 
 seed: 0
 device: cpu

@@ -38,8 +38,9 @@ SEED_CALLS = 10_000_000  # env calls per run seed: training call c uses 2 * seed
 class RunContext:
     """Env lanes, seeds and counters of one run (``cfg``: the run's config)."""
 
-    def __init__(self, cfg: DictConfig, n_inputs: int, n_actions: int):
+    def __init__(self, cfg: DictConfig, n_inputs: int, n_actions: int, out_dir=None):
         self.cfg = cfg
+        self.out_dir = out_dir  # the run folder (None: no files, e.g. in tests)
         self.env_id = cfg.env.id
         self.max_episode_steps = cfg.env.max_episode_steps
         self.device = cfg.device
@@ -77,10 +78,11 @@ class RunContext:
         self.totals["diverged"] += int(diverged)
 
     def assess(self, policy, k: int, lanes: int, quota: int | torch.Tensor, *,
-               common: bool = False) -> Assessment:
+               common: bool = False, observe=None) -> Assessment:
         """Greedy episodes of ``k`` individuals (``policy`` reads ``[k, lanes, n]``), counted;
-        ``common``: on common start states (lane j of every individual seeded alike)."""
-        result = assess(self.lanes(k, lanes, common=common), policy, quota)
+        ``common``: on common start states (lane j of every individual seeded alike);
+        ``observe``: see :func:`~gp_torchrl.envs.assess`."""
+        result = assess(self.lanes(k, lanes, common=common), policy, quota, observe=observe)
         self.count(result.episodes, result.frames)
         return result
 
@@ -273,6 +275,23 @@ class Algorithm:
         forest = Forest([ind.assessed_trees for ind in individuals], self.pset,
                         device=self.ctx.device)
         return make_policy_actor(forest)
+
+    # --- state beyond the population (e.g. a dataset), and best.json's extras ---
+    def checkpoint_state(self, out_dir, generation: int) -> dict | None:
+        """What the checkpoint of ``generation`` holds beside the population (JSON; large data
+        in files of its own in ``out_dir``, named and hashed here). None: nothing."""
+        return None
+
+    def restore_state(self, state: dict, out_dir) -> None:
+        """Take back what :meth:`checkpoint_state` wrote (``ValueError``: it does not fit)."""
+
+    def final_recorder(self):
+        """An ``observe`` callback for best.json's fresh episodes, or None."""
+        return None
+
+    def final_report(self, best, recorder) -> dict:
+        """Entries best.json adds (after its fresh episodes, seen by :meth:`final_recorder`)."""
+        return {}
 
     # --- files ---
     def key(self, ind) -> tuple:

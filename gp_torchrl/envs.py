@@ -43,6 +43,7 @@ reseeds the vector env with ``s + i`` for sub-env i.)
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from copy import deepcopy
 from dataclasses import dataclass
 from typing import Any
@@ -537,6 +538,7 @@ def assess(
     *,
     max_steps: int | None = None,
     direct: bool = True,
+    observe: Callable[[np.ndarray, np.ndarray], None] | None = None,
 ) -> Assessment:
     """Run ``policy`` greedily on ``env`` until each individual has exactly its episodes.
 
@@ -557,6 +559,10 @@ def assess(
     equal), several times faster. Only the lanes that start another episode are reset (lanes
     done with their individual's quota are left for the next full reset). Any other env takes
     the torchrl loop.
+
+    ``observe`` (optional): called before every step with the ``[K*N, n]`` float32
+    observations and the ``[K, N]`` bool mask of the lanes that step on them (the states the
+    policy visits in counted episodes, e.g. for DAgger); it must copy what it keeps.
     """
     k, n = _lane_shape(env)
     on_cpu = env.device is None or env.device.type == "cpu"
@@ -564,12 +570,12 @@ def assess(
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         if vec is not None:
             accounts = _LaneAccounts(k, n, _quota(n_episodes, k))
-            _assess_direct(vec, policy, accounts, k, n, max_steps)
+            _assess_direct(vec, policy, accounts, k, n, max_steps, observe)
             return Assessment(returns=torch.from_numpy(accounts.returns),
                               lengths=torch.from_numpy(accounts.lengths),
                               frames=accounts.frames)
         tracker = EpisodeTracker(k, n, n_episodes, device=env.device or "cpu")
-        _assess_torchrl(env, policy, tracker, max_steps)
+        _assess_torchrl(env, policy, tracker, max_steps, observe)
     return Assessment(
         returns=tracker.returns.cpu(), lengths=tracker.lengths.cpu(), frames=int(tracker.frames)
     )
@@ -580,11 +586,16 @@ def _check_steps(steps: int, max_steps: int | None) -> None:
         raise RuntimeError(f"assess: quotas not met after {max_steps} steps")
 
 
-def _assess_torchrl(env: EnvBase, policy, tracker: EpisodeTracker, max_steps) -> None:
+def _assess_torchrl(env: EnvBase, policy, tracker: EpisodeTracker, max_steps,
+                    observe=None) -> None:
     steps = 0
     td = env.reset()
     while not tracker.finished:
         _check_steps(steps, max_steps)
+        if observe is not None:
+            observation = td["observation"]
+            observe(observation.reshape(-1, observation.shape[-1]).cpu().numpy(),
+                    tracker.active.cpu().numpy())
         td = policy(td)
         td.set("_step", tracker.active)  # frozen lanes are paused, not simulated
         td, td_next = env.step_and_maybe_reset(td)
@@ -719,7 +730,7 @@ def _array_chain(policy, n: int):
 
 
 def _assess_direct(vec: _LaneSyncVectorEnv, policy, accounts: _LaneAccounts, k: int, n: int,
-                   max_steps) -> None:
+                   max_steps, observe=None) -> None:
     """:func:`assess`'s loop on the vector env itself (what torchrl's loop does, minus its
     per-call machinery): a full reset, then per step the policy on a ``[K, N]`` tensordict (or,
     for a chain of plain modules, on the observation tensor itself, :func:`_tensor_chain`, or
@@ -736,6 +747,8 @@ def _assess_direct(vec: _LaneSyncVectorEnv, policy, accounts: _LaneAccounts, k: 
         steps, active = 0, None
         while accounts.n_active:
             _check_steps(steps, max_steps)
+            if observe is not None:
+                observe(obs.astype(np.float32, copy=False), accounts.active)
             if array_chain is not None:
                 actions = array_chain(obs.astype(np.float32, copy=False))
             elif chain is not None:

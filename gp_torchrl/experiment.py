@@ -33,12 +33,14 @@ from torchrl.record.loggers import get_logger
 
 from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
 from gp_torchrl.constant_search import ConstantSearchSettings, constant_search_settings
+from gp_torchrl.distill import FIT_LOSSES, FIT_WEIGHTS, DaggerSettings, Distill, FitSettings
 from gp_torchrl.envs import assess, make_lanes, reseed
 from gp_torchrl.export import save_individuals
-from gp_torchrl.gpdqn import GPDQN, dqn_settings
+from gp_torchrl.gpdqn import GPDQN, _settings, dqn_settings
 from gp_torchrl.lineargp import LinearGP, make_spec, make_toolbox
 from gp_torchrl.primitives import resolve_names
 from gp_torchrl.reevaluation import reevaluation_settings
+from gp_torchrl.teacher import TeacherError, load_teacher
 from gp_torchrl.treegp import TreeGP
 
 __all__ = ["ConfigError", "STATS_COLUMNS", "run"]
@@ -105,6 +107,17 @@ _BASELINE = {"reevaluation", "constant_search", "final_pick", "final_pick_share"
 KNOWN_KEYS = {
     "": {"env", "algo", "buffer", "target", "seed", "device", "final_eval_episodes", "threads",
          "progress", "logger", "evolution", "resume", "final_prune", "final_validation"},
+    "@distill": {"teacher"},  # (top-level keys of algo=distill alone)
+    "teacher@ppo": {"kind", "hidden", "activation", "envs", "steps", "minibatch", "epochs", "lr",
+                    "gamma", "gae_lambda", "clip", "entropy", "critic_coeff", "grad_clip",
+                    "max_frames", "eval_every", "eval_episodes", "stop_return", "final_episodes",
+                    "target_return"},
+    "teacher@dqn": {"kind", "hidden", "activation", "envs", "steps", "updates", "batch_size",
+                    "buffer_size", "learning_starts", "lr", "gamma", "loss", "target_interval",
+                    "eps_start", "eps_end", "eps_frames", "grad_clip", "max_frames",
+                    "eval_every", "eval_episodes", "stop_return", "final_episodes",
+                    "target_return"},
+    "teacher@file": {"kind", "path", "target_return"},
     "final_prune": {"episodes", "max_steps"},
     "final_validation": {"candidates", "episodes"},
     "env": {"name", "id", "max_episode_steps"},
@@ -114,6 +127,9 @@ KNOWN_KEYS = {
                                 "lane_pool", "train_survivors", "reassess_episodes", "lamarckian",
                                 "constant_relative", "constant_search", "dqn"},
     "algo@treegp": _TREE_ALGO | _BASELINE | {"node_replacement_rate"},
+    "algo@distill": _TREE_ALGO | {"eval_episodes", "lanes_per_individual", "train_survivors",
+                                  "reassess_episodes", "lamarckian", "constant_relative",
+                                  "constant_search", "fit", "dagger"},
     "algo@lineargp": _BASELINE | {"name", "operators", "calculation_registers", "constants",
                                   "init_min_length", "init_max_length", "max_length",
                                   "tournament_size", "mutation"},
@@ -124,8 +140,16 @@ def _check_keys(cfg: DictConfig) -> None:
     nodes = {"": cfg, "env": cfg.env, "evolution": cfg.evolution,
              f"algo@{cfg.algo.name}": cfg.algo, "final_prune": cfg.get("final_prune") or {},
              "final_validation": cfg.get("final_validation") or {}}
+    teacher = cfg.get("teacher")
+    if cfg.algo.name == "distill":
+        kind = teacher.get("kind") if isinstance(teacher, DictConfig) else None
+        if f"teacher@{kind}" not in KNOWN_KEYS:
+            raise ConfigError(f"algo=distill needs a teacher: teacher=ppo, dqn or file (got "
+                              f"kind {kind!r})")
+        nodes[f"teacher@{kind}"] = teacher
     for name, node in nodes.items():
-        known = KNOWN_KEYS[name]
+        known = KNOWN_KEYS[name] | (KNOWN_KEYS.get(f"@{cfg.algo.name}", set()) if not name
+                                    else set())
         unknown = sorted(set(node.keys()) - known)
         if unknown:
             where = name.split("@")[0] or "the top level"
@@ -162,6 +186,51 @@ def _check_gpdqn(cfg: DictConfig) -> None:
         dqn_settings(cfg)
     except (KeyError, TypeError) as error:
         raise ConfigError(str(error).strip("'\"")) from None
+
+
+def _check_distill(cfg: DictConfig) -> None:
+    for key in ("algo.lanes_per_individual", "algo.eval_episodes"):
+        _integer(cfg, key)
+    if cfg.algo.get("reassess_episodes") is not None:
+        _integer(cfg, "algo.reassess_episodes", minimum=0)
+    try:
+        fit = _settings(FitSettings, cfg.algo.fit, "algo.fit")
+        _settings(DaggerSettings, cfg.algo.dagger, "algo.dagger")
+    except (KeyError, TypeError) as error:
+        raise ConfigError(str(error).strip("'\"")) from None
+    if fit.loss not in FIT_LOSSES:
+        raise ConfigError(f"unknown algo.fit.loss {fit.loss!r}: {', '.join(FIT_LOSSES)}")
+    if fit.weight not in FIT_WEIGHTS:
+        raise ConfigError(f"unknown algo.fit.weight {fit.weight!r}: {', '.join(FIT_WEIGHTS)}")
+    for key in ("algo.fit.batch_size", "algo.dagger.capacity", "algo.dagger.states_per_generation"):
+        _integer(cfg, key)
+    for key in ("algo.fit.steps", "algo.dagger.teacher_episodes"):
+        _integer(cfg, key, minimum=0)
+    for key in ("algo.fit.lr", "algo.fit.grad_clip", "algo.fit.temperature"):
+        value = OmegaConf.select(cfg, key)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value < 1e30:
+            raise ConfigError(f"{key} must be a finite number > 0, got {value!r}")
+    teacher = cfg.teacher
+    if teacher.kind == "file":
+        n_inputs, n_actions = probe_env(cfg.env.id)
+        try:
+            load_teacher(teacher.path, env_id=cfg.env.id, n_inputs=n_inputs, n_actions=n_actions)
+        except TeacherError as error:
+            raise ConfigError(f"teacher.path: {error}") from None
+        return
+    for key in ("teacher.envs", "teacher.steps", "teacher.max_frames", "teacher.eval_every",
+                "teacher.eval_episodes"):
+        _integer(cfg, key)
+    _integer(cfg, "teacher.final_episodes", minimum=0)
+    if teacher.kind == "ppo":
+        _integer(cfg, "teacher.minibatch")
+        _integer(cfg, "teacher.epochs")
+        if teacher.minibatch > teacher.envs * teacher.steps:
+            raise ConfigError("teacher.minibatch must be at most teacher.envs * teacher.steps")
+    if not list(teacher.hidden) or not all(isinstance(h, int) and h >= 1 for h in teacher.hidden):
+        raise ConfigError(f"teacher.hidden must be a list of integers >= 1, got {teacher.hidden}")
+    if teacher.activation not in ("tanh", "relu"):
+        raise ConfigError(f"unknown teacher.activation {teacher.activation!r}: tanh or relu")
 
 
 def _check_baseline(cfg: DictConfig) -> None:
@@ -225,7 +294,7 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError("crossover needs at least 2 parents: set evolution.mu >= 2 or cxpb=0")
     if cfg.logger not in ("csv", "tensorboard", "wandb", "", None):
         raise ConfigError(f"unknown logger {cfg.logger!r}: csv, tensorboard, wandb or ''")
-    if cfg.algo.name in ("gpdqn", "treegp"):
+    if cfg.algo.name in ("gpdqn", "treegp", "distill"):
         _check_primitives(cfg)
         for key in ("evolution.height_limit", "evolution.init_min_depth"):
             _integer(cfg, key, minimum=0)
@@ -240,6 +309,8 @@ def validate(cfg: DictConfig) -> None:
                           "constant registers); trees have none: set it to 0")
     if cfg.algo.name == "gpdqn":
         _check_gpdqn(cfg)
+    elif cfg.algo.name == "distill":
+        _check_distill(cfg)
     else:
         _check_baseline(cfg)
     if cfg.algo.name == "lineargp":
@@ -268,15 +339,19 @@ def _check_episode_budget(cfg: DictConfig) -> None:
 
 
 # --- outputs ------------------------------------------------------------------------------------
-def _atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path``, fsync it, then rename it over
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary file beside ``path``, fsync it, then rename it over
     ``path``: a kill at any moment leaves either the old file or the new one."""
     tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("w") as f:
-        f.write(text)
+    with tmp.open("wb") as f:
+        f.write(data)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    _atomic_write_bytes(path, text.encode())
 
 
 class StatsWriter:
@@ -443,7 +518,8 @@ def _past_budget(checkpoint: dict, cfg: DictConfig) -> str | None:
 
 
 # --- the run --------------------------------------------------------------------------------------
-ALGORITHMS: dict[str, type[Algorithm]] = {"gpdqn": GPDQN, "treegp": TreeGP, "lineargp": LinearGP}
+ALGORITHMS: dict[str, type[Algorithm]] = {"gpdqn": GPDQN, "treegp": TreeGP, "lineargp": LinearGP,
+                                          "distill": Distill}
 
 
 def _log_row(generation: int, population: list, totals: dict, wall_s: float) -> dict:
@@ -510,11 +586,15 @@ def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_
         lanes = min(cfg.final_eval_episodes, 50)
         env = make_lanes(cfg.env.id, 1, lanes, seed=0, max_episode_steps=cfg.env.max_episode_steps)
         reseed(env, algorithm.ctx.final_seed())  # seeds disjoint from every training call
-        result = assess(env, algorithm.policy([best]), cfg.final_eval_episodes)
+        recorder = algorithm.final_recorder()
+        result = assess(env, algorithm.policy([best]), cfg.final_eval_episodes, observe=recorder)
         env.close()
         returns = result.returns[0].tolist()
         entry.update(return_mean=float(np.mean(returns)), return_std=float(np.std(returns)),
                      episodes=len(returns))
+        entry.update(algorithm.final_report(best, recorder))
+    else:
+        entry.update(algorithm.final_report(best, None))
     save_individuals(out_dir / "best.json", entry)
     return entry
 
@@ -531,8 +611,11 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) 
     random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
 
-    ctx = RunContext(cfg, *probe_env(cfg.env.id))
-    algorithm = ALGORITHMS[cfg.algo.name](cfg, ctx)
+    ctx = RunContext(cfg, *probe_env(cfg.env.id), out_dir=out_dir)
+    try:
+        algorithm = ALGORITHMS[cfg.algo.name](cfg, ctx)
+    except TeacherError as error:  # (distill: a teacher below its target, or unreadable)
+        raise ConfigError(str(error)) from None
     logger = make_logger(cfg, out_dir)
     if checkpoint is None:
         first, wall_before = 0, 0.0
@@ -543,6 +626,8 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) 
         try:  # parsed with the project's own parsers, never evaluated
             ctx.totals.update(checkpoint["totals"])
             population = [algorithm.load(state) for state in checkpoint["population"]]
+            if checkpoint.get("algorithm") is not None:
+                algorithm.restore_state(checkpoint["algorithm"], out_dir)
             _set_random_states(checkpoint["random"])
         except (ValueError, KeyError, TypeError, IndexError) as error:
             raise ConfigError(
@@ -581,6 +666,9 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) 
             "random": _random_states(),
             "population": [algorithm.save(ind) for ind in population],
         }
+        state = algorithm.checkpoint_state(out_dir, generation)
+        if state is not None:
+            checkpoint["algorithm"] = state
         _atomic_write_text(checkpoint_path, json.dumps(checkpoint))
         if progress is not None:
             progress(row)

@@ -585,6 +585,11 @@ class GPDQN(Algorithm):
 
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         super().__init__(cfg, ctx)
+        self.setup_trees(cfg, ctx)
+        self.dqn, self.replay, self.target = dqn_settings(cfg)
+
+    def setup_trees(self, cfg: DictConfig, ctx: RunContext) -> None:
+        """The primitive set (one float tree per action) and the DEAP toolbox."""
         algo, evo = cfg.algo, cfg.evolution
         self.primitives = list(resolve_names(algo.primitives))
         self.pset = make_pset(
@@ -597,7 +602,6 @@ class GPDQN(Algorithm):
             constant_sigma=algo.constant_sigma,
             constant_relative=algo.constant_relative,
         )
-        self.dqn, self.replay, self.target = dqn_settings(cfg)
 
     def _train_and_assess(self, individuals: list) -> None:
         if not individuals:

@@ -1,0 +1,28 @@
+# Distillation: GP-DQN's (mu + lambda) loop where each new individual's constants are fitted to
+# a neural teacher's outputs on a DAgger dataset instead of DQN episodes (gp_torchrl/distill.py);
+# fitness stays the real return on real episodes
+defaults:
+  - override /teacher@_global_.teacher: ppo   # conf/teacher: ppo, dqn, file (teacher.path=...)
+name: distill
+primitives: gpdqn            # add sub mul div sin dif (as GP-DQN)
+constant_range: [-1.0, 1.0]  # initial constants ~ U(low, high)
+eval_episodes: 10            # greedy episodes that measure a new individual's fitness
+reassess_episodes: 5         # more greedy episodes per survivor each generation (0: none)
+lanes_per_individual: 4      # env lanes each individual runs in parallel
+train_survivors: false       # (true: survivors are fitted and assessed afresh every generation)
+lamarckian: true             # fitted constants written back into the trees
+constant_mutation_rate: 0.2  # share of mutations that perturb constants (else subtree mutation)
+constant_sigma: 0.1          # Gaussian constant mutation: c + N(0, sigma * |c|) ...
+constant_relative: true      # ... or, when false, c + N(0, sigma)
+fit:                         # constants fitted to the teacher (one Adam over all offspring)
+  loss: ce                   # ce: teacher's greedy action | kl: its softmax | advantage: regression
+  weight: none               # none | gap: states weighted by the teacher's max - min output
+  temperature: 1.0           # kl only: teacher outputs / temperature before the softmax
+  steps: 100                 # Adam steps per generation
+  batch_size: 512            # states per step, the same for all individuals
+  lr: 0.05
+  grad_clip: 10.0            # per-individual gradient-norm clipping
+dagger:
+  teacher_episodes: 20       # greedy teacher episodes that start the dataset
+  capacity: 200000           # states kept (the oldest overwritten first)
+  states_per_generation: 20000  # at most this many of the students' visited states per generation

@@ -1,0 +1,348 @@
+"""Distillation (``algo=distill``): a neural teacher imitated by Q-trees, through their gradients.
+
+The thesis' future work ("differentiable trees would enable us to use supervised learning to
+learn to imitate a teacher in the form of a neural network"), on GP-DQN's (mu + lambda) loop:
+
+1. A teacher (``gp_torchrl.teacher``: DQN or PPO on TorchRL, or a saved one) is trained once, at
+   the start of the run, and kept in the run folder (``teacher.pt``, ``teacher.json``). Its env
+   frames and episodes are the run's first (``stats.csv`` counts them).
+2. The DAgger dataset (:class:`DAggerDataset`, a bounded TorchRL replay buffer of observations
+   and the teacher's outputs on them) starts from ``dagger.teacher_episodes`` greedy teacher
+   episodes.
+3. Every new individual's constants are fitted to the teacher's outputs on that dataset, all
+   offspring at once (:func:`fit_constants`: one Forest, one Adam over its ``[K, C]`` constants,
+   each individual's loss its own, so individuals never mix): cross-entropy to the teacher's
+   greedy action (``fit.loss: ce``), KL to its action distribution (``kl``), or regression on
+   advantage-centred outputs (``advantage``); states optionally weighted by the teacher's gap
+   between its best and worst output (``fit.weight: gap``, VIPER's Q-DAgger).
+4. Fitness stays the real return on real greedy episodes (``eval_episodes``, re-assessment of
+   survivors as GP-DQN's ``reassess_episodes``): imitation only fits constants, the environment
+   decides who survives (NSGA-II on return and complexity, GP-DQN's varOr and height limit).
+5. The states the students visit in those episodes, labelled by the teacher, join the dataset
+   (at most ``dagger.states_per_generation`` per generation, drawn at random).
+
+``best.json`` adds the teacher's record and the student's action agreement with the teacher on
+the states of its own final episodes.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import io
+import random
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from omegaconf import DictConfig
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from gp_torchrl.actors import make_policy_actor
+from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
+from gp_torchrl.constant_search import constant_search_settings
+from gp_torchrl.forest import Forest
+from gp_torchrl.gpdqn import GPDQN, _clip_per_individual, _set_fitness, _settings
+from gp_torchrl.teacher import (
+    Teacher,
+    TeacherError,
+    check_target,
+    load_teacher,
+    save_teacher,
+    teacher_seed,
+    train_teacher,
+)
+
+__all__ = ["DAggerDataset", "Distill", "FitSettings", "StateRecorder", "fit_constants",
+           "imitation_loss"]
+
+
+@dataclass
+class FitSettings:
+    """How constants are fitted to the teacher (``algo.fit``)."""
+
+    loss: str = "ce"  # ce (teacher's greedy action) | kl (its softmax) | advantage (regression)
+    weight: str = "none"  # none | gap: states weighted by the teacher's max - min output
+    temperature: float = 1.0  # kl: the teacher's outputs / temperature before the softmax
+    steps: int = 100  # Adam steps per fit
+    batch_size: int = 512  # states per step (one batch shared by all individuals)
+    lr: float = 0.05
+    grad_clip: float = 10.0  # per-individual gradient-norm clipping
+
+
+@dataclass
+class DaggerSettings:
+    """The DAgger dataset (``algo.dagger``)."""
+
+    teacher_episodes: int = 20  # greedy teacher episodes that start the dataset
+    capacity: int = 200_000  # states kept (the oldest overwritten first)
+    states_per_generation: int = 20_000  # at most this many visited states join per generation
+
+
+FIT_LOSSES = ("ce", "kl", "advantage")
+FIT_WEIGHTS = ("none", "gap")
+
+
+# --- the dataset ----------------------------------------------------------------------------------
+class StateRecorder:
+    """An ``observe`` callback of :func:`~gp_torchrl.envs.assess`: keeps a copy of the
+    observations of the lanes that step (the states visited in counted episodes)."""
+
+    def __init__(self):
+        self.chunks: list[np.ndarray] = []
+
+    def __call__(self, observation: np.ndarray, active: np.ndarray) -> None:
+        self.chunks.append(observation[active.reshape(-1)].copy())
+
+    def states(self) -> np.ndarray:
+        return np.concatenate(self.chunks) if self.chunks else np.zeros((0, 0), np.float32)
+
+
+class DAggerDataset:
+    """Observations and the teacher's outputs on them, in a bounded TorchRL replay buffer
+    (``TensorDictReplayBuffer`` over a ``LazyTensorStorage``; keys ``"observation"`` ``[n]``
+    and ``"teacher"`` ``[A]``)."""
+
+    def __init__(self, teacher: Teacher, capacity: int):
+        self.teacher = teacher
+        self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity))
+
+    def __len__(self) -> int:
+        return len(self.buffer)
+
+    def add(self, observations: np.ndarray | torch.Tensor) -> None:
+        """Label ``[M, n]`` observations with the teacher and store them."""
+        observations = torch.as_tensor(observations, dtype=torch.float32)
+        if len(observations) == 0:
+            return
+        self.buffer.extend(TensorDict({
+            "observation": observations, "teacher": self.teacher.outputs(observations),
+        }, batch_size=[len(observations)]))
+
+    def sample(self, batch_size: int) -> TensorDict:
+        return self.buffer.sample(batch_size)
+
+    # (checkpoint: the buffer's own state dict, tensors and ints only: weights_only loading)
+    def to_bytes(self) -> bytes:
+        data = io.BytesIO()
+        torch.save(self.buffer.state_dict(), data)
+        return data.getvalue()
+
+    def load_bytes(self, data: bytes) -> None:
+        self.buffer.load_state_dict(torch.load(io.BytesIO(data), weights_only=True))
+
+
+# --- fitting --------------------------------------------------------------------------------------
+def imitation_loss(outputs: torch.Tensor, teacher: torch.Tensor, settings: FitSettings
+                   ) -> torch.Tensor:
+    """Per-state imitation loss ``[K, B]`` of student outputs ``[K, B, A]`` against teacher
+    outputs ``[B, A]`` (see :class:`FitSettings`), weighted when ``weight`` is ``gap``."""
+    if settings.loss == "ce":
+        per_state = F.cross_entropy(outputs.transpose(1, 2),
+                                    teacher.argmax(-1).expand(outputs.shape[0], -1),
+                                    reduction="none")
+    elif settings.loss == "kl":
+        target = F.log_softmax(teacher / settings.temperature, dim=-1)
+        per_state = (target.exp() * (target - F.log_softmax(outputs, dim=-1))).sum(-1)
+    elif settings.loss == "advantage":  # the state value's scale does not enter
+        centred = teacher - teacher.mean(-1, keepdim=True)
+        per_state = (outputs - outputs.mean(-1, keepdim=True) - centred).pow(2).mean(-1)
+    else:
+        raise ValueError(f"unknown fit loss {settings.loss!r}: {', '.join(FIT_LOSSES)}")
+    if settings.weight == "gap":  # Q-DAgger: how much the choice matters in that state
+        gap = teacher.max(-1).values - teacher.min(-1).values
+        per_state = per_state * (gap / gap.mean().clamp(min=1e-8))
+    elif settings.weight != "none":
+        raise ValueError(f"unknown fit weight {settings.weight!r}: {', '.join(FIT_WEIGHTS)}")
+    return per_state
+
+
+def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings) -> torch.Tensor:
+    """Fit the constants of every individual of ``forest`` to the teacher on ``dataset``:
+    ``steps`` Adam steps on batches of ``batch_size`` states (the same batch for all), each
+    individual's mean loss its own and its gradient clipped on its own. An individual whose
+    loss or constants become non-finite is marked (returned ``[K]`` bool) and its constants
+    stop moving. The constants are left in ``forest`` (``write_back`` writes them to the trees).
+    """
+    k = forest.n_individuals
+    diverged = torch.zeros(k, dtype=torch.bool)
+    if len(dataset) == 0 or settings.steps == 0:
+        return diverged
+    optimizer = torch.optim.Adam([forest.constants], lr=settings.lr)
+    for _ in range(settings.steps):
+        batch = dataset.sample(settings.batch_size)
+        per_individual = imitation_loss(forest(batch["observation"]), batch["teacher"],
+                                        settings).mean(1)
+        bad = ~torch.isfinite(per_individual)
+        if bad.any():
+            diverged |= bad
+            per_individual = torch.where(bad, 0.0, per_individual)
+        forest.constants.grad = None
+        per_individual.sum().backward()
+        grad = forest.constants.grad
+        grad.masked_fill_(diverged[:, None] | ~torch.isfinite(grad), 0.0)
+        _clip_per_individual(grad, settings.grad_clip)
+        kept = forest.constants.detach()[diverged] if diverged.any() else None
+        optimizer.step()
+        if kept is not None:
+            with torch.no_grad():
+                forest.constants[diverged] = kept
+    with torch.no_grad():
+        diverged |= ~torch.isfinite(forest.constants).all(dim=1)
+    return diverged
+
+
+# --- the algorithm --------------------------------------------------------------------------------
+def obtain_teacher(cfg: DictConfig, ctx: RunContext, out_dir: Path | None) -> Teacher:
+    """The run's teacher: the one in the run folder (a resumed or restarted run), else the one of
+    ``teacher=file`` (copied into the run folder), else a new one trained now (saved there).
+    Below ``teacher.target_return``: :class:`~gp_torchrl.teacher.TeacherError`."""
+    settings, where = cfg.teacher, "the run folder"
+    fits = {"env_id": ctx.env_id, "n_inputs": ctx.n_inputs, "n_actions": ctx.n_actions}
+    if out_dir is not None and (out_dir / "teacher.json").exists():
+        teacher = load_teacher(out_dir, **fits)
+    elif settings.kind == "file":
+        teacher, where = load_teacher(settings.path, **fits), str(settings.path)
+    else:
+        teacher = train_teacher(settings, ctx.env_id, ctx.max_episode_steps, ctx.n_inputs,
+                                ctx.n_actions, teacher_seed(ctx.seed))
+    if settings.kind not in ("file", teacher.spec.kind):
+        raise TeacherError(f"{where} holds a {teacher.spec.kind} teacher, this run asks for "
+                           f"teacher={settings.kind}: use another run folder")
+    if out_dir is not None and not (out_dir / "teacher.json").exists():
+        save_teacher(out_dir, teacher)
+    check_target(teacher, settings.get("target_return"), where)
+    return teacher
+
+
+class Distill(GPDQN):
+    """GP-DQN's loop with DQN training replaced by fitting to a teacher (module docstring)."""
+
+    name = "distill"
+
+    def __init__(self, cfg: DictConfig, ctx: RunContext):
+        Algorithm.__init__(self, cfg, ctx)
+        self.setup_trees(cfg, ctx)
+        self.fit = _settings(FitSettings, cfg.algo.fit, "algo.fit")
+        self.dagger = _settings(DaggerSettings, cfg.algo.dagger, "algo.dagger")
+        self.teacher = obtain_teacher(cfg, ctx, ctx.out_dir)
+        # the streams from here on do not depend on whether the teacher was trained or loaded
+        random.seed(cfg.seed)
+        torch.manual_seed(cfg.seed)
+        self.dataset = DAggerDataset(self.teacher, self.dagger.capacity)
+        self.visited = StateRecorder()
+
+    # --- one generation ---
+    def _train_and_assess(self, individuals: list) -> None:
+        if not individuals:
+            return
+        algo, ctx = self.cfg.algo, self.ctx
+        trained = individuals if algo.lamarckian else [copy.deepcopy(list(ind))
+                                                       for ind in individuals]
+        forest = Forest(trained, self.pset, device=ctx.device)
+        diverged = fit_constants(forest, self.dataset, self.fit)
+        forest.write_back()
+        ctx.count(0, 0, int(diverged.sum()))
+        k, lanes = len(individuals), algo.lanes_per_individual
+        assessment = ctx.assess(make_policy_actor(Forest(trained, self.pset, device=ctx.device)),
+                                k, lanes, algo.eval_episodes, observe=self.visited)
+        for ind, phenotype, returns, bad in zip(individuals, trained, assessment.returns.tolist(),
+                                                diverged.tolist(), strict=True):
+            ind.phenotype = None if algo.lamarckian else phenotype
+            ind.returns = [float(r) for r in returns]
+            _set_fitness(ind, bad)
+
+    def _reassess(self, survivors: list) -> None:
+        episodes = self.cfg.algo.get("reassess_episodes") or 0
+        if not survivors or episodes <= 0:
+            return
+        k, lanes = len(survivors), self.cfg.algo.lanes_per_individual
+        assessment = self.ctx.assess(self.policy(survivors), k, lanes, episodes,
+                                     observe=self.visited)
+        for ind, returns in zip(survivors, assessment.returns.tolist(), strict=True):
+            diverged = ind.fitness.values[0] == DIVERGED_RETURN
+            ind.returns = ind.returns + [float(r) for r in returns]
+            _set_fitness(ind, diverged)
+
+    def _grow_dataset(self) -> None:
+        """The generation's visited states (at most ``states_per_generation``, drawn at random)
+        into the dataset, labelled by the teacher."""
+        states = self.visited.states()
+        self.visited = StateRecorder()
+        if len(states) > self.dagger.states_per_generation:
+            keep = torch.randperm(len(states))[: self.dagger.states_per_generation]
+            states = states[keep.sort().values.numpy()]
+        self.dataset.add(states)
+
+    def initial_population(self) -> list:
+        spec, ctx = self.teacher.spec, self.ctx
+        ctx.count(spec.episodes, spec.frames)  # the teacher's frames come first
+        if self.dagger.teacher_episodes > 0:
+            recorder = StateRecorder()
+            lanes = min(self.dagger.teacher_episodes, 50)
+            ctx.assess(self.teacher.policy(), 1, lanes, self.dagger.teacher_episodes,
+                       observe=recorder)
+            self.dataset.add(recorder.states())
+        population = super().initial_population()
+        self._grow_dataset()
+        return population
+
+    def next_generation(self, population: list, generation: int) -> list:
+        survivors = super().next_generation(population, generation)
+        self._grow_dataset()
+        return survivors
+
+    @classmethod
+    def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:
+        algo, evo = cfg.algo, cfg.evolution
+        search = constant_search_settings(algo.get("constant_search"))
+        if generation == 0:
+            return (evo.mu * algo.eval_episodes + algo.dagger.teacher_episodes
+                    + search.episodes_at_most(evo.mu))
+        return (evo.lambda_ * algo.eval_episodes + evo.mu * (algo.get("reassess_episodes") or 0)
+                + search.episodes_at_most(evo.mu + evo.lambda_))
+
+    # --- checkpoint: the dataset, in a file of its own beside checkpoint.json ---
+    def checkpoint_state(self, out_dir: Path, generation: int) -> dict:
+        data = self.dataset.to_bytes()
+        name = f"dagger-{generation}.pt"
+        from gp_torchrl.experiment import _atomic_write_bytes
+
+        _atomic_write_bytes(out_dir / name, data)
+        for old in out_dir.glob("dagger-*.pt"):  # the one the previous checkpoint names stays
+            if old.name not in (name, f"dagger-{generation - 1}.pt"):
+                old.unlink()
+        return {"dataset": name, "sha256": hashlib.sha256(data).hexdigest()}
+
+    def restore_state(self, state: dict, out_dir: Path) -> None:
+        path = out_dir / str(state["dataset"])
+        if not path.is_file():
+            raise ValueError(f"{path.name} is missing")
+        data = path.read_bytes()
+        if hashlib.sha256(data).hexdigest() != state["sha256"]:
+            raise ValueError(f"{path.name} does not match the checkpoint (sha256 differs)")
+        self.dataset.load_bytes(data)
+
+    # --- best.json ---
+    def final_recorder(self) -> StateRecorder:
+        return StateRecorder()
+
+    def final_report(self, best, recorder: StateRecorder | None) -> dict:
+        spec = self.teacher.spec
+        report = {"teacher": {
+            "kind": spec.kind, "return_mean": spec.return_mean, "return_std": spec.return_std,
+            "episodes": spec.final_episodes, "frames": spec.frames, "wall_s": spec.wall_s,
+            "hidden": list(spec.hidden),
+        }}
+        states = recorder.states() if recorder is not None else np.zeros((0, 0))
+        if len(states):
+            obs = torch.as_tensor(states)
+            with torch.no_grad():
+                student = Forest([best.assessed_trees], self.pset)(obs[None]).argmax(-1)[0]
+                teacher = self.teacher.outputs(obs).argmax(-1)
+            report["agreement"] = float((student == teacher).double().mean())
+            report["agreement_states"] = len(states)
+        return report

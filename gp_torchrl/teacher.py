@@ -1,0 +1,424 @@
+"""Neural teachers for distillation (``algo=distill``): a DQN or PPO agent trained with TorchRL's
+own parts, saved as a state dict plus a JSON spec, loaded without unpickling code.
+
+* ``teacher=dqn``: an MLP ``QValueActor`` with ``EGreedyModule`` exploration, a ``Collector``, a
+  ``TensorDictReplayBuffer``, ``DQNLoss`` and ``HardUpdate``; the teacher's outputs are its
+  Q-values.
+* ``teacher=ppo``: a ``ProbabilisticActor`` with a categorical head over an MLP's logits, a
+  ``ValueOperator`` critic, ``GAE`` and ``ClipPPOLoss``, on a ``Collector``; the outputs are the
+  logits.
+* ``teacher=file``: a teacher saved by an earlier run (``teacher.path``: its folder or its
+  ``teacher.json``).
+
+Training is measured greedily every ``eval_every`` collector batches on ``eval_episodes``
+episodes; the best weights are kept, and training stops once that measure reaches
+``stop_return`` (or at ``max_frames``). The kept teacher is then measured on
+``final_episodes`` fresh episodes (100 by default); a teacher below ``target_return`` stops the
+run with a :class:`TeacherError` rather than being distilled. Every env frame the teacher used
+(training, its measures) is recorded in its spec, so a distilled run counts them.
+
+Files (in the run folder): ``teacher.pt`` (the network's state dict, ``torch.load(...,
+weights_only=True)``) and ``teacher.json`` (:class:`TeacherSpec`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.modules import MLP, EGreedyModule, ProbabilisticActor, QValueActor, ValueOperator
+from torchrl.objectives import ClipPPOLoss, DQNLoss, HardUpdate
+from torchrl.objectives.value import GAE
+
+from gp_torchrl.actors import make_policy_actor
+from gp_torchrl.envs import assess, make_lanes, reseed
+
+__all__ = [
+    "TEACHER_FILES",
+    "Teacher",
+    "TeacherError",
+    "TeacherSpec",
+    "load_teacher",
+    "save_teacher",
+    "train_teacher",
+]
+
+TEACHER_VERSION = 1
+TEACHER_FILES = ("teacher.pt", "teacher.json")
+_ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
+
+
+class TeacherError(ValueError):
+    """A teacher that cannot be used: unreadable or foreign files, or one below its target."""
+
+
+@dataclass
+class TeacherSpec:
+    """What ``teacher.json`` holds: enough to rebuild the network, and the teacher's record."""
+
+    kind: str  # "dqn" (outputs: Q-values) or "ppo" (outputs: logits)
+    env_id: str
+    n_inputs: int
+    n_actions: int
+    hidden: list[int]
+    activation: str
+    frames: int = 0  # env frames of its training and measures, all counted
+    episodes: int = 0
+    wall_s: float = 0.0
+    return_mean: float | None = None  # on `final_episodes` fresh episodes
+    return_std: float | None = None
+    final_episodes: int = 0
+    config: dict = field(default_factory=dict)  # the teacher config it was trained with
+    weights_sha256: str = ""
+    version: int = TEACHER_VERSION
+
+    @property
+    def outputs(self) -> str:
+        return "q" if self.kind == "dqn" else "logits"
+
+
+def make_network(spec: TeacherSpec) -> nn.Module:
+    """The teacher's MLP, ``[*batch, n_inputs] -> [*batch, n_actions]``."""
+    return MLP(in_features=spec.n_inputs, out_features=spec.n_actions, num_cells=list(spec.hidden),
+               activation_class=_ACTIVATIONS[spec.activation])
+
+
+class Teacher:
+    """A trained teacher: its network (``outputs(obs)``: Q-values or logits) and its spec."""
+
+    def __init__(self, network: nn.Module, spec: TeacherSpec):
+        self.network, self.spec = network.eval(), spec
+
+    @torch.no_grad()
+    def outputs(self, observation: torch.Tensor) -> torch.Tensor:
+        """``[*batch, n_inputs]`` float32 -> ``[*batch, n_actions]`` (in chunks: no big
+        intermediate for a large dataset)."""
+        flat = observation.reshape(-1, self.spec.n_inputs)
+        out = torch.cat([self.network(chunk) for chunk in flat.split(65536)]) if len(flat) else \
+            flat.new_zeros(0, self.spec.n_actions)
+        return out.reshape(*observation.shape[:-1], self.spec.n_actions)
+
+    def policy(self) -> TensorDictSequential:
+        """A greedy actor (argmax of the outputs) reading ``"observation"`` ``[K, N, n]``."""
+        return make_policy_actor(self.network)
+
+
+# --- files ----------------------------------------------------------------------------------------
+def _state_bytes(network: nn.Module) -> bytes:
+    import io
+
+    buffer = io.BytesIO()
+    torch.save({k: v.detach().clone() for k, v in network.state_dict().items()}, buffer)
+    return buffer.getvalue()
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def save_teacher(folder: str | Path, teacher: Teacher) -> None:
+    """``teacher.pt`` (state dict) then ``teacher.json`` (spec, with the weights' sha256) in
+    ``folder``, each written atomically (the JSON last: a folder with it holds both)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    data = _state_bytes(teacher.network)
+    teacher.spec.weights_sha256 = hashlib.sha256(data).hexdigest()
+    _atomic_write(folder / "teacher.pt", data)
+    _atomic_write(folder / "teacher.json",
+                  json.dumps(dataclasses.asdict(teacher.spec), indent=1, allow_nan=False).encode())
+
+
+def _teacher_json(path: Path) -> Path:
+    return path / "teacher.json" if path.is_dir() else path
+
+
+def _parse_spec(text: str, where: Path) -> TeacherSpec:
+    try:
+        raw = json.loads(text)
+    except ValueError as error:
+        raise TeacherError(f"{where} is not JSON ({error})") from None
+    if not isinstance(raw, dict):
+        raise TeacherError(f"{where} is not a teacher spec (a JSON object)")
+    names = {f.name: f for f in dataclasses.fields(TeacherSpec)}
+    unknown = sorted(set(raw) - set(names))
+    missing = sorted(n for n, f in names.items() if n not in raw and
+                     f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
+    if unknown or missing:
+        raise TeacherError(f"{where} is not a teacher spec (unknown keys {unknown}, missing "
+                           f"{missing})")
+    spec = TeacherSpec(**raw)
+    checks = [
+        (spec.version == TEACHER_VERSION, f"version {spec.version!r}, expected {TEACHER_VERSION}"),
+        (spec.kind in ("dqn", "ppo"), f"kind {spec.kind!r} (dqn or ppo)"),
+        (spec.activation in _ACTIVATIONS, f"activation {spec.activation!r}"),
+        (all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in
+             [spec.n_inputs, spec.n_actions, *spec.hidden]) and isinstance(spec.hidden, list),
+         "sizes must be integers >= 1"),
+        (isinstance(spec.frames, int) and spec.frames >= 0, f"frames {spec.frames!r}"),
+        (isinstance(spec.episodes, int) and spec.episodes >= 0, f"episodes {spec.episodes!r}"),
+        (isinstance(spec.weights_sha256, str), "weights_sha256 must be a string"),
+    ]
+    for ok, why in checks:
+        if not ok:
+            raise TeacherError(f"{where}: {why}")
+    return spec
+
+
+def load_teacher(path: str | Path, *, env_id: str | None = None, n_inputs: int | None = None,
+                 n_actions: int | None = None) -> Teacher:
+    """The teacher saved in ``path`` (a folder with ``teacher.json`` and ``teacher.pt``, or the
+    JSON itself). Parsed, never unpickled (``weights_only=True``); a truncated, foreign or
+    mismatched file (another env, other sizes, weights whose sha256 differs) is a
+    :class:`TeacherError` with a one-line message."""
+    json_path = _teacher_json(Path(path))
+    weights_path = json_path.with_name("teacher.pt")
+    if not json_path.is_file() or not weights_path.is_file():
+        raise TeacherError(f"no teacher at {path} (need teacher.json and teacher.pt)")
+    spec = _parse_spec(json_path.read_text(), json_path)
+    for name, want, have in (("env", env_id, spec.env_id), ("inputs", n_inputs, spec.n_inputs),
+                             ("actions", n_actions, spec.n_actions)):
+        if want is not None and want != have:
+            raise TeacherError(f"{json_path}: a teacher for {name} {have!r}, this run needs "
+                               f"{want!r}")
+    data = weights_path.read_bytes()
+    if spec.weights_sha256 and hashlib.sha256(data).hexdigest() != spec.weights_sha256:
+        raise TeacherError(f"{weights_path} does not match {json_path.name} (sha256 differs: "
+                           f"truncated or replaced)")
+    import io
+
+    try:
+        state = torch.load(io.BytesIO(data), weights_only=True)
+    except Exception as error:  # torch raises several kinds for a bad file
+        raise TeacherError(f"{weights_path} is not a readable state dict "
+                           f"({str(error).splitlines()[0][:200]})") from None
+    network = make_network(spec)
+    try:
+        network.load_state_dict(state)
+    except (RuntimeError, TypeError, AttributeError) as error:
+        raise TeacherError(f"{weights_path} does not fit {json_path.name} "
+                           f"({str(error).splitlines()[0][:200]})") from None
+    return Teacher(network, spec)
+
+
+# --- measuring ------------------------------------------------------------------------------------
+class TeacherRun:
+    """Env seeds and frame counts of one teacher's training (its own seed space)."""
+
+    def __init__(self, env_id: str, max_episode_steps: int | None, seed: int):
+        self.env_id, self.max_episode_steps = env_id, max_episode_steps
+        self.seed, self.calls = seed, 0
+        self.frames = self.episodes = 0
+
+    def next_seed(self) -> int:
+        self.calls += 1
+        return self.seed + self.calls
+
+    def measure(self, network: nn.Module, episodes: int, *, observe=None) -> np.ndarray:
+        """Greedy returns of ``network`` on ``episodes`` fresh episodes (counted)."""
+        lanes = min(episodes, 50)
+        env = make_lanes(self.env_id, 1, lanes, seed=0, max_episode_steps=self.max_episode_steps)
+        reseed(env, self.next_seed())
+        was_training = network.training
+        network.eval()
+        try:
+            result = assess(env, make_policy_actor(network), episodes, observe=observe)
+        finally:
+            network.train(was_training)
+            env.close()
+        self.frames += result.frames
+        self.episodes += result.episodes
+        return result.returns[0].numpy()
+
+
+def _orthogonal(mlp: nn.Module, last_gain: float) -> None:
+    linears = [m for m in mlp.modules() if isinstance(m, nn.Linear)]
+    for i, layer in enumerate(linears):
+        nn.init.orthogonal_(layer.weight, gain=last_gain if i == len(linears) - 1 else math.sqrt(2))
+        nn.init.zeros_(layer.bias)
+
+
+def train_teacher(settings: DictConfig, env_id: str, max_episode_steps: int | None,
+                  n_inputs: int, n_actions: int, seed: int,
+                  progress: Callable[[str], None] | None = None) -> Teacher:
+    """Train the teacher ``settings`` describes (``teacher`` config: kind dqn or ppo) on
+    ``env_id``, with env seeds derived from ``seed`` and torch's generator as it stands."""
+    config = OmegaConf.to_container(settings, resolve=True)
+    spec = TeacherSpec(kind=settings.kind, env_id=env_id, n_inputs=n_inputs, n_actions=n_actions,
+                       hidden=list(settings.hidden), activation=settings.activation,
+                       config=config)
+    network = make_network(spec)
+    run = TeacherRun(env_id, max_episode_steps, seed)
+    start = time.perf_counter()
+    best = {"return": -math.inf, "state": None}
+
+    def checkpoint(frames: int) -> bool:
+        """Measure, keep the best weights; True once the measure reaches ``stop_return``."""
+        mean = float(np.mean(run.measure(network, settings.eval_episodes)))
+        if mean > best["return"]:
+            best.update(state={k: v.detach().clone() for k, v in network.state_dict().items()},
+                        **{"return": mean})
+        if progress is not None:
+            progress(f"teacher {settings.kind}: {frames:,} frames, greedy {mean:.1f} "
+                     f"(best {best['return']:.1f})")
+        return settings.stop_return is not None and mean >= settings.stop_return
+
+    trainer = {"dqn": _train_dqn, "ppo": _train_ppo}[settings.kind]
+    frames = trainer(network, settings, run, checkpoint)
+    if best["state"] is not None:
+        network.load_state_dict(best["state"])
+    returns = run.measure(network, settings.final_episodes) if settings.final_episodes else \
+        np.zeros(0)
+    spec.frames = int(frames + run.frames)
+    spec.episodes = int(run.episodes)  # (training episodes are counted by the trainers)
+    spec.wall_s = round(time.perf_counter() - start, 3)
+    if len(returns):
+        spec.return_mean, spec.return_std = float(np.mean(returns)), float(np.std(returns))
+        spec.final_episodes = len(returns)
+    return Teacher(network, spec)
+
+
+def check_target(teacher: Teacher, target_return: float | None, where: str) -> None:
+    """A :class:`TeacherError` when the teacher's measured return is below ``target_return``."""
+    spec = teacher.spec
+    if target_return is None:
+        return
+    if spec.return_mean is None or not spec.return_mean >= target_return:
+        raise TeacherError(
+            f"the {spec.kind} teacher in {where} scored {spec.return_mean} on "
+            f"{spec.final_episodes} fresh episodes, below teacher.target_return={target_return}: "
+            f"not distilled (train longer: teacher.max_frames, or lower the target)")
+
+
+# --- the trainers (TorchRL parts) ---------------------------------------------------------------
+def _collector_env(settings, run: TeacherRun):
+    env = make_lanes(run.env_id, 1, settings.envs, seed=0,
+                     max_episode_steps=run.max_episode_steps)
+    reseed(env, run.next_seed())
+    return env
+
+
+def _episodes_in(batch) -> int:
+    return int(batch["next", "done"].sum())
+
+
+def _train_ppo(network: nn.Module, settings, run: TeacherRun, checkpoint) -> int:
+    """PPO (``ClipPPOLoss``, ``GAE``): ``envs`` lanes, ``steps`` per lane per batch,
+    ``epochs`` passes of minibatches of ``minibatch`` transitions; returns training frames."""
+    env = _collector_env(settings, run)
+    _orthogonal(network, 0.01)
+    critic = MLP(in_features=run_inputs(network), out_features=1, num_cells=list(settings.hidden),
+                 activation_class=_ACTIVATIONS[settings.activation])
+    _orthogonal(critic, 1.0)
+    actor = ProbabilisticActor(
+        TensorDictModule(network, in_keys=["observation"], out_keys=["logits"]),
+        in_keys=["logits"], spec=env.action_spec,
+        distribution_class=torch.distributions.Categorical, return_log_prob=True,
+    )
+    value = ValueOperator(critic, in_keys=["observation"])
+    advantage = GAE(gamma=settings.gamma, lmbda=settings.gae_lambda, value_network=value,
+                    average_gae=False)
+    loss = ClipPPOLoss(actor, value, clip_epsilon=settings.clip, entropy_coeff=settings.entropy,
+                       critic_coeff=settings.critic_coeff, loss_critic_type="l2",
+                       normalize_advantage=True)
+    optim = torch.optim.Adam(loss.parameters(), lr=settings.lr, eps=1e-5)
+    per_batch = settings.envs * settings.steps
+    collector = Collector(env, actor, frames_per_batch=per_batch, total_frames=settings.max_frames,
+                          track_traj_ids=False)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(per_batch),
+                                    sampler=SamplerWithoutReplacement(),
+                                    batch_size=settings.minibatch)
+    frames = 0
+    try:
+        for i, batch in enumerate(collector):
+            frames += batch.numel()
+            run.episodes += _episodes_in(batch)
+            with torch.no_grad():
+                advantage(batch)
+            buffer.extend(batch.reshape(-1))
+            for _ in range(settings.epochs):
+                for _ in range(per_batch // settings.minibatch):
+                    parts = loss(buffer.sample())
+                    total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
+                    optim.zero_grad()
+                    total.backward()
+                    nn.utils.clip_grad_norm_(loss.parameters(), settings.grad_clip)
+                    optim.step()
+            if (i + 1) % settings.eval_every == 0 and checkpoint(frames):
+                break
+    finally:
+        collector.shutdown()
+        env.close()
+    return frames
+
+
+def run_inputs(network: nn.Module) -> int:
+    return next(m for m in network.modules() if isinstance(m, nn.Linear)).in_features
+
+
+def _train_dqn(network: nn.Module, settings, run: TeacherRun, checkpoint) -> int:
+    """DQN (``QValueActor``, ``EGreedyModule``, ``DQNLoss``, ``HardUpdate``) with a replay
+    buffer; returns training frames."""
+    env = _collector_env(settings, run)
+    qnet = QValueActor(network, in_keys=["observation"], spec=env.action_spec)
+    greedy_frames = settings.eps_frames
+    explore = EGreedyModule(env.action_spec, eps_init=settings.eps_start, eps_end=settings.eps_end,
+                            annealing_num_steps=max(1, greedy_frames // settings.envs))
+    policy = TensorDictSequential(qnet, explore)
+    loss = DQNLoss(qnet, action_space=env.action_spec, delay_value=True,
+                   loss_function=settings.loss)
+    loss.make_value_estimator(gamma=settings.gamma)
+    target = HardUpdate(loss, value_network_update_interval=settings.target_interval)
+    optim = torch.optim.Adam(loss.parameters(), lr=settings.lr)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(settings.buffer_size),
+                                    batch_size=settings.batch_size)
+    collector = Collector(env, policy, frames_per_batch=settings.envs * settings.steps,
+                          total_frames=settings.max_frames, track_traj_ids=False)
+    frames = 0
+    try:
+        for i, batch in enumerate(collector):
+            frames += batch.numel()
+            run.episodes += _episodes_in(batch)
+            buffer.extend(batch.reshape(-1))
+            explore.step(batch.shape[-1])
+            if frames >= settings.learning_starts:
+                for _ in range(settings.updates):
+                    parts = loss(buffer.sample())
+                    optim.zero_grad()
+                    parts["loss"].backward()
+                    nn.utils.clip_grad_norm_(loss.parameters(), settings.grad_clip)
+                    optim.step()
+                    target.step()
+            if (i + 1) % settings.eval_every == 0 and checkpoint(frames):
+                break
+    finally:
+        collector.shutdown()
+        env.close()
+    return frames
+
+
+def teacher_seed(run_seed: int) -> int:
+    """The base env seed of the teacher of run ``run_seed``: disjoint from the run's training,
+    assessment and final calls (:class:`~gp_torchrl.algorithm.RunContext`)."""
+    from gp_torchrl.algorithm import SEED_CALLS
+
+    return (2 * run_seed + 1) * SEED_CALLS + SEED_CALLS // 2

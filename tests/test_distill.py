@@ -1,0 +1,341 @@
+"""algo=distill: a neural teacher imitated by Q-trees (gp_torchrl.distill, gp_torchrl.teacher).
+
+Unit level: a teacher that is a known formula is distilled back; DAgger labels are the teacher's
+outputs on the states the students visited; fitting K individuals at once equals fitting each
+alone; teacher files round-trip and bad ones are refused. End to end (scripts/train.py): a short
+run writes every output, a SIGKILLed run resumes to the same outputs, bad teachers are one-line
+errors.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from deap import gp
+from torch import nn
+
+from gp_torchrl import make_pset, parse_tree
+from gp_torchrl.actors import make_policy_actor
+from gp_torchrl.distill import (
+    DAggerDataset,
+    FitSettings,
+    StateRecorder,
+    fit_constants,
+    imitation_loss,
+)
+from gp_torchrl.envs import assess, make_lanes, reseed
+from gp_torchrl.evolution import Individual, init_population
+from gp_torchrl.forest import Forest
+from gp_torchrl.teacher import (
+    Teacher,
+    TeacherError,
+    TeacherSpec,
+    load_teacher,
+    make_network,
+    save_teacher,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+TRAIN = ROOT / "scripts" / "train.py"
+
+# a teacher of a few thousand frames (not good: the plumbing is under test, not its return)
+TINY = [
+    "algo=distill", "teacher=ppo", "teacher.envs=4", "teacher.steps=64", "teacher.minibatch=64",
+    "teacher.epochs=1", "teacher.max_frames=512", "teacher.eval_every=1",
+    "teacher.eval_episodes=2", "teacher.final_episodes=4", "teacher.stop_return=null",
+    "teacher.target_return=null", "evolution.mu=4", "evolution.lambda_=4",
+    "evolution.generations=8", "algo.eval_episodes=2", "algo.reassess_episodes=1",
+    "algo.lanes_per_individual=2", "algo.fit.steps=5", "algo.fit.batch_size=64",
+    "algo.dagger.teacher_episodes=2", "algo.dagger.states_per_generation=200",
+    "env.max_episode_steps=60", "final_eval_episodes=3", "progress=false",
+]
+OUTPUTS = ("stats.csv", "pareto.json", "best.json", "checkpoint.json", "teacher.pt",
+           "teacher.json")
+
+
+class FormulaTeacher(nn.Module):
+    """Q-values of a tree written by hand: Q(left) = 0, Q(right) = 3 x2 + x3 (CartPole)."""
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        right = 3.0 * observation[..., 2] + observation[..., 3]
+        return torch.stack([torch.zeros_like(right), right], dim=-1)
+
+
+def formula_teacher() -> Teacher:
+    spec = TeacherSpec(kind="dqn", env_id="CartPole-v1", n_inputs=4, n_actions=2, hidden=[1],
+                       activation="relu")
+    return Teacher(FormulaTeacher(), spec)
+
+
+def visited_states(policy, k: int, episodes: int, seed: int, steps: int = 500):
+    """States ``policy`` visits on CartPole (``[K, N]`` lanes), with the assessment."""
+    env = make_lanes("CartPole-v1", k, episodes, seed=0, max_episode_steps=steps)
+    reseed(env, seed)
+    recorder = StateRecorder()
+    result = assess(env, policy, episodes, observe=recorder)
+    env.close()
+    return recorder.states(), result
+
+
+def test_a_known_formula_teacher_is_distilled_back_to_the_same_policy():
+    teacher = formula_teacher()
+    states, teacher_run = visited_states(teacher.policy(), 1, 10, seed=11)
+    dataset = DAggerDataset(teacher, capacity=100_000)
+    dataset.add(states)
+    pset = make_pset(4, "gpdqn")
+    # the teacher's structure with wrong constants: c0, c1 * x2 + x3 (from 0.5 and -1.0)
+    student = Individual([parse_tree("0.5", pset), parse_tree("add(mul(-1.0, x2), x3)", pset)])
+    forest = Forest([student], pset)
+    torch.manual_seed(0)
+    settings = FitSettings(loss="advantage", steps=300, batch_size=512, lr=0.05)
+    diverged = fit_constants(forest, dataset, settings)
+    assert not diverged.any()
+    forest.write_back()
+    # on held-out states (other seeds) the greedy actions agree on at least 99 %
+    held_out, _ = visited_states(teacher.policy(), 1, 10, seed=99)
+    obs = torch.as_tensor(held_out)
+    with torch.no_grad():
+        agree = (Forest([student], pset)(obs[None])[0].argmax(-1)
+                 == teacher.outputs(obs).argmax(-1)).double().mean().item()
+    assert agree >= 0.99, agree
+    # and the student's return matches the teacher's on the same start states
+    _, student_run = visited_states(make_policy_actor(Forest([student], pset)), 1, 10, seed=11)
+    assert teacher_run.mean.item() >= 475
+    assert abs(student_run.mean.item() - teacher_run.mean.item()) <= 0.05 * teacher_run.mean.item()
+
+
+def test_recorded_states_are_the_ones_the_policy_saw_and_labels_are_the_teachers():
+    teacher = formula_teacher()
+    pset = make_pset(4, "gpdqn")
+    random.seed(3)
+    students = init_population(pset, 3, 2, min_depth=1, max_depth=3)
+    seen = []
+
+    class Watch(nn.Module):  # the student's Forest, keeping what it is shown
+        def __init__(self, forest):
+            super().__init__()
+            self.forest = forest
+
+        def forward(self, observation):
+            seen.append(observation.clone())
+            return self.forest(observation)
+
+    states, result = visited_states(make_policy_actor(Watch(Forest(students, pset))), 3, 4, 5)
+    # one recorded state per counted frame
+    assert len(states) == result.frames
+    shown = torch.cat([o.reshape(-1, 4) for o in seen])
+    shown_rows = {tuple(row) for row in shown.numpy().tolist()}
+    assert all(tuple(row) in shown_rows for row in states.tolist())
+    dataset = DAggerDataset(teacher, capacity=10 * len(states))
+    dataset.add(states)
+    stored = dataset.buffer[:]
+    assert torch.equal(stored["observation"], torch.as_tensor(states))
+    assert torch.equal(stored["teacher"], FormulaTeacher()(torch.as_tensor(states)))
+
+
+def test_fitting_k_individuals_at_once_equals_fitting_each_alone():
+    teacher = formula_teacher()
+    states, _ = visited_states(teacher.policy(), 1, 4, seed=7)
+    pset = make_pset(4, "gpdqn")
+    random.seed(1)
+    population = init_population(pset, 5, 2, min_depth=2, max_depth=4)
+    settings = FitSettings(loss="ce", weight="gap", steps=25, batch_size=128, lr=0.05)
+
+    def fitted(individuals):
+        dataset = DAggerDataset(teacher, capacity=100_000)
+        dataset.add(states)
+        forest = Forest([[gp.PrimitiveTree(list(t)) for t in ind] for ind in individuals], pset)
+        torch.manual_seed(123)
+        fit_constants(forest, dataset, settings)
+        return forest.constants.detach()
+
+    together = fitted(population)
+    assert not torch.equal(together, Forest(population, pset).constants.detach())  # it moved
+    for k, ind in enumerate(population):
+        alone = fitted([ind])
+        width = alone.shape[1] if Forest([ind], pset).n_constants[0] else 0
+        assert torch.equal(together[k, :width], alone[0, :width]), k
+
+
+@pytest.mark.parametrize("loss", ["ce", "kl", "advantage"])
+def test_every_imitation_loss_prefers_the_teachers_choice(loss):
+    teacher = torch.tensor([[1.0, 3.0, -2.0], [0.5, -1.0, 0.0]])
+    settings = FitSettings(loss=loss)
+    # ce and kl: sharper logits of the same order; advantage: the same outputs shifted per state
+    good = (teacher * 4 if loss != "advantage" else teacher + torch.tensor([[7.0], [-3.0]]))
+    good = imitation_loss(good[None], teacher, settings)
+    bad = imitation_loss((-teacher)[None], teacher, settings)
+    assert (good < bad).all()
+    if loss == "advantage":  # the state value's scale does not enter
+        assert torch.allclose(good, torch.zeros_like(good), atol=1e-6)
+    with pytest.raises(ValueError, match="unknown fit loss"):
+        imitation_loss(teacher[None], teacher, FitSettings(loss="l1"))
+
+
+def test_teacher_files_round_trip_and_bad_ones_are_refused(tmp_path):
+    spec = TeacherSpec(kind="ppo", env_id="CartPole-v1", n_inputs=4, n_actions=2, hidden=[8, 8],
+                       activation="tanh", frames=123, episodes=4, return_mean=10.0)
+    torch.manual_seed(0)
+    teacher = Teacher(make_network(spec), spec)
+    save_teacher(tmp_path / "t", teacher)
+    loaded = load_teacher(tmp_path / "t", env_id="CartPole-v1", n_inputs=4, n_actions=2)
+    obs = torch.randn(32, 4)
+    assert torch.equal(loaded.outputs(obs), teacher.outputs(obs))
+    assert loaded.spec == teacher.spec
+    with pytest.raises(TeacherError, match="a teacher for env"):
+        load_teacher(tmp_path / "t", env_id="LunarLander-v3")
+    # truncated weights
+    broken = tmp_path / "broken"
+    shutil.copytree(tmp_path / "t", broken)
+    data = (broken / "teacher.pt").read_bytes()
+    (broken / "teacher.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(TeacherError, match="sha256"):
+        load_teacher(broken)
+    # a foreign JSON, and a state dict of other sizes under a matching hash
+    (broken / "teacher.json").write_text('{"kind": "ppo", "bogus": 1}')
+    with pytest.raises(TeacherError, match="not a teacher spec"):
+        load_teacher(broken)
+    other = TeacherSpec(**{**spec.__dict__, "hidden": [16]})
+    save_teacher(broken, Teacher(make_network(other), other))
+    raw = json.loads((broken / "teacher.json").read_text())
+    raw["hidden"] = [8, 8]
+    (broken / "teacher.json").write_text(json.dumps(raw))
+    with pytest.raises(TeacherError, match="does not fit"):
+        load_teacher(broken)
+    with pytest.raises(TeacherError, match="no teacher"):
+        load_teacher(tmp_path / "nowhere")
+
+
+# --- end to end ----------------------------------------------------------------------------------
+def train(run_dir: Path, overrides, timeout: float = 600):
+    return subprocess.run([sys.executable, str(TRAIN), *overrides, f"hydra.run.dir={run_dir}"],
+                          capture_output=True, text=True, timeout=timeout, cwd=run_dir.parent)
+
+
+def assert_one_line_error(done, *needles):
+    assert "Traceback" not in done.stderr, done.stderr[-3000:]
+    assert done.returncode == 2, (done.returncode, done.stderr[-3000:])
+    errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1, done.stderr[-3000:]
+    for needle in needles:
+        assert needle in errors[0], (needle, errors[0])
+
+
+def without_teacher_wall(best_json: Path) -> dict:
+    best = json.loads(best_json.read_text())
+    best["teacher"].pop("wall_s")
+    return best
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("distill") / "run"
+    done = train(run_dir, TINY)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return run_dir
+
+
+def test_a_short_distill_run_writes_every_output(reference):
+    for name in OUTPUTS:
+        assert (reference / name).is_file(), name
+    assert list(reference.glob("dagger-*.pt"))
+    best = json.loads((reference / "best.json").read_text())
+    assert best["algo"] == "distill" and best["env"] == "CartPole-v1"
+    assert best["teacher"]["kind"] == "ppo" and best["teacher"]["episodes"] == 4
+    assert 0.0 <= best["agreement"] <= 1.0 and best["agreement_states"] > 0
+    spec = json.loads((reference / "teacher.json").read_text())
+    rows = (reference / "stats.csv").read_text().splitlines()
+    assert len(rows) == 1 + 9
+    # the teacher's frames are counted first: generation 0 holds them and more
+    assert int(rows[1].split(",")[2]) > spec["frames"] > 512
+    # the teacher reloads as it was saved
+    teacher = load_teacher(reference)
+    assert teacher.spec.frames == spec["frames"]
+
+
+def test_a_killed_distill_run_resumes_to_the_uninterrupted_outputs(reference, tmp_path):
+    run_dir = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, str(TRAIN), *TINY, f"hydra.run.dir={run_dir}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=tmp_path)
+    deadline = time.monotonic() + 300
+    try:
+        while proc.poll() is None:
+            try:
+                generation = json.loads((run_dir / "checkpoint.json").read_text())["generation"]
+            except (FileNotFoundError, ValueError):
+                generation = -1
+            if generation >= 3:
+                proc.send_signal(signal.SIGKILL)
+                break
+            assert time.monotonic() < deadline, "no checkpoint of generation 3"
+            time.sleep(0.002)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    assert not (run_dir / "best.json").exists()
+    done = train(run_dir, TINY)
+    assert done.returncode == 0, done.stderr[-3000:]
+    # the killed run trained its own teacher: the same one (same seeds), wall time aside
+    for name in ("teacher.pt", "pareto.json"):
+        assert (run_dir / name).read_bytes() == (reference / name).read_bytes(), name
+    assert without_teacher_wall(run_dir / "best.json") == \
+        without_teacher_wall(reference / "best.json")
+
+    def stats(folder):
+        return [line.rsplit(",", 1)[0] for line in (folder / "stats.csv").read_text().splitlines()]
+
+    assert stats(run_dir) == stats(reference)
+
+
+def test_teacher_file_reuses_a_saved_teacher_and_bad_files_are_one_line_errors(reference,
+                                                                              tmp_path):
+    reuse = [*TINY, "teacher=file", f"teacher.path={reference}", "evolution.generations=1"]
+    reuse = [o for o in reuse if not o.startswith("teacher.") or o.startswith("teacher.path")]
+    done = train(tmp_path / "reuse", reuse)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert (tmp_path / "reuse" / "teacher.pt").read_bytes() == \
+        (reference / "teacher.pt").read_bytes()
+    # a truncated teacher file: refused before any work, nothing written
+    bad = tmp_path / "bad_teacher"
+    shutil.copytree(reference, bad)
+    data = (bad / "teacher.pt").read_bytes()
+    (bad / "teacher.pt").write_bytes(data[:100])
+    reuse_bad = [o if not o.startswith("teacher.path") else f"teacher.path={bad}" for o in reuse]
+    done = train(tmp_path / "refused", reuse_bad)
+    assert_one_line_error(done, "teacher.path", "sha256")
+    assert not (tmp_path / "refused").exists()
+    # a teacher below its target stops the run with one line
+    done = train(tmp_path / "low", [*reuse, "teacher.target_return=1000"])
+    assert_one_line_error(done, "below teacher.target_return=1000")
+
+
+def test_distill_config_errors_are_one_line(tmp_path):
+    done = train(tmp_path / "a", [*TINY, "algo.fit.loss=l1"])
+    assert_one_line_error(done, "algo.fit.loss")
+    done = train(tmp_path / "b", [*TINY, "algo.fit.lr=0"])
+    assert_one_line_error(done, "algo.fit.lr")
+    done = train(tmp_path / "c", ["algo=gpdqn", "teacher=ppo"])
+    assert_one_line_error(done, "teacher")
+
+
+def test_states_of_a_paused_lane_are_not_recorded():
+    # 3 episodes on 4 lanes: lane 3 never runs, and its (reset-free) observation is not kept
+    env = make_lanes("CartPole-v1", 1, 4, seed=0, max_episode_steps=30)
+    reseed(env, 1)
+    recorder = StateRecorder()
+    result = assess(env, make_policy_actor(FormulaTeacher()), 3, observe=recorder)
+    env.close()
+    assert len(recorder.states()) == result.frames == int(result.lengths.sum())
+    assert np.isfinite(recorder.states()).all()
