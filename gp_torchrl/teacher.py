@@ -379,12 +379,13 @@ def _train_dqn(network: nn.Module, settings, run: TeacherRun, checkpoint) -> int
     """DQN (``QValueActor``, ``EGreedyModule``, ``DQNLoss``, ``HardUpdate``) with a replay
     buffer; returns training frames."""
     env = _collector_env(settings, run)
-    qnet = QValueActor(network, in_keys=["observation"], spec=env.action_spec)
+    qnet = QValueActor(network, in_keys=["observation"], action_space="categorical")
     greedy_frames = settings.eps_frames
-    explore = EGreedyModule(env.action_spec, eps_init=settings.eps_start, eps_end=settings.eps_end,
+    explore = EGreedyModule(env.full_action_spec["action"], eps_init=settings.eps_start,
+                            eps_end=settings.eps_end,
                             annealing_num_steps=max(1, greedy_frames // settings.envs))
     policy = TensorDictSequential(qnet, explore)
-    loss = DQNLoss(qnet, action_space=env.action_spec, delay_value=True,
+    loss = DQNLoss(qnet, action_space="categorical", delay_value=True,
                    loss_function=settings.loss)
     loss.make_value_estimator(gamma=settings.gamma)
     target = HardUpdate(loss, value_network_update_interval=settings.target_interval)

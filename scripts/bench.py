@@ -61,6 +61,7 @@ try:  # run from a checkout without installing the package
 except ImportError:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks import distill as distill_bench  # noqa: E402  (scripts/benchmarks)
 from deap import gp  # noqa: E402
 
 from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS, make_pset  # noqa: E402
@@ -1627,11 +1628,13 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "forest": bench_forest,
     "gpdqn": bench_gpdqn,
     "baselines": bench_baselines,
+    "distill": distill_bench.main,
 }
 """Subcommand name -> benchmark function (prints its own table, returns an exit status)."""
 
 COMMAND_ARGS: dict[str, Callable[[argparse.ArgumentParser], None]] = {
     "gpdqn": gpdqn_args,
+    "distill": distill_bench.add_arguments,
     "baselines": baselines_args,
 }
 """Subcommand name -> function adding that subcommand's own options to its parser."""

@@ -33,6 +33,7 @@ def summarise(folder: Path) -> dict:
         last = list(csv.DictReader(f))[-1]
     # the final validation and pruning ran after stats.csv's last row
     after = [best.get(record) or {} for record in ("validated", "pruned")]
+    teacher = best.get("teacher") or {}  # distill: frames counted in stats.csv, time not
     return {
         "env": best["env"],
         "algo": best["algo"],
@@ -41,7 +42,10 @@ def summarise(folder: Path) -> dict:
         "final_episodes": int(best["episodes"]),
         "episodes": int(last["episodes"]) + sum(int(r.get("episodes", 0)) for r in after),
         "frames": int(last["frames"]) + sum(int(r.get("frames", 0)) for r in after),
-        "wall_s": float(last["wall_s"]) + sum(float(r.get("wall_s", 0.0)) for r in after),
+        "wall_s": float(last["wall_s"]) + sum(float(r.get("wall_s", 0.0)) for r in after)
+        + float(teacher.get("wall_s", 0.0)),
+        "teacher_return": teacher.get("return_mean"),
+        "teacher_frames": teacher.get("frames"),
         "formula": best.get("formula"),
         "folder": folder,
     }
@@ -53,19 +57,30 @@ def mean_std(values: list[float], digits: int = 1) -> str:
     return f"{statistics.mean(values):.{digits}f} +- {statistics.stdev(values):.{digits}f}"
 
 
+def teacher_column(group: list[dict]) -> str:
+    """The teachers' return (distill), with their share of the frames; '-' for the others."""
+    returns = [r["teacher_return"] for r in group if r["teacher_return"] is not None]
+    if not returns:
+        return "-"
+    frames = [r["teacher_frames"] for r in group]
+    return f"{mean_std(returns)} ({mean_std(frames, 0)} frames)"
+
+
 def table(runs: list[dict]) -> str:
     groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for run in runs:
         groups[run["env"], run["algo"]].append(run)
     lines = [
-        "| env | algo | seeds | return (best.json) | complexity | episodes | frames | wall time |",
-        "|---|---|---|---|---|---|---|---|",
+        "| env | algo | seeds | return (best.json) | complexity | teacher return | episodes "
+        "| frames (teacher + student) | wall time |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for (env, algo), group in sorted(groups.items()):
         lines.append(
             f"| {env} | {algo} | {len(group)} "
             f"| {mean_std([r['return'] for r in group])} "
             f"| {mean_std([r['complexity'] for r in group])} "
+            f"| {teacher_column(group)} "
             f"| {mean_std([r['episodes'] for r in group], 0)} "
             f"| {mean_std([r['frames'] for r in group], 0)} "
             f"| {mean_std([r['wall_s'] / 60 for r in group])} min |"

@@ -339,3 +339,32 @@ def test_states_of_a_paused_lane_are_not_recorded():
     env.close()
     assert len(recorder.states()) == result.frames == int(result.lengths.sum())
     assert np.isfinite(recorder.states()).all()
+
+
+@pytest.mark.parametrize("kind", ["dqn", "ppo"])
+def test_each_teacher_kind_trains_on_torchrl_and_saves_loadably(kind, tmp_path):
+    from omegaconf import OmegaConf
+
+    from gp_torchrl.teacher import train_teacher
+
+    settings = OmegaConf.load(ROOT / "conf" / "teacher" / f"{kind}.yaml")
+    small = {"max_frames": 600, "eval_every": 100 if kind == "dqn" else 1, "eval_episodes": 2,
+             "final_episodes": 3, "envs": 4, "steps": 1 if kind == "dqn" else 50}
+    if kind == "dqn":
+        small.update(learning_starts=100, batch_size=32, hidden=[32])
+    else:
+        small.update(minibatch=50, epochs=1, hidden=[16])
+    settings = OmegaConf.merge(settings, small)
+    torch.manual_seed(0)
+    teacher = train_teacher(settings, "CartPole-v1", 100, 4, 2, seed=5)
+    spec = teacher.spec
+    assert spec.kind == kind and spec.final_episodes == 3 and spec.return_mean is not None
+    assert spec.frames >= 600 and spec.episodes >= 3
+    save_teacher(tmp_path, teacher)
+    loaded = load_teacher(tmp_path, env_id="CartPole-v1", n_inputs=4, n_actions=2)
+    obs = torch.randn(10, 4)
+    assert torch.equal(loaded.outputs(obs), teacher.outputs(obs))
+    # the same seed trains the same teacher
+    torch.manual_seed(0)
+    again = train_teacher(settings, "CartPole-v1", 100, 4, 2, seed=5)
+    assert torch.equal(again.outputs(obs), teacher.outputs(obs))
