@@ -2,6 +2,6 @@
 steps: 128
 minibatch: 256
 max_frames: 300000
-eval_every: 5
+eval_every: 10
 stop_return: 500
 target_return: 475
