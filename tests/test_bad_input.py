@@ -15,7 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-from test_reliability import EVALUATE, GPDQN_RUN, ROOT, assert_one_line_error, train
+from conftest import EVALUATE, GPDQN_RUN, ROOT, assert_one_line_error, train
 
 # --- 1. bad input ---------------------------------------------------------------------------------
 # (overrides, expected): expected is the text the one "error:" line must hold, or ("hydra",
@@ -62,6 +62,7 @@ def train_table(tmp_path_factory):
     return run_table(tmp_path_factory.mktemp("bad_train_input"), BAD_TRAIN_INPUT, command)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(BAD_TRAIN_INPUT))
 def test_bad_input_to_train_fails_fast_in_one_line_and_leaves_no_run_folder(case, train_table):
     expected = BAD_TRAIN_INPUT[case][1]
@@ -107,6 +108,7 @@ def evaluate_table(tmp_path_factory):
     return run_table(tmp_path_factory.mktemp("saved_files"), cases, command)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(BAD_SAVED_FILES))
 def test_bad_saved_file_is_refused_in_one_line_without_being_evaluated(case, evaluate_table):
     folder, done, seconds = evaluate_table[case]
@@ -115,6 +117,7 @@ def test_bad_saved_file_is_refused_in_one_line_without_being_evaluated(case, eva
     assert seconds < 60  # the process start (torch, gymnasium) is most of it
 
 
+@pytest.mark.slow
 def test_evaluate_measures_a_good_saved_file(evaluate_table):
     """The control of the table above: the same command on a good entry works."""
     _, done, _ = evaluate_table["good"]

@@ -6,9 +6,9 @@ import math
 import random
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
+from conftest import EVALUATE, ROOT, train
 
 from gp_torchrl.evolution import Individual
 from gp_torchrl.reevaluation import (
@@ -19,8 +19,6 @@ from gp_torchrl.reevaluation import (
     simulation_budget,
     ucb_fitness,
 )
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 # --- fitness and budget ---------------------------------------------------------------------------
@@ -196,11 +194,7 @@ TINY = ["evolution.mu=6", "evolution.lambda_=6", "evolution.generations=3",
 
 
 def run_train(run_dir, *overrides, timeout=300):
-    cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), *overrides,
-           f"hydra.run.dir={run_dir}"]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=run_dir.parent)
-    assert done.returncode == 0, done.stderr[-3000:]
-    return done
+    return train(run_dir, overrides, timeout=timeout)
 
 
 def read_stats(run_dir):
@@ -208,6 +202,7 @@ def read_stats(run_dir):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow
 def test_tree_gp_end_to_end_counts_episodes_exactly_and_writes_every_output(tmp_path):
     run_dir = tmp_path / "treegp"
     run_train(run_dir, "algo=treegp", *TINY)
@@ -226,6 +221,7 @@ def test_tree_gp_end_to_end_counts_episodes_exactly_and_writes_every_output(tmp_
     assert pareto and all(len(e["trees"]) == 1 for e in pareto)
 
 
+@pytest.mark.slow
 def test_a_finished_run_repicks_without_redoing_its_generations(tmp_path):
     run_dir = tmp_path / "treegp"
     run_train(run_dir, "algo=treegp", *TINY)
@@ -241,6 +237,7 @@ def test_a_finished_run_repicks_without_redoing_its_generations(tmp_path):
     assert best["fitness_return_mean"] == top and best["episodes"] == 4
 
 
+@pytest.mark.slow
 def test_tree_gp_uses_one_float_tree_per_action_for_more_than_two_actions(tmp_path):
     run_dir = tmp_path / "mc"
     run_train(run_dir, "algo=treegp", "env=mountaincar", *TINY[:-1], "env.max_episode_steps=30",
@@ -250,6 +247,7 @@ def test_tree_gp_uses_one_float_tree_per_action_for_more_than_two_actions(tmp_pa
 
 
 # --- Linear GP through the run driver -------------------------------------------------------------
+@pytest.mark.slow
 def test_linear_gp_end_to_end_counts_episodes_and_its_best_json_replays(tmp_path):
     run_dir = tmp_path / "lineargp"
     run_train(run_dir, "algo=lineargp", *TINY)
@@ -262,7 +260,7 @@ def test_linear_gp_end_to_end_counts_episodes_and_its_best_json_replays(tmp_path
     assert best["episodes"] == 3
     # the saved program replays through scripts/evaluate.py (parsed, never evaluated)
     done = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "evaluate.py"), str(run_dir / "best.json"),
+        [sys.executable, str(EVALUATE), str(run_dir / "best.json"),
          "episodes=3", "seed=7"],
         capture_output=True, text=True, timeout=120,
     )

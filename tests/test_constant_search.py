@@ -6,8 +6,8 @@ import random
 
 import pytest
 import torch
+from conftest import RUNS, TREEGP_RUN, compose_cfg, stats_rows, train
 from deap import gp
-from test_reliability import RUNS, TREEGP_RUN, compose_cfg, stats_rows, train
 
 from gp_torchrl.constant_search import ConstantSearch, ConstantSearchSettings
 from gp_torchrl.envs import lane_seeds, make_lanes, reseed
@@ -580,6 +580,7 @@ SEARCH = ["algo.constant_search.top=2", "algo.constant_search.steps=2",
           "algo.constant_search.episodes=3"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp"])
 def test_a_run_with_the_search_counts_its_episodes_and_replays_exactly(algo, tmp_path):
     from gp_torchrl.experiment import ALGORITHMS

@@ -6,16 +6,15 @@ import os
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import imageio.v3 as iio
 import pytest
+from conftest import EVALUATE, ROOT
 
 from gp_torchrl.policies import policy_from_entry
 
-ROOT = Path(__file__).resolve().parent.parent
 BEST = ROOT / "results" / "cartpole_gpdqn" / "seed0" / "best.json"
-SCRIPT = ROOT / "scripts" / "evaluate.py"
+SCRIPT = EVALUATE
 
 
 def load_script():
@@ -41,6 +40,7 @@ def mean_of(stdout: str) -> float:
     return float(match.group(1))
 
 
+@pytest.mark.slow
 def test_evaluate_committed_best_and_write_a_gif(tmp_path):
     gif = tmp_path / "sub" / "cartpole.gif"
     done = run_script(BEST, "episodes=3", "env=cartpole", f"video={gif}", "video_steps=20")
@@ -133,6 +133,7 @@ def test_bad_input_is_one_error_line_and_exit_2(case, tmp_path, capsys):
     assert captured.out == ""
 
 
+@pytest.mark.slow
 def test_bad_input_from_the_command_line_has_no_traceback(tmp_path):
     done = run_script(write(tmp_path, "a.json", {**BAD_ENTRY, "trees": ["x9", "x1"]}))
     assert done.returncode == 2

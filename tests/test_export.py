@@ -5,6 +5,7 @@ from __future__ import annotations
 import builtins
 import json
 import random
+import sys
 import time
 
 import numpy as np
@@ -191,15 +192,39 @@ BAD_INPUTS = [
 ]
 
 
+def calls_while_parsing(text: str, pset) -> tuple[TreeParseError, list]:
+    """Parse ``text``, which must be refused: the error and every function the parse called
+    (Python functions by code name, C functions themselves; ``sys.setprofile``'s call events).
+    The count measures the parser's work on any machine, loaded or not, as a clock cannot."""
+    calls = []
+
+    def profile(frame, event, arg):
+        if event == "call":
+            calls.append(frame.f_code.co_name)
+        elif event == "c_call":
+            calls.append(arg)
+
+    sys.setprofile(profile)
+    try:
+        parse_tree(text, pset)
+    except TreeParseError as err:
+        return err, calls
+    finally:
+        sys.setprofile(None)
+    raise AssertionError(f"{text!r} was not refused")
+
+
 @pytest.mark.parametrize(("text", "message"), BAD_INPUTS)
 def test_bad_input_rejected_at_once(text, message):
-    start = time.perf_counter()
-    with pytest.raises(TreeParseError) as info:
-        parse_tree(text, GPDQN)
-    assert time.perf_counter() - start < 0.05
-    assert message in str(info.value)
-    assert "\n" not in str(info.value)
-    assert isinstance(info.value, ValueError)
+    error, calls = calls_while_parsing(text, GPDQN)
+    # at once: a few dozen calls for these short texts (107 at most, on "add(x0, x1) junk"),
+    # none of them one that evaluates text
+    assert len(calls) < 200, (len(calls), text)
+    assert not [c for c in calls if any(c is f for f in (builtins.eval, builtins.exec,
+                                                          builtins.compile))], text
+    assert message in str(error)
+    assert "\n" not in str(error)
+    assert isinstance(error, ValueError)
 
 
 @pytest.mark.parametrize(
@@ -450,6 +475,7 @@ def _parse_or_reject(text: str, pset) -> None:
     raise AssertionError(f"parsing {text!r} took 0.1 s or more three times")
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(st.text())
 def test_arbitrary_text_parses_or_raises(text):

@@ -5,8 +5,8 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import ROOT, RUNS, stats_rows, train
 from test_prune import algorithm_for, individual, scripted_returns
-from test_reliability import RUNS, stats_rows, train
 
 from gp_torchrl.algorithm import DIVERGED_RETURN
 from gp_torchrl.export import to_string
@@ -91,6 +91,7 @@ def test_validation_on_real_episodes_counts_them_and_closes_its_env():
 
 
 # --- runs and config ------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["gpdqn", "treegp"])
 def test_a_finished_run_validated_again_only_redoes_best_json_and_counts_it(algo, tmp_path):
     run = list(RUNS[algo])
@@ -118,6 +119,7 @@ def test_a_finished_run_validated_again_only_redoes_best_json_and_counts_it(algo
     assert fresh == best
 
 
+@pytest.mark.slow
 def test_a_pick_without_candidates_beside_it_is_not_run(tmp_path):
     run = [*RUNS["lineargp"], "algo.final_pick_min_episodes=100000",
            "final_validation.candidates=5"]
@@ -127,6 +129,7 @@ def test_a_pick_without_candidates_beside_it_is_not_run(tmp_path):
     assert record["episodes"] == 0 and record["frames"] == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bad", ["final_validation.candidates=-1", "final_validation.episodes=0",
                                  "+final_validation.top=3", "final_validation.episodes=2.5"])
 def test_bad_validation_settings_fail_fast(bad, tmp_path):
@@ -135,6 +138,7 @@ def test_bad_validation_settings_fail_fast(bad, tmp_path):
     assert not (tmp_path / "run" / "stats.csv").exists()
 
 
+@pytest.mark.slow
 def test_the_tables_add_the_validation_and_the_pruning_to_the_runs_totals(tmp_path):
     import csv
     import subprocess
@@ -158,8 +162,7 @@ def test_the_tables_add_the_validation_and_the_pruning_to_the_runs_totals(tmp_pa
         writer.writerow(["generation", "episodes", "frames", "wall_s"])
         writer.writerow([0, 100, 20000, 60.0])
     (folder / "best.json").write_text(json.dumps(best))
-    root = Path(__file__).resolve().parents[1]
-    done = subprocess.run([sys.executable, str(root / "scripts" / "results_table.py"),
+    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "results_table.py"),
                            str(tmp_path / "results")], capture_output=True, text=True,
                           timeout=60)
     assert done.returncode == 0, done.stderr

@@ -272,6 +272,7 @@ def evaluator(request, monkeypatch):
 SEEDS = {"gpdqn": 1, "extended": 2, "small_bool": 3, "all": 4}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("pset_name", list(PSETS))
 def test_forest_matches_numpy_reference_on_random_trees(pset_name):
     """1000 random trees (250 individuals x 4, depth <= 8) against gp.compile, float64: shared
@@ -387,6 +388,7 @@ def test_protected_edge_cases_match_reference(pset_name, dtype):
         assert (capped == capped.max()).sum() >= 4 * len(EDGE_VALUES)  # +-50, +-1e3: all capped
 
 
+@pytest.mark.slow
 def test_float32_forest_matches_float32_reference():
     """float32 Forest vs float32 numpy, gpdqn set, inputs in [-1, 1], 1000 trees of depth <= 8.
 

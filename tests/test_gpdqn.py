@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import ROOT, train
 from tensordict import TensorDict
 from torchrl.objectives import DQNLoss
 
@@ -23,7 +24,6 @@ from gp_torchrl.gpdqn import (
     train_population,
 )
 
-ROOT = Path(__file__).resolve().parent.parent
 K, N, N_INPUTS, A = 3, 2, 4, 2
 
 
@@ -204,17 +204,13 @@ def train_tiny(tmp_path: Path, *overrides: str) -> Path:
     """``scripts/train.py`` on CartPole with mu = lambda = 4, M = E = 2 on 2 lanes of 60 steps;
     returns the run folder (the run must succeed)."""
     run_dir = tmp_path / "run"
-    cmd = [
-        sys.executable, str(ROOT / "scripts" / "train.py"),
-        "evolution.mu=4", "evolution.lambda_=4", "algo.train_episodes=2",
-        "algo.eval_episodes=2", "algo.lanes_per_individual=2", "env.max_episode_steps=60",
-        "progress=false", f"hydra.run.dir={run_dir}", *overrides,
-    ]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
-    assert done.returncode == 0, done.stderr[-2000:]
+    train(run_dir, ["evolution.mu=4", "evolution.lambda_=4", "algo.train_episodes=2",
+                    "algo.eval_episodes=2", "algo.lanes_per_individual=2",
+                    "env.max_episode_steps=60", "progress=false", *overrides], timeout=120)
     return run_dir
 
 
+@pytest.mark.slow
 def test_train_script_end_to_end_writes_every_output(tmp_path):
     run_dir = train_tiny(tmp_path, "evolution.generations=2", "final_eval_episodes=5")
     for name in ("stats.csv", "pareto.json", "best.json", "checkpoint.json", ".hydra/config.yaml"):
@@ -233,20 +229,19 @@ def test_train_script_end_to_end_writes_every_output(tmp_path):
     assert len(logged.strip().splitlines()) == 3  # torchrl CSVLogger: one row per generation
 
 
+@pytest.mark.slow
 def test_train_script_with_a_lane_pool_counts_the_same_episodes(tmp_path):
     run_dir = train_tiny(tmp_path, "evolution.generations=1", "final_eval_episodes=2",
                          "algo.lane_pool=3")  # 3 lanes for 4 individuals, 2 at most each
     rows = (run_dir / "stats.csv").read_text().splitlines()
     assert [int(r.split(",")[1]) for r in rows[1:]] == [16, 32]
     assert json.loads((run_dir / "best.json").read_text())["episodes"] == 2
-    bad = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "train.py"), "algo.lane_pool=0",
-         f"hydra.run.dir={tmp_path / 'bad'}"],
-        capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    bad = train(tmp_path / "bad", ["algo.lane_pool=0"], ok=False, timeout=60)
     assert bad.returncode == 2 and "algo.lane_pool must be an integer >= 1" in bad.stderr
     assert not (tmp_path / "bad").exists()
 
 
+@pytest.mark.slow
 def test_survivors_reassessed_each_generation_accumulate_their_returns(tmp_path):
     run_dir = train_tiny(tmp_path, "evolution.generations=3", "algo.reassess_episodes=3",
                          "final_eval_episodes=2")
@@ -304,11 +299,10 @@ def test_reassessment_and_training_survivors_exclude_each_other():
         validate(negative)
 
 
+@pytest.mark.slow
 def test_bad_config_fails_fast_with_one_line_and_no_run_folder(tmp_path):
     run_dir = tmp_path / "run"
-    cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), "evolution.mu=0",
-           f"hydra.run.dir={run_dir}"]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    done = train(run_dir, ["evolution.mu=0"], ok=False, timeout=60)
     assert done.returncode == 2
     assert "evolution.mu must be an integer >= 1" in done.stderr
     assert "Traceback" not in done.stderr
@@ -348,6 +342,7 @@ def test_without_lamarckian_write_back_the_genotypes_keep_their_constants():
     assert trained != before  # the assessed phenotypes carry the trained constants
 
 
+@pytest.mark.slow
 def test_plain_torchrl_example_runs_and_trains_constants():
     done = subprocess.run([sys.executable, str(ROOT / "scripts" / "example_dqn.py")],
                           capture_output=True, text=True, timeout=300)
@@ -424,7 +419,8 @@ def cartpole_generation(mode: str, train_freq: int, episodes: int = 3, updates_p
 
 @pytest.mark.parametrize("mode", ["none", "individual", "shared"])
 @pytest.mark.parametrize(("train_freq", "target", "env_id"), [
-    (1, "hard", "CartPole-v1"), (3, "soft", "CartPole-v1"), (1, "soft", "LunarLander-v3")])
+    (1, "hard", "CartPole-v1"), (3, "soft", "CartPole-v1"),
+    pytest.param(1, "soft", "LunarLander-v3", marks=pytest.mark.slow)])
 def test_direct_steps_train_as_the_collector_does_bit_for_bit(mode, train_freq, target, env_id):
     """The direct loop (the default) and torchrl's Collector give the same episodes, updates,
     trained constants and torch random stream."""

@@ -368,6 +368,7 @@ def test_complexity_costs():
             assert complexity(Program([I(name, 1, 3, 4)], spec)) == 0  # r1 is not an output
 
 
+@pytest.mark.slow
 def test_removing_introns_keeps_outputs_on_random_programs():
     """Intron removal keeps reference outputs bit for bit; complexity is the cost sum of the
     intron-free program; removal is idempotent; and changing any intron (its op and sources,

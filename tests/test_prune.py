@@ -8,14 +8,12 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_reliability import RUNS, compose_cfg, stats_rows, train
+from conftest import EVALUATE, ROOT, RUNS, compose_cfg, stats_rows, train
 
 from gp_torchrl.algorithm import RunContext
 from gp_torchrl.evolution import Individual
 from gp_torchrl.export import parse_tree, to_string
 from gp_torchrl.lineargp import Instruction, Program
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def algorithm_for(overrides, n_inputs, n_actions):
@@ -142,6 +140,7 @@ def test_prune_on_real_episodes_closes_each_steps_envs():
 
 
 # --- runs and config ------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["gpdqn", "lineargp"])
 def test_a_finished_run_pruned_again_only_redoes_best_json_and_counts_the_pruning(algo,
                                                                                  tmp_path):
@@ -167,12 +166,13 @@ def test_a_finished_run_pruned_again_only_redoes_best_json_and_counts_the_prunin
     record.pop("wall_s"), fresh["pruned"].pop("wall_s")
     assert fresh == best
     # best.json replays
-    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"),
+    done = subprocess.run([sys.executable, str(EVALUATE),
                            str(tmp_path / "run" / "best.json"), "episodes=2"],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
 
 
+@pytest.mark.slow
 def test_results_table_adds_the_pruning_to_the_runs_totals(tmp_path):
     folder = tmp_path / "results" / "mountaincar_gpdqn" / "seed0"
     folder.mkdir(parents=True)
@@ -192,6 +192,7 @@ def test_results_table_adds_the_pruning_to_the_runs_totals(tmp_path):
     assert "| 150 |" in row and "| 26000 |" in row and "1.5 min" in row
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bad", ["final_prune.episodes=-1", "final_prune.max_steps=0",
                                  "+final_prune.steps=3", "final_prune.episodes=2.5"])
 def test_bad_prune_settings_fail_fast(bad, tmp_path):

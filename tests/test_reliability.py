@@ -8,7 +8,6 @@ config, so they can inject an individual or sample the memory of the process tha
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -16,12 +15,21 @@ import random
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
+from conftest import (
+    GENERATIONS,
+    GPDQN_RUN,
+    RUNS,
+    assert_one_line_error,
+    compose_cfg,
+    stats_rows,
+    train,
+    train_cmd,
+)
 from omegaconf import OmegaConf
 
 from gp_torchrl import make_pset, parse_tree
@@ -30,46 +38,10 @@ from gp_torchrl.envs import LANE_SEED_STRIDE, lane_seeds, make_lanes, reseed
 from gp_torchrl.evolution import Individual
 from gp_torchrl.export import to_string
 
-ROOT = Path(__file__).resolve().parents[1]
-TRAIN = ROOT / "scripts" / "train.py"
-EVALUATE = ROOT / "scripts" / "evaluate.py"
-
-# tiny runs with enough generations (about 0.1 s each) that a poller can kill a run mid-way
-GPDQN_RUN = [
-    "evolution.mu=4", "evolution.lambda_=4", "evolution.generations=12",
-    "algo.train_episodes=1", "algo.eval_episodes=1", "algo.lanes_per_individual=2",
-    "env.max_episode_steps=40", "final_eval_episodes=3", "progress=false",
-]
-TREEGP_RUN = [
-    "algo=treegp", "evolution.mu=6", "evolution.lambda_=6", "evolution.generations=12",
-    "algo.reevaluation.simulation_budget=2", "algo.reevaluation.parallel_update=4",
-    "algo.reevaluation.budget_schedule=[[1,3]]", "final_eval_episodes=3", "progress=false",
-    "env.max_episode_steps=60",
-]
-LINEARGP_RUN = ["algo=lineargp", *TREEGP_RUN[1:]]
-RUNS = {"gpdqn": GPDQN_RUN, "treegp": TREEGP_RUN, "lineargp": LINEARGP_RUN}
-GENERATIONS = 12
 RESULT_FILES = ("checkpoint.json", "stats.csv", "pareto.json", "best.json")
 
 
 # --- helpers --------------------------------------------------------------------------------------
-def train_cmd(run_dir: Path, overrides) -> list[str]:
-    return [sys.executable, str(TRAIN), *overrides, f"hydra.run.dir={run_dir}"]
-
-
-def train(run_dir: Path, overrides, *, ok: bool = True, timeout: float = 300):
-    done = subprocess.run(train_cmd(run_dir, overrides), capture_output=True, text=True,
-                          timeout=timeout, cwd=run_dir.parent)
-    if ok:
-        assert done.returncode == 0, done.stderr[-3000:]
-    return done
-
-
-def stats_rows(run_dir: Path) -> list[dict]:
-    with (run_dir / "stats.csv").open(newline="") as f:
-        return list(csv.DictReader(f))
-
-
 def stats_without_wall(run_dir: Path) -> list[dict]:
     rows = stats_rows(run_dir)
     assert rows, f"{run_dir}/stats.csv has no rows"
@@ -80,24 +52,6 @@ def stats_without_wall(run_dir: Path) -> list[dict]:
 
 def result_bytes(run_dir: Path) -> dict[str, bytes]:
     return {name: (run_dir / name).read_bytes() for name in RESULT_FILES}
-
-
-def assert_one_line_error(done, *needles: str) -> str:
-    """Exit status 2, exactly one ``error:`` line on stderr naming ``needles``, no traceback."""
-    assert "Traceback" not in done.stderr, done.stderr[-3000:]
-    assert done.returncode == 2, (done.returncode, done.stderr[-3000:])
-    errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]
-    assert len(errors) == 1, done.stderr[-3000:]
-    for needle in needles:
-        assert needle in errors[0], (needle, errors[0])
-    return errors[0]
-
-
-def compose_cfg(overrides):
-    from hydra import compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        return compose("config", overrides=list(overrides))
 
 
 def checkpoint_generation(path: Path) -> int | None:
@@ -159,6 +113,7 @@ def reference(tmp_path_factory):
 
 
 # --- 1. resume after SIGKILL ----------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp"])
 def test_run_killed_twice_resumes_to_exactly_the_uninterrupted_result(algo, reference, tmp_path):
     reference_dir = reference(algo)
@@ -241,6 +196,7 @@ def test_atomic_write_keeps_the_old_file_when_the_write_dies_midway(tmp_path, mo
     assert not (tmp_path / ".checkpoint.json.tmp").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp"])
 def test_checkpoint_is_plain_json_data(algo, reference):
     from gp_torchrl.experiment import ALGORITHMS, probe_env
@@ -268,6 +224,7 @@ def test_checkpoint_is_plain_json_data(algo, reference):
         assert to_string(algorithm.load(state)) == state["trees"]
 
 
+@pytest.mark.slow
 def test_resuming_a_folder_of_another_config_is_a_one_line_error(reference, tmp_path):
     run_dir = tmp_path / "run"
     shutil.copytree(reference("gpdqn"), run_dir)
@@ -277,6 +234,7 @@ def test_resuming_a_folder_of_another_config_is_a_one_line_error(reference, tmp_
     assert result_bytes(run_dir) == before  # the old run is untouched
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["gpdqn", "treegp"])
 def test_a_finished_run_extended_by_more_generations_is_the_longer_run(algo, reference, tmp_path):
     run_dir = tmp_path / "run"
@@ -288,6 +246,7 @@ def test_a_finished_run_extended_by_more_generations_is_the_longer_run(algo, ref
         assert (run_dir / name).read_bytes() == (reference(algo) / name).read_bytes(), name
 
 
+@pytest.mark.slow
 def test_a_frame_budget_stops_after_the_generation_that_spends_it_and_extends(reference,
                                                                                 tmp_path):
     full = stats_rows(reference("gpdqn"))
@@ -306,6 +265,7 @@ def test_a_frame_budget_stops_after_the_generation_that_spends_it_and_extends(re
         assert (run_dir / name).read_bytes() == (reference("gpdqn") / name).read_bytes(), name
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("smaller", ["generations", "frames"])
 def test_resuming_a_run_past_a_smaller_budget_is_a_one_line_error(smaller, reference, tmp_path):
     run_dir = tmp_path / "run"
@@ -319,6 +279,7 @@ def test_resuming_a_run_past_a_smaller_budget_is_a_one_line_error(smaller, refer
     assert result_bytes(run_dir) == before  # the old run is untouched
 
 
+@pytest.mark.slow
 def test_resume_false_starts_afresh_in_a_folder_of_another_config(reference, tmp_path):
     from gp_torchrl.experiment import run
 
@@ -334,6 +295,7 @@ def test_resume_false_starts_afresh_in_a_folder_of_another_config(reference, tmp
         assert (old / name).read_bytes() == (fresh / name).read_bytes(), name
 
 
+@pytest.mark.slow
 def test_a_bad_config_aimed_at_an_existing_run_folder_leaves_it_intact(reference, tmp_path):
     run_dir = tmp_path / "run"
     shutil.copytree(reference("gpdqn"), run_dir)
@@ -344,6 +306,7 @@ def test_a_bad_config_aimed_at_an_existing_run_folder_leaves_it_intact(reference
     assert result_bytes(run_dir) == before
 
 
+@pytest.mark.slow
 def test_a_checkpoint_is_parsed_never_evaluated(reference, tmp_path):
     run_dir = tmp_path / "run"
     shutil.copytree(reference("gpdqn"), run_dir)
@@ -360,6 +323,7 @@ def test_a_checkpoint_is_parsed_never_evaluated(reference, tmp_path):
 
 
 # --- 2. determinism -------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp"])
 def test_same_seed_gives_identical_outputs_and_another_seed_does_not(algo, reference, tmp_path):
     from gp_torchrl.experiment import run
@@ -495,6 +459,7 @@ def test_a_diverging_individual_is_marked_and_leaves_the_others_untouched(buffer
         assert torch.equal(bad.returns[i], good.returns[i])
 
 
+@pytest.mark.slow
 def test_a_run_with_a_diverging_individual_completes_and_leaves_it_out(tmp_path, monkeypatch):
     from gp_torchrl import gpdqn
     from gp_torchrl.experiment import run
@@ -545,6 +510,7 @@ def non_dominated(values: list[tuple[float, float]]) -> list[tuple[float, float]
 
 
 # --- 4. soak --------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_soak_300_generations_without_memory_growth(tmp_path):
     from gp_torchrl.experiment import run
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 from gp_torchrl.reporting import (
     Run,
@@ -24,7 +25,6 @@ from gp_torchrl.reporting import (
     write_report,
 )
 
-ROOT = Path(__file__).resolve().parent.parent
 NAN = math.nan
 
 
@@ -147,6 +147,7 @@ def run_script(*args, timeout=120):
                           text=True, timeout=timeout, env=env)
 
 
+@pytest.mark.slow
 def test_slurm_launcher_composes():
     done = run_script("scripts/train.py", "hydra/launcher=slurm", "--cfg", "hydra")
     assert done.returncode == 0, done.stderr
@@ -156,6 +157,7 @@ def test_slurm_launcher_composes():
         assert line in text
 
 
+@pytest.mark.slow
 def test_real_sweep_with_the_local_launcher_then_report(tmp_path):
     sweep = tmp_path / "sweep"
     done = run_script("scripts/train.py", "-m", "hydra/launcher=local", "env=cartpole",
