@@ -9,7 +9,7 @@ goes to the output ``[K, B, A]``. Variables are read from a transposed copy of t
 observations; constants and literals are broadcast into their slot. One C++ call per forward,
 float32 or float64, one thread, the GIL released.
 
-Semantics are those of the torch kernels in ``gp_torchrl.forest`` (DESIGN.md, "Primitive
+Semantics are those of the torch kernels in ``gp_torchrl.forest`` (docs/design.md, "Primitive
 semantics"), operation for operation, and so are the roundings where possible: ``sin``, ``exp``
 and ``log`` call what torch's CPU kernels call, MKL's VML (high-accuracy mode) when libtorch_cpu
 carries it, and the SLEEF vectors of torch's CPU capability (AVX2 / AVX-512) for the sigmoid of

@@ -280,7 +280,7 @@ class Algorithm:
         return tuple(to_string(ind.assessed_trees))
 
     def entry(self, ind, **extra) -> dict:
-        """The JSON entry of ``pareto.json`` / ``best.json`` (DESIGN.md schema)."""
+        """The JSON entry of ``pareto.json`` / ``best.json`` (docs/design.md schema)."""
         returns = ind.returns
         return individual_to_dict(
             ind.assessed_trees,

@@ -404,7 +404,7 @@ def _check_finite(trees: list[gp.PrimitiveTree]) -> None:
 
 
 def individual_to_dict(individual: Sequence[gp.PrimitiveTree], **fields) -> dict[str, Any]:
-    """JSON-ready entry of an individual (DESIGN.md schema).
+    """JSON-ready entry of an individual (docs/design.md schema).
 
     Returns ``{**fields, "trees": [prefix string per tree], "complexity": int,
     "formula": [formula string per tree]}``; ``fields`` are e.g. ``env``, ``algo``,

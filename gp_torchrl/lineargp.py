@@ -15,7 +15,7 @@ Instructions (``op``: name, complexity, what ``r[dest]`` gets; ``a``/``b`` are r
 ========  ====  =====================================================================
 add       1     ``r[a] + r[b]``  (``sub``, ``mul``: ``-``, ``*``, also 1)
 pow       2     ``|r[a]| ** r[b]`` if ``|r[b]| <= 10`` and ``1e-3 < |r[a]| < 1e3``, else 1.0
-div       2     ``r[a] / r[b]`` if ``|r[b]| > 1e-6``, else 1.0            (DESIGN.md)
+div       2     ``r[a] / r[b]`` if ``|r[b]| > 1e-6``, else 1.0            (docs/design.md)
 mod       4     ``fmod(r[a], r[b])`` (C ``fmod``, sign of ``r[a]``) if ``|r[b]| > 1e-3``, else 0.0
 sin       4     ``sin(r[a])``                                                (1 operand)
 exp       4     ``exp(min(r[a], 20))``                                       (1 operand, DESIGN)
@@ -66,14 +66,14 @@ and ``conf/conf_lingp_1234.yml`` of the public copy MadhuriMapari/AIML-589-Proje
   one-register ``> 0`` rule is never reached for discrete Gym spaces); ``make_spec`` offers the
   thresholded single register as an option.
 
-What was changed: div, log and exp follow DESIGN.md (Videau: ``|b| > 1e-3``, ``|a| > 1e-5``,
+What was changed: div, log and exp follow docs/design.md (Videau: ``|b| > 1e-3``, ``|a| > 1e-5``,
 ``|a| < 32``, and 1e7 when undefined); pow's undefined value is 1.0 as div's (Videau: 1e7);
 results are clipped at a fixed 1e15 (Videau: ``sqrt`` of the dtype's largest float), so float32
 and float64 agree and float32 never overflows to inf; consecutive branches are AND-ed (Videau's
 ``np.logical_and(tmp, mask)`` discards its result, so only the first condition counts) and a
 branch masks rows (Videau's batched ``execute`` skips the next instruction for every row unless
 all rows pass; its policies run one observation at a time, where both agree); ``gt``/``lt`` as
-0/1 registers are an addition (DESIGN.md's comparisons), outside the named sets; only Python's
+0/1 registers are an addition (docs/design.md's comparisons), outside the named sets; only Python's
 ``random`` is used (Videau also draws from ``np.random``); a modified or inserted instruction
 gets its ``dest`` from the registers live right *after* it, the ones that make it effective
 (Videau: before it); a modified register operand is a constant with probability ``p_const``

@@ -1,6 +1,6 @@
 """Policies from saved entries: a ``best.json`` / ``pareto.json`` entry back as a TorchRL actor.
 
-An entry (DESIGN.md, "Run outputs") holds either ``trees`` (DEAP prefix strings, one per output;
+An entry (docs/design.md, "Run outputs") has either ``trees`` (DEAP prefix strings, one per output;
 GP-DQN and Tree GP) or ``program`` (Linear GP). Trees are parsed with
 :func:`gp_torchrl.export.individual_from_dict` (a tokenizer and a recursive-descent parser: no
 ``eval``), in the primitive set named by the entry's ``primitives`` field or, for entries written

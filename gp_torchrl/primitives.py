@@ -1,4 +1,4 @@
-"""Primitive sets: names, arities, types, semantics and complexities (shared/DESIGN.md).
+"""Primitive sets: names, arities, types, semantics and complexities (docs/design.md).
 
 The table below is the single source of truth for every primitive. The Forest's torch kernels
 (``gp_torchrl.forest``) and the numpy reference (``numpy_primitives``) implement exactly these
@@ -169,7 +169,7 @@ def make_pset(
     constant_range: tuple[float, float] = (-1.0, 1.0),
     constants: bool = True,
 ) -> gp.PrimitiveSetTyped:
-    """Build a DEAP primitive set with the names and semantics of DESIGN.md.
+    """Build a DEAP primitive set with the names and semantics of docs/design.md.
 
     Args:
         n_inputs: number of observation features; the arguments are named ``x0 .. x{n-1}``.

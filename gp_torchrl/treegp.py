@@ -2,7 +2,7 @@
 
 Policies are typed DEAP trees over Videau's "small" or "extended" primitive set: with two actions
 one bool tree (true = action 1), with more actions one float tree per action and the argmax
-(DESIGN.md). A generation (see ``gp_torchrl.reevaluation``):
+(docs/design.md). A generation (see ``gp_torchrl.reevaluation``):
 
 1. ``lambda_`` offspring by ``varOr``: ``cxOnePoint`` on one random tree (``cxpb``), mutation
    (``mutpb``): 20 % Gaussian perturbation of every constant (sigma = 0.1 |c|), else node

@@ -273,7 +273,7 @@ TORCH_PRIMITIVES: dict[str, Callable] = {
     "or_": lambda a, b: torch.logical_or(_t_bool(a), _t_bool(b)),
     "if_then_else": lambda a, b, c: torch.where(_t_bool(a), b, c),
 }
-"""Torch versions of the DESIGN.md primitive semantics, for the naive per-tree baseline."""
+"""Torch versions of the docs/design.md primitive semantics, for the naive per-tree baseline."""
 
 
 def naive_tree(tree: gp.PrimitiveTree, pset, leaves: list[torch.Tensor], dtype=torch.float32):

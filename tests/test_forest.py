@@ -1,7 +1,7 @@
 """Tests of gp_torchrl.forest.Forest against independent references.
 
 * Values: DEAP's ``gp.compile`` on the primitive set, whose callables are the numpy reference
-  semantics of ``gp_torchrl.primitives.numpy_primitives`` (DESIGN.md, "Primitive semantics").
+  semantics of ``gp_torchrl.primitives.numpy_primitives`` (docs/design.md, "Primitive semantics").
 * Gradients: an independent recursive per-tree torch evaluator in this file (one leaf tensor per
   constant, torch autograd), plus ``torch.autograd.gradcheck``.
 * Properties (hypothesis): no NaN, finiteness where the float64 reference stays moderate.
@@ -429,7 +429,7 @@ def test_float32_forest_matches_float32_reference():
 
 
 def test_dif_has_no_overflow_or_nan_where_the_formula_is_finite():
-    """dif(a, b, c) = sigmoid(a) * b + (1 - sigmoid(a)) * c (DESIGN.md, exact semantics).
+    """dif(a, b, c) = sigmoid(a) * b + (1 - sigmoid(a)) * c (docs/design.md, exact semantics).
 
     The formula is finite (and a convex combination of b and c) for finite b, c; it must not
     overflow through the intermediate b - c, nor turn b = c = +-inf into NaN. (Any rewrite

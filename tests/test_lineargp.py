@@ -189,7 +189,7 @@ def test_program_batch_matches_reference(threshold, shared):
 
 def test_protected_ops_on_their_guards():
     """Each protected op exactly at, just inside and just outside its guard (float64 and
-    float32 against the reference, and the values DESIGN.md / the module docstring state)."""
+    float32 against the reference, and the values docs/design.md / the module docstring state)."""
     spec = LinearGPSpec(n_inputs=2, n_outputs=1, n_calc=1, constants=(), ops=ALL_OPS)
     x = [0.0, 1e-6, 1.0000001e-6, -1e-6, 1e-3, 1.0001e-3, 999.9, 1e3, 20.0, 21.0, 1e20]
     X = np.array([[a, b] for a in x for b in x + [10.0, 10.5, -10.0]])
