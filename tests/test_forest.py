@@ -1,7 +1,7 @@
 """Tests of gp_torchrl.forest.Forest against independent references.
 
 * Values: DEAP's ``gp.compile`` on the primitive set, whose callables are the numpy reference
-  semantics of ``gp_torchrl.primitives.numpy_primitives`` (DESIGN.md, "Primitive semantics").
+  semantics of ``gp_torchrl.primitives.numpy_primitives`` (docs/design.md, "Primitive semantics").
 * Gradients: an independent recursive per-tree torch evaluator in this file (one leaf tensor per
   constant, torch autograd), plus ``torch.autograd.gradcheck``.
 * Properties (hypothesis): no NaN, finiteness where the float64 reference stays moderate.
@@ -272,6 +272,7 @@ def evaluator(request, monkeypatch):
 SEEDS = {"gpdqn": 1, "extended": 2, "small_bool": 3, "all": 4}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("pset_name", list(PSETS))
 def test_forest_matches_numpy_reference_on_random_trees(pset_name):
     """1000 random trees (250 individuals x 4, depth <= 8) against gp.compile, float64: shared
@@ -387,6 +388,7 @@ def test_protected_edge_cases_match_reference(pset_name, dtype):
         assert (capped == capped.max()).sum() >= 4 * len(EDGE_VALUES)  # +-50, +-1e3: all capped
 
 
+@pytest.mark.slow
 def test_float32_forest_matches_float32_reference():
     """float32 Forest vs float32 numpy, gpdqn set, inputs in [-1, 1], 1000 trees of depth <= 8.
 
@@ -427,7 +429,7 @@ def test_float32_forest_matches_float32_reference():
 
 
 def test_dif_has_no_overflow_or_nan_where_the_formula_is_finite():
-    """dif(a, b, c) = sigmoid(a) * b + (1 - sigmoid(a)) * c (DESIGN.md, exact semantics).
+    """dif(a, b, c) = sigmoid(a) * b + (1 - sigmoid(a)) * c (docs/design.md, exact semantics).
 
     The formula is finite (and a convex combination of b and c) for finite b, c; it must not
     overflow through the intermediate b - c, nor turn b = c = +-inf into NaN. (Any rewrite

@@ -189,7 +189,7 @@ def test_program_batch_matches_reference(threshold, shared):
 
 def test_protected_ops_on_their_guards():
     """Each protected op exactly at, just inside and just outside its guard (float64 and
-    float32 against the reference, and the values DESIGN.md / the module docstring state)."""
+    float32 against the reference, and the values docs/design.md / the module docstring state)."""
     spec = LinearGPSpec(n_inputs=2, n_outputs=1, n_calc=1, constants=(), ops=ALL_OPS)
     x = [0.0, 1e-6, 1.0000001e-6, -1e-6, 1e-3, 1.0001e-3, 999.9, 1e3, 20.0, 21.0, 1e20]
     X = np.array([[a, b] for a in x for b in x + [10.0, 10.5, -10.0]])
@@ -368,6 +368,7 @@ def test_complexity_costs():
             assert complexity(Program([I(name, 1, 3, 4)], spec)) == 0  # r1 is not an output
 
 
+@pytest.mark.slow
 def test_removing_introns_keeps_outputs_on_random_programs():
     """Intron removal keeps reference outputs bit for bit; complexity is the cost sum of the
     intron-free program; removal is idempotent; and changing any intron (its op and sources,
