@@ -245,6 +245,7 @@ def reference(tmp_path_factory):
     return run_dir
 
 
+@pytest.mark.slow
 def test_a_short_distill_run_writes_every_output(reference):
     for name in OUTPUTS:
         assert (reference / name).is_file(), name
@@ -263,6 +264,7 @@ def test_a_short_distill_run_writes_every_output(reference):
     assert teacher.spec.frames == spec["frames"]
 
 
+@pytest.mark.slow
 def test_a_killed_distill_run_resumes_to_the_uninterrupted_outputs(reference, tmp_path):
     run_dir = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, str(TRAIN), *TINY, f"hydra.run.dir={run_dir}"],
@@ -299,6 +301,7 @@ def test_a_killed_distill_run_resumes_to_the_uninterrupted_outputs(reference, tm
     assert stats(run_dir) == stats(reference)
 
 
+@pytest.mark.slow
 def test_teacher_file_reuses_a_saved_teacher_and_bad_files_are_one_line_errors(reference,
                                                                               tmp_path):
     reuse = [*TINY, "teacher=file", f"teacher.path={reference}", "evolution.generations=1"]
@@ -321,6 +324,7 @@ def test_teacher_file_reuses_a_saved_teacher_and_bad_files_are_one_line_errors(r
     assert_one_line_error(done, "below teacher.target_return=1000")
 
 
+@pytest.mark.slow
 def test_distill_config_errors_are_one_line(tmp_path):
     done = train(tmp_path / "a", [*TINY, "algo.fit.loss=l1"])
     assert_one_line_error(done, "algo.fit.loss")
@@ -341,6 +345,7 @@ def test_states_of_a_paused_lane_are_not_recorded():
     assert np.isfinite(recorder.states()).all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["dqn", "ppo"])
 def test_each_teacher_kind_trains_on_torchrl_and_saves_loadably(kind, tmp_path):
     from omegaconf import OmegaConf
