@@ -3,8 +3,10 @@ defaults:
   - _self_              # first: the groups below (an algo's evolution sizes, tuned files) override it
   - env: cartpole
   - algo: gpdqn
-  - buffer: ${env}      # the environment's best buffer (conf/buffer/<env>.yaml); or none, individual, shared
-  - target: hard
+  # GP-DQN only (the baselines have no replay or target): the environment's best buffer
+  # (conf/buffer/gpdqn_<env>.yaml; or buffer=none, individual, shared) and target=hard (or soft)
+  - optional buffer: ${algo}_${env}
+  - optional target: ${algo}
   # per-environment best settings (conf/tuned/<env>_<algo>.yaml), applied over the defaults above
   - optional tuned: ${env}_${algo}
 

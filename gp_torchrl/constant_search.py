@@ -12,67 +12,19 @@ It is an addition to the published algorithms, not part of them.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
-from omegaconf import OmegaConf
+
+from gp_torchrl.config import ConstantSearchSettings, from_node
 
 __all__ = ["ConstantSearch", "ConstantSearchSettings", "constant_search_settings"]
-
-
-@dataclass
-class ConstantSearchSettings:
-    """``algo.constant_search`` in the config (off by default: ``top: 0``)."""
-
-    top: int = 0  # individuals searched per generation: the fittest that have constants
-    steps: int = 1  # (1+1) steps per generation for each of them
-    episodes: int = 50  # paired episodes per step, for the parent and for each of its mutants
-    mutants: int = 1  # mutants per place and step: the best of them is compared with the parent
-    rate: float = 0.7  # probability that a constant changes in a step (at least one does)
-    log_sigma: float = 0.5  # a change is c * exp(N(0, log_sigma)) or, as often, ...
-    sigma: float = 0.1  # ... c + N(0, sigma * (|c| + 0.1))
-    mutation_rate: float = 0.0  # share of mutants made by the algorithm's mutation instead
-    insert_rate: float = 0.0  # of the others, share made by inserting a new constant term
-    shrink_rate: float = 0.0  # of the others, share made by shrinking (a branch or instruction)
-    ties: str = "accept"  # a mutant as good as its parent: accept, or only if not more complex
-    max_complexity: int | None = None  # no mutant above it (nor above a parent already above)
-    insert_grid: int = 0  # >= 2: an inserted constant takes this many values of a grid at once
-
-    def __post_init__(self):
-        if self.top < 0 or self.steps < 1 or self.episodes < 1 or self.mutants < 1:
-            raise ValueError(f"need top >= 0, steps >= 1, episodes >= 1 and mutants >= 1, got "
-                             f"{self.top}, {self.steps}, {self.episodes} and {self.mutants}")
-        if not 0 <= self.rate <= 1 or self.log_sigma < 0 or self.sigma < 0:
-            raise ValueError(f"need 0 <= rate <= 1 and sigmas >= 0, got rate {self.rate}, "
-                             f"log_sigma {self.log_sigma}, sigma {self.sigma}")
-        if self.max_complexity is not None and (isinstance(self.max_complexity, bool) or not
-                                                isinstance(self.max_complexity, int)
-                                                or self.max_complexity < 1):
-            raise ValueError(f"max_complexity must be a positive integer or None, got "
-                             f"{self.max_complexity!r}")
-        if isinstance(self.insert_grid, bool) or not isinstance(self.insert_grid, int) or not (
-                self.insert_grid == 0 or self.insert_grid >= 2):
-            raise ValueError(f"insert_grid must be 0 (off) or an integer >= 2, got "
-                             f"{self.insert_grid!r}")
-        if self.ties not in ("accept", "simpler"):
-            raise ValueError(f"ties must be 'accept' or 'simpler', got {self.ties!r}")
-        shares = (self.mutation_rate, self.insert_rate, self.shrink_rate)
-        if not all(0 <= share <= 1 for share in shares):
-            raise ValueError(f"need 0 <= mutation_rate, insert_rate, shrink_rate <= 1, got "
-                             f"{self.mutation_rate}, {self.insert_rate} and {self.shrink_rate}")
-
-    def episodes_at_most(self, pool: int) -> int:
-        """Episodes of one generation's search over a pool of ``pool`` individuals, at most
-        (fewer when fewer of the fittest have constants)."""
-        per_mutant = max(1, self.insert_grid)  # an insertion stands for its whole grid
-        return (1 + self.mutants * per_mutant) * min(self.top, pool) * self.episodes * self.steps
 
 
 def constant_search_settings(node) -> ConstantSearchSettings:
     """``algo.constant_search`` as :class:`ConstantSearchSettings` (absent: off)."""
     if node is None:
         return ConstantSearchSettings()
-    return ConstantSearchSettings(**OmegaConf.to_container(node, resolve=True))
+    return from_node(ConstantSearchSettings, node)
 
 
 class ConstantSearch:

@@ -32,13 +32,16 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import get_logger
 
 from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
-from gp_torchrl.constant_search import ConstantSearchSettings, constant_search_settings
+from gp_torchrl.config import (
+    ALGORITHM_SCHEMAS,
+    ConfigError,
+    ConstantSearchSettings,
+    check_config,
+)
 from gp_torchrl.envs import assess, make_lanes, reseed
 from gp_torchrl.export import save_individuals
-from gp_torchrl.gpdqn import GPDQN, dqn_settings
-from gp_torchrl.lineargp import LinearGP, make_spec, make_toolbox
-from gp_torchrl.primitives import resolve_names
-from gp_torchrl.reevaluation import reevaluation_settings
+from gp_torchrl.gpdqn import GPDQN
+from gp_torchrl.lineargp import LinearGP
 from gp_torchrl.treegp import TreeGP
 
 __all__ = ["ConfigError", "STATS_COLUMNS", "run"]
@@ -57,23 +60,7 @@ STATS_COLUMNS = (
 CHECKPOINT_VERSION = 1
 
 
-class ConfigError(ValueError):
-    """A configuration that cannot work, reported before any work starts."""
-
-
 # --- validation ---------------------------------------------------------------------------------
-def _integer(cfg: DictConfig, key: str, minimum: int = 1) -> None:
-    value = OmegaConf.select(cfg, key)
-    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
-        raise ConfigError(f"{key} must be an integer >= {minimum}, got {value!r}")
-
-
-def _probability(cfg: DictConfig, key: str) -> None:
-    value = OmegaConf.select(cfg, key)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
-        raise ConfigError(f"{key} must be a number in [0, 1], got {value!r}")
-
-
 def probe_env(env_id: str) -> tuple[int, int]:
     """(observation features, discrete actions) of a Gymnasium id, or a ConfigError.
 
@@ -97,156 +84,15 @@ def probe_env(env_id: str) -> tuple[int, int]:
         env.close()
 
 
-# every key the code reads, per config node: any other key is a ConfigError (a key that no code
-# reads would silently do nothing)
-_TREE_ALGO = {"name", "primitives", "constant_range", "constant_mutation_rate", "constant_sigma"}
-_BASELINE = {"reevaluation", "constant_search", "final_pick", "final_pick_share",
-             "final_pick_min_episodes"}
-KNOWN_KEYS = {
-    "": {"env", "algo", "buffer", "target", "seed", "device", "final_eval_episodes", "threads",
-         "progress", "logger", "evolution", "resume", "final_prune", "final_validation"},
-    "final_prune": {"episodes", "max_steps"},
-    "final_validation": {"candidates", "episodes"},
-    "env": {"name", "id", "max_episode_steps"},
-    "evolution": {"mu", "lambda_", "generations", "max_episodes", "max_frames", "cxpb", "mutpb",
-                  "height_limit", "init_min_depth", "init_max_depth", "distinct_objectives"},
-    "algo@gpdqn": _TREE_ALGO | {"train_episodes", "eval_episodes", "lanes_per_individual",
-                                "lane_pool", "train_survivors", "reassess_episodes", "lamarckian",
-                                "constant_relative", "constant_search", "dqn"},
-    "algo@treegp": _TREE_ALGO | _BASELINE | {"node_replacement_rate"},
-    "algo@lineargp": _BASELINE | {"name", "operators", "calculation_registers", "constants",
-                                  "init_min_length", "init_max_length", "max_length",
-                                  "tournament_size", "mutation"},
-}
-
-
-def _check_keys(cfg: DictConfig) -> None:
-    nodes = {"": cfg, "env": cfg.env, "evolution": cfg.evolution,
-             f"algo@{cfg.algo.name}": cfg.algo, "final_prune": cfg.get("final_prune") or {},
-             "final_validation": cfg.get("final_validation") or {}}
-    for name, node in nodes.items():
-        known = KNOWN_KEYS[name]
-        unknown = sorted(set(node.keys()) - known)
-        if unknown:
-            where = name.split("@")[0] or "the top level"
-            raise ConfigError(f"unknown key(s) {unknown} in {where}; known: {sorted(known)}")
-
-
-def _check_primitives(cfg: DictConfig) -> None:
-    names = cfg.algo.primitives
-    try:
-        resolve_names(names if isinstance(names, str) else list(names))
-    except ValueError as error:
-        raise ConfigError(str(error)) from None
-
-
-def _check_gpdqn(cfg: DictConfig) -> None:
-    for key in ("algo.lanes_per_individual", "algo.train_episodes", "algo.eval_episodes"):
-        _integer(cfg, key)
-    if OmegaConf.select(cfg, "algo.dqn.train_freq") is not None:  # (older configs lack it)
-        _integer(cfg, "algo.dqn.train_freq")
-    if cfg.algo.get("lane_pool") is not None:
-        _integer(cfg, "algo.lane_pool")
-        if str(cfg.get("device", "cpu")) != "cpu":
-            raise ConfigError("algo.lane_pool runs on the CPU only (device=cpu)")
-    if cfg.buffer.mode not in ("none", "individual", "shared"):
-        raise ConfigError(f"unknown buffer mode {cfg.buffer.mode!r}: none, individual or shared")
-    if cfg.target.mode not in ("hard", "soft"):
-        raise ConfigError(f"unknown target mode {cfg.target.mode!r}: hard or soft")
-    if cfg.algo.get("reassess_episodes") is not None:
-        _integer(cfg, "algo.reassess_episodes", minimum=0)
-        if cfg.algo.reassess_episodes > 0 and cfg.algo.train_survivors:
-            raise ConfigError("algo.reassess_episodes needs train_survivors=false (trained "
-                              "survivors are assessed afresh every generation)")
-    try:
-        dqn_settings(cfg)
-    except (KeyError, TypeError) as error:
-        raise ConfigError(str(error).strip("'\"")) from None
-
-
-def _check_baseline(cfg: DictConfig) -> None:
-    try:
-        reevaluation_settings(cfg.algo.reevaluation)
-    except (TypeError, ValueError) as error:
-        raise ConfigError(f"algo.reevaluation: {error}") from None
-    share = cfg.algo.final_pick_share
-    if not (isinstance(share, int | float) and 0 < share <= 1):
-        raise ConfigError(f"algo.final_pick_share must be in (0, 1], got {share!r}")
-    if cfg.algo.final_pick not in ("videau", "best"):
-        raise ConfigError(f"unknown algo.final_pick {cfg.algo.final_pick!r}: videau or best")
-    _integer(cfg, "algo.final_pick_min_episodes")
-
-
-def _check_lineargp(cfg: DictConfig) -> None:
-    algo = cfg.algo
-    if cfg.evolution.cxpb != 0:
-        raise ConfigError("Linear GP is mutation only: set evolution.cxpb=0")
-    if cfg.evolution.get("distinct_objectives", False):
-        raise ConfigError("evolution.distinct_objectives is for NSGA-II (gpdqn, treegp); Linear "
-                          "GP chooses its survivors by tournaments")
-    for key in ("algo.calculation_registers", "algo.init_min_length", "algo.init_max_length",
-                "algo.max_length", "algo.tournament_size"):
-        _integer(cfg, key)
-    if not algo.init_min_length <= algo.init_max_length <= algo.max_length:
-        raise ConfigError("need algo.init_min_length <= init_max_length <= max_length")
-    try:  # the spec checks ops, registers and constants; the toolbox the mutation keys
-        spec = make_spec(2, 2, ops=algo.operators if isinstance(algo.operators, str)
-                         else tuple(algo.operators), n_calc=algo.calculation_registers,
-                         constants=tuple(algo.constants), max_length=algo.max_length)
-        make_toolbox(spec, **OmegaConf.to_container(algo.mutation, resolve=True))
-    except (TypeError, ValueError) as error:
-        raise ConfigError(f"algo: {error}".splitlines()[0]) from None
-
-
 def validate(cfg: DictConfig) -> None:
-    """Check the names, keys and sizes that cannot work, before any work (ConfigError)."""
-    if cfg.algo.name not in ALGORITHMS:
-        raise ConfigError(f"unknown algorithm {cfg.algo.name!r}; known: {sorted(ALGORITHMS)}")
-    _check_keys(cfg)
-    for key in ("evolution.mu", "evolution.lambda_"):
-        _integer(cfg, key)
-    for key in ("evolution.generations", "final_eval_episodes", "seed"):
-        _integer(cfg, key, minimum=0)
-    if cfg.get("final_prune") is not None:
-        _integer(cfg, "final_prune.episodes", minimum=0)
-        _integer(cfg, "final_prune.max_steps")
-    if cfg.get("final_validation") is not None:
-        _integer(cfg, "final_validation.candidates", minimum=0)
-        _integer(cfg, "final_validation.episodes")
-    _integer(cfg, "threads")
-    evo = cfg.evolution
-    _probability(cfg, "evolution.cxpb")
-    _probability(cfg, "evolution.mutpb")
-    if evo.cxpb + evo.mutpb > 1:
-        raise ConfigError(
-            f"evolution.cxpb + mutpb must be at most 1, got {evo.cxpb} + {evo.mutpb}"
-        )
-    if evo.cxpb > 0 and evo.mu < 2:
-        raise ConfigError("crossover needs at least 2 parents: set evolution.mu >= 2 or cxpb=0")
-    if cfg.logger not in ("csv", "tensorboard", "wandb", "", None):
-        raise ConfigError(f"unknown logger {cfg.logger!r}: csv, tensorboard, wandb or ''")
-    if cfg.algo.name in ("gpdqn", "treegp"):
-        _check_primitives(cfg)
-        for key in ("evolution.height_limit", "evolution.init_min_depth"):
-            _integer(cfg, key, minimum=0)
-        if evo.init_max_depth < evo.init_min_depth:
-            raise ConfigError("evolution.init_max_depth must be >= init_min_depth")
-    try:
-        search = constant_search_settings(cfg.algo.get("constant_search"))
-    except (TypeError, ValueError) as error:
-        raise ConfigError(f"algo.constant_search: {error}") from None
-    if search.insert_grid and cfg.algo.name != "lineargp":
-        raise ConfigError("algo.constant_search.insert_grid is Linear GP's (its inserted "
-                          "constant registers); trees have none: set it to 0")
-    if cfg.algo.name == "gpdqn":
-        _check_gpdqn(cfg)
-    else:
-        _check_baseline(cfg)
-    if cfg.algo.name == "lineargp":
-        _check_lineargp(cfg)
+    """Check the whole config against the schema (gp_torchrl/config.py: every key's type and
+    bounds, unknown keys, the device), the episode budget and the env, before any work
+    (ConfigError, one line)."""
+    check_config(cfg)
+    if set(ALGORITHMS) != set(ALGORITHM_SCHEMAS):  # (an algorithm registered in one only)
+        raise ConfigError(f"algorithms {sorted(ALGORITHMS)} and their config schemas "
+                          f"{sorted(ALGORITHM_SCHEMAS)} differ")
     _check_episode_budget(cfg)
-    if cfg.evolution.get("max_frames") is not None:
-        _integer(cfg, "evolution.max_frames")
     probe_env(cfg.env.id)
 
 
@@ -256,7 +102,6 @@ def _check_episode_budget(cfg: DictConfig) -> None:
     budget = cfg.evolution.get("max_episodes")
     if budget is None:
         return
-    _integer(cfg, "evolution.max_episodes")
     needed = ALGORITHMS[cfg.algo.name].episodes_needed
     first = needed(cfg, 0) + (needed(cfg, 1) if cfg.evolution.generations > 0 else 0)
     if first > budget:
@@ -364,6 +209,11 @@ def _run_config(cfg: DictConfig | dict, *, budgets: bool = True) -> dict:
     for key in _NOT_GENERATIONS + (() if budgets else _BUDGETS):
         node, last = _parent(config, key)
         node.pop(last, None)
+    schema = ALGORITHM_SCHEMAS.get(config.get("algo", {}).get("name"))
+    for schema_ in ALGORITHM_SCHEMAS.values():  # groups of other algorithms only (checkpoints
+        for name in schema_.top_groups:          # of the baselines held buffer and target)
+            if schema is not None and name not in schema.top_groups:
+                config.pop(name, None)
     for key, neutral in _ADDED_LATER.items():
         node, last = _parent(config, key)
         if last in node and node[last] == neutral:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
@@ -34,6 +34,7 @@ from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from gp_torchrl.actors import make_policy_actor, make_q_actor
 from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
+from gp_torchrl.config import DQNSettings, ReplaySettings, TargetSettings, from_node
 from gp_torchrl.constant_search import constant_search_settings
 from gp_torchrl.envs import (
     EpisodeTracker,
@@ -69,40 +70,6 @@ _TRANSITION_KEYS = (
 # Collector options: no trajectory ids (unused here: they cost a few ops per step) and the
 # batch returned in place (no copy per batch; the loop is done with a batch before the next)
 _COLLECTOR_OPTIONS = {"track_traj_ids": False, "return_same_td": True}
-
-
-@dataclass
-class DQNSettings:
-    """DQN hyperparameters shared by every individual (``algo.dqn`` in the config)."""
-
-    gamma: float = 0.99
-    lr: float = 0.01  # Adam learning rate
-    batch_size: int = 64  # transitions per individual per update (replay buffers)
-    train_freq: int = 1  # env steps (of all lanes) per collector batch
-    updates_per_step: int = 1  # gradient updates per collector batch (of train_freq env steps)
-    loss: str = "l2"  # "l2" (MSE) or "smooth_l1" (Huber)
-    grad_clip: float = 10.0  # per-individual gradient-norm clipping
-    eps_start: float = 1.0  # epsilon-greedy, per individual: linear from eps_start ...
-    eps_end: float = 0.05  # ... to eps_end over the first eps_decay (a fraction) of the
-    eps_decay: float = 0.5  # individual's train_episodes, counted in completed episodes
-
-
-@dataclass
-class ReplaySettings:
-    """``buffer`` config group: none (online), individual (one per individual) or shared."""
-
-    mode: str = "none"
-    capacity: int = 20000  # individual: transitions per individual; shared: in all
-    warmup: int = 256  # transitions (per individual, or in the shared buffer) before updates
-
-
-@dataclass
-class TargetSettings:
-    """``target`` config group: hard (copy every ``interval`` updates) or soft (Polyak ``tau``)."""
-
-    mode: str = "hard"
-    interval: int = 200
-    tau: float = 0.01
 
 
 @dataclass
@@ -705,19 +672,9 @@ def _set_fitness(ind, diverged: bool) -> None:
 
 
 def dqn_settings(cfg: DictConfig) -> tuple[DQNSettings, ReplaySettings, TargetSettings]:
-    """The DQN, replay and target settings of a config (a key they do not know: ``KeyError``)."""
+    """The DQN, replay and target settings of a config (checked: ``config.ConfigError``)."""
     return (
-        _settings(DQNSettings, cfg.algo.dqn, "algo.dqn"),
-        _settings(ReplaySettings, cfg.buffer, "buffer"),
-        _settings(TargetSettings, cfg.target, "target"),
+        from_node(DQNSettings, cfg.algo.dqn),
+        from_node(ReplaySettings, cfg.buffer),
+        from_node(TargetSettings, cfg.target),
     )
-
-
-def _settings(cls, node, name: str):
-    values = OmegaConf.to_container(node, resolve=True)
-    unknown = sorted(set(values) - set(cls.__dataclass_fields__))
-    if unknown:
-        raise KeyError(
-            f"unknown key(s) {unknown} in {name}; known: {sorted(cls.__dataclass_fields__)}"
-        )
-    return cls(**values)

@@ -24,12 +24,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
-from omegaconf import OmegaConf
 
 from gp_torchrl.algorithm import Algorithm
+from gp_torchrl.config import ReevaluationSettings, from_node
 from gp_torchrl.constant_search import constant_search_settings
 from gp_torchrl.evolution import vary
 
@@ -68,33 +67,9 @@ def simulation_budget(generation: int, initial: int, schedule: Sequence[Sequence
     return budget
 
 
-@dataclass
-class ReevaluationSettings:
-    """``algo.reevaluation`` in the config."""
-
-    simulation_budget: int = 5  # rounds per generation at the start
-    parallel_update: int = 16  # individuals re-assessed per round
-    exploration_c: float = 0.0  # c of the UCB bonus (0 in all of Videau's configs)
-    budget_schedule: list = field(default_factory=list)  # [[g, v], ...]: generation > g -> v
-
-    def __post_init__(self):
-        if self.simulation_budget < 0 or self.parallel_update < 1:
-            raise ValueError(
-                f"need simulation_budget >= 0 and parallel_update >= 1, got "
-                f"{self.simulation_budget} and {self.parallel_update}"
-            )
-        for item in self.budget_schedule:
-            if len(item) != 2 or int(item[1]) < 0:
-                raise ValueError(f"budget_schedule entries are [generation, budget >= 0], got "
-                                 f"{list(item)}")
-
-    def budget(self, generation: int) -> int:
-        return simulation_budget(generation, self.simulation_budget, self.budget_schedule)
-
-
 def reevaluation_settings(node) -> ReevaluationSettings:
-    """``algo.reevaluation`` as :class:`ReevaluationSettings` (unknown keys: ``TypeError``)."""
-    return ReevaluationSettings(**OmegaConf.to_container(node, resolve=True))
+    """``algo.reevaluation`` as :class:`ReevaluationSettings` (checked: ``config.ConfigError``)."""
+    return from_node(ReevaluationSettings, node)
 
 
 def episodes_per_generation(cfg, generation: int) -> int:

@@ -1,4 +1,8 @@
 # GP-DQN (Algorithm 3 of the thesis): Q-trees trained by DQN, selected by NSGA-II
+defaults:
+  - /constant_search@constant_search: default  # the one block (conf/constant_search/default.yaml)
+  - _self_
+
 name: gpdqn
 primitives: gpdqn            # add sub mul div sin dif (Table 5.2)
 constant_range: [-1.0, 1.0]  # initial constants ~ U(low, high)
@@ -14,21 +18,6 @@ reassess_episodes: null      # else: this many more greedy episodes per survivor
                              # added to its returns (null or 0: none, as the thesis); best.json
                              # then recommends among the individuals re-assessed at least once
 lamarckian: true             # write trained constants back into the trees
-constant_search:             # memetic, off by default (not in the thesis): each generation the
-  top: 0                     #   `top` fittest with constants get `steps` paired (1+1) steps: a
-  steps: 1                   #   mutant of the (trained) constants and its parent on `episodes`
-  episodes: 50               #   common start states each, greedy; the mutant replaces the parent
-  mutants: 1                 #   if at least as good (mutants > 1: the best of that many per
-  rate: 0.7                  #   step, (1+lambda) steps). Each constant changes with probability
-  log_sigma: 0.5             #   `rate` (one at least), by c * exp(N(0, log_sigma)) or
-  sigma: 0.1                 #   c + N(0, sigma (|c| + 0.1)) (gp_torchrl/constant_search.py);
-  mutation_rate: 0.0         #   or, this share of the mutants, by the mutation of evolution
-  insert_rate: 0.0           #   or, this share of the others, by add(s, c) / mul(s, c) in place
-                             #   of a random subtree s (c a new constant; evolution.insert_linear)
-  shrink_rate: 0.0           #   or, this share of the others, by DEAP's mutShrink (on a tie the
-                             #   smaller mutant is kept: complexity can fall)
-  ties: accept               #   accept a tie, or (simpler) only from a mutant not more complex
-  max_complexity: null       #   else: no mutant grows past this complexity (or its parent's)
 constant_mutation_rate: 0.2  # share of mutations that perturb constants (else subtree mutation)
 constant_sigma: 0.1          # Gaussian constant mutation: c + N(0, sigma * |c|) ...
 constant_relative: true      # ... or, when false, c + N(0, sigma)

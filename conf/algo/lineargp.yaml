@@ -1,6 +1,10 @@
 # @package _global_
 # Linear GP (Videau et al. 2022, Brameier & Banzhaf register machines): mutation only, one
 # episode per new program plus re-evaluation rounds, tournament survivors (gp_torchrl/lineargp.py).
+defaults:
+  - /constant_search@algo.constant_search: default  # the one block (conf/constant_search/default.yaml)
+  - _self_
+
 algo:
   name: lineargp
   operators: small             # small: + - * / and the branches if_gt, if_lt; extended, all, a list
@@ -16,22 +20,6 @@ algo:
     p_swap: 0.1
     p_modify: 0.5              # register, op or constant (+ N(0, constant_sigma)) change
     constant_sigma: 1.0
-  constant_search:              # memetic, off by default (not in Videau's code): each generation
-    top: 0                     #   the `top` fittest with constants get `steps` paired (1+1) steps:
-    steps: 1                   #   a mutant of the constants and its parent on `episodes` common
-    episodes: 50               #   start states each; the mutant replaces the parent if at least
-    mutants: 1                 #   as good (mutants > 1: the best of that many, (1+lambda) steps).
-    rate: 0.7                  #   Each constant changes with probability `rate` (one at
-    log_sigma: 0.5             #   least), by c * exp(N(0, log_sigma)) or c + N(0, sigma (|c| + 0.1))
-    sigma: 0.1
-    mutation_rate: 0.0         #   or, this share of the mutants, by the algorithm's mutation
-    insert_rate: 0.0           #   or, this share of the others, by r = x + c / r = x * c (a new
-                               #   constant c in a free register; lineargp.insert_input_term)
-    shrink_rate: 0.0           #   or, this share of the others, by deleting an effective line
-    ties: accept               #   accept a tie, or (simpler) only from a mutant not more complex
-    max_complexity: null       #   else: no mutant grows past this complexity (or its parent's)
-    insert_grid: 0             #   >= 2: an insertion's constant takes that many evenly spaced
-                               #   values of the constants' range at once, the best one kept
   final_pick: videau           # best.json: videau = the least complex among those with at least
   final_pick_share: 0.8        #   this share of the most episodes; best = the highest mean return
   final_pick_min_episodes: 10  #   among those with at least this many episodes

@@ -1,5 +1,5 @@
 # @package _global_
-# GP-DQN on CartPole-v1 (buffer: none, the thesis' best; conf/buffer/cartpole.yaml).
+# GP-DQN on CartPole-v1 (buffer: none, the thesis' best; conf/buffer/gpdqn_cartpole.yaml).
 # 10 assessment episodes: with 5, a policy that fails now and then can score 500 by luck and be
 # recommended (seen: fitness 500, re-measured 280.7 on 100 fresh episodes).
 # Training: 160 env lanes shared by the 20 individuals, at most 10 each (algo.lane_pool), and

@@ -1,5 +1,5 @@
 # @package _global_
-# GP-DQN on LunarLander-v3 (buffer: none, the thesis' best; conf/buffer/lunar.yaml).
+# GP-DQN on LunarLander-v3 (buffer: none, the thesis' best; conf/buffer/gpdqn_lunar.yaml).
 # Lunar returns are noisy (one policy spreads +-120 over fresh episodes): 20 assessment episodes
 # per new individual, and every survivor gets 10 more each generation (reassess_episodes), so
 # an individual that stays is measured on ever more episodes and a lucky one drops out (without

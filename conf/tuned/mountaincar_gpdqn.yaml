@@ -1,5 +1,5 @@
 # @package _global_
-# GP-DQN on MountainCar-v0 (buffer: shared, the thesis' best; conf/buffer/mountaincar.yaml).
+# GP-DQN on MountainCar-v0 (buffer: shared, the thesis' best; conf/buffer/gpdqn_mountaincar.yaml).
 # Returns vary a lot with the start position: more assessment episodes make selection reliable.
 evolution:
   generations: 30
