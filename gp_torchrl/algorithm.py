@@ -302,11 +302,24 @@ class Algorithm:
             "phenotype": None if ind.phenotype is None else to_string(ind.phenotype),
         }
 
+    # the keys of :meth:`save`'s dict, and those every saved individual has
+    state_keys: tuple[str, ...] = ("trees", "fitness", "returns", "phenotype")
+    state_required: tuple[str, ...] = ("trees", "fitness", "returns")
+
     def load(self, state: dict):
-        """The individual :meth:`save` wrote."""
+        """The individual :meth:`save` wrote (a null return: NaN)."""
         ind = Individual(parse_tree(text, self.pset) for text in state["trees"])
         ind.fitness.values = tuple(state["fitness"])
-        ind.returns = [float(r) for r in state["returns"]]
+        ind.returns = [math.nan if r is None else float(r) for r in state["returns"]]
         if state.get("phenotype") is not None:
             ind.phenotype = [parse_tree(text, self.pset) for text in state["phenotype"]]
         return ind
+
+    def check_loaded(self, ind) -> None:
+        """ValueError when a loaded individual does not fit this run (here: its number of trees,
+        ``self.n_trees`` or one per action)."""
+        expected = getattr(self, "n_trees", self.ctx.n_actions)
+        for name, trees in (("trees", ind), ("phenotype", ind.phenotype)):
+            if trees is not None and len(trees) != expected:
+                raise ValueError(f"{name}: {len(trees)} trees, this run's individuals have "
+                                 f"{expected}")

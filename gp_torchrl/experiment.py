@@ -14,10 +14,11 @@ and a call counter before every call, so the resumed run ends exactly as an unin
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import dataclasses
-import json
+import fcntl
 import os
 import random
 import time
@@ -32,6 +33,9 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import get_logger
 
 from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
+from gp_torchrl.checkpoint import CHECKPOINT_VERSION, CheckpointError, check_fields, verify_hash
+from gp_torchrl.checkpoint import dumps as dump_checkpoint
+from gp_torchrl.checkpoint import parse as parse_checkpoint
 from gp_torchrl.config import (
     ALGORITHM_SCHEMAS,
     ConfigError,
@@ -57,7 +61,6 @@ STATS_COLUMNS = (
     "diverged",
     "wall_s",
 )
-CHECKPOINT_VERSION = 1
 
 
 # --- validation ---------------------------------------------------------------------------------
@@ -124,6 +127,41 @@ def _atomic_write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+LOCK_NAME = "run.lock"
+
+
+class RunFolderBusy(ConfigError):
+    """Another process holds the run folder's lock."""
+
+
+@contextlib.contextmanager
+def run_folder_lock(out_dir: Path):
+    """An exclusive ``fcntl.flock`` on ``out_dir/run.lock`` for the block (the holder's pid
+    written in it). Held by a live process: :class:`RunFolderBusy` naming its pid, nothing
+    touched. The kernel drops the lock of a process that dies (even by SIGKILL): a stale file
+    does not block."""
+    fd = os.open(out_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = ""
+            for _ in range(20):  # (the holder writes its pid just after it takes the lock)
+                holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+                if holder:
+                    break
+                time.sleep(0.05)
+            raise RunFolderBusy(
+                f"{out_dir} is in use by another run (pid {holder or 'unknown'}, {LOCK_NAME}); "
+                f"wait for it to end or use another run folder"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
 class StatsWriter:
     """``stats.csv``: one row per generation (columns :data:`STATS_COLUMNS`).
 
@@ -135,8 +173,13 @@ class StatsWriter:
         self.path = path
         rows = []
         if keep_until is not None and path.exists():
-            with path.open(newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["generation"]) <= keep_until]
+            try:  # (read whole before the file is rewritten: a bad one is left as it is)
+                with path.open(newline="") as f:
+                    rows = [r for r in csv.DictReader(f) if int(r["generation"]) <= keep_until]
+                rows = [{c: r[c] for c in STATS_COLUMNS} for r in rows]
+            except (ValueError, KeyError, TypeError, csv.Error, UnicodeDecodeError) as error:
+                raise ConfigError(f"{path} is not a readable stats file ({error!r}); remove "
+                                  f"the run folder or set resume=false") from None
         with path.open("w", newline="") as f:
             writer = csv.writer(f)
             writer.writerow(STATS_COLUMNS)
@@ -243,35 +286,55 @@ def _set_random_states(states: dict) -> None:
     torch.set_rng_state(torch.tensor(states["torch"], dtype=torch.uint8))
 
 
-def _load_checkpoint(path: Path, cfg: DictConfig) -> dict | None:
-    """The checkpoint in ``path`` if it belongs to a run of ``cfg`` (else ConfigError)."""
+def _load_checkpoint(path: Path, cfg: DictConfig, algorithm: Algorithm
+                     ) -> tuple[dict, list] | None:
+    """The checkpoint in ``path`` and its population, if it is whole and belongs to a run of
+    ``cfg``; else a ConfigError. Every field is checked (gp_torchrl/checkpoint.py), the
+    population parsed and fitted to this run, the content hash verified, all before anything
+    of the run folder is touched."""
     if not path.exists():
         return None
     try:
-        checkpoint = json.loads(path.read_text())
-        if checkpoint["version"] != CHECKPOINT_VERSION:
-            raise ValueError(f"version {checkpoint['version']}, expected {CHECKPOINT_VERSION}")
-    except (ValueError, KeyError, TypeError) as error:
+        checkpoint = parse_checkpoint(path.read_text(encoding="utf-8"))
+        check_fields(checkpoint, mu=cfg.evolution.mu, state_keys=algorithm.state_keys,
+                     state_required=algorithm.state_required)
+    except (CheckpointError, UnicodeDecodeError) as error:
         raise ConfigError(
             f"{path} is not a readable checkpoint ({error}); remove it or set resume=false"
         ) from None
-    if _run_config(checkpoint["config"], budgets=False) != _run_config(cfg, budgets=False):
+    try:
+        same = _run_config(checkpoint["config"], budgets=False) == _run_config(cfg,
+                                                                               budgets=False)
+    except (AttributeError, TypeError, KeyError):  # (a config field of another shape)
+        same = False
+    if not same:
         raise ConfigError(
             f"{path.parent} holds a run of another config; use another run folder "
             f"(hydra.run.dir=...) or resume=false to overwrite it"
         )
-    try:
-        past = _past_budget(checkpoint, cfg)
-    except (KeyError, TypeError) as error:
-        raise ConfigError(
-            f"{path} is not a readable checkpoint ({error!r}); remove it or set resume=false"
-        ) from None
+    past = _past_budget(checkpoint, cfg)
     if past:
         raise ConfigError(
             f"{path.parent} holds a run past this config's budget ({past}); use another run "
             f"folder (hydra.run.dir=...) or resume=false to overwrite it"
         )
-    return checkpoint
+    population = []
+    for i, state in enumerate(checkpoint["population"]):
+        try:  # parsed with the project's own parsers, never evaluated
+            ind = algorithm.load(state)
+            algorithm.check_loaded(ind)
+        except (ValueError, KeyError, TypeError, IndexError) as error:
+            raise ConfigError(
+                f"{path} holds an unreadable population (population[{i}]: {error}); remove it "
+                f"or set resume=false"
+            ) from None
+        population.append(ind)
+    try:
+        verify_hash(checkpoint)
+    except CheckpointError as error:
+        raise ConfigError(f"{path} is not a readable checkpoint ({error}); remove it or set "
+                          f"resume=false") from None
+    return checkpoint, population
 
 
 def _past_budget(checkpoint: dict, cfg: DictConfig) -> str | None:
@@ -374,31 +437,32 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) 
     (resuming from ``out_dir/checkpoint.json`` when it holds a run of the same config)."""
     validate(cfg)
     out_dir = Path(out_dir)
-    checkpoint_path = out_dir / "checkpoint.json"
-    checkpoint = _load_checkpoint(checkpoint_path, cfg) if cfg.get("resume", True) else None
     out_dir.mkdir(parents=True, exist_ok=True)
+    with run_folder_lock(out_dir):  # one writer per run folder, taken before anything is written
+        return _run(cfg, out_dir, progress)
+
+
+def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None) -> dict:
+    checkpoint_path = out_dir / "checkpoint.json"
     torch.set_num_threads(int(cfg.threads))
     random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
 
     ctx = RunContext(cfg, *probe_env(cfg.env.id))
     algorithm = ALGORITHMS[cfg.algo.name](cfg, ctx)
-    logger = make_logger(cfg, out_dir)
-    if checkpoint is None:
+    loaded = _load_checkpoint(checkpoint_path, cfg, algorithm) if cfg.get("resume", True) \
+        else None
+    # the checkpoint is accepted (or there is none): from here on the run folder is written
+    if loaded is None:
         first, wall_before = 0, 0.0
         stats = StatsWriter(out_dir / "stats.csv")
     else:
+        checkpoint, population = loaded
         first, wall_before = checkpoint["generation"] + 1, checkpoint["wall_s"]
         stats = StatsWriter(out_dir / "stats.csv", keep_until=checkpoint["generation"])
-        try:  # parsed with the project's own parsers, never evaluated
-            ctx.totals.update(checkpoint["totals"])
-            population = [algorithm.load(state) for state in checkpoint["population"]]
-            _set_random_states(checkpoint["random"])
-        except (ValueError, KeyError, TypeError, IndexError) as error:
-            raise ConfigError(
-                f"{checkpoint_path} holds an unreadable population ({error}); remove it or set "
-                f"resume=false"
-            ) from None
+        ctx.totals.update(checkpoint["totals"])
+        _set_random_states(checkpoint["random"])
+    logger = make_logger(cfg, out_dir)
     start = time.perf_counter()
     row = None
     max_episodes = cfg.evolution.get("max_episodes")
@@ -431,7 +495,7 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) 
             "random": _random_states(),
             "population": [algorithm.save(ind) for ind in population],
         }
-        _atomic_write_text(checkpoint_path, json.dumps(checkpoint))
+        _atomic_write_text(checkpoint_path, dump_checkpoint(checkpoint))
         if progress is not None:
             progress(row)
     best = _final_outputs(cfg, algorithm, population, out_dir)

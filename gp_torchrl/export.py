@@ -449,17 +449,30 @@ def individual_from_dict(
     return individual
 
 
+def finite_or_null(value: Any) -> Any:
+    """``value`` with every non-finite float (NaN, +-inf) replaced by None: what the project's
+    JSON files hold instead (strict JSON, ``allow_nan=False``)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {k: finite_or_null(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_or_null(v) for v in value]
+    return value
+
+
 def _json_default(obj):
     """numpy and torch scalars/arrays (anything with ``tolist``) as plain JSON values."""
     if hasattr(obj, "tolist"):
-        return obj.tolist()
+        return finite_or_null(obj.tolist())
     raise TypeError(f"{type(obj).__name__} is not JSON serializable")
 
 
 def save_individuals(
     path: str | os.PathLike, entries: Mapping[str, Any] | Sequence[Mapping[str, Any]]
 ) -> None:
-    """Write one entry (``best.json``) or a list of entries (``pareto.json``) as indented JSON.
+    """Write one entry (``best.json``) or a list of entries (``pareto.json``) as indented JSON
+    (strict: a NaN or infinite value, e.g. the fitness of a diverged run, is written as null).
 
     The file is written atomically: to a temporary file in the same folder, then
     ``os.replace``d, so a reader never sees a half-written file.
@@ -469,7 +482,8 @@ def save_individuals(
         for i, entry in enumerate(entries):
             if not isinstance(entry, Mapping):
                 raise TypeError(f"entry {i} is {type(entry).__name__}, not a dict")
-    text = json.dumps(entries, indent=2, default=_json_default) + "\n"
+    text = json.dumps(finite_or_null(entries), indent=2, default=_json_default,
+                      allow_nan=False) + "\n"  # strict JSON: a non-finite value is null
     path = Path(path)
     # Not tempfile.mkstemp: its files are private (0600); "x" mode honours the umask.
     tmp = path.with_name(f".{path.name}.{os.urandom(4).hex()}.tmp")

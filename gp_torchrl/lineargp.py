@@ -1497,11 +1497,23 @@ class LinearGP(ReevaluatedAlgorithm):
         return {"program": program_body(ind), "fitness": list(ind.fitness.values),
                 "returns": list(ind.returns)}
 
+    state_keys = ("program", "fitness", "returns")
+    state_required = state_keys
+
     def load(self, state: dict):
         ind = program_from_dict(state)
         ind.fitness.values = tuple(state["fitness"])
-        ind.returns = [float(r) for r in state["returns"]]
+        ind.returns = [math.nan if r is None else float(r) for r in state["returns"]]
         return ind
+
+    def check_loaded(self, ind) -> None:
+        """ValueError when a loaded program's spec is not this run's (but for its constants'
+        values, which the constant mutation changes)."""
+        mine = dataclasses.replace(self.spec, constants=())
+        theirs = dataclasses.replace(ind.spec, constants=())
+        if theirs != mine:
+            raise ValueError("program: its register layout or instruction set is not this "
+                             "run's (another env or config)")
 
 
 def _ops(operators):

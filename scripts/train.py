@@ -15,7 +15,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from gp_torchrl.experiment import ConfigError, run, validate
+from gp_torchrl.experiment import ConfigError, RunFolderBusy, run, validate
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
@@ -54,7 +54,8 @@ def main(cfg: DictConfig) -> None:
         try:
             result = run(cfg, out_dir, progress)
         except ConfigError as error:  # e.g. a checkpoint of another config in the folder
-            fail(str(error), out_dir, fresh)
+            # (a folder another run holds is never removed, even if it looked fresh)
+            fail(str(error), out_dir, fresh and not isinstance(error, RunFolderBusy))
     best = result["best"]
     print(f"best: return {best['return_mean']:.2f} +- {best['return_std']:.2f} over "
           f"{best['episodes']} episodes, complexity {best['complexity']}: {best['formula']}")

@@ -187,8 +187,9 @@ def test_run_killed_twice_resumes_to_exactly_the_uninterrupted_result(algo, refe
         assert (run_dir / name).read_bytes() == (reference_dir / name).read_bytes(), name
     resumed = json.loads((run_dir / "checkpoint.json").read_text())
     uninterrupted = json.loads((reference_dir / "checkpoint.json").read_text())
-    resumed.pop("wall_s")
-    uninterrupted.pop("wall_s")
+    for checkpoint in (resumed, uninterrupted):  # (the content hash covers the wall time)
+        checkpoint.pop("wall_s")
+        checkpoint.pop("sha256")
     assert resumed == uninterrupted
 
 
