@@ -468,6 +468,26 @@ def _json_default(obj):
     raise TypeError(f"{type(obj).__name__} is not JSON serializable")
 
 
+def output_problem(path: str | os.PathLike, *, folder: bool = False) -> str | None:
+    """Why ``path`` cannot be written as a file (``folder``: made as a folder), or None: checked
+    before any work, so that a run or a measurement does not end in an error at its end."""
+    path = Path(path)
+    if path.exists() and path.is_dir() != folder:
+        return f"{path} is {'a file' if folder else 'a folder'}"
+    if path.exists():
+        return None if os.access(path, os.W_OK) else f"{path} is not writable"
+    parent = path.parent
+    while not parent.exists():  # (a folder output's missing parents are made)
+        if not folder:
+            return f"the folder {parent} does not exist"
+        parent = parent.parent
+    if not parent.is_dir():
+        return f"{parent} is a file, not a folder"
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return f"the folder {parent} is not writable"
+    return None
+
+
 def save_individuals(
     path: str | os.PathLike, entries: Mapping[str, Any] | Sequence[Mapping[str, Any]]
 ) -> None:

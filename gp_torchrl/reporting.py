@@ -38,6 +38,8 @@ import numpy as np  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from sympy.printing.latex import LatexPrinter  # noqa: E402
 
+from gp_torchrl.export import output_problem  # noqa: E402
+
 __all__ = [
     "BANDS",
     "Curve",
@@ -511,6 +513,9 @@ def write_report(root: str | Path, out: str | Path | None = None, band: str = "s
     if not root.is_dir():
         raise ValueError(f"{root} is not a folder")
     out = Path(out) if out is not None else root / "report"
+    problem = output_problem(out, folder=True)
+    if problem is not None:  # (checked before any figure is drawn)
+        raise ValueError(f"--out: {problem}")
     folders = [f for f in find_runs(root) if out not in f.parents]
     if not folders:
         raise ValueError(f"no run folders (stats.csv and .hydra/config.yaml) below {root}")

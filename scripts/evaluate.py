@@ -38,6 +38,7 @@ from omegaconf import OmegaConf  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 from gp_torchrl.envs import assess, lane_seeds, make_lanes  # noqa: E402
+from gp_torchrl.export import output_problem  # noqa: E402
 from gp_torchrl.policies import policy_from_entry  # noqa: E402
 
 ENV_CONF_DIR = Path(__file__).resolve().parent.parent / "conf" / "env"
@@ -113,6 +114,9 @@ def parse_args(argv: list[str]) -> Options:
                                  "or write a .gif") from None
         elif suffix != ".gif":
             raise InputError(f"video must end in .gif or .mp4, got {str(options.video)!r}")
+        problem = output_problem(options.video)  # before any episode runs
+        if problem is not None:
+            raise InputError(f"video={options.video}: {problem}")
     return options
 
 
