@@ -431,7 +431,7 @@ class _TreeAlgo(Schema):
             resolve_names(self.primitives if isinstance(self.primitives, str)
                           else list(self.primitives))
         except ValueError as error:
-            raise ConfigError(str(error)) from None
+            raise ConfigError(f"algo.primitives: {error}") from None
         if self.constant_search.insert_grid:
             raise ConfigError("algo.constant_search.insert_grid is Linear GP's (its inserted "
                               "constant registers); trees have none: set it to 0")
@@ -592,7 +592,8 @@ def check_config(cfg: Any) -> dict:
         raise ConfigError("the config needs an algo node")
     name = config["algo"].get("name")
     if name not in ALGORITHM_SCHEMAS:
-        raise ConfigError(f"unknown algorithm {name!r}; known: {sorted(ALGORITHM_SCHEMAS)}")
+        raise ConfigError(f"algo.name: unknown algorithm {name!r}; known: "
+                          f"{sorted(ALGORITHM_SCHEMAS)}")
     schema = ALGORITHM_SCHEMAS[name]
     extra = {"algo": schema, **schema.top_groups}
     top = {k: v for k, v in config.items() if k not in extra}

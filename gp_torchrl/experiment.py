@@ -96,7 +96,10 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"algorithms {sorted(ALGORITHMS)} and their config schemas "
                           f"{sorted(ALGORITHM_SCHEMAS)} differ")
     _check_episode_budget(cfg)
-    probe_env(cfg.env.id)
+    try:
+        probe_env(cfg.env.id)
+    except ConfigError as error:
+        raise ConfigError(f"env.id: {error}") from None
 
 
 def _check_episode_budget(cfg: DictConfig) -> None:
@@ -136,12 +139,13 @@ class RunFolderBusy(ConfigError):
 
 @contextlib.contextmanager
 def run_folder_lock(out_dir: Path):
-    """An exclusive ``fcntl.flock`` on ``out_dir/run.lock`` for the block (the holder's pid
-    written in it). Held by a live process: :class:`RunFolderBusy` naming its pid, nothing
-    touched. The kernel drops the lock of a process that dies (even by SIGKILL): a stale file
-    does not block."""
-    fd = os.open(out_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
+    """An exclusive ``fcntl.flock`` on ``out_dir/run.lock`` for the block, the holder's pid
+    written in it, the file removed at the end. Held by a live process: :class:`RunFolderBusy`
+    naming its pid, nothing touched. The kernel drops the lock of a process that dies (even by
+    SIGKILL): the file it leaves does not block the next run."""
+    path = out_dir / LOCK_NAME
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -151,15 +155,25 @@ def run_folder_lock(out_dir: Path):
                 if holder:
                     break
                 time.sleep(0.05)
+            os.close(fd)
             raise RunFolderBusy(
                 f"{out_dir} is in use by another run (pid {holder or 'unknown'}, {LOCK_NAME}); "
                 f"wait for it to end or use another run folder"
             ) from None
+        try:  # the file locked is still the one at the path (not one a holder just removed)
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         yield
     finally:
-        os.close(fd)  # releases the lock
+        path.unlink(missing_ok=True)  # (removed while still held, then released)
+        os.close(fd)
 
 
 class StatsWriter:
