@@ -81,10 +81,14 @@ def _bounds(meta: dict) -> str:
     low, high = meta["low"], meta["high"]
     parts = []
     if low is not None:
-        parts.append(f"{'>' if meta['low_open'] else '>='} {low:g}")
+        parts.append(f"{'>' if meta['low_open'] else '>='} {_number(low)}")
     if high is not None:
-        parts.append(f"{'<' if meta['high_open'] else '<='} {high:g}")
+        parts.append(f"{'<' if meta['high_open'] else '<='} {_number(high)}")
     return " and ".join(parts)
+
+
+def _number(value: float) -> str:
+    return str(value) if isinstance(value, int) else f"{value:g}"
 
 
 def _number_ok(value: Any, meta: dict) -> bool:
@@ -634,3 +638,19 @@ def schema_rows(schema: type[Schema] = RunConfig, prefix: str = "") -> dict[str,
             for group_name, group_schema in algo_schema.top_groups.items():
                 rows.update(schema_rows(group_schema, f"{group_name}@{algo}."))
     return rows
+
+
+def markdown_table() -> str:
+    """The schema as a Markdown table (docs/configuration.md holds it; a test keeps it current)."""
+    lines = ["| key | kind | default | bounds | doc |", "|---|---|---|---|---|"]
+    for name, meta in schema_rows().items():
+        bounds = _bounds(meta) if meta["kind"] in ("int", "float", "floats") else ""
+        if meta["choices"]:
+            bounds = ", ".join(map(str, meta["choices"]))
+        if meta["length"] is not None:
+            bounds = f"{bounds}, length {meta['length']}".lstrip(", ")
+        if meta["null"]:
+            bounds = f"{bounds}, or null".lstrip(", ")
+        default = meta["default"]
+        lines.append(f"| `{name}` | {meta['kind']} | `{default!r}` | {bounds} | {meta['doc']} |")
+    return "\n".join(lines)

@@ -35,7 +35,7 @@ from test_reliability import (
 )
 
 from gp_torchrl.checkpoint import content_hash
-from gp_torchrl.config import ConfigError, schema_rows
+from gp_torchrl.config import ALGORITHM_SCHEMAS, ConfigError, markdown_table, schema_rows
 from gp_torchrl.experiment import LOCK_NAME, run, validate
 from gp_torchrl.export import save_individuals
 
@@ -140,10 +140,10 @@ NEEDLES = {("algo.operators", "out of range"): "nosuch"}  # (the op set is check
 
 # the configs the table is tried on: every algo (CartPole), GP-DQN also with every buffer and
 # the soft target; the completeness test walks every algo x env
-BASES = {"gpdqn": ["algo=gpdqn"], "gpdqn_soft": ["algo=gpdqn", "target=soft",
-                                                 "buffer=individual"],
-         "treegp": ["algo=treegp"], "lineargp": ["algo=lineargp"]}
-ALGOS, ENVS = ("gpdqn", "treegp", "lineargp"), ("cartpole", "lunar", "mountaincar")
+ALGOS = tuple(ALGORITHM_SCHEMAS)  # every registered algorithm
+ENVS = tuple(p.stem for p in sorted((ROOT / "conf" / "env").glob("*.yaml")))
+BASES = {**{algo: [f"algo={algo}"] for algo in ALGOS},
+         "gpdqn_soft": ["algo=gpdqn", "target=soft", "buffer=individual"]}
 
 
 def _walk(node: dict, prefix: str = ""):
@@ -235,6 +235,10 @@ def test_the_config_table_is_complete_for_every_algo_and_env():
     schema_keys = {name.split("@")[0] + "." + name.split(".", 1)[1] if "@" in name else name
                    for name in schema_rows()}
     assert not sorted(schema_keys - set(BAD_VALUES)), sorted(schema_keys - set(BAD_VALUES))
+
+
+def test_the_configuration_doc_lists_every_key():
+    assert markdown_table() in (ROOT / "docs" / "configuration.md").read_text()
 
 
 def test_a_device_is_checked_against_the_machine(composed):

@@ -1,17 +1,13 @@
 # @package _global_
-# Linear GP on CartPole-v1, sized for a 2-core machine (Videau: mu = lambda = 100, 200 generations).
-# The final pick (least complex among the individuals with >= 80 % of the most episodes) needs
-# generations after the first 500s appear, so that those become the most re-assessed.
+# Linear GP on CartPole-v1, sized for a 2-core machine (history: docs/tuning-history.md)
 evolution:
   mu: 50
   lambda_: 50
   generations: 40
 algo:
-  init_min_length: 5           # Videau's 2..5 instruction programs shrink under deletion (0.6 vs
-  init_max_length: 15          # insertion 0.3): seen stuck at one instruction and ~210 on CartPole
+  init_min_length: 5     # Videau's 2..5 programs shrank to one instruction (~210) under deletion
+  init_max_length: 15
   reevaluation:
     simulation_budget: 5
     budget_schedule: [[10, 10], [20, 20]]
-  # best.json: the highest mean return among those with >= 10 episodes (Videau's pick, the least
-  # complex among the most re-assessed, chose an early x3 > x0 at 128 on CartPole seed 0)
-  final_pick: best
+  final_pick: best       # Videau's least-complex pick chose an early x3 > x0 at 128 (seed 0)

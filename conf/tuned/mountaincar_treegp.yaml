@@ -1,24 +1,17 @@
 # @package _global_
-# Tree GP on MountainCar-v0 (3 actions: one float tree per action, argmax). Videau's constants
-# U(-20, 20) are far off the scale of the velocity (|v| < 0.07): U(-1, 1) here.
+# Tree GP on MountainCar-v0 (3 actions: one float tree per action, argmax; history:
+# docs/tuning-history.md)
 evolution:
   mu: 50
   lambda_: 50
   generations: 50
 algo:
-  constant_range: [-1.0, 1.0]
+  constant_range: [-1.0, 1.0]  # Videau's U(-20, 20) is far off the velocity's scale (< 0.07)
   reevaluation:
     simulation_budget: 5
     budget_schedule: [[10, 10], [25, 20], [40, 40]]
-  # best.json: the highest mean return among those with >= 10 episodes (Videau's pick, the least
-  # complex among the most re-assessed, chose an early x3 > x0 at 128 on CartPole seed 0)
-  final_pick: best
-  # the memetic constant search (gp_torchrl/constant_search.py; not in Videau's code): each
-  # generation the 8 fittest get 4 paired (1+1) steps on 50 common start states, half of the
-  # mutants by constant steps, half by the mutation. Without it every seed stopped at the
-  # bang-bang "push with the velocity" (-117 to -136): the start direction needs a threshold on
-  # the position near -0.49 that noisy selection does not climb to (README).
-  constant_search:
+  final_pick: best             # Videau's least-complex pick chose an early x3 > x0 (CartPole)
+  constant_search:             # without it every seed stopped at "push with the velocity"
     top: 8
     steps: 4
     episodes: 50
