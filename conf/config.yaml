@@ -2,6 +2,7 @@
 defaults:
   - _self_              # first: the groups below (an algo's evolution sizes, tuned files) override it
   - env: cartpole
+  - teacher: null       # algo=distill's neural teacher (conf/teacher: ppo, dqn, file)
   - algo: gpdqn
   # GP-DQN only (the baselines have no replay or target): the environment's best buffer
   # (conf/buffer/gpdqn_<env>.yaml; or buffer=none, individual, shared) and target=hard (or soft)
@@ -9,6 +10,7 @@ defaults:
   - optional target: ${algo}
   # per-environment best settings (conf/tuned/<env>_<algo>.yaml), applied over the defaults above
   - optional tuned: ${env}_${algo}
+  - optional teacher/tuned@teacher: ${teacher}_${env}   # per-environment teacher settings
 
 seed: 0
 device: cpu

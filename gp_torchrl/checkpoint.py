@@ -32,7 +32,7 @@ HASH_KEY = "sha256"
 MAX_DEPTH = 32  # deeper JSON nesting than any checkpoint field has is refused
 TOTALS = ("episodes", "frames", "diverged", "env_calls")
 REQUIRED = ("version", "config", "generation", "wall_s", "totals", "random", "population")
-OPTIONAL = ("totals_before", HASH_KEY)
+OPTIONAL = ("totals_before", "algorithm", HASH_KEY)  # algorithm: its own state (distill)
 
 
 class CheckpointError(ValueError):
@@ -218,6 +218,9 @@ def check_fields(data: dict, *, mu: int, state_keys: tuple[str, ...],
         _totals(data["totals_before"], "totals_before")
         if any(data["totals_before"][k] > data["totals"][k] for k in TOTALS):
             raise CheckpointError("totals_before must not exceed totals")
+    if "algorithm" in data and not isinstance(data["algorithm"], dict | None):
+        raise CheckpointError(f"algorithm must be an object, got "
+                              f"{type(data['algorithm']).__name__}")
     _random(data["random"])
     _list(data["population"], "population", mu)
     for i, state in enumerate(data["population"]):

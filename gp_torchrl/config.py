@@ -53,7 +53,7 @@ class ConfigError(ValueError):
 
 
 # --- fields ---------------------------------------------------------------------------------------
-KINDS = ("int", "float", "bool", "str", "names", "floats", "pairs")
+KINDS = ("int", "float", "bool", "str", "names", "floats", "ints", "pairs")
 
 
 def key(default: Any, doc: str, kind: str, *, low: float | None = None,
@@ -114,13 +114,14 @@ def _expected(meta: dict) -> str:
         "str": "one of " + ", ".join(map(repr, meta["choices"])) if meta["choices"]
         else "a string",
         "names": "a name or a list of names", "floats": "a list of finite numbers",
+        "ints": "a non-empty list of integers",
         "pairs": "a list of [generation, value] pairs of integers >= 0",
     }[kind]
     if bounds and kind in ("int", "float"):
         text += f" {bounds}"
     if meta["length"] is not None:
         text += f" of length {meta['length']}"
-    if kind == "floats" and bounds:
+    if kind in ("floats", "ints") and bounds:
         text += f", each {bounds}"
     return text + (" or null" if meta["null"] else "")
 
@@ -146,6 +147,9 @@ def check_value(name: str, value: Any, meta: dict) -> None:
         ok = isinstance(value, list | tuple) and len(value) > 0 and all(
             _is_number(v) and math.isfinite(v) and _number_ok(v, meta) for v in value) and (
             meta["length"] is None or len(value) == meta["length"])
+    elif kind == "ints":
+        ok = isinstance(value, list | tuple) and len(value) > 0 and all(
+            _is_int(v) and _number_ok(v, meta) for v in value)
     else:  # pairs
         ok = isinstance(value, list | tuple) and all(
             isinstance(v, list | tuple) and len(v) == 2
@@ -542,6 +546,155 @@ class LinearGPConfig(_Baseline):
                               "Linear GP chooses its survivors by tournaments")
 
 
+FIT_LOSSES = ("ce", "kl", "advantage")
+FIT_WEIGHTS = ("none", "gap")
+
+
+@dataclass
+class FitSettings(Schema):
+    """``algo.fit`` (distill): how constants are fitted to the teacher."""
+
+    section: ClassVar[str] = "algo.fit"
+    loss: str = key("ce", "ce (teacher's greedy action), kl (its softmax), advantage "
+                    "(regression)", "str", choices=FIT_LOSSES)
+    weight: str = key("none", "none, or gap: states weighted by the teacher's max - min output",
+                      "str", choices=FIT_WEIGHTS)
+    temperature: float = key(1.0, "kl: the teacher's outputs / temperature before the softmax",
+                             "float", low=0, low_open=True)
+    steps: int = key(100, "Adam steps per fit", "int", low=0)
+    batch_size: int = key(512, "states per step (one batch shared by all individuals)", "int",
+                          low=1)
+    lr: float = key(0.05, "Adam learning rate", "float", low=0, low_open=True)
+    grad_clip: float = key(10.0, "per-individual gradient-norm clipping", "float", low=0,
+                           low_open=True)
+
+
+@dataclass
+class DaggerSettings(Schema):
+    """``algo.dagger`` (distill): the DAgger dataset."""
+
+    section: ClassVar[str] = "algo.dagger"
+    teacher_episodes: int = key(20, "greedy teacher episodes that start the dataset", "int",
+                                low=0)
+    capacity: int = key(200_000, "states kept (the oldest overwritten first)", "int", low=1)
+    states_per_generation: int = key(20_000, "at most this many visited states join per "
+                                     "generation", "int", low=1)
+
+
+@dataclass
+class _TeacherBase(Schema):
+    section: ClassVar[str] = "teacher"
+    target_return: float | None = key(None, "a teacher below this return stops the run",
+                                      "float", null=True)
+
+
+@dataclass
+class _TrainedTeacher(_TeacherBase):
+    hidden: list = key([64, 64], "the MLP's hidden widths", "ints", low=1)
+    activation: str = key("tanh", "tanh or relu", "str", choices=("tanh", "relu"))
+    envs: int = key(16, "collector lanes", "int", low=1)
+    steps: int = key(1024, "steps per lane per collector batch", "int", low=1)
+    lr: float = key(0.0003, "Adam learning rate", "float", low=0, low_open=True)
+    gamma: float = key(0.999, "discount", "float", low=0, high=1)
+    grad_clip: float = key(0.5, "gradient-norm clipping", "float", low=0, low_open=True)
+    max_frames: int = key(2_000_000, "training budget (frames)", "int", low=1)
+    eval_every: int = key(2, "collector batches between greedy measures", "int", low=1)
+    eval_episodes: int = key(20, "episodes of a greedy measure", "int", low=1)
+    stop_return: float | None = key(None, "stop once a greedy measure reaches this", "float",
+                                    null=True)
+    final_episodes: int = key(100, "episodes of the kept teacher's recorded return", "int",
+                              low=0)
+
+
+@dataclass
+class PPOTeacherConfig(_TrainedTeacher):
+    """``teacher=ppo`` (conf/teacher/ppo.yaml)."""
+
+    kind: str = key("ppo", "the teacher kind", "str", choices=("ppo",))
+    minibatch: int = key(64, "PPO minibatch", "int", low=1)
+    epochs: int = key(4, "PPO epochs per collector batch", "int", low=1)
+    gae_lambda: float = key(0.98, "GAE lambda", "float", low=0, high=1)
+    clip: float = key(0.2, "PPO clip", "float", low=0, low_open=True)
+    entropy: float = key(0.01, "entropy bonus coefficient", "float", low=0)
+    critic_coeff: float = key(0.5, "critic loss coefficient", "float", low=0)
+
+    def check(self) -> None:
+        if self.minibatch > self.envs * self.steps:
+            raise ConfigError("teacher.minibatch must be at most teacher.envs * teacher.steps")
+
+
+@dataclass
+class DQNTeacherConfig(_TrainedTeacher):
+    """``teacher=dqn`` (conf/teacher/dqn.yaml)."""
+
+    kind: str = key("dqn", "the teacher kind", "str", choices=("dqn",))
+    updates: int = key(1, "gradient updates per collector batch", "int", low=1)
+    batch_size: int = key(128, "transitions per update", "int", low=1)
+    buffer_size: int = key(50_000, "replay buffer transitions", "int", low=1)
+    learning_starts: int = key(1000, "frames before the first update", "int", low=0)
+    loss: str = key("smooth_l1", "DQNLoss loss_function: l2 or smooth_l1", "str",
+                    choices=("l2", "smooth_l1"))
+    target_interval: int = key(250, "HardUpdate: updates between target copies", "int", low=1)
+    eps_start: float = key(1.0, "epsilon-greedy start", "float", low=0, high=1)
+    eps_end: float = key(0.1, "epsilon-greedy end", "float", low=0, high=1)
+    eps_frames: int = key(12_000, "linear epsilon decay over this many frames", "int", low=1)
+
+
+@dataclass
+class FileTeacherConfig(_TeacherBase):
+    """``teacher=file teacher.path=...`` (conf/teacher/file.yaml): a saved teacher."""
+
+    kind: str = key("file", "the teacher kind", "str", choices=("file",))
+    path: str = key("???", "the folder (or teacher.json) of a saved teacher", "str")
+
+    def check(self) -> None:
+        if self.path in ("", "???"):
+            raise ConfigError("teacher.path must name a saved teacher (teacher=file "
+                              "teacher.path=RUN)")
+
+
+@register_algorithm("distill")
+@dataclass
+class DistillConfig(_TreeAlgo):
+    """``algo`` of distillation (conf/algo/distill.yaml); its teacher: ``teacher``, one schema
+    per ``teacher.kind``."""
+
+    top_groups: ClassVar[dict] = {"teacher": {"ppo": PPOTeacherConfig, "dqn": DQNTeacherConfig,
+                                              "file": FileTeacherConfig}}
+    name: str = key("distill", "the algorithm (conf/algo/<name>.yaml)", "str")
+    primitives: Any = key("gpdqn", "a primitive set's name or a list of primitives", "names")
+    eval_episodes: int = key(10, "greedy episodes that measure a new individual", "int", low=1)
+    reassess_episodes: int | None = key(5, "more greedy episodes per survivor each generation",
+                                        "int", low=0, null=True)
+    lanes_per_individual: int = key(4, "env lanes each individual runs in parallel", "int",
+                                    low=1)
+    train_survivors: bool = key(False, "survivors fitted and assessed afresh every generation",
+                                "bool")
+    lamarckian: bool = key(True, "fitted constants written back into the trees", "bool")
+    constant_relative: bool = key(True, "constant mutation c + N(0, sigma |c|), else "
+                                  "c + N(0, sigma)", "bool")
+    fit: FitSettings = group(FitSettings, "the fit to the teacher")
+    dagger: DaggerSettings = group(DaggerSettings, "the DAgger dataset")
+
+    @staticmethod
+    def check_run(values: dict) -> None:
+        teacher = values["teacher"]
+        if teacher.kind != "file":
+            return
+        from gp_torchrl.experiment import probe_env
+        from gp_torchrl.teacher import TeacherError, load_teacher
+
+        try:
+            n_inputs, n_actions = probe_env(values["env"].id)
+        except ConfigError:
+            return  # (the env's own error comes next)
+        try:
+            load_teacher(teacher.path, env_id=values["env"].id, n_inputs=n_inputs,
+                         n_actions=n_actions)
+        except TeacherError as error:
+            raise ConfigError(f"teacher.path: {error}") from None
+
+
 # --- the whole config -----------------------------------------------------------------------------
 @dataclass
 class RunConfig(Schema):
@@ -606,13 +759,20 @@ def check_config(cfg: Any) -> dict:
     if unknown:
         raise ConfigError(f"unknown key(s) {unknown} in the top level (algo={name}); known: "
                           f"{sorted(known)}")
-    missing = sorted(set(extra) - set(config))
-    if missing:
-        raise ConfigError(f"algo={name} needs the config group(s) {missing}")
     run = from_node(RunConfig, top, "")
     values = {f.name: getattr(run, f.name) for f in fields(RunConfig)}
     for group_name, group_schema in extra.items():
-        values[group_name] = from_node(group_schema, config[group_name], group_name)
+        node = config.get(group_name)
+        if isinstance(group_schema, dict):  # one schema per value of the node's kind
+            kind = node.get("kind") if isinstance(node, dict) else None
+            if kind not in group_schema:
+                *first, last = group_schema
+                raise ConfigError(f"algo={name} needs a {group_name}: {group_name}="
+                                  f"{', '.join(first)} or {last} (got kind {kind!r})")
+            group_schema = group_schema[kind]
+        elif node is None:
+            raise ConfigError(f"algo={name} needs the config group {group_name}")
+        values[group_name] = from_node(group_schema, node, group_name)
     check_device(values["device"])
     check_run = getattr(schema, "check_run", None)
     if check_run is not None:
@@ -636,7 +796,11 @@ def schema_rows(schema: type[Schema] = RunConfig, prefix: str = "") -> dict[str,
         for algo, algo_schema in ALGORITHM_SCHEMAS.items():
             rows.update(schema_rows(algo_schema, f"algo@{algo}."))
             for group_name, group_schema in algo_schema.top_groups.items():
-                rows.update(schema_rows(group_schema, f"{group_name}@{algo}."))
+                if isinstance(group_schema, dict):
+                    for kind, kind_schema in group_schema.items():
+                        rows.update(schema_rows(kind_schema, f"{group_name}@{algo}:{kind}."))
+                else:
+                    rows.update(schema_rows(group_schema, f"{group_name}@{algo}."))
     return rows
 
 
@@ -644,7 +808,7 @@ def markdown_table() -> str:
     """The schema as a Markdown table (docs/configuration.md holds it; a test keeps it current)."""
     lines = ["| key | kind | default | bounds | doc |", "|---|---|---|---|---|"]
     for name, meta in schema_rows().items():
-        bounds = _bounds(meta) if meta["kind"] in ("int", "float", "floats") else ""
+        bounds = _bounds(meta) if meta["kind"] in ("int", "float", "floats", "ints") else ""
         if meta["choices"]:
             bounds = ", ".join(map(str, meta["choices"]))
         if meta["length"] is not None:

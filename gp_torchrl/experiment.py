@@ -42,10 +42,12 @@ from gp_torchrl.config import (
     ConstantSearchSettings,
     check_config,
 )
+from gp_torchrl.distill import Distill
 from gp_torchrl.envs import assess, make_lanes, reseed
 from gp_torchrl.export import save_individuals
 from gp_torchrl.gpdqn import GPDQN
 from gp_torchrl.lineargp import LinearGP
+from gp_torchrl.teacher import TeacherError
 from gp_torchrl.treegp import TreeGP
 
 __all__ = ["ConfigError", "STATS_COLUMNS", "run"]
@@ -119,15 +121,19 @@ def _check_episode_budget(cfg: DictConfig) -> None:
 
 
 # --- outputs ------------------------------------------------------------------------------------
-def _atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path``, fsync it, then rename it over
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary file beside ``path``, fsync it, then rename it over
     ``path``: a kill at any moment leaves either the old file or the new one."""
     tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("w") as f:
-        f.write(text)
+    with tmp.open("wb") as f:
+        f.write(data)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    _atomic_write_bytes(path, text.encode())
 
 
 LOCK_NAME = "run.lock"
@@ -300,14 +306,12 @@ def _set_random_states(states: dict) -> None:
     torch.set_rng_state(torch.tensor(states["torch"], dtype=torch.uint8))
 
 
-def _load_checkpoint(path: Path, cfg: DictConfig, algorithm: Algorithm
-                     ) -> tuple[dict, list] | None:
-    """The checkpoint in ``path`` and its population, if it is whole and belongs to a run of
-    ``cfg``; else a ConfigError. Every field is checked (gp_torchrl/checkpoint.py), the
-    population parsed and fitted to this run, the content hash verified, all before anything
-    of the run folder is touched."""
+def _read_checkpoint(path: Path, cfg: DictConfig) -> dict | None:
+    """The checkpoint in ``path``, its fields checked (gp_torchrl/checkpoint.py) and its run
+    that of ``cfg`` within its budgets; None when there is none; else a ConfigError."""
     if not path.exists():
         return None
+    algorithm = ALGORITHMS[cfg.algo.name]
     try:
         checkpoint = parse_checkpoint(path.read_text(encoding="utf-8"))
         check_fields(checkpoint, mu=cfg.evolution.mu, state_keys=algorithm.state_keys,
@@ -332,6 +336,13 @@ def _load_checkpoint(path: Path, cfg: DictConfig, algorithm: Algorithm
             f"{path.parent} holds a run past this config's budget ({past}); use another run "
             f"folder (hydra.run.dir=...) or resume=false to overwrite it"
         )
+    return checkpoint
+
+
+def _accept_checkpoint(path: Path, checkpoint: dict, algorithm: Algorithm) -> list:
+    """The population of a checkpoint :func:`_read_checkpoint` read, parsed and fitted to
+    ``algorithm``'s run, the algorithm's own state taken back, the content hash verified: all
+    before anything of the run folder is touched (else a ConfigError)."""
     population = []
     for i, state in enumerate(checkpoint["population"]):
         try:  # parsed with the project's own parsers, never evaluated
@@ -343,12 +354,18 @@ def _load_checkpoint(path: Path, cfg: DictConfig, algorithm: Algorithm
                 f"or set resume=false"
             ) from None
         population.append(ind)
+    if checkpoint.get("algorithm") is not None:
+        try:
+            algorithm.restore_state(checkpoint["algorithm"], path.parent)
+        except (ValueError, KeyError, TypeError, OSError) as error:
+            raise ConfigError(f"{path} holds an unreadable algorithm state ({error}); remove "
+                              f"it or set resume=false") from None
     try:
         verify_hash(checkpoint)
     except CheckpointError as error:
         raise ConfigError(f"{path} is not a readable checkpoint ({error}); remove it or set "
                           f"resume=false") from None
-    return checkpoint, population
+    return population
 
 
 def _past_budget(checkpoint: dict, cfg: DictConfig) -> str | None:
@@ -370,7 +387,8 @@ def _past_budget(checkpoint: dict, cfg: DictConfig) -> str | None:
 
 
 # --- the run --------------------------------------------------------------------------------------
-ALGORITHMS: dict[str, type[Algorithm]] = {"gpdqn": GPDQN, "treegp": TreeGP, "lineargp": LinearGP}
+ALGORITHMS: dict[str, type[Algorithm]] = {"gpdqn": GPDQN, "treegp": TreeGP, "lineargp": LinearGP,
+                                          "distill": Distill}
 
 
 def _log_row(generation: int, population: list, totals: dict, wall_s: float) -> dict:
@@ -437,11 +455,15 @@ def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_
         lanes = min(cfg.final_eval_episodes, 50)
         env = make_lanes(cfg.env.id, 1, lanes, seed=0, max_episode_steps=cfg.env.max_episode_steps)
         reseed(env, algorithm.ctx.final_seed())  # seeds disjoint from every training call
-        result = assess(env, algorithm.policy([best]), cfg.final_eval_episodes)
+        recorder = algorithm.final_recorder()
+        result = assess(env, algorithm.policy([best]), cfg.final_eval_episodes, observe=recorder)
         env.close()
         returns = result.returns[0].tolist()
         entry.update(return_mean=float(np.mean(returns)), return_std=float(np.std(returns)),
                      episodes=len(returns))
+        entry.update(algorithm.final_report(best, recorder))
+    else:
+        entry.update(algorithm.final_report(best, None))
     save_individuals(out_dir / "best.json", entry)
     return entry
 
@@ -462,16 +484,20 @@ def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None) -> dict:
     random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
 
-    ctx = RunContext(cfg, *probe_env(cfg.env.id))
-    algorithm = ALGORITHMS[cfg.algo.name](cfg, ctx)
-    loaded = _load_checkpoint(checkpoint_path, cfg, algorithm) if cfg.get("resume", True) \
-        else None
+    ctx = RunContext(cfg, *probe_env(cfg.env.id), out_dir=out_dir)
+    checkpoint = _read_checkpoint(checkpoint_path, cfg) if cfg.get("resume", True) else None
+    try:  # (distill: its teacher, loaded from the run folder or trained and saved there)
+        algorithm = ALGORITHMS[cfg.algo.name](cfg, ctx)
+    except TeacherError as error:  # (a teacher below its target, or unreadable)
+        raise ConfigError(str(error)) from None
+    loaded = None if checkpoint is None else _accept_checkpoint(checkpoint_path, checkpoint,
+                                                                algorithm)
     # the checkpoint is accepted (or there is none): from here on the run folder is written
     if loaded is None:
         first, wall_before = 0, 0.0
         stats = StatsWriter(out_dir / "stats.csv")
     else:
-        checkpoint, population = loaded
+        population = loaded
         first, wall_before = checkpoint["generation"] + 1, checkpoint["wall_s"]
         stats = StatsWriter(out_dir / "stats.csv", keep_until=checkpoint["generation"])
         ctx.totals.update(checkpoint["totals"])
@@ -509,6 +535,9 @@ def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None) -> dict:
             "random": _random_states(),
             "population": [algorithm.save(ind) for ind in population],
         }
+        state = algorithm.checkpoint_state(out_dir, generation)
+        if state is not None:
+            checkpoint["algorithm"] = state
         _atomic_write_text(checkpoint_path, dump_checkpoint(checkpoint))
         if progress is not None:
             progress(row)

@@ -135,15 +135,74 @@ BAD_VALUES: dict[str, tuple] = {
     "algo.mutation.modify_weights": ("w", [0.3, 0.3]),
     "algo.mutation.constant_sigma": ("1", -1.0),
     "algo.mutation.exclusive": ("no", None),
+    "algo.fit.loss": (1, "l1"),
+    "algo.fit.weight": (1, "heavy"),
+    "algo.fit.temperature": ("1", 0),
+    "algo.fit.steps": (1.5, -1),
+    "algo.fit.batch_size": ("512", 0),
+    "algo.fit.lr": ("0.05", 0),
+    "algo.fit.grad_clip": (None, 0),
+    "algo.dagger.teacher_episodes": ("20", -1),
+    "algo.dagger.capacity": (1.5, 0),
+    "algo.dagger.states_per_generation": ("1", 0),
+    "teacher.kind": (1, "sac"),
+    "teacher.target_return": ("200", None),
+    "teacher.hidden": ("64", [64, 0]),
+    "teacher.activation": (1, "gelu"),
+    "teacher.envs": (1.5, 0),
+    "teacher.steps": ("1", 0),
+    "teacher.lr": ("0.1", 0),
+    "teacher.gamma": (None, 1.5),
+    "teacher.grad_clip": ("1", 0),
+    "teacher.max_frames": (1e6, 0),
+    "teacher.eval_every": ("2", 0),
+    "teacher.eval_episodes": (2.5, 0),
+    "teacher.stop_return": ("500", None),
+    "teacher.final_episodes": ("100", -1),
+    "teacher.minibatch": ("64", 0),
+    "teacher.epochs": (4.5, 0),
+    "teacher.gae_lambda": ("0.9", 1.5),
+    "teacher.clip": (None, 0),
+    "teacher.entropy": ("0", -0.1),
+    "teacher.critic_coeff": ("0.5", -1.0),
+    "teacher.updates": ("1", 0),
+    "teacher.batch_size": (1.5, 0),
+    "teacher.buffer_size": ("1", 0),
+    "teacher.learning_starts": (1.5, -1),
+    "teacher.loss": (1, "huber"),
+    "teacher.target_interval": (250.0, 0),
+    "teacher.eps_start": ("1", 1.5),
+    "teacher.eps_end": (None, -0.5),
+    "teacher.eps_frames": ("1", 0),
+    "teacher.path": (5, "/no/such/teacher"),
 }
-NEEDLES = {("algo.operators", "out of range"): "nosuch"}  # (the op set is checked whole)
+NEEDLES = {("algo.operators", "out of range"): "nosuch",  # (the op set is checked whole)
+           ("teacher.kind", "wrong type"): "needs a teacher",  # (the kind picks the schema)
+           ("teacher.kind", "out of range"): "needs a teacher"}
+
+
+def _plain(name: str) -> str:
+    """A schema row's name as a config key: ``algo@gpdqn.dqn.lr`` -> ``algo.dqn.lr``."""
+    return f"{name.split('@')[0]}.{name.split('.', 1)[1]}" if "@" in name else name
+
+
+KINDS: dict[str, set] = {}
+for _name, _meta in schema_rows().items():
+    KINDS.setdefault(_plain(_name), set()).add(_meta["kind"])
 
 # the configs the table is tried on: every algo (CartPole), GP-DQN also with every buffer and
 # the soft target; the completeness test walks every algo x env
 ALGOS = tuple(ALGORITHM_SCHEMAS)  # every registered algorithm
 ENVS = tuple(p.stem for p in sorted((ROOT / "conf" / "env").glob("*.yaml")))
 BASES = {**{algo: [f"algo={algo}"] for algo in ALGOS},
-         "gpdqn_soft": ["algo=gpdqn", "target=soft", "buffer=individual"]}
+         "gpdqn_soft": ["algo=gpdqn", "target=soft", "buffer=individual"],
+         "distill_dqn": ["algo=distill", "teacher=dqn"],
+         "distill_file": ["algo=distill", "teacher=file", "teacher.path=/no/such/teacher"]}
+# the other options composed by the completeness test, per algorithm (and whether the config
+# passes as it is: teacher=file needs a saved teacher)
+OPTIONS = {"gpdqn": [([], True), (["target=soft", "buffer=individual"], True),
+                     (["buffer=shared"], True)],
+           "distill": [([], True), (["teacher=dqn"], True), (["teacher=file"], False)]}
 
 
 def _walk(node: dict, prefix: str = ""):
@@ -161,13 +220,11 @@ def composed():
             for name, overrides in BASES.items()}
 
 
-def _kind(key: str, algo: str) -> str:
-    rows = schema_rows()
-    name = f"algo@{algo}.{key[5:]}" if key.startswith("algo.") else key
-    for top in ("buffer", "target"):
-        if key.startswith(f"{top}."):
-            name = f"{top}@{algo}.{key[len(top) + 1:]}"
-    return rows[name]["kind"]
+def _get(config: dict, key: str):
+    node = config
+    for part in key.split("."):
+        node = node[part]
+    return node
 
 
 def _with(config: dict, key: str, value) -> dict:
@@ -185,6 +242,8 @@ def _cases():
         yield key, "wrong type", wrong_type
         if out_of_range is not None:
             yield key, "out of range", out_of_range
+        if KINDS.get(key, set()) & {"float", "floats"}:
+            yield key, "NaN", NAN
 
 
 def _has(config: dict, key: str) -> bool:
@@ -204,16 +263,14 @@ def test_every_config_key_refuses_a_bad_value_in_one_line(key, case, value, comp
     for base, config in composed.items():
         if not _has(config, key):
             continue
-        algo = config["algo"]["name"]
-        values = [value]
-        if case == "out of range" and _kind(key, algo) in ("float", "floats"):
-            values.append([NAN] * len(value) if isinstance(value, list) else NAN)
-        for bad in values:
-            with pytest.raises(ConfigError) as error:
-                validate(OmegaConf.create(_with(config, key, bad)))
-            message = str(error.value)
-            assert "\n" not in message, message
-            assert NEEDLES.get((key, case), key) in message, (base, bad, message)
+        bad = value
+        if case == "NaN" and "floats" in KINDS[key]:
+            bad = [NAN, *_get(config, key)[1:]]
+        with pytest.raises(ConfigError) as error:
+            validate(OmegaConf.create(_with(config, key, bad)))
+        message = str(error.value)
+        assert "\n" not in message, message
+        assert NEEDLES.get((key, case), key) in message, (base, bad, message)
         tried += 1
     assert tried, f"{key} is in no composed config"
 
@@ -224,16 +281,14 @@ def test_the_config_table_is_complete_for_every_algo_and_env():
     seen = set()
     for algo in ALGOS:
         for env in ENVS:
-            extra = [[], ["target=soft", "buffer=individual"], ["buffer=shared"]] \
-                if algo == "gpdqn" else [[]]
-            for overrides in extra:
+            for overrides, passes in OPTIONS.get(algo, [([], True)]):
                 cfg = compose_cfg([f"algo={algo}", f"env={env}", *overrides])
-                validate(cfg)  # (the configs themselves pass)
+                if passes:
+                    validate(cfg)  # (the configs themselves pass)
                 seen |= set(_walk(OmegaConf.to_container(cfg, resolve=True)))
     missing = sorted(seen - set(BAD_VALUES))
     assert not missing, f"config keys without a row in BAD_VALUES: {missing}"
-    schema_keys = {name.split("@")[0] + "." + name.split(".", 1)[1] if "@" in name else name
-                   for name in schema_rows()}
+    schema_keys = {_plain(name) for name in schema_rows()}
     assert not sorted(schema_keys - set(BAD_VALUES)), sorted(schema_keys - set(BAD_VALUES))
 
 
