@@ -227,6 +227,14 @@ def _get(config: dict, key: str):
     return node
 
 
+def _has_value(config: dict, key: str) -> bool:
+    try:
+        _get(config, key)
+    except KeyError:
+        return False
+    return True
+
+
 def _with(config: dict, key: str, value) -> dict:
     config = copy.deepcopy(config)
     *path, last = key.split(".")
@@ -264,8 +272,9 @@ def test_every_config_key_refuses_a_bad_value_in_one_line(key, case, value, comp
         if not _has(config, key):
             continue
         bad = value
-        if case == "NaN" and "floats" in KINDS[key]:
-            bad = [NAN, *_get(config, key)[1:]]
+        if case == "NaN" and "floats" in KINDS[key]:  # (a list: NaN in place of its first)
+            good = _get(config, key) if _has_value(config, key) else BAD_VALUES[key][1]
+            bad = [NAN, *good[1:]]
         with pytest.raises(ConfigError) as error:
             validate(OmegaConf.create(_with(config, key, bad)))
         message = str(error.value)
