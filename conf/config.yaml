@@ -4,8 +4,10 @@ defaults:
   - env: cartpole
   - teacher: null       # algo=distill's neural teacher (conf/teacher: ppo, dqn, file)
   - algo: gpdqn
-  - buffer: ${env}      # the environment's best buffer (conf/buffer/<env>.yaml); or none, individual, shared
-  - target: hard
+  # GP-DQN only (the baselines have no replay or target): the environment's best buffer
+  # (conf/buffer/gpdqn_<env>.yaml; or buffer=none, individual, shared) and target=hard (or soft)
+  - optional buffer: ${algo}_${env}
+  - optional target: ${algo}
   # per-environment best settings (conf/tuned/<env>_<algo>.yaml), applied over the defaults above
   - optional tuned: ${env}_${algo}
   - optional teacher/tuned@teacher: ${teacher}_${env}   # per-environment teacher settings

@@ -31,7 +31,6 @@ import copy
 import hashlib
 import io
 import random
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -43,9 +42,10 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from gp_torchrl.actors import make_policy_actor
 from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
+from gp_torchrl.config import FIT_LOSSES, FIT_WEIGHTS, DaggerSettings, FitSettings, from_node
 from gp_torchrl.constant_search import constant_search_settings
 from gp_torchrl.forest import Forest
-from gp_torchrl.gpdqn import GPDQN, _clip_per_individual, _set_fitness, _settings
+from gp_torchrl.gpdqn import GPDQN, _clip_per_individual, _set_fitness
 from gp_torchrl.teacher import (
     Teacher,
     TeacherError,
@@ -58,32 +58,6 @@ from gp_torchrl.teacher import (
 
 __all__ = ["DAggerDataset", "Distill", "FitSettings", "StateRecorder", "fit_constants",
            "imitation_loss"]
-
-
-@dataclass
-class FitSettings:
-    """How constants are fitted to the teacher (``algo.fit``)."""
-
-    loss: str = "ce"  # ce (teacher's greedy action) | kl (its softmax) | advantage (regression)
-    weight: str = "none"  # none | gap: states weighted by the teacher's max - min output
-    temperature: float = 1.0  # kl: the teacher's outputs / temperature before the softmax
-    steps: int = 100  # Adam steps per fit
-    batch_size: int = 512  # states per step (one batch shared by all individuals)
-    lr: float = 0.05
-    grad_clip: float = 10.0  # per-individual gradient-norm clipping
-
-
-@dataclass
-class DaggerSettings:
-    """The DAgger dataset (``algo.dagger``)."""
-
-    teacher_episodes: int = 20  # greedy teacher episodes that start the dataset
-    capacity: int = 200_000  # states kept (the oldest overwritten first)
-    states_per_generation: int = 20_000  # at most this many visited states join per generation
-
-
-FIT_LOSSES = ("ce", "kl", "advantage")
-FIT_WEIGHTS = ("none", "gap")
 
 
 # --- the dataset ----------------------------------------------------------------------------------
@@ -226,8 +200,8 @@ class Distill(GPDQN):
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         Algorithm.__init__(self, cfg, ctx)
         self.setup_trees(cfg, ctx)
-        self.fit = _settings(FitSettings, cfg.algo.fit, "algo.fit")
-        self.dagger = _settings(DaggerSettings, cfg.algo.dagger, "algo.dagger")
+        self.fit = from_node(FitSettings, cfg.algo.fit)
+        self.dagger = from_node(DaggerSettings, cfg.algo.dagger)
         self.teacher = obtain_teacher(cfg, ctx, ctx.out_dir)
         # the streams from here on do not depend on whether the teacher was trained or loaded
         random.seed(cfg.seed)

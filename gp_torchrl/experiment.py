@@ -14,10 +14,11 @@ and a call counter before every call, so the resumed run ends exactly as an unin
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import dataclasses
-import json
+import fcntl
 import os
 import random
 import time
@@ -32,15 +33,21 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import get_logger
 
 from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
-from gp_torchrl.constant_search import ConstantSearchSettings, constant_search_settings
-from gp_torchrl.distill import FIT_LOSSES, FIT_WEIGHTS, DaggerSettings, Distill, FitSettings
+from gp_torchrl.checkpoint import CHECKPOINT_VERSION, CheckpointError, check_fields, verify_hash
+from gp_torchrl.checkpoint import dumps as dump_checkpoint
+from gp_torchrl.checkpoint import parse as parse_checkpoint
+from gp_torchrl.config import (
+    ALGORITHM_SCHEMAS,
+    ConfigError,
+    ConstantSearchSettings,
+    check_config,
+)
+from gp_torchrl.distill import Distill
 from gp_torchrl.envs import assess, make_lanes, reseed
 from gp_torchrl.export import save_individuals
-from gp_torchrl.gpdqn import GPDQN, _settings, dqn_settings
-from gp_torchrl.lineargp import LinearGP, make_spec, make_toolbox
-from gp_torchrl.primitives import resolve_names
-from gp_torchrl.reevaluation import reevaluation_settings
-from gp_torchrl.teacher import TeacherError, load_teacher
+from gp_torchrl.gpdqn import GPDQN
+from gp_torchrl.lineargp import LinearGP
+from gp_torchrl.teacher import TeacherError
 from gp_torchrl.treegp import TreeGP
 
 __all__ = ["ConfigError", "STATS_COLUMNS", "run"]
@@ -56,26 +63,9 @@ STATS_COLUMNS = (
     "diverged",
     "wall_s",
 )
-CHECKPOINT_VERSION = 1
-
-
-class ConfigError(ValueError):
-    """A configuration that cannot work, reported before any work starts."""
 
 
 # --- validation ---------------------------------------------------------------------------------
-def _integer(cfg: DictConfig, key: str, minimum: int = 1) -> None:
-    value = OmegaConf.select(cfg, key)
-    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
-        raise ConfigError(f"{key} must be an integer >= {minimum}, got {value!r}")
-
-
-def _probability(cfg: DictConfig, key: str) -> None:
-    value = OmegaConf.select(cfg, key)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
-        raise ConfigError(f"{key} must be a number in [0, 1], got {value!r}")
-
-
 def probe_env(env_id: str) -> tuple[int, int]:
     """(observation features, discrete actions) of a Gymnasium id, or a ConfigError.
 
@@ -99,226 +89,19 @@ def probe_env(env_id: str) -> tuple[int, int]:
         env.close()
 
 
-# every key the code reads, per config node: any other key is a ConfigError (a key that no code
-# reads would silently do nothing)
-_TREE_ALGO = {"name", "primitives", "constant_range", "constant_mutation_rate", "constant_sigma"}
-_BASELINE = {"reevaluation", "constant_search", "final_pick", "final_pick_share",
-             "final_pick_min_episodes"}
-KNOWN_KEYS = {
-    "": {"env", "algo", "buffer", "target", "seed", "device", "final_eval_episodes", "threads",
-         "progress", "logger", "evolution", "resume", "final_prune", "final_validation"},
-    "@distill": {"teacher"},  # (top-level keys of algo=distill alone)
-    "teacher@ppo": {"kind", "hidden", "activation", "envs", "steps", "minibatch", "epochs", "lr",
-                    "gamma", "gae_lambda", "clip", "entropy", "critic_coeff", "grad_clip",
-                    "max_frames", "eval_every", "eval_episodes", "stop_return", "final_episodes",
-                    "target_return"},
-    "teacher@dqn": {"kind", "hidden", "activation", "envs", "steps", "updates", "batch_size",
-                    "buffer_size", "learning_starts", "lr", "gamma", "loss", "target_interval",
-                    "eps_start", "eps_end", "eps_frames", "grad_clip", "max_frames",
-                    "eval_every", "eval_episodes", "stop_return", "final_episodes",
-                    "target_return"},
-    "teacher@file": {"kind", "path", "target_return"},
-    "final_prune": {"episodes", "max_steps"},
-    "final_validation": {"candidates", "episodes"},
-    "env": {"name", "id", "max_episode_steps"},
-    "evolution": {"mu", "lambda_", "generations", "max_episodes", "max_frames", "cxpb", "mutpb",
-                  "height_limit", "init_min_depth", "init_max_depth", "distinct_objectives"},
-    "algo@gpdqn": _TREE_ALGO | {"train_episodes", "eval_episodes", "lanes_per_individual",
-                                "lane_pool", "train_survivors", "reassess_episodes", "lamarckian",
-                                "constant_relative", "constant_search", "dqn"},
-    "algo@treegp": _TREE_ALGO | _BASELINE | {"node_replacement_rate"},
-    "algo@distill": _TREE_ALGO | {"eval_episodes", "lanes_per_individual", "train_survivors",
-                                  "reassess_episodes", "lamarckian", "constant_relative",
-                                  "constant_search", "fit", "dagger"},
-    "algo@lineargp": _BASELINE | {"name", "operators", "calculation_registers", "constants",
-                                  "init_min_length", "init_max_length", "max_length",
-                                  "tournament_size", "mutation"},
-}
-
-
-def _check_keys(cfg: DictConfig) -> None:
-    nodes = {"": cfg, "env": cfg.env, "evolution": cfg.evolution,
-             f"algo@{cfg.algo.name}": cfg.algo, "final_prune": cfg.get("final_prune") or {},
-             "final_validation": cfg.get("final_validation") or {}}
-    teacher = cfg.get("teacher")
-    if cfg.algo.name == "distill":
-        kind = teacher.get("kind") if isinstance(teacher, DictConfig) else None
-        if f"teacher@{kind}" not in KNOWN_KEYS:
-            raise ConfigError(f"algo=distill needs a teacher: teacher=ppo, dqn or file (got "
-                              f"kind {kind!r})")
-        nodes[f"teacher@{kind}"] = teacher
-    for name, node in nodes.items():
-        known = KNOWN_KEYS[name] | (KNOWN_KEYS.get(f"@{cfg.algo.name}", set()) if not name
-                                    else set())
-        unknown = sorted(set(node.keys()) - known)
-        if unknown:
-            where = name.split("@")[0] or "the top level"
-            raise ConfigError(f"unknown key(s) {unknown} in {where}; known: {sorted(known)}")
-
-
-def _check_primitives(cfg: DictConfig) -> None:
-    names = cfg.algo.primitives
-    try:
-        resolve_names(names if isinstance(names, str) else list(names))
-    except ValueError as error:
-        raise ConfigError(str(error)) from None
-
-
-def _check_gpdqn(cfg: DictConfig) -> None:
-    for key in ("algo.lanes_per_individual", "algo.train_episodes", "algo.eval_episodes"):
-        _integer(cfg, key)
-    if OmegaConf.select(cfg, "algo.dqn.train_freq") is not None:  # (older configs lack it)
-        _integer(cfg, "algo.dqn.train_freq")
-    if cfg.algo.get("lane_pool") is not None:
-        _integer(cfg, "algo.lane_pool")
-        if str(cfg.get("device", "cpu")) != "cpu":
-            raise ConfigError("algo.lane_pool runs on the CPU only (device=cpu)")
-    if cfg.buffer.mode not in ("none", "individual", "shared"):
-        raise ConfigError(f"unknown buffer mode {cfg.buffer.mode!r}: none, individual or shared")
-    if cfg.target.mode not in ("hard", "soft"):
-        raise ConfigError(f"unknown target mode {cfg.target.mode!r}: hard or soft")
-    if cfg.algo.get("reassess_episodes") is not None:
-        _integer(cfg, "algo.reassess_episodes", minimum=0)
-        if cfg.algo.reassess_episodes > 0 and cfg.algo.train_survivors:
-            raise ConfigError("algo.reassess_episodes needs train_survivors=false (trained "
-                              "survivors are assessed afresh every generation)")
-    try:
-        dqn_settings(cfg)
-    except (KeyError, TypeError) as error:
-        raise ConfigError(str(error).strip("'\"")) from None
-
-
-def _check_distill(cfg: DictConfig) -> None:
-    for key in ("algo.lanes_per_individual", "algo.eval_episodes"):
-        _integer(cfg, key)
-    if cfg.algo.get("reassess_episodes") is not None:
-        _integer(cfg, "algo.reassess_episodes", minimum=0)
-    try:
-        fit = _settings(FitSettings, cfg.algo.fit, "algo.fit")
-        _settings(DaggerSettings, cfg.algo.dagger, "algo.dagger")
-    except (KeyError, TypeError) as error:
-        raise ConfigError(str(error).strip("'\"")) from None
-    if fit.loss not in FIT_LOSSES:
-        raise ConfigError(f"unknown algo.fit.loss {fit.loss!r}: {', '.join(FIT_LOSSES)}")
-    if fit.weight not in FIT_WEIGHTS:
-        raise ConfigError(f"unknown algo.fit.weight {fit.weight!r}: {', '.join(FIT_WEIGHTS)}")
-    for key in ("algo.fit.batch_size", "algo.dagger.capacity", "algo.dagger.states_per_generation"):
-        _integer(cfg, key)
-    for key in ("algo.fit.steps", "algo.dagger.teacher_episodes"):
-        _integer(cfg, key, minimum=0)
-    for key in ("algo.fit.lr", "algo.fit.grad_clip", "algo.fit.temperature"):
-        value = OmegaConf.select(cfg, key)
-        if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value < 1e30:
-            raise ConfigError(f"{key} must be a finite number > 0, got {value!r}")
-    teacher = cfg.teacher
-    if teacher.kind == "file":
-        n_inputs, n_actions = probe_env(cfg.env.id)
-        try:
-            load_teacher(teacher.path, env_id=cfg.env.id, n_inputs=n_inputs, n_actions=n_actions)
-        except TeacherError as error:
-            raise ConfigError(f"teacher.path: {error}") from None
-        return
-    for key in ("teacher.envs", "teacher.steps", "teacher.max_frames", "teacher.eval_every",
-                "teacher.eval_episodes"):
-        _integer(cfg, key)
-    _integer(cfg, "teacher.final_episodes", minimum=0)
-    if teacher.kind == "ppo":
-        _integer(cfg, "teacher.minibatch")
-        _integer(cfg, "teacher.epochs")
-        if teacher.minibatch > teacher.envs * teacher.steps:
-            raise ConfigError("teacher.minibatch must be at most teacher.envs * teacher.steps")
-    if not list(teacher.hidden) or not all(isinstance(h, int) and h >= 1 for h in teacher.hidden):
-        raise ConfigError(f"teacher.hidden must be a list of integers >= 1, got {teacher.hidden}")
-    if teacher.activation not in ("tanh", "relu"):
-        raise ConfigError(f"unknown teacher.activation {teacher.activation!r}: tanh or relu")
-
-
-def _check_baseline(cfg: DictConfig) -> None:
-    try:
-        reevaluation_settings(cfg.algo.reevaluation)
-    except (TypeError, ValueError) as error:
-        raise ConfigError(f"algo.reevaluation: {error}") from None
-    share = cfg.algo.final_pick_share
-    if not (isinstance(share, int | float) and 0 < share <= 1):
-        raise ConfigError(f"algo.final_pick_share must be in (0, 1], got {share!r}")
-    if cfg.algo.final_pick not in ("videau", "best"):
-        raise ConfigError(f"unknown algo.final_pick {cfg.algo.final_pick!r}: videau or best")
-    _integer(cfg, "algo.final_pick_min_episodes")
-
-
-def _check_lineargp(cfg: DictConfig) -> None:
-    algo = cfg.algo
-    if cfg.evolution.cxpb != 0:
-        raise ConfigError("Linear GP is mutation only: set evolution.cxpb=0")
-    if cfg.evolution.get("distinct_objectives", False):
-        raise ConfigError("evolution.distinct_objectives is for NSGA-II (gpdqn, treegp); Linear "
-                          "GP chooses its survivors by tournaments")
-    for key in ("algo.calculation_registers", "algo.init_min_length", "algo.init_max_length",
-                "algo.max_length", "algo.tournament_size"):
-        _integer(cfg, key)
-    if not algo.init_min_length <= algo.init_max_length <= algo.max_length:
-        raise ConfigError("need algo.init_min_length <= init_max_length <= max_length")
-    try:  # the spec checks ops, registers and constants; the toolbox the mutation keys
-        spec = make_spec(2, 2, ops=algo.operators if isinstance(algo.operators, str)
-                         else tuple(algo.operators), n_calc=algo.calculation_registers,
-                         constants=tuple(algo.constants), max_length=algo.max_length)
-        make_toolbox(spec, **OmegaConf.to_container(algo.mutation, resolve=True))
-    except (TypeError, ValueError) as error:
-        raise ConfigError(f"algo: {error}".splitlines()[0]) from None
-
-
 def validate(cfg: DictConfig) -> None:
-    """Check the names, keys and sizes that cannot work, before any work (ConfigError)."""
-    if cfg.algo.name not in ALGORITHMS:
-        raise ConfigError(f"unknown algorithm {cfg.algo.name!r}; known: {sorted(ALGORITHMS)}")
-    _check_keys(cfg)
-    for key in ("evolution.mu", "evolution.lambda_"):
-        _integer(cfg, key)
-    for key in ("evolution.generations", "final_eval_episodes", "seed"):
-        _integer(cfg, key, minimum=0)
-    if cfg.get("final_prune") is not None:
-        _integer(cfg, "final_prune.episodes", minimum=0)
-        _integer(cfg, "final_prune.max_steps")
-    if cfg.get("final_validation") is not None:
-        _integer(cfg, "final_validation.candidates", minimum=0)
-        _integer(cfg, "final_validation.episodes")
-    _integer(cfg, "threads")
-    evo = cfg.evolution
-    _probability(cfg, "evolution.cxpb")
-    _probability(cfg, "evolution.mutpb")
-    if evo.cxpb + evo.mutpb > 1:
-        raise ConfigError(
-            f"evolution.cxpb + mutpb must be at most 1, got {evo.cxpb} + {evo.mutpb}"
-        )
-    if evo.cxpb > 0 and evo.mu < 2:
-        raise ConfigError("crossover needs at least 2 parents: set evolution.mu >= 2 or cxpb=0")
-    if cfg.logger not in ("csv", "tensorboard", "wandb", "", None):
-        raise ConfigError(f"unknown logger {cfg.logger!r}: csv, tensorboard, wandb or ''")
-    if cfg.algo.name in ("gpdqn", "treegp", "distill"):
-        _check_primitives(cfg)
-        for key in ("evolution.height_limit", "evolution.init_min_depth"):
-            _integer(cfg, key, minimum=0)
-        if evo.init_max_depth < evo.init_min_depth:
-            raise ConfigError("evolution.init_max_depth must be >= init_min_depth")
-    try:
-        search = constant_search_settings(cfg.algo.get("constant_search"))
-    except (TypeError, ValueError) as error:
-        raise ConfigError(f"algo.constant_search: {error}") from None
-    if search.insert_grid and cfg.algo.name != "lineargp":
-        raise ConfigError("algo.constant_search.insert_grid is Linear GP's (its inserted "
-                          "constant registers); trees have none: set it to 0")
-    if cfg.algo.name == "gpdqn":
-        _check_gpdqn(cfg)
-    elif cfg.algo.name == "distill":
-        _check_distill(cfg)
-    else:
-        _check_baseline(cfg)
-    if cfg.algo.name == "lineargp":
-        _check_lineargp(cfg)
+    """Check the whole config against the schema (gp_torchrl/config.py: every key's type and
+    bounds, unknown keys, the device), the episode budget and the env, before any work
+    (ConfigError, one line)."""
+    check_config(cfg)
+    if set(ALGORITHMS) != set(ALGORITHM_SCHEMAS):  # (an algorithm registered in one only)
+        raise ConfigError(f"algorithms {sorted(ALGORITHMS)} and their config schemas "
+                          f"{sorted(ALGORITHM_SCHEMAS)} differ")
     _check_episode_budget(cfg)
-    if cfg.evolution.get("max_frames") is not None:
-        _integer(cfg, "evolution.max_frames")
-    probe_env(cfg.env.id)
+    try:
+        probe_env(cfg.env.id)
+    except ConfigError as error:
+        raise ConfigError(f"env.id: {error}") from None
 
 
 def _check_episode_budget(cfg: DictConfig) -> None:
@@ -327,7 +110,6 @@ def _check_episode_budget(cfg: DictConfig) -> None:
     budget = cfg.evolution.get("max_episodes")
     if budget is None:
         return
-    _integer(cfg, "evolution.max_episodes")
     needed = ALGORITHMS[cfg.algo.name].episodes_needed
     first = needed(cfg, 0) + (needed(cfg, 1) if cfg.evolution.generations > 0 else 0)
     if first > budget:
@@ -354,6 +136,52 @@ def _atomic_write_text(path: Path, text: str) -> None:
     _atomic_write_bytes(path, text.encode())
 
 
+LOCK_NAME = "run.lock"
+
+
+class RunFolderBusy(ConfigError):
+    """Another process holds the run folder's lock."""
+
+
+@contextlib.contextmanager
+def run_folder_lock(out_dir: Path):
+    """An exclusive ``fcntl.flock`` on ``out_dir/run.lock`` for the block, the holder's pid
+    written in it, the file removed at the end. Held by a live process: :class:`RunFolderBusy`
+    naming its pid, nothing touched. The kernel drops the lock of a process that dies (even by
+    SIGKILL): the file it leaves does not block the next run."""
+    path = out_dir / LOCK_NAME
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = ""
+            for _ in range(20):  # (the holder writes its pid just after it takes the lock)
+                holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+                if holder:
+                    break
+                time.sleep(0.05)
+            os.close(fd)
+            raise RunFolderBusy(
+                f"{out_dir} is in use by another run (pid {holder or 'unknown'}, {LOCK_NAME}); "
+                f"wait for it to end or use another run folder"
+            ) from None
+        try:  # the file locked is still the one at the path (not one a holder just removed)
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        path.unlink(missing_ok=True)  # (removed while still held, then released)
+        os.close(fd)
+
+
 class StatsWriter:
     """``stats.csv``: one row per generation (columns :data:`STATS_COLUMNS`).
 
@@ -365,8 +193,13 @@ class StatsWriter:
         self.path = path
         rows = []
         if keep_until is not None and path.exists():
-            with path.open(newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["generation"]) <= keep_until]
+            try:  # (read whole before the file is rewritten: a bad one is left as it is)
+                with path.open(newline="") as f:
+                    rows = [r for r in csv.DictReader(f) if int(r["generation"]) <= keep_until]
+                rows = [{c: r[c] for c in STATS_COLUMNS} for r in rows]
+            except (ValueError, KeyError, TypeError, csv.Error, UnicodeDecodeError) as error:
+                raise ConfigError(f"{path} is not a readable stats file ({error!r}); remove "
+                                  f"the run folder or set resume=false") from None
         with path.open("w", newline="") as f:
             writer = csv.writer(f)
             writer.writerow(STATS_COLUMNS)
@@ -439,6 +272,11 @@ def _run_config(cfg: DictConfig | dict, *, budgets: bool = True) -> dict:
     for key in _NOT_GENERATIONS + (() if budgets else _BUDGETS):
         node, last = _parent(config, key)
         node.pop(last, None)
+    schema = ALGORITHM_SCHEMAS.get(config.get("algo", {}).get("name"))
+    for schema_ in ALGORITHM_SCHEMAS.values():  # groups of other algorithms only (checkpoints
+        for name in schema_.top_groups:          # of the baselines held buffer and target)
+            if schema is not None and name not in schema.top_groups:
+                config.pop(name, None)
     for key, neutral in _ADDED_LATER.items():
         node, last = _parent(config, key)
         if last in node and node[last] == neutral:
@@ -468,35 +306,66 @@ def _set_random_states(states: dict) -> None:
     torch.set_rng_state(torch.tensor(states["torch"], dtype=torch.uint8))
 
 
-def _load_checkpoint(path: Path, cfg: DictConfig) -> dict | None:
-    """The checkpoint in ``path`` if it belongs to a run of ``cfg`` (else ConfigError)."""
+def _read_checkpoint(path: Path, cfg: DictConfig) -> dict | None:
+    """The checkpoint in ``path``, its fields checked (gp_torchrl/checkpoint.py) and its run
+    that of ``cfg`` within its budgets; None when there is none; else a ConfigError."""
     if not path.exists():
         return None
+    algorithm = ALGORITHMS[cfg.algo.name]
     try:
-        checkpoint = json.loads(path.read_text())
-        if checkpoint["version"] != CHECKPOINT_VERSION:
-            raise ValueError(f"version {checkpoint['version']}, expected {CHECKPOINT_VERSION}")
-    except (ValueError, KeyError, TypeError) as error:
+        checkpoint = parse_checkpoint(path.read_text(encoding="utf-8"))
+        check_fields(checkpoint, mu=cfg.evolution.mu, state_keys=algorithm.state_keys,
+                     state_required=algorithm.state_required)
+    except (CheckpointError, UnicodeDecodeError) as error:
         raise ConfigError(
             f"{path} is not a readable checkpoint ({error}); remove it or set resume=false"
         ) from None
-    if _run_config(checkpoint["config"], budgets=False) != _run_config(cfg, budgets=False):
+    try:
+        same = _run_config(checkpoint["config"], budgets=False) == _run_config(cfg,
+                                                                               budgets=False)
+    except (AttributeError, TypeError, KeyError):  # (a config field of another shape)
+        same = False
+    if not same:
         raise ConfigError(
             f"{path.parent} holds a run of another config; use another run folder "
             f"(hydra.run.dir=...) or resume=false to overwrite it"
         )
-    try:
-        past = _past_budget(checkpoint, cfg)
-    except (KeyError, TypeError) as error:
-        raise ConfigError(
-            f"{path} is not a readable checkpoint ({error!r}); remove it or set resume=false"
-        ) from None
+    past = _past_budget(checkpoint, cfg)
     if past:
         raise ConfigError(
             f"{path.parent} holds a run past this config's budget ({past}); use another run "
             f"folder (hydra.run.dir=...) or resume=false to overwrite it"
         )
     return checkpoint
+
+
+def _accept_checkpoint(path: Path, checkpoint: dict, algorithm: Algorithm) -> list:
+    """The population of a checkpoint :func:`_read_checkpoint` read, parsed and fitted to
+    ``algorithm``'s run, the algorithm's own state taken back, the content hash verified: all
+    before anything of the run folder is touched (else a ConfigError)."""
+    population = []
+    for i, state in enumerate(checkpoint["population"]):
+        try:  # parsed with the project's own parsers, never evaluated
+            ind = algorithm.load(state)
+            algorithm.check_loaded(ind)
+        except (ValueError, KeyError, TypeError, IndexError) as error:
+            raise ConfigError(
+                f"{path} holds an unreadable population (population[{i}]: {error}); remove it "
+                f"or set resume=false"
+            ) from None
+        population.append(ind)
+    if checkpoint.get("algorithm") is not None:
+        try:
+            algorithm.restore_state(checkpoint["algorithm"], path.parent)
+        except (ValueError, KeyError, TypeError, OSError) as error:
+            raise ConfigError(f"{path} holds an unreadable algorithm state ({error}); remove "
+                              f"it or set resume=false") from None
+    try:
+        verify_hash(checkpoint)
+    except CheckpointError as error:
+        raise ConfigError(f"{path} is not a readable checkpoint ({error}); remove it or set "
+                          f"resume=false") from None
+    return population
 
 
 def _past_budget(checkpoint: dict, cfg: DictConfig) -> str | None:
@@ -604,36 +473,36 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) 
     (resuming from ``out_dir/checkpoint.json`` when it holds a run of the same config)."""
     validate(cfg)
     out_dir = Path(out_dir)
-    checkpoint_path = out_dir / "checkpoint.json"
-    checkpoint = _load_checkpoint(checkpoint_path, cfg) if cfg.get("resume", True) else None
     out_dir.mkdir(parents=True, exist_ok=True)
+    with run_folder_lock(out_dir):  # one writer per run folder, taken before anything is written
+        return _run(cfg, out_dir, progress)
+
+
+def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None) -> dict:
+    checkpoint_path = out_dir / "checkpoint.json"
     torch.set_num_threads(int(cfg.threads))
     random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
 
     ctx = RunContext(cfg, *probe_env(cfg.env.id), out_dir=out_dir)
-    try:
+    checkpoint = _read_checkpoint(checkpoint_path, cfg) if cfg.get("resume", True) else None
+    try:  # (distill: its teacher, loaded from the run folder or trained and saved there)
         algorithm = ALGORITHMS[cfg.algo.name](cfg, ctx)
-    except TeacherError as error:  # (distill: a teacher below its target, or unreadable)
+    except TeacherError as error:  # (a teacher below its target, or unreadable)
         raise ConfigError(str(error)) from None
-    logger = make_logger(cfg, out_dir)
-    if checkpoint is None:
+    loaded = None if checkpoint is None else _accept_checkpoint(checkpoint_path, checkpoint,
+                                                                algorithm)
+    # the checkpoint is accepted (or there is none): from here on the run folder is written
+    if loaded is None:
         first, wall_before = 0, 0.0
         stats = StatsWriter(out_dir / "stats.csv")
     else:
+        population = loaded
         first, wall_before = checkpoint["generation"] + 1, checkpoint["wall_s"]
         stats = StatsWriter(out_dir / "stats.csv", keep_until=checkpoint["generation"])
-        try:  # parsed with the project's own parsers, never evaluated
-            ctx.totals.update(checkpoint["totals"])
-            population = [algorithm.load(state) for state in checkpoint["population"]]
-            if checkpoint.get("algorithm") is not None:
-                algorithm.restore_state(checkpoint["algorithm"], out_dir)
-            _set_random_states(checkpoint["random"])
-        except (ValueError, KeyError, TypeError, IndexError) as error:
-            raise ConfigError(
-                f"{checkpoint_path} holds an unreadable population ({error}); remove it or set "
-                f"resume=false"
-            ) from None
+        ctx.totals.update(checkpoint["totals"])
+        _set_random_states(checkpoint["random"])
+    logger = make_logger(cfg, out_dir)
     start = time.perf_counter()
     row = None
     max_episodes = cfg.evolution.get("max_episodes")
@@ -669,7 +538,7 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) 
         state = algorithm.checkpoint_state(out_dir, generation)
         if state is not None:
             checkpoint["algorithm"] = state
-        _atomic_write_text(checkpoint_path, json.dumps(checkpoint))
+        _atomic_write_text(checkpoint_path, dump_checkpoint(checkpoint))
         if progress is not None:
             progress(row)
     best = _final_outputs(cfg, algorithm, population, out_dir)

@@ -178,7 +178,7 @@ def test_every_imitation_loss_prefers_the_teachers_choice(loss):
     assert (good < bad).all()
     if loss == "advantage":  # the state value's scale does not enter
         assert torch.allclose(good, torch.zeros_like(good), atol=1e-6)
-    with pytest.raises(ValueError, match="unknown fit loss"):
+    with pytest.raises(ValueError, match="algo.fit.loss must be one of"):  # (the schema's)
         imitation_loss(teacher[None], teacher, FitSettings(loss="l1"))
 
 

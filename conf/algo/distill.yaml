@@ -2,6 +2,8 @@
 # a neural teacher's outputs on a DAgger dataset instead of DQN episodes (gp_torchrl/distill.py);
 # fitness stays the real return on real episodes
 defaults:
+  - /constant_search@constant_search: default  # the one block (conf/constant_search/default.yaml)
+  - _self_
   - override /teacher@_global_.teacher: ppo   # conf/teacher: ppo, dqn, file (teacher.path=...)
 name: distill
 primitives: gpdqn            # add sub mul div sin dif (as GP-DQN)
