@@ -19,7 +19,10 @@ path above stays for gradients, other devices, and when the extension cannot be 
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+import itertools
+import re
+import weakref
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +34,7 @@ from torch import nn
 from gp_torchrl import _native
 from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS, PRIMITIVES
 
-__all__ = ["Forest"]
+__all__ = ["Forest", "STATE_FORMAT"]
 
 _LEAF_CONST, _LEAF_FIXED, _LEAF_VAR = 0, 1, 2
 _N_LEAF_KINDS = 3
@@ -399,6 +402,11 @@ def _terminal_kinds(pset) -> dict[str, tuple[int, object]]:
     return kinds
 
 
+def _short(value, limit: int = 120) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _check_individuals(individuals) -> int:
     if len(individuals) == 0:
         raise ValueError("a Forest needs at least one individual")
@@ -647,6 +655,129 @@ class _Compiled:
     program: _Program
 
 
+# --- torch.compile: the Forest as a custom op --------------------------------------------------
+# Dynamo cannot trace the compiled evaluator (a ctypes call) nor the torch program's Python
+# bookkeeping; under torch.compile the forward is one opaque op instead, which runs the eager
+# code (so outputs and gradients are eager's). Forests are found by an integer id (ops take no
+# Python objects); the registry holds them weakly.
+_FORESTS: weakref.WeakValueDictionary[int, Forest] = weakref.WeakValueDictionary()
+_FOREST_IDS = itertools.count()
+
+
+@torch.library.custom_op("gp_torchrl::forest", mutates_args=())
+def _forest_op(
+    constants: torch.Tensor, observation: torch.Tensor, forest_id: int, per_individual: bool,
+    grad_path: bool,
+) -> torch.Tensor:
+    """``[K, B, A]`` outputs of forest ``forest_id`` (:meth:`Forest._eager_outputs`)."""
+    forest = _FORESTS[forest_id]
+    with torch.no_grad():
+        return forest._eager_outputs(constants, observation, per_individual, grad_path).contiguous()
+
+
+@_forest_op.register_fake
+def _forest_op_fake(constants, observation, forest_id, per_individual, grad_path):
+    forest = _FORESTS[forest_id]
+    return constants.new_empty((forest.n_individuals, observation.shape[-2], forest.n_outputs))
+
+
+@torch.library.custom_op("gp_torchrl::forest_backward", mutates_args=())
+def _forest_backward_op(
+    grad_out: torch.Tensor, constants: torch.Tensor, observation: torch.Tensor, forest_id: int,
+    per_individual: bool, need_observation: bool,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gradients to the constants and the observations (zeros unless ``need_observation``) of
+    ``(grad_out * outputs).sum()``: the torch program's reverse sweep (which the compiled
+    evaluator's equals bit for bit)."""
+    program: _Program = _FORESTS[forest_id]._program
+    k, n_inputs = program.n_individuals, program.n_inputs
+    if per_individual:
+        inputs = observation.transpose(1, 2).reshape(k * n_inputs, -1)
+    else:
+        inputs = observation.t().contiguous()
+    grad_roots = grad_out.transpose(1, 2).reshape(-1, grad_out.shape[1])  # [K * A, B]
+    with torch.no_grad():
+        values, gathered = program.evaluate(constants, inputs, per_individual)
+        grads = program.backward(values, gathered, grad_roots.contiguous(), need_observation)
+        grad_constants = _constant_gradients(program, grads, constants.shape)
+        if not need_observation:
+            return grad_constants, torch.zeros_like(observation)
+        grad_inputs = grads[program.input_rows]  # [K * n, B]
+        if per_individual:
+            grad_observation = grad_inputs.view(k, n_inputs, -1).transpose(1, 2)
+        else:
+            grad_observation = grad_inputs.view(k, n_inputs, -1).sum(0).t()
+        return grad_constants, grad_observation.contiguous()
+
+
+@_forest_backward_op.register_fake
+def _forest_backward_op_fake(grad_out, constants, observation, forest_id, per_individual,
+                             need_observation):
+    return torch.empty_like(constants), torch.empty_like(observation)
+
+
+def _forest_op_setup(ctx, inputs, output):
+    constants, observation, forest_id, per_individual, _ = inputs
+    ctx.save_for_backward(constants, observation)
+    ctx.forest_id, ctx.per_individual = forest_id, per_individual
+
+
+def _forest_op_backward(ctx, grad_out):
+    constants, observation = ctx.saved_tensors
+    need_constants, need_observation = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
+    grad_constants, grad_observation = torch.ops.gp_torchrl.forest_backward(
+        grad_out, constants, observation, ctx.forest_id, ctx.per_individual, need_observation
+    )
+    return (grad_constants if need_constants else None,
+            grad_observation if need_observation else None, None, None, None)
+
+
+_forest_op.register_autograd(_forest_op_backward, setup_context=_forest_op_setup)
+
+
+# --- self-describing state ----------------------------------------------------------------------
+STATE_FORMAT = "gp_torchrl.Forest/1"
+"""The ``format`` of a Forest's extra state (``state_dict()["_extra_state"]``)."""
+_CONSTANT_TOKEN = "c"  # a trainable constant in the state's tree strings (values: "constants")
+_CONSTANT_RE = re.compile(r"\bc\b")
+
+
+def _tree_structure(tree, kinds) -> str:
+    """DEAP prefix string of ``tree`` with every trainable constant written as ``c``."""
+    out: list[str] = []
+    stack: list[list] = []  # [node, argument strings]
+    for node in tree:
+        stack.append([node, []])
+        while len(stack[-1][1]) == stack[-1][0].arity:
+            node, args = stack.pop()
+            if node.arity:
+                text = f"{node.name}({', '.join(args)})"
+            elif kinds.get(node.name, (None,))[0] == _LEAF_CONST:
+                text = _CONSTANT_TOKEN
+            else:
+                text = node.name
+            if not stack:
+                out.append(text)
+                break
+            stack[-1][1].append(text)
+    return out[0]
+
+
+def _pset_description(pset) -> dict:
+    names = getattr(pset, "gp_torchrl_primitives", None)
+    if names is None:  # a set not made by make_pset: its primitives' names, in order
+        names = [p.name for prims in pset.primitives.values() for p in prims]
+    return {
+        "n_inputs": len(pset.arguments),
+        "primitives": list(names),
+        "output_type": "bool" if pset.ret is bool else "float",
+    }
+
+
+def _state_error(message: str) -> ValueError:
+    return ValueError(f"Forest state: {message}")
+
+
 class Forest(nn.Module):
     """A population of K individuals x A GP trees as one batched, differentiable module.
 
@@ -669,9 +800,21 @@ class Forest(nn.Module):
     ``chunk_elements // n_nodes`` observation columns at a time (a cache-sized value buffer), with
     gradients the whole batch at once.
 
-    Forward maps observations ``[K, *batch, n_inputs]`` (each individual its own observations)
-    or ``[B, n_inputs]`` (shared by all) to outputs ``[K, *batch, A]`` (or ``[K, B, A]``).
+    Forward (see :meth:`forward`): a population maps ``[K, *batch, n_inputs]`` (each
+    individual its own observations) to ``[K, *batch, A]``; ``shared=True`` gives the same
+    ``[*batch, n_inputs]`` to every individual. ``single=True`` (K = 1) is batch-first, as any
+    TorchRL network: ``[*batch, n_inputs] -> [*batch, A]``, unbatched ``[n_inputs]`` included.
     Bool-valued trees output 0.0 / 1.0.
+
+    The module state (``state_dict``) holds the constants and, as extra state, the trees
+    (prefix strings, constants as ``c``) and the primitive set's description: loading it into a
+    Forest of other trees is refused, and :meth:`from_state_dict` rebuilds the Forest from it
+    alone (``torch.load(weights_only=True)`` reads it: plain lists, strings and numbers).
+
+    Under ``torch.compile`` (``fullgraph=True`` included) forward calls the custom op
+    ``torch.ops.gp_torchrl.forest`` (a fake implementation gives its shapes; its backward is
+    the op ``gp_torchrl::forest_backward``), which runs the eager code: outputs and gradients
+    are eager's.
     """
 
     chunk_elements: int = 1 << 21
@@ -697,12 +840,18 @@ class Forest(nn.Module):
         *,
         device: torch.device | str | None = None,
         dtype: torch.dtype = torch.float32,
+        single: bool = False,
     ):
         super().__init__()
         if not dtype.is_floating_point:
             raise ValueError(f"dtype must be a floating dtype, got {dtype}")
         self.individuals = list(individuals)
         self.n_outputs = _check_individuals(self.individuals)
+        if single and len(self.individuals) != 1:
+            raise ValueError(
+                f"single=True is a Forest of one individual, got {len(self.individuals)}"
+            )
+        self.single = bool(single)
         self.n_inputs = len(pset.arguments)
         self.pset = pset
         raw = _compile(self.individuals, pset)
@@ -720,6 +869,95 @@ class Forest(nn.Module):
         self._native_raw = {name: raw[name] for name in _NATIVE_RAW}
         self._constants_shape = self.constants.shape
         self._native_program: _native.NativeProgram | None = None  # built at first use
+        self._register()
+
+    def _register(self) -> None:
+        """Give this Forest its own id for the ``torch.compile`` custom op."""
+        self._op_id = next(_FOREST_IDS)
+        _FORESTS[self._op_id] = self
+
+    def __setstate__(self, state):  # copy.deepcopy: the copy gets an id of its own
+        super().__setstate__(state)
+        self._register()
+
+    # --- self-describing state -----------------------------------------------------------------
+    def tree_strings(self) -> list[list[str]]:
+        """Each individual's trees as prefix strings with trainable constants as ``c``."""
+        kinds = _terminal_kinds(self.pset)
+        return [[_tree_structure(tree, kinds) for tree in ind] for ind in self.individuals]
+
+    def get_extra_state(self) -> dict:
+        """The trees and the primitive set, in plain lists and strings (see :class:`Forest`)."""
+        return {
+            "format": STATE_FORMAT,
+            "single": self.single,
+            "dtype": str(self.constants.dtype).removeprefix("torch."),
+            "pset": _pset_description(self.pset),
+            "trees": self.tree_strings(),
+        }
+
+    def _check_state(self, state) -> None:
+        if not isinstance(state, Mapping) or state.get("format") != STATE_FORMAT:
+            raise _state_error(f"not a {STATE_FORMAT} state: {_short(state)}")
+        theirs, ours = state.get("pset"), _pset_description(self.pset)
+        if theirs != ours:
+            raise _state_error(
+                f"the state's primitive set {_short(theirs)} is not this Forest's {_short(ours)}"
+            )
+        trees, mine = state.get("trees"), self.tree_strings()
+        if not isinstance(trees, list) or len(trees) != len(mine):
+            n = len(trees) if isinstance(trees, list) else "no"
+            raise _state_error(f"the state holds {n} individuals, this Forest {len(mine)}")
+        for k, (their_ind, my_ind) in enumerate(zip(trees, mine, strict=True)):
+            if their_ind != my_ind:
+                raise _state_error(
+                    f"refused: it is of other trees (individual {k}: {_short(their_ind)} in the "
+                    f"state, {_short(my_ind)} here); Forest.from_state_dict rebuilds its Forest"
+                )
+
+    def set_extra_state(self, state) -> None:
+        self._check_state(state)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # check the trees before any constant is copied: a refused state changes nothing
+        key = prefix + "_extra_state"
+        if key in state_dict:
+            self._check_state(state_dict[key])
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    @classmethod
+    def from_state_dict(
+        cls, state_dict: Mapping[str, object], *, prefix: str = "",
+        device: torch.device | str | None = None,
+    ) -> Forest:
+        """The Forest whose ``state_dict()`` this is (keys under ``prefix``), rebuilt from it
+        alone: the primitive set from its description (``make_pset``), the trees parsed by
+        :func:`gp_torchrl.parse_tree` (nothing evaluated), the constants loaded and written
+        back into the trees."""
+        from gp_torchrl.export import parse_tree
+        from gp_torchrl.primitives import make_pset
+
+        state = state_dict.get(prefix + "_extra_state")
+        constants = state_dict.get(prefix + "constants")
+        if not isinstance(state, Mapping) or state.get("format") != STATE_FORMAT:
+            raise _state_error(f"no {STATE_FORMAT} extra state under {prefix + '_extra_state'!r}")
+        if not isinstance(constants, torch.Tensor):
+            raise _state_error(f"no constants tensor under {prefix + 'constants'!r}")
+        try:
+            desc, trees = state["pset"], state["trees"]
+            pset = make_pset(int(desc["n_inputs"]), list(desc["primitives"]),
+                             output_type=bool if desc["output_type"] == "bool" else float)
+            individuals = [[parse_tree(_CONSTANT_RE.sub("0.0", text), pset) for text in ind]
+                           for ind in trees]
+        except (KeyError, TypeError, ValueError) as e:
+            raise _state_error(f"cannot rebuild the trees: {e}") from None
+        forest = cls(individuals, pset, device=device, dtype=constants.dtype,
+                     single=bool(state.get("single", False)))
+        forest.load_state_dict({k[len(prefix):]: v for k, v in state_dict.items()
+                                if k.startswith(prefix) and k[len(prefix):] in (
+                                    "constants", "_extra_state")})
+        forest.write_back()
+        return forest
 
     @property
     def n_individuals(self) -> int:
@@ -742,55 +980,94 @@ class Forest(nn.Module):
             f"constants={sum(self.n_constants)}"
         )
 
-    def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        """``[K, *batch, n_inputs]`` or ``[B, n_inputs]`` observations -> ``[K, *batch, A]``."""
-        constants = self.constants
+    def forward(self, observation: torch.Tensor, *, shared: bool | None = None) -> torch.Tensor:
+        """Outputs of every tree.
+
+        * ``single=True``: ``[*batch, n_inputs] -> [*batch, A]`` (``[n_inputs] -> [A]``).
+        * a population, ``shared`` False or left out: ``[K, *batch, n_inputs]`` (individual k
+          reads ``observation[k]``) ``-> [K, *batch, A]``;
+        * ``shared=True``: ``[*batch, n_inputs]`` given to every individual ``-> [K, *batch, A]``.
+
+        A 2-D ``[X, n_inputs]`` given to a population without ``shared`` is an error: it reads
+        as K individuals of one observation each or as X observations shared by all, and a
+        batch size can equal K (``ParallelEnv(K)``). Say which: ``shared=False`` or ``True``.
+        """
         n_individuals, n_inputs = self.n_individuals, self.n_inputs
-        if observation.shape[-1:] != (n_inputs,):
+        if observation.dim() == 0 or observation.shape[-1] != n_inputs:
             raise ValueError(
                 f"observations must end with {n_inputs} features, got shape "
                 f"{tuple(observation.shape)}"
             )
-        if observation.dim() == 2:  # [B, n] shared by every individual
-            batch = observation.shape[:1]
-            per_individual = False
-        elif observation.dim() >= 3:
-            if observation.shape[0] != n_individuals:
+        if self.single:
+            if shared is not None:
+                raise ValueError("a single=True Forest reads [*batch, n_inputs]: no shared=")
+            batch = observation.shape[:-1]
+            out = self._outputs(observation.reshape(1, -1, n_inputs), True)
+            return out.reshape(*batch, self.n_outputs)
+        if shared is None:
+            if observation.dim() == 2 and observation.shape[0] != n_individuals:
+                raise ValueError(
+                    f"observations of shape {tuple(observation.shape)} for a Forest of "
+                    f"{n_individuals} individuals: pass shared=True to give [B, {n_inputs}] to "
+                    "every individual (never inferred; a single-individual Forest: single=True, "
+                    "batch-first)"
+                )
+            if observation.dim() == 2:
+                raise ValueError(
+                    f"observations of shape {tuple(observation.shape)} for a Forest of "
+                    f"{n_individuals} individuals could be read two ways: pass shared=False "
+                    f"for [K, {n_inputs}] (one observation per individual) or shared=True for "
+                    f"[B, {n_inputs}] given to every individual (a single-individual Forest: "
+                    "single=True, batch-first)"
+                )
+            shared = False
+        if shared:
+            batch = observation.shape[:-1]
+            out = self._outputs(observation.reshape(-1, n_inputs), False)
+        else:
+            if observation.dim() < 2 or observation.shape[0] != n_individuals:
                 raise ValueError(
                     f"observations of shape {tuple(observation.shape)}: the leading dim must be "
-                    f"the {n_individuals} individuals (or pass [B, {n_inputs}] to share them)"
+                    f"the {n_individuals} individuals ([K, *batch, {n_inputs}]; shared=True "
+                    f"gives [*batch, {n_inputs}] to every individual, single=True makes a "
+                    "batch-first Forest of one individual)"
                 )
             batch = observation.shape[1:-1]
-            per_individual = True
-        else:
-            raise ValueError(
-                f"observations must be [B, {n_inputs}] or [K, *batch, {n_inputs}], got shape "
-                f"{tuple(observation.shape)}"
-            )
+            out = self._outputs(observation.reshape(n_individuals, -1, n_inputs), True)
+        return out.reshape(n_individuals, *batch, self.n_outputs)
+
+    def _outputs(self, observation: torch.Tensor, per_individual: bool) -> torch.Tensor:
+        """``[K, B, n]`` (``per_individual``) or ``[B, n]`` observations -> ``[K, B, A]``."""
+        constants = self.constants
         if observation.dtype != constants.dtype or observation.device != constants.device:
             # (env lanes live on the CPU: a CUDA Forest takes their observations as they come)
             observation = observation.to(device=constants.device, dtype=constants.dtype)
         needs_grad = torch.is_grad_enabled() and (
             constants.requires_grad or observation.requires_grad
         )
+        if torch.compiler.is_compiling():
+            return torch.ops.gp_torchrl.forest(
+                constants, observation, self._op_id, per_individual, needs_grad
+            )
+        return self._eager_outputs(constants, observation, per_individual, needs_grad)
+
+    def _eager_outputs(self, constants, observation, per_individual: bool, needs_grad: bool):
+        """:meth:`_outputs` outside ``torch.compile`` (the compiled evaluator or the torch
+        program; with ``needs_grad`` their autograd functions)."""
+        n_individuals, n_inputs = self.n_individuals, self.n_inputs
         module = None if needs_grad else self._native_module(constants)
         # gradients to the constants alone: the compiled forward and sweep, where they may run
         compiled = None
         if needs_grad and not observation.requires_grad:
             compiled = self._compiled_grad(constants)
         if module is not None:
-            out = self._native_forward(module, constants, observation, per_individual)
-            if observation.dim() <= 3:  # already [K, B, A]
-                return out
+            return self._native_forward(module, constants, observation, per_individual)
         elif compiled is not None:
-            obs = observation.reshape(n_individuals, -1, n_inputs) if per_individual else (
-                observation)
-            roots = _CompiledForestFunction.apply(constants, obs.contiguous(), compiled)
+            roots = _CompiledForestFunction.apply(constants, observation.contiguous(), compiled)
             out = roots.view(n_individuals, self.n_outputs, -1).transpose(1, 2)  # [K, B, A]
         else:
             if per_individual:
-                flat = observation.reshape(n_individuals, -1, n_inputs)
-                inputs = flat.transpose(1, 2).reshape(n_individuals * n_inputs, -1)
+                inputs = observation.transpose(1, 2).reshape(n_individuals * n_inputs, -1)
             else:
                 inputs = observation.t().contiguous()
             if needs_grad:
@@ -802,7 +1079,7 @@ class Forest(nn.Module):
                 chunk = max(16, self.chunk_elements // max(1, self._program.n_nodes))
                 roots = self._program.evaluate_roots(constants, inputs, per_individual, chunk)
                 out = roots.view(-1, n_individuals, self.n_outputs).transpose(0, 1)  # [K, B, A]
-        return out.reshape(n_individuals, *batch, self.n_outputs)
+        return out
 
     def _native_module(self, constants: torch.Tensor):
         """The compiled evaluator's module when it may run this forward, else None."""
@@ -885,8 +1162,6 @@ class Forest(nn.Module):
         program = self._native_program_for(constants)
         if not observation.is_cpu:  # the torch path would copy it over as well
             observation = observation.cpu()
-        if per_individual and observation.dim() > 3:
-            observation = observation.reshape(self.n_individuals, -1, self.n_inputs)
         observation = observation.contiguous()
         out = constants.new_empty((self.n_individuals, observation.shape[-2], self.n_outputs))
         _native.evaluate(

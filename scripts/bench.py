@@ -436,7 +436,7 @@ def _build_forest(Forest, individuals, pset, dtype=torch.float32):
 
 def _forest_out(forest, obs, k, b):
     try:
-        out = forest(obs)
+        out = forest(obs, shared=obs.dim() == 2)
     except Exception as e:
         raise ForestError(
             f"forest(obs[{tuple(obs.shape)}]) raised {type(e).__name__}: {e}"
@@ -611,7 +611,7 @@ def case_inference(Forest, pset, k, b, args, notes) -> list[Row]:
 
             def ours():
                 with torch.no_grad():
-                    forest(obs)
+                    forest(obs, shared=obs.dim() == 2)
 
             fns["forest"] = ours
         except ForestError as e:
@@ -653,15 +653,15 @@ def case_training(Forest, pset, k, b, args, notes) -> list[Row]:
             values_ok = check_gradients(Forest, inds, pset, obs, notes)
 
             def fwd_grad():
-                forest(obs)
+                forest(obs, shared=obs.dim() == 2)
 
             def fwd_nograd():
                 with torch.no_grad():
-                    forest(obs)
+                    forest(obs, shared=obs.dim() == 2)
 
             def fwd_bwd():
                 forest.constants.grad = None
-                forest(obs).sum().backward()
+                forest(obs, shared=obs.dim() == 2).sum().backward()
 
             fns.update(fwd_bwd=fwd_bwd, fwd=fwd_grad, fwd_nograd=fwd_nograd)
         except ForestError as e:
@@ -726,7 +726,7 @@ def case_large(Forest, pset, k, b, args, notes) -> list[Row]:
 
             def ours():
                 with torch.no_grad():
-                    forest(obs)
+                    forest(obs, shared=obs.dim() == 2)
 
             fns = {"forest": ours, **fns}
         except ForestError as e:

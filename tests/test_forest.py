@@ -49,6 +49,13 @@ EDGE_VALUES = (
 
 
 # --- helpers ------------------------------------------------------------------------------------
+
+def call(forest, X):
+    """``forest(X)`` for this file's test data, whose 2-D observations ``[B, n]`` are shared by
+    every individual (said with ``shared=True``: the Forest never guesses it)."""
+    return forest(X, shared=True) if X.dim() == 2 else forest(X)
+
+
 def is_constant(node) -> bool:
     return isinstance(type(node), gp.MetaEphemeral)
 
@@ -249,7 +256,7 @@ def no_grad_outputs(forest, obs, paths=tuple(NO_GRAD_PATHS)) -> dict[str, torch.
             setattr(forest, attr, value)
         try:
             with torch.no_grad():
-                outs[name] = forest(obs)
+                outs[name] = call(forest, obs)
         finally:
             for attr in settings_:
                 delattr(forest, attr)
@@ -302,9 +309,9 @@ def test_forest_matches_numpy_reference_on_random_trees(pset_name):
         # chunks of 16 (5 chunks of the 70 shared rows, the last one narrower; 2 of the 20 per
         # individual)
         outs = {f"no-grad {k}": v for k, v in no_grad_outputs(forest, obs).items()}
-        outs["grad"] = forest(obs)
+        outs["grad"] = call(forest, obs)
         assert outs["grad"].requires_grad
-        outs["grad, obs grad"] = forest(obs.clone().requires_grad_())
+        outs["grad, obs grad"] = call(forest, obs.clone().requires_grad_())
         for what, out in outs.items():
             assert out.shape == ref.shape and out.dtype == F64
             assert_matches(out.detach().numpy(), ref, mask, 1e-5, individuals, X,
@@ -371,7 +378,7 @@ def test_protected_edge_cases_match_reference(pset_name, dtype):
     ref = reference(compile_all(individuals, pset), X)
     forest = Forest(individuals, pset, dtype=dtype)
     obs = torch.as_tensor(X)
-    outs = {"grad": forest(obs).detach(), **no_grad_outputs(forest, obs)}
+    outs = {"grad": call(forest, obs).detach(), **no_grad_outputs(forest, obs)}
     tol = 1e-12 if dtype == torch.float64 else 1e-6
     everywhere = np.ones(ref.shape, dtype=bool)
     for what, out in outs.items():
@@ -448,7 +455,7 @@ def test_dif_has_no_overflow_or_nan_where_the_formula_is_finite():
     ref = reference(compile_all([trees], pset), X)
     assert np.isfinite(ref).all()
     obs = torch.as_tensor(X)
-    for what, out in {"grad": forest(obs).detach(), **no_grad_outputs(forest, obs)}.items():
+    for what, out in {"grad": call(forest, obs).detach(), **no_grad_outputs(forest, obs)}.items():
         assert_matches(out.numpy().astype(np.float64), ref.astype(np.float64),
                        np.ones(ref.shape, bool), 1e-6, [trees], X, f"dif float32, {what}")
     # both branches overflowed to the same infinity: the formula keeps it, not NaN
@@ -458,7 +465,7 @@ def test_dif_has_no_overflow_or_nan_where_the_formula_is_finite():
         expected = reference(compile_all(big.individuals, pset), Xb)
     assert np.isposinf(expected).all()
     obs = torch.as_tensor(Xb)
-    for what, out in {"grad": big(obs).detach(), **no_grad_outputs(big, obs)}.items():
+    for what, out in {"grad": call(big, obs).detach(), **no_grad_outputs(big, obs)}.items():
         assert torch.isposinf(out).all(), what
 
 
@@ -595,7 +602,7 @@ def test_gradients_match_per_tree_autograd(pset_name, per_individual):
         Xr = X.clone().requires_grad_(obs_grad)
         ref_out, ref_gc, ref_gx = autograd_reference(individuals, pset, Xr, W)
         Xf = X.clone().requires_grad_(obs_grad)
-        out = forest(Xf)
+        out = call(forest, Xf)
         torch.testing.assert_close(out.detach(), ref_out, rtol=1e-10, atol=1e-10)
         wrt = [forest.constants] + ([Xf] if obs_grad else [])
         grads = torch.autograd.grad((out * W).sum(), wrt)
@@ -610,7 +617,7 @@ def test_gradients_match_per_tree_autograd(pset_name, per_individual):
 
 def _forest_fn(forest):
     def fn(constants, obs):
-        return functional_call(forest, {"constants": constants}, (obs,))
+        return functional_call(forest, {"constants": constants}, (obs,), {"shared": obs.dim() == 2})
 
     return fn
 
@@ -666,7 +673,7 @@ def test_individuals_are_independent_and_padding_gets_no_gradient():
     columns = torch.arange(forest.constants.shape[1])
     pad = columns[None, :] >= torch.tensor(forest.n_constants)[:, None]
     assert pad.any()
-    out = forest(X)
+    out = call(forest, X)
     for k in range(12):
         for with_obs in (False, True):
             wrt = [forest.constants, X] if with_obs else [forest.constants]
@@ -679,7 +686,7 @@ def test_individuals_are_independent_and_padding_gets_no_gradient():
                 assert (grads[1][others] == 0).all(), k
     # a loss over everybody: still no gradient in the padding, gradients reach the constants
     forest.constants.grad = None
-    (forest(X.detach()) * W).sum().backward()
+    (call(forest, X.detach()) * W).sum().backward()
     assert (forest.constants.grad[pad] == 0).all()
     assert (forest.constants.grad[~pad] != 0).any()
 
@@ -718,19 +725,19 @@ def test_property_no_nan_and_finite_when_reference_is_moderate(pset_name, seed, 
         for a, tree in enumerate(ind):
             _, biggest[k, :, a] = node_values(tree, pset, X)
     forest = Forest(individuals, pset, dtype=F64)
-    out = forest(torch.as_tensor(X)).detach().numpy()
+    out = call(forest, torch.as_tensor(X)).detach().numpy()
     assert not np.isnan(out[np.isfinite(biggest)]).any()
 
     rows = (biggest < 1e15).all(axis=(0, 2))
     assume(rows.any())
     moderate = torch.as_tensor(X[rows])
-    out = forest(moderate)
+    out = call(forest, moderate)
     assert torch.isfinite(out).all()
     out.sum().backward()
     assert torch.isfinite(forest.constants.grad).all()
     forest32 = Forest(individuals, pset)
     with torch.no_grad():
-        assert torch.isfinite(forest32(moderate.float())).all()
+        assert torch.isfinite(call(forest32, moderate.float())).all()
 
 
 F32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
@@ -760,7 +767,7 @@ def test_property_protected_primitives_are_finite_in_float32(data):
     with torch.no_grad():
         forest.constants.copy_(torch.stack([num, any1, any2, any2, num, guarded], dim=1))
     X = torch.stack([num, any1, any2, guarded], dim=1)[:, None, :].clone().requires_grad_()
-    out = forest(X)
+    out = call(forest, X)
     assert torch.isfinite(out).all()
     assert (out[:, 0, 7] == 1.0).all()  # div(x2, x3): x3 in the guard region
     assert (out[:, 0, 8] == 1.0).all()
@@ -787,20 +794,20 @@ def test_write_back_reproduces_trained_outputs(evaluator):
     opt = torch.optim.Adam(forest.parameters(), lr=0.05)
     for _ in range(5):
         opt.zero_grad()
-        ((forest(X) - target) ** 2).mean().backward()
+        ((call(forest, X) - target) ** 2).mean().backward()
         opt.step()
     with torch.no_grad():
         forest.constants.add_(1e-3 * torch.randn(forest.constants.shape, generator=gen))
-        trained = forest(X)
-    trained_grad = forest(X).detach()
+        trained = call(forest, X)
+    trained_grad = call(forest, X).detach()
 
     assert forest.write_back() is forest.individuals
     # updated in place: the caller's own lists of trees now hold the trained constants
     assert all(a is b for a, b in zip(forest.individuals, individuals, strict=True))
     rebuilt = Forest(individuals, pset)
     with torch.no_grad():
-        assert torch.equal(rebuilt(X), trained)
-    assert torch.equal(rebuilt(X).detach(), trained_grad)
+        assert torch.equal(call(rebuilt, X), trained)
+    assert torch.equal(call(rebuilt, X).detach(), trained_grad)
     columns = torch.arange(forest.constants.shape[1])
     real = columns[None, :] < torch.tensor(forest.n_constants)[:, None]
     assert torch.equal(rebuilt.constants[real], forest.constants[real])
@@ -834,7 +841,8 @@ def test_write_back_does_not_touch_shared_nodes():
     assert [n.value for n in original_nodes if is_constant(n)] == [0.25, -0.5]
     assert str(tree) == "add(mul(x0, 1.5), sub(x1, 2.5))"
     X = torch.tensor([[2.0, 1.0, 0.0, 0.0]], dtype=F64)
-    assert Forest([[tree], [twin]], pset, dtype=F64)(X).flatten().tolist() == [1.5, -9.0]
+    rebuilt = Forest([[tree], [twin]], pset, dtype=F64)
+    assert rebuilt(X, shared=True).flatten().tolist() == [1.5, -9.0]
 
 
 # --- 6. shapes, errors, single terminals, dtype moves, copies --------------------------------
@@ -849,30 +857,40 @@ def test_shapes(small_forest, evaluator):
     forest, _ = small_forest
     gen = torch.Generator().manual_seed(0)
     shared = torch.randn((7, N_INPUTS), generator=gen)
-    assert forest(shared).shape == (5, 7, 3)
+    assert forest(shared, shared=True).shape == (5, 7, 3)
     nested = torch.randn((5, 2, 6, N_INPUTS), generator=gen)
     out = forest(nested)
     assert out.shape == (5, 2, 6, 3)
+    torch.testing.assert_close(out, forest(nested, shared=False), rtol=0, atol=0)
     flat = forest(nested.reshape(5, 12, N_INPUTS))
     torch.testing.assert_close(out, flat.reshape(5, 2, 6, 3), rtol=0, atol=0)
     # shared observations == the same observations given to every individual
-    torch.testing.assert_close(forest(shared), forest(shared.expand(5, 7, N_INPUTS)),
+    torch.testing.assert_close(forest(shared, shared=True),
+                               forest(shared.expand(5, 7, N_INPUTS)), rtol=0, atol=0)
+    # shared nested batch dims; [K, n]: one observation per individual (said explicitly)
+    torch.testing.assert_close(forest(nested[0], shared=True),
+                               forest(nested[0].expand(5, 2, 6, N_INPUTS)), rtol=0, atol=0)
+    torch.testing.assert_close(forest(nested[:, 0, 0], shared=False), out[:, 0, 0],
                                rtol=0, atol=0)
     with torch.no_grad():
         assert forest(nested).shape == (5, 2, 6, 3)
-        assert forest(torch.zeros((0, N_INPUTS))).shape == (5, 0, 3)
+        assert forest(torch.zeros((0, N_INPUTS)), shared=True).shape == (5, 0, 3)
         assert forest(torch.zeros((5, 0, N_INPUTS))).shape == (5, 0, 3)
-    assert forest(shared.double()).dtype == torch.float32  # cast to the forest's dtype
+    assert forest(shared.double(), shared=True).dtype == torch.float32  # the forest's dtype
 
 
 def test_bad_observations_raise(small_forest):
     forest, _ = small_forest
     with pytest.raises(ValueError, match="4 features"):
-        forest(torch.zeros((7, N_INPUTS + 1)))
+        forest(torch.zeros((7, N_INPUTS + 1)), shared=True)
     with pytest.raises(ValueError, match="leading dim must be the 5 individuals"):
         forest(torch.zeros((6, 7, N_INPUTS)))
-    with pytest.raises(ValueError, match=r"must be \[B, 4\] or \[K, \*batch, 4\]"):
+    with pytest.raises(ValueError, match="leading dim must be the 5 individuals"):
         forest(torch.zeros(N_INPUTS))
+    with pytest.raises(ValueError, match="pass shared=True"):  # [B, n] is never guessed shared
+        forest(torch.zeros((7, N_INPUTS)))
+    with pytest.raises(ValueError, match="could be read two ways"):  # [K, n]: which reading?
+        forest(torch.zeros((5, N_INPUTS)))
 
 
 def test_bad_populations_raise():
@@ -926,9 +944,9 @@ def test_single_terminal_trees(evaluator):
         [[4.0, -2.0], [-4.0, -2.0]],
     ], dtype=F64)
     with torch.no_grad():
-        assert torch.equal(forest(X), expected)
+        assert torch.equal(call(forest, X), expected)
     Xg = X.clone().requires_grad_()
-    out = forest(Xg)
+    out = call(forest, Xg)
     assert torch.equal(out.detach(), expected)
     W = torch.arange(12, dtype=F64).reshape(3, 2, 2)
     g_const, g_x = torch.autograd.grad((out * W).sum(), [forest.constants, Xg])
@@ -941,12 +959,12 @@ def test_single_terminal_trees(evaluator):
         expected_gx[b, 3] += W[2, b, 0]
     assert torch.equal(g_x, expected_gx)
     # constants-only backward (a different sweep) gives the same constant gradients
-    g_only, = torch.autograd.grad((forest(X) * W).sum(), [forest.constants])
+    g_only, = torch.autograd.grad((call(forest, X) * W).sum(), [forest.constants])
     assert torch.equal(g_only, g_const)
 
     bool_pset = PSETS["small_bool"]
     literal = Forest([[parse("True", bool_pset)], [parse("False", bool_pset)]], bool_pset)
-    assert literal(X.float()).tolist() == [[[1.0], [1.0]], [[0.0], [0.0]]]
+    assert call(literal, X.float()).tolist() == [[[1.0], [1.0]], [[0.0], [0.0]]]
 
 
 @pytest.mark.parametrize("move", ["double", "to"])
@@ -958,36 +976,36 @@ def test_dtype_moves_carry_the_program(small_forest, move, evaluator):
     with torch.no_grad():
         direct.constants.copy_(forest.constants)
     X = torch.randn((6, N_INPUTS), dtype=F64, generator=torch.Generator().manual_seed(2))
-    out = forest(X)  # grad path: sub's weights etc. must have moved too
+    out = call(forest, X)  # grad path: sub's weights etc. must have moved too
     assert out.dtype == F64
-    torch.testing.assert_close(out, direct(X), rtol=0, atol=0)
+    torch.testing.assert_close(out, call(direct, X), rtol=0, atol=0)
     with torch.no_grad():
-        torch.testing.assert_close(forest(X), direct(X), rtol=0, atol=0)
+        torch.testing.assert_close(call(forest, X), call(direct, X), rtol=0, atol=0)
     out.sum().backward()
     assert forest.constants.grad.dtype == F64
     forest.float()
-    assert forest(X).dtype == torch.float32
+    assert call(forest, X).dtype == torch.float32
 
 
 def test_deepcopy_is_independent(small_forest):
     forest, _ = small_forest
     X = torch.randn((6, N_INPUTS), generator=torch.Generator().manual_seed(3))
-    before = forest(X).detach()
+    before = call(forest, X).detach()
     clone = copy.deepcopy(forest)
-    torch.testing.assert_close(clone(X), forest(X), rtol=0, atol=0)
+    torch.testing.assert_close(call(clone, X), call(forest, X), rtol=0, atol=0)
     with torch.no_grad():
         clone.constants.add_(1.0)
-    assert torch.equal(forest(X).detach(), before)
-    assert not torch.equal(clone(X).detach(), before)
+    assert torch.equal(call(forest, X).detach(), before)
+    assert not torch.equal(call(clone, X).detach(), before)
     strings = [[str(t) for t in ind] for ind in forest.individuals]
     clone.write_back()
     assert [[str(t) for t in ind] for ind in forest.individuals] == strings
     assert [[str(t) for t in ind] for ind in clone.individuals] != strings
-    clone(X).sum().backward()
+    call(clone, X).sum().backward()
     assert forest.constants.grad is None
     # the state dict carries the constants
     forest.load_state_dict(clone.state_dict())
-    torch.testing.assert_close(forest(X), clone(X), rtol=0, atol=0)
+    torch.testing.assert_close(call(forest, X), call(clone, X), rtol=0, atol=0)
 
 
 # --- 7. the compiled no-grad evaluator (gp_torchrl._native) ---------------------------------
@@ -1066,21 +1084,21 @@ def test_native_chunks_rows_and_layouts_agree():
     forest = Forest(individuals, pset, dtype=F64)
     X = torch.as_tensor(edge_observations(37, N_INPUTS, np.random.default_rng(2)))
     with torch.no_grad():
-        base = forest(X)
+        base = call(forest, X)
         for chunk in (1, 3, 16, 37, 1000):
             forest.native_chunk = chunk
-            assert _same(forest(X), base).all(), chunk
+            assert _same(call(forest, X), base).all(), chunk
         del forest.native_chunk
-        rows = torch.cat([forest(X[b : b + 1]) for b in range(len(X))], dim=1)
+        rows = torch.cat([call(forest, X[b : b + 1]) for b in range(len(X))], dim=1)
         assert _same(rows, base).all()
-        shared_k = forest(X.expand(7, *X.shape))
+        shared_k = call(forest, X.expand(7, *X.shape))
         assert _same(shared_k, base).all()
-        nested = forest(X[:36].reshape(1, 4, 9, N_INPUTS).expand(7, 4, 9, N_INPUTS))
+        nested = call(forest, X[:36].reshape(1, 4, 9, N_INPUTS).expand(7, 4, 9, N_INPUTS))
         assert nested.shape == (7, 4, 9, 2)
         assert _same(nested.reshape(7, 36, 2), base[:, :36]).all()
         # a non-contiguous batch and other dtypes of observations
-        assert _same(forest(X.t().contiguous().t()), base).all()
-        assert forest(X.float()).dtype == F64
+        assert _same(call(forest, X.t().contiguous().t()), base).all()
+        assert call(forest, X.float()).dtype == F64
 
 
 def test_native_single_nodes_and_literals():
@@ -1124,25 +1142,25 @@ def test_native_follows_new_constants_and_copies():
     forest = Forest(individuals, pset, dtype=F64)
     X = torch.randn((9, N_INPUTS), dtype=F64, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
-        before = forest(X)
+        before = call(forest, X)
         forest.constants.mul_(-1.5)
-        after = forest(X)
+        after = call(forest, X)
         assert not torch.equal(before, after)
         forest.native = False
-        torch.testing.assert_close(after, forest(X), rtol=1e-10, atol=1e-10)
+        torch.testing.assert_close(after, call(forest, X), rtol=1e-10, atol=1e-10)
         del forest.native
         other = forest.constants * 0.5
-        called = functional_call(forest, {"constants": other}, (X,))
+        called = functional_call(forest, {"constants": other}, (X,), {"shared": X.dim() == 2})
         forest.native = False
-        expected = functional_call(forest, {"constants": other}, (X,))
+        expected = functional_call(forest, {"constants": other}, (X,), {"shared": X.dim() == 2})
         del forest.native
         torch.testing.assert_close(called, expected, rtol=1e-10, atol=1e-10)
         clone = copy.deepcopy(forest)
         assert clone._native_program.code_ptr != forest._native_program.code_ptr
-        assert torch.equal(clone(X), after)
+        assert torch.equal(call(clone, X), after)
         clone.constants.add_(1.0)
-        assert torch.equal(forest(X), after)
-        assert not torch.equal(clone(X), after)
+        assert torch.equal(call(forest, X), after)
+        assert not torch.equal(call(clone, X), after)
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
@@ -1160,7 +1178,7 @@ def test_numpy_forward_gives_forwards_outputs(dtype):
     forward = forest.numpy_forward(rows)
     out = forward(X.reshape(k * rows, N_INPUTS))
     with torch.no_grad():
-        expected = forest(torch.as_tensor(X).to(dtype))
+        expected = call(forest, torch.as_tensor(X).to(dtype))
     assert out.shape == (k, rows, 3)
     assert out.dtype == (np.float64 if dtype == F64 else np.float32)
     assert _same(torch.from_numpy(out.copy()), expected).all()
@@ -1168,7 +1186,8 @@ def test_numpy_forward_gives_forwards_outputs(dtype):
     again = forward(other.reshape(k * rows, N_INPUTS))
     assert again is out  # the output array is reused
     with torch.no_grad():
-        assert _same(torch.from_numpy(again.copy()), forest(torch.as_tensor(other).to(dtype))).all()
+        expected_other = call(forest, torch.as_tensor(other).to(dtype))
+        assert _same(torch.from_numpy(again.copy()), expected_other).all()
     with pytest.raises(ValueError, match="shape"):
         forward(X.reshape(k * rows, N_INPUTS)[:-1])
     with pytest.raises(ValueError, match="shape"):
@@ -1205,7 +1224,7 @@ def test_compiled_gradients_equal_the_torch_sweep_bit_for_bit(pset_name, dtype, 
                 forest.native_grad = native_grad
                 forest.constants.grad = None
                 before = len(calls)
-                out = forest(X)
+                out = call(forest, X)
                 compiled_runs += len(calls) - before
                 assert (len(calls) > before) == native_grad
                 (torch.nan_to_num(out, nan=0.0, posinf=1e6, neginf=-1e6) * weight).sum().backward()
@@ -1221,7 +1240,7 @@ def test_compiled_gradients_equal_the_torch_sweep_bit_for_bit(pset_name, dtype, 
     # gradients to the observations: the torch program
     forest.native_grad = True
     before = len(calls)
-    forest(torch.randn(3, N_INPUTS, dtype=dtype, requires_grad=True)).sum().backward()
+    call(forest, torch.randn(3, N_INPUTS, dtype=dtype, requires_grad=True)).sum().backward()
     assert len(calls) == before
 
 
@@ -1237,22 +1256,22 @@ def test_native_is_only_used_without_gradients(monkeypatch):
     pset = PSETS["gpdqn"]
     forest = Forest(random_population(pset, 3, 2, seed=5, max_depth=4), pset)
     X = torch.randn((4, N_INPUTS))
-    assert forest(X).requires_grad and not calls
-    assert forest(X.requires_grad_()).requires_grad and not calls
+    assert call(forest, X).requires_grad and not calls
+    assert call(forest, X.requires_grad_()).requires_grad and not calls
     with torch.no_grad():
-        forest(X)
+        call(forest, X)
     assert len(calls) == 1
     forest.constants.requires_grad_(False)
-    assert not forest(X.detach()).requires_grad and len(calls) == 2
-    assert forest(X.detach().requires_grad_()).requires_grad and len(calls) == 2
+    assert not call(forest, X.detach()).requires_grad and len(calls) == 2
+    assert call(forest, X.detach().requires_grad_()).requires_grad and len(calls) == 2
     with torch.inference_mode():
-        forest(X.detach())
+        call(forest, X.detach())
     assert len(calls) == 3
     assert forest._native_module(torch.zeros(1, device="meta")) is None
     assert forest._native_module(torch.zeros(1, dtype=torch.float16)) is None
     forest.native = False
     with torch.no_grad():
-        forest(X)
+        call(forest, X)
     assert len(calls) == 3
 
 
@@ -1264,14 +1283,14 @@ def test_native_disabled_by_environment(monkeypatch):
     forest = Forest(random_population(pset, 8, 2, seed=6, max_depth=5), pset, dtype=F64)
     X = torch.randn((11, N_INPUTS), dtype=F64, generator=torch.Generator().manual_seed(4))
     with torch.no_grad():
-        native = forest(X)
+        native = call(forest, X)
     for value in ("0", "false", "OFF"):
         monkeypatch.setenv(_native.ENV_VAR, value)
         monkeypatch.setitem(_native._state, "enabled", None)
         monkeypatch.setattr(_native, "evaluate", None)  # calling it would raise
         fresh = Forest(forest.individuals, pset, dtype=F64)
         with torch.no_grad():
-            out = fresh(X)
+            out = call(fresh, X)
         assert fresh._native_program is None
         torch.testing.assert_close(out, native, rtol=1e-10, atol=1e-10)
         assert not _native.enabled()
@@ -1295,15 +1314,15 @@ def test_native_build_failure_warns_once_and_falls_back(monkeypatch):
     X = torch.randn((5, N_INPUTS), dtype=F64)
     with pytest.warns(RuntimeWarning, match="no C[+][+] compiler here"):
         with torch.no_grad():
-            out = forest(X)
+            out = call(forest, X)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with torch.no_grad():
-            again = forest(X)
+            again = call(forest, X)
     assert forest._native_program is None and _native.load() is None
     forest.native = False
     with torch.no_grad():
-        assert torch.equal(out, forest(X)) and torch.equal(again, out)
+        assert torch.equal(out, call(forest, X)) and torch.equal(again, out)
 
 
 def test_native_program_layout():
