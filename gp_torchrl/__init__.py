@@ -4,7 +4,13 @@ A population of small symbolic programs (DEAP syntax trees) is compiled into one
 differentiable torch module, the :class:`Forest`, whose numeric constants are trainable.
 """
 
-from gp_torchrl.actors import ArgmaxAction, make_policy_actor, make_q_actor
+from gp_torchrl.actors import (
+    ArgmaxAction,
+    make_logits_module,
+    make_policy_actor,
+    make_probabilistic_actor,
+    make_q_actor,
+)
 from gp_torchrl.envs import Assessment, EpisodeTracker, assess, lane_seeds, make_lanes
 from gp_torchrl.export import (
     TreeParseError,
@@ -20,6 +26,12 @@ from gp_torchrl.export import (
 from gp_torchrl.forest import Forest
 from gp_torchrl.lineargp import Program, ProgramBatch, program_from_dict, program_to_dict
 from gp_torchrl.policies import policy_from_entry
+from gp_torchrl.population import (
+    individual_major,
+    per_individual_loss,
+    random_forest,
+    replay_rows,
+)
 from gp_torchrl.primitives import PRIMITIVE_SETS, PRIMITIVES, complexity, make_pset
 
 __all__ = [
@@ -36,17 +48,23 @@ __all__ = [
     "complexity",
     "formula_strings",
     "individual_from_dict",
+    "individual_major",
     "individual_to_dict",
     "lane_seeds",
     "load_individuals",
     "make_lanes",
+    "make_logits_module",
     "make_policy_actor",
+    "make_probabilistic_actor",
     "make_pset",
     "make_q_actor",
     "parse_tree",
+    "per_individual_loss",
     "policy_from_entry",
     "program_from_dict",
     "program_to_dict",
+    "random_forest",
+    "replay_rows",
     "save_individuals",
     "to_string",
     "to_sympy",

@@ -49,20 +49,21 @@ def pset():
 
 def dqn_loss(forest):
     loss = DQNLoss(
-        make_q_actor(forest), delay_value=True, loss_function="l2", reduction="none",
-        action_space="categorical",
+        make_q_actor(forest, action_space="categorical"), delay_value=True, loss_function="l2",
+        reduction="none", action_space="categorical",
     )
     loss.make_value_estimator(gamma=0.99)
     return loss
 
 
 def target_constants(loss):
-    return loss.target_value_network_params["module", "0", "module", "constants"]
+    return loss.target_value_network_params["module", "0", "module", "forest", "constants"]
 
 
 def test_q_actor_writes_action_values_and_greedy_actions(pset):
     forest = Forest(random_population(pset), pset)
-    td = make_q_actor(forest)(TensorDict({"observation": torch.randn(K, B, N_INPUTS)}, [K, B]))
+    actor = make_q_actor(forest, action_space="categorical")
+    td = actor(TensorDict({"observation": torch.randn(K, B, N_INPUTS)}, [K, B]))
     assert td["action_value"].shape == (K, B, A)
     assert td["action"].shape == (K, B)
     assert torch.equal(td["action"], td["action_value"].argmax(-1))
@@ -135,7 +136,7 @@ def test_fitting_a_fixed_regression_target_lowers_every_individuals_loss(pset):
     optimizer = torch.optim.Adam([forest.constants], lr=2e-2)
 
     def per_individual_loss():
-        return ((forest(obs) - target) ** 2).mean(dim=(1, 2))  # [K]
+        return ((forest(obs, shared=True) - target) ** 2).mean(dim=(1, 2))  # [K]
 
     initial = per_individual_loss().detach()
     for _ in range(60):
@@ -150,13 +151,13 @@ def test_training_one_individual_leaves_the_others_unchanged(pset):
     population = random_population(pset, seed=2)
     forest = Forest(population, pset)
     obs = torch.randn(B, N_INPUTS)
-    before = forest(obs).detach()
+    before = forest(obs, shared=True).detach()
     optimizer = torch.optim.Adam([forest.constants], lr=1e-1)
     for _ in range(5):
         optimizer.zero_grad()
-        forest(obs)[2].pow(2).mean().backward()  # only individual 2's loss
+        forest(obs, shared=True)[2].pow(2).mean().backward()  # only individual 2's loss
         optimizer.step()
-    after = forest(obs).detach()
+    after = forest(obs, shared=True).detach()
     unchanged = [k for k in range(K) if k != 2]
     assert torch.equal(after[unchanged], before[unchanged])
     assert not torch.equal(after[2], before[2])

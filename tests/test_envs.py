@@ -357,7 +357,7 @@ def test_direct_loop_calls_a_plain_policy_chain_on_tensors_and_anything_else_by_
     with torch.no_grad():
         expected = actor(TensorDict({"observation": observation}, [5, 3]))["action"]
         assert torch.equal(chain(observation), expected)
-    assert _tensor_chain(make_q_actor(forest)) is None
+    assert _tensor_chain(make_q_actor(forest, action_space="categorical")) is None
     assert _tensor_chain(actor.module[0]) is None  # not a sequence
 
 
@@ -390,7 +390,7 @@ def test_direct_loop_runs_forest_and_program_policies_on_numpy_arrays(monkeypatc
         actions = chain(observation.reshape(k * n, 4).numpy())
         assert actions.shape == (k * n,)
         assert actions.tolist() == expected.reshape(-1).tolist()
-    assert _array_chain(make_q_actor(forest), n) is None
+    assert _array_chain(make_q_actor(forest, action_space="categorical"), n) is None
     monkeypatch.setattr(Forest, "native", False)
     assert _array_chain(actor, n) is None
     monkeypatch.undo()

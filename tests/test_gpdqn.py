@@ -124,14 +124,14 @@ def small_loss(seed=0):
     population = [[parse_tree("add(mul(x0, 0.5), 0.25)", pset), parse_tree("sub(x1, 0.75)", pset)]
                   for _ in range(K)]
     forest = Forest(population, pset)
-    loss = DQNLoss(make_q_actor(forest), delay_value=True, loss_function="l2",
-                   reduction="none", action_space="categorical")
+    loss = DQNLoss(make_q_actor(forest, action_space="categorical"), delay_value=True,
+                   loss_function="l2", reduction="none", action_space="categorical")
     loss.make_value_estimator(gamma=0.9)
     return forest, loss
 
 
 def target_constants(loss):
-    return loss.target_value_network_params["module", "0", "module", "constants"]
+    return loss.target_value_network_params["module", "0", "module", "forest", "constants"]
 
 
 def test_soft_target_moves_by_tau_every_update():

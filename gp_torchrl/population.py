@@ -1,0 +1,113 @@
+"""K individuals on K envs, in other people's TorchRL loops; random Forests from an env's specs.
+
+A population Forest of K individuals reads ``[K, *batch, n]``: on a ``SerialEnv(K, make_env)``,
+a ``ParallelEnv(K, make_env)`` or any env of batch size ``[K, ...]`` (a gymnasium vector env of
+K lanes through ``GymWrapper``), env k is bound to individual k. The actors of
+:mod:`gp_torchrl.actors` take such an env (``make_q_actor(forest, env=env)``). The training loop
+then needs three reshapes, which this module names:
+
+1. :func:`replay_rows`: a collector batch ``[K, *lanes, T]`` -> rows ``[T * lanes, K]``: one row
+   per time step, its K entries one per individual, so that a ``TensorDictReplayBuffer`` samples
+   whole rows and never mixes individuals.
+2. :func:`individual_major`: a sampled ``[B, K]`` -> ``[K, B]``, the Forest's layout.
+3. :func:`per_individual_loss`: ``DQNLoss(reduction="none")``'s ``[K, B]`` loss -> ``[K]``, one
+   mean per individual; ``.sum()`` of it backpropagates each individual on its own scale (the
+   mean over all K would divide every gradient by K).
+
+:func:`random_forest` draws trees for an env's observation and action specs (no DEAP calls).
+"""
+
+from __future__ import annotations
+
+import random
+
+import torch
+from deap import gp
+from tensordict import TensorDictBase
+
+from gp_torchrl.actors import _action_spec, _n_actions
+from gp_torchrl.forest import Forest
+from gp_torchrl.primitives import make_pset
+
+__all__ = ["individual_major", "per_individual_loss", "random_forest", "replay_rows"]
+
+
+def replay_rows(data: TensorDictBase, n_individuals: int) -> TensorDictBase:
+    """``[K, *lanes, T]`` collector data -> ``[T * prod(lanes), K]`` replay rows.
+
+    ``data`` is what a ``Collector`` yields for an env of batch size ``[K, *lanes]`` (time last).
+    Row order: time-major, then lanes. Each row holds one transition of every individual.
+    """
+    if data.batch_dims < 2 or data.batch_size[0] != n_individuals:
+        raise ValueError(
+            f"collector data must be [K={n_individuals}, *lanes, T], got {list(data.batch_size)}"
+        )
+    moved = data.permute(*range(data.batch_dims - 1, 0, -1), 0)  # [T, *lanes reversed, K]
+    return moved.reshape(-1, n_individuals)
+
+
+def individual_major(sample: TensorDictBase) -> TensorDictBase:
+    """A sampled batch of replay rows ``[B, K]`` -> ``[K, B]`` (individual k's transitions in
+    row k), the layout a population Forest and its ``DQNLoss`` take."""
+    if sample.batch_dims != 2:
+        raise ValueError(f"replay rows must be [B, K], got {list(sample.batch_size)}")
+    return sample.transpose(0, 1)
+
+
+def per_individual_loss(loss: TensorDictBase | torch.Tensor, key: str = "loss") -> torch.Tensor:
+    """``[K, B]`` elementwise loss (``DQNLoss(..., reduction="none")``'s ``"loss"``) -> ``[K]``
+    means. Sum them for ``backward()``: each individual's constants get the gradient of its
+    own mean loss."""
+    value = loss[key] if isinstance(loss, TensorDictBase) else loss
+    if value.dim() < 2:
+        raise ValueError(
+            f"a per-sample loss [K, B] is needed (reduction='none'), got shape {tuple(value.shape)}"
+        )
+    return value.reshape(value.shape[0], -1).mean(dim=1)
+
+
+def random_forest(
+    env=None,
+    n_individuals: int | None = None,
+    *,
+    observation_spec=None,
+    action_spec=None,
+    observation_key: str = "observation",
+    primitives: str = "gpdqn",
+    min_depth: int = 1,
+    max_depth: int = 3,
+    seed: int = 0,
+    device: torch.device | str | None = None,
+) -> Forest:
+    """A Forest of random trees for ``env`` (or its ``observation_spec`` and ``action_spec``):
+    ``n_inputs`` from the observation's last dim, one tree per discrete action.
+
+    ``n_individuals=None``: one individual, batch-first (``single=True``), a drop-in for an MLP;
+    an int K: a population of K. Trees are DEAP's ramped half-and-half (depths ``min_depth`` to
+    ``max_depth``) over ``make_pset(n_inputs, primitives)``, drawn from ``random.Random(seed)``
+    (the global ``random`` state is left as it was).
+    """
+    if env is not None:
+        observation_spec = env.observation_spec
+        action_spec = env.full_action_spec
+    if observation_spec is None or action_spec is None:
+        raise ValueError("random_forest needs env= or both observation_spec= and action_spec=")
+    obs = observation_spec[observation_key] if observation_key in observation_spec.keys() else (
+        observation_spec)
+    n_inputs = int(obs.shape[-1])
+    n_actions = _n_actions(_action_spec(spec=action_spec))
+    k = 1 if n_individuals is None else int(n_individuals)
+    if k < 1:
+        raise ValueError(f"n_individuals must be >= 1, got {n_individuals}")
+    pset = make_pset(n_inputs, primitives)
+    state = random.getstate()
+    try:
+        random.seed(seed)
+        individuals = [
+            [gp.PrimitiveTree(gp.genHalfAndHalf(pset, min_depth, max_depth))
+             for _ in range(n_actions)]
+            for _ in range(k)
+        ]
+    finally:
+        random.setstate(state)
+    return Forest(individuals, pset, device=device, single=n_individuals is None)
