@@ -787,6 +787,8 @@ class Forest(nn.Module):
         pset: the DEAP primitive set the trees were built from (``gp_torchrl.make_pset``).
         device: where the constants and the compiled program live.
         dtype: floating dtype of the constants and the computation (float32 by default).
+        single: one individual, batch-first: ``[*batch, n_inputs] -> [*batch, A]`` (the
+            drop-in for an MLP in a TorchRL script); K must be 1.
 
     Attributes:
         constants: ``nn.Parameter [K, C_max]``, every trainable constant (row k holds

@@ -56,6 +56,7 @@ def main(argv=None) -> None:
     loss_module.make_value_estimator(gamma=0.99)
     target = HardUpdate(loss_module, value_network_update_interval=10)
     optimizer = torch.optim.Adam(loss_module.parameters(), lr=1e-2)
+    returns = torch.full((k,), float("nan"))
     for i, data in enumerate(collector):  # [K, T]
         rows = replay_rows(data, k)  # [T, K]
         buffer.extend(rows)
@@ -66,13 +67,14 @@ def main(argv=None) -> None:
             losses.sum().backward()
             optimizer.step()
             target.step()
+        # each individual's last finished episode (episodes span batches: nan until one ends)
         done = data["next", "done"][..., 0]  # [K, T]
-        returns = [data["next", "episode_reward"][j][done[j]].mean().item() if done[j].any()
-                   else float("nan") for j in range(k)]  # (printing only)
-        print(f"iteration {i:3d}  return " + " ".join(f"{r:6.1f}" for r in returns)
+        last = (done * torch.arange(done.shape[1])).argmax(dim=1)  # [K]
+        ended = data["next", "episode_reward"][..., 0][torch.arange(k), last]
+        returns = torch.where(done.any(dim=1), ended, returns)
+        print(f"iteration {i:3d}  return " + " ".join(f"{r:6.1f}" for r in returns.tolist())
               + "  loss " + " ".join(f"{v:7.3f}" for v in losses.tolist()))
-    collector.shutdown()
-    env.close()
+    collector.shutdown()  # (closes the env)
     forest.write_back()  # trained constants back into the trees
     for j, individual in enumerate(population):
         print(f"individual {j}: {formula_strings(individual)}")

@@ -349,10 +349,17 @@ def test_without_lamarckian_write_back_the_genotypes_keep_their_constants():
 
 
 def test_plain_torchrl_example_runs_and_trains_constants():
-    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "example_dqn.py")],
-                          capture_output=True, text=True, timeout=300)
+    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "example_dqn.py"), "--serial",
+                           "--iterations", "6"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    formulas = [line for line in done.stdout.splitlines() if line.startswith("[")]
+    lines = done.stdout.splitlines()
+    iterations = [line for line in lines if line.startswith("iteration")]
+    assert len(iterations) == 6
+    losses = [float(v) for v in iterations[-1].split("loss")[1].split()]
+    assert len(losses) == 4 and torch.isfinite(torch.tensor(losses)).all()
+    returns = iterations[-1].split("return")[1].split("loss")[0].split()
+    assert len(returns) == 4 and any(r != "nan" for r in returns)  # an episode ended
+    formulas = [line for line in lines if line.startswith("individual")]
     assert len(formulas) == 4
     assert "x2 + 0.1*x3" not in formulas[0]  # the constants moved
 
