@@ -174,7 +174,7 @@ def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings)
     optimizer = torch.optim.Adam([forest.constants], lr=settings.lr)
     for _ in range(settings.steps):
         batch = dataset.sample(settings.batch_size)
-        per_individual = imitation_loss(forest(batch["observation"]), batch["teacher"],
+        per_individual = imitation_loss(forest(batch["observation"], shared=True), batch["teacher"],
                                         settings).mean(1)
         bad = ~torch.isfinite(per_individual)
         if bad.any():
