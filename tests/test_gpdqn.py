@@ -124,14 +124,14 @@ def small_loss(seed=0):
     population = [[parse_tree("add(mul(x0, 0.5), 0.25)", pset), parse_tree("sub(x1, 0.75)", pset)]
                   for _ in range(K)]
     forest = Forest(population, pset)
-    loss = DQNLoss(make_q_actor(forest), delay_value=True, loss_function="l2",
-                   reduction="none", action_space="categorical")
+    loss = DQNLoss(make_q_actor(forest, action_space="categorical"), delay_value=True,
+                   loss_function="l2", reduction="none", action_space="categorical")
     loss.make_value_estimator(gamma=0.9)
     return forest, loss
 
 
 def target_constants(loss):
-    return loss.target_value_network_params["module", "0", "module", "constants"]
+    return loss.target_value_network_params["module", "0", "module", "forest", "constants"]
 
 
 def test_soft_target_moves_by_tau_every_update():
@@ -344,10 +344,17 @@ def test_without_lamarckian_write_back_the_genotypes_keep_their_constants():
 
 @pytest.mark.slow
 def test_plain_torchrl_example_runs_and_trains_constants():
-    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "example_dqn.py")],
-                          capture_output=True, text=True, timeout=300)
+    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "example_dqn.py"), "--serial",
+                           "--iterations", "6"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    formulas = [line for line in done.stdout.splitlines() if line.startswith("[")]
+    lines = done.stdout.splitlines()
+    iterations = [line for line in lines if line.startswith("iteration")]
+    assert len(iterations) == 6
+    losses = [float(v) for v in iterations[-1].split("loss")[1].split()]
+    assert len(losses) == 4 and torch.isfinite(torch.tensor(losses)).all()
+    returns = iterations[-1].split("return")[1].split("loss")[0].split()
+    assert len(returns) == 4 and any(r != "nan" for r in returns)  # an episode ended
+    formulas = [line for line in lines if line.startswith("individual")]
     assert len(formulas) == 4
     assert "x2 + 0.1*x3" not in formulas[0]  # the constants moved
 
