@@ -232,8 +232,11 @@ def assert_one_line_error(done, *needles):
 
 
 def without_teacher_wall(best_json: Path) -> dict:
+    """best.json without its wall times (the teacher's, the final validation's and pruning's)."""
     best = json.loads(best_json.read_text())
-    best["teacher"].pop("wall_s")
+    for record in ("teacher", "validated", "pruned"):
+        if isinstance(best.get(record), dict):
+            best[record].pop("wall_s", None)
     return best
 
 

@@ -1,0 +1,6 @@
+- env=cartpole
+- algo=distill
+- seed=1
+- progress=False
+- teacher=file
+- teacher.path=results/cartpole_distill/teacher

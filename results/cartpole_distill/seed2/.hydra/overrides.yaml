@@ -1,0 +1,6 @@
+- env=cartpole
+- algo=distill
+- seed=2
+- progress=False
+- teacher=file
+- teacher.path=results/cartpole_distill/teacher
