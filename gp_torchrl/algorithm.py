@@ -44,6 +44,7 @@ class RunContext:
         self.max_episode_steps = cfg.env.max_episode_steps
         self.device = cfg.device
         self.seed = int(cfg.seed)
+        self.workers = int(cfg.env.get("workers") or 1)  # env worker processes per env
         self.n_inputs, self.n_actions = n_inputs, n_actions
         self.totals = {"episodes": 0, "frames": 0, "diverged": 0, "env_calls": 0}
         self._lanes: dict[tuple[int, int], EnvBase] = {}
@@ -66,6 +67,7 @@ class RunContext:
         if (k, n) not in self._lanes:
             self._lanes[(k, n)] = make_lanes(
                 self.env_id, k, n, seed=0, max_episode_steps=self.max_episode_steps,
+                workers=self.workers,
             )
         env = self._lanes[(k, n)]
         reseed(env, self.next_seed(), common=common)

@@ -43,6 +43,7 @@ reseeds the vector env with ``s + i`` for sub-env i.)
 
 from __future__ import annotations
 
+import os
 from copy import deepcopy
 from dataclasses import dataclass
 from typing import Any
@@ -61,6 +62,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 __all__ = [
     "LANE_SEED_STRIDE",
     "Assessment",
+    "EnvWorkerError",
     "EpisodeTracker",
     "TrackEpisodes",
     "assess",
@@ -255,6 +257,7 @@ def make_lanes(
     seed: int,
     max_episode_steps: int | None = None,
     device: str | torch.device = "cpu",
+    workers: int = 1,
 ) -> EnvBase:
     """One TorchRL env of batch size ``[K, N]`` = (``n_individuals``, ``lanes_per_individual``).
 
@@ -264,6 +267,11 @@ def make_lanes(
     ``"action"`` ``[K, N]`` int64 (categorical), ``("next", "reward")`` ``[K, N, 1]``,
     ``"done"``/``"terminated"``/``"truncated"`` ``[K, N, 1]`` bool. Lane ``(k, j)`` is seeded with
     ``lane_seeds(seed, K*N)[k * N + j]``; the same seed gives identical trajectories.
+
+    ``workers`` (W, ``env.workers``): 1 (default) steps every lane in this process; W > 1 splits
+    the lanes into W contiguous shards, each stepped in its own worker process
+    (:class:`_ShardedLaneVectorEnv`): the same lanes, seeds and arrays, so the same results on
+    every W. Close the env (``env.close()``) to end the workers.
 
     Raises ``ValueError`` (one line) for an unknown id, a non-discrete action space, a non-flat
     observation space or impossible sizes.
@@ -275,13 +283,16 @@ def make_lanes(
         )
     if max_episode_steps is not None and max_episode_steps < 1:
         raise ValueError(f"max_episode_steps must be >= 1 or None, got {max_episode_steps}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"env.workers must be an integer >= 1, got {workers!r}")
     _check_spaces(env_id, max_episode_steps)
     n_lanes = n_individuals * lanes_per_individual
     seeds = lane_seeds(seed, n_lanes)
-    vec = _LaneSyncVectorEnv(
-        [_MakeLane(env_id, s, max_episode_steps) for s in seeds],
-        autoreset_mode=AutoresetMode.DISABLED,
-    )
+    factories = [_MakeLane(env_id, s, max_episode_steps) for s in seeds]
+    if workers > 1:
+        vec = _ShardedLaneVectorEnv(factories, workers)
+    else:
+        vec = _LaneSyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED)
     base = _LaneGymWrapper(vec, categorical_action_encoding=True, device=device)
     return TransformedEnv(base, _LaneBatchSize(n_individuals, lanes_per_individual))
 
@@ -303,9 +314,274 @@ def reseed(env: EnvBase, seed: int, *, common: bool = False) -> None:
         k, n = _lane_shape(env)
         seeds = lane_seeds(seed, n) * k  # lanes are individual-major: lane k * N + j
     else:
-        seeds = lane_seeds(seed, len(vec.envs))
+        seeds = lane_seeds(seed, vec.num_envs)
+    if isinstance(vec, _ShardedLaneVectorEnv):
+        vec.set_pending_seeds(seeds)
+        return
     for lane, lane_seed in zip(vec.envs, seeds, strict=True):
         lane._pending_seed = lane_seed
+
+
+# --- lanes in worker processes (env.workers) ------------------------------------------------------
+class EnvWorkerError(RuntimeError):
+    """An env worker process died (or failed): the run stops; its checkpoint resumes it."""
+
+
+def _shard_bounds(n_lanes: int, workers: int) -> list[tuple[int, int]]:
+    """``workers`` contiguous shards of ``n_lanes`` lanes (the first ``n_lanes % workers`` one
+    lane larger; never an empty shard)."""
+    workers = min(workers, n_lanes)
+    size, extra = divmod(n_lanes, workers)
+    bounds, lo = [], 0
+    for w in range(workers):
+        hi = lo + size + (w < extra)
+        bounds.append((lo, hi))
+        lo = hi
+    return bounds
+
+
+def _lane_worker(conn, inherited, factories, lo: int, hi: int, buffers, parent: int) -> None:
+    """One env worker: the lanes ``[lo, hi)`` as a :class:`_LaneSyncVectorEnv` whose observation
+    array is the shard's slice of the shared one (so the parent reads every write, as it reads
+    an in-process vector env's own array); rewards, terminations and truncations are copied
+    into the shared arrays after each step. Commands come over ``conn``."""
+    for other in inherited:  # (the parent's ends of every pipe: only the parent holds them)
+        other.close()
+    torch.set_num_threads(1)
+    obs, actions, rewards, terminations, truncations, mask = _buffer_views(buffers)
+    try:
+        vec = _LaneSyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED, copy=False)
+        vec._observations = obs[lo:hi]  # (gymnasium writes observations in place)
+    except Exception as error:  # noqa: BLE001 (reported to the parent, which raises)
+        conn.send(("error", type(error).__name__, str(error)))
+        return
+    conn.send(("ok",))
+    while True:
+        if not conn.poll(1.0):
+            if os.getppid() != parent:  # the parent was killed: nobody will ask again
+                return
+            continue
+        try:
+            command, *args = conn.recv()
+        except EOFError:
+            return
+        try:
+            if command == "step":
+                if args[0] == "mask":
+                    vec.step_mask = mask[lo:hi].copy()
+                elif args[0] == "all":
+                    vec.step_mask = None
+                _, reward, terminated, truncated, _ = vec.step(actions[lo:hi])
+                rewards[lo:hi] = reward
+                terminations[lo:hi] = terminated
+                truncations[lo:hi] = truncated
+            elif command == "reset":
+                seed, masked = args
+                vec.step_mask = None
+                options = {"reset_mask": mask[lo:hi].copy()} if masked else None
+                vec.reset(seed=seed, options=options)
+                terminations[lo:hi] = vec._terminations
+                truncations[lo:hi] = vec._truncations
+            elif command == "seeds":
+                for lane, seed in zip(vec.envs, args[0], strict=True):
+                    lane._pending_seed = seed
+                continue  # (no answer: the next command's answer follows it in order)
+            elif command == "close":
+                vec.close()
+                conn.send(("ok",))
+                return
+            conn.send(("ok",))
+        except Exception as error:  # noqa: BLE001 (reported to the parent, which raises)
+            conn.send(("error", type(error).__name__, str(error)))
+
+
+def _buffer_views(buffers):
+    """numpy views of the shared arrays ``(raw, dtype, shape)``."""
+    return [np.frombuffer(raw, dtype=dtype).reshape(shape) for raw, dtype, shape in buffers]
+
+
+class _ShardedLaneVectorEnv(gym.vector.VectorEnv):
+    """The lanes of a :class:`_LaneSyncVectorEnv` in W worker processes (``env.workers``).
+
+    The L lanes are split into W contiguous shards (:func:`_shard_bounds`), each a
+    :class:`_LaneSyncVectorEnv` of the same seeded lane factories in its own process (forked,
+    ``torch.set_num_threads(1)``), so lane i is the same gymnasium env, seeded alike, on every
+    W, and every step, reset, pause mask and reseed gives the arrays an in-process one gives.
+    Actions, observations, rewards, terminations, truncations and the pause mask live in
+    shared memory; a command goes to every shard at once and the parent waits for all of them.
+    A shard whose lanes are all paused is not asked to step (its lanes show what a paused lane
+    shows). The same interface as :class:`_LaneSyncVectorEnv` (``step_mask``, ``copy``,
+    ``num_envs``, masked resets), so the direct loops and torchrl's ``GymWrapper`` take it as
+    they take that one. A worker that dies raises :class:`EnvWorkerError` (never a hang).
+    """
+
+    def __init__(self, factories: list, workers: int):
+        import multiprocessing as mp
+
+        probe = factories[0]()
+        self.single_observation_space = probe.observation_space
+        self.single_action_space = probe.action_space
+        probe.close()
+        self.num_envs = len(factories)
+        self.observation_space = gym.vector.utils.batch_space(
+            self.single_observation_space, self.num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self.autoreset_mode = AutoresetMode.DISABLED
+        self.metadata = {"autoreset_mode": AutoresetMode.DISABLED}
+        self.copy = True
+        self.closed = False
+        self._step_mask: np.ndarray | None = None
+        self._mask_sent: list[bool] = []
+        self.bounds = _shard_bounds(self.num_envs, workers)
+        context = mp.get_context("fork")  # (no re-import: the lane factories are inherited)
+        space, n = self.single_observation_space, self.num_envs
+        specs = [((n, *space.shape), space.dtype), ((n,), np.int64), ((n,), np.float64),
+                 ((n,), np.bool_), ((n,), np.bool_), ((n,), np.bool_)]
+        self._buffers = [(context.RawArray("b", max(1, int(np.prod(shape)) *
+                                                    np.dtype(dtype).itemsize)), dtype, shape)
+                         for shape, dtype in specs]
+        (self._observations, self._actions, self._rewards, self._terminations,
+         self._truncations, self._mask) = _buffer_views(self._buffers)
+        self._conns, self._processes = [], []
+        try:
+            for lo, hi in self.bounds:
+                mine, theirs = context.Pipe()
+                process = context.Process(
+                    target=_lane_worker, daemon=True, name=f"gp_torchrl-lanes-{lo}-{hi}",
+                    args=(theirs, [*self._conns, mine], factories[lo:hi], lo, hi,
+                          self._buffers, os.getpid()))
+                process.start()
+                theirs.close()
+                self._conns.append(mine)
+                self._processes.append(process)
+                self._mask_sent.append(False)
+            self._wait(range(len(self.bounds)))
+        except BaseException:
+            self.close()
+            raise
+
+    # (the workers' answers) ------------------------------------------------------------------
+    def _wait(self, shards) -> None:
+        failure = None
+        for w in shards:
+            answer = self._answer(w)
+            if answer[0] == "error" and failure is None:
+                failure = answer
+        if failure is not None:
+            _, name, message = failure
+            error = AssertionError if name == "AssertionError" else RuntimeError
+            raise error(f"env worker: {name}: {message}" if error is RuntimeError else message)
+
+    def _answer(self, w: int):
+        conn, process = self._conns[w], self._processes[w]
+        while True:
+            try:
+                if conn.poll(0.5):
+                    return conn.recv()
+            except (EOFError, OSError):
+                pass
+            else:
+                if process.is_alive():
+                    continue
+            process.join(1.0)
+            lo, hi = self.bounds[w]
+            self.close()
+            raise EnvWorkerError(f"env worker {w} (lanes {lo}-{hi - 1}, pid {process.pid}) died "
+                                 f"(exit code {process.exitcode})")
+
+    def _send(self, w: int, *message) -> None:
+        try:
+            self._conns[w].send(message)
+        except (BrokenPipeError, OSError):
+            self._answer(w)  # (it died: raises)
+
+    # (the vector env interface) --------------------------------------------------------------
+    @property
+    def step_mask(self) -> np.ndarray | None:
+        return self._step_mask
+
+    @step_mask.setter
+    def step_mask(self, mask: np.ndarray | None) -> None:
+        self._step_mask = mask
+        if mask is not None:
+            self._mask[:] = mask
+            self._shard_active = [bool(self._mask[lo:hi].any()) for lo, hi in self.bounds]
+        self._mask_sent = [False] * len(self.bounds)
+
+    def set_pending_seeds(self, seeds: list[int]) -> None:
+        """The seeds of every lane's next reset (:func:`reseed`)."""
+        for w, (lo, hi) in enumerate(self.bounds):
+            self._send(w, "seeds", list(seeds[lo:hi]))
+
+    def reset(self, *, seed=None, options=None):
+        if self.closed:
+            raise RuntimeError("reset on a closed vector env")
+        reset_mask = None if options is None else options.pop("reset_mask", None)
+        if options:
+            raise ValueError(f"reset options other than reset_mask are not supported: {options}")
+        if seed is None or isinstance(seed, int):
+            seeds = [None if seed is None else seed + lo for lo, _ in self.bounds]
+        else:
+            seeds = [list(seed[lo:hi]) for lo, hi in self.bounds]
+        if reset_mask is not None:
+            reset_mask = np.asarray(reset_mask)
+            if reset_mask.shape != (self.num_envs,) or reset_mask.dtype != np.bool_:
+                raise ValueError(f"reset_mask must be a ({self.num_envs},) bool array")
+            if not reset_mask.any():
+                raise ValueError("reset_mask must contain at least one True value")
+            self._mask[:] = reset_mask
+        shards = [w for w, (lo, hi) in enumerate(self.bounds)
+                  if reset_mask is None or reset_mask[lo:hi].any()]
+        for w in shards:
+            self._send(w, "reset", seeds[w], reset_mask is not None)
+        self._wait(shards)
+        if self._step_mask is not None:  # (the shared mask held the reset mask: send it again)
+            self.step_mask = self._step_mask
+        observations = self._observations
+        return (observations.copy() if self.copy else observations), {}
+
+    def step(self, actions):
+        if self.closed:
+            raise RuntimeError("step on a closed vector env")
+        self._actions[:] = actions
+        mask = self._step_mask
+        shards = []
+        for w, (lo, hi) in enumerate(self.bounds):
+            if mask is not None and not self._shard_active[w]:
+                self._rewards[lo:hi] = 0.0  # (what a paused lane returns)
+                self._terminations[lo:hi] = False
+                self._truncations[lo:hi] = False
+                continue
+            how = "keep" if self._mask_sent[w] else ("all" if mask is None else "mask")
+            self._mask_sent[w] = True
+            self._send(w, "step", how)
+            shards.append(w)
+        self._wait(shards)
+        arrays = (self._observations, self._rewards, self._terminations, self._truncations)
+        if self.copy:
+            arrays = tuple(array.copy() for array in arrays)
+        return (*arrays, {})
+
+    def close(self, **kwargs) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        for conn, process in zip(self._conns, self._processes, strict=True):
+            if process.is_alive():
+                try:
+                    conn.send(("close",))
+                    if conn.poll(5.0):
+                        conn.recv()
+                except (BrokenPipeError, EOFError, OSError):
+                    pass
+            process.join(1.0)
+            if process.is_alive():
+                process.terminate()
+                process.join(1.0)
+            conn.close()
+
+    def worker_pids(self) -> list[int]:
+        return [process.pid for process in self._processes]
 
 
 # --- exact episode accounting ---------------------------------------------------------------------
@@ -519,13 +795,14 @@ def _lane_shape(env: EnvBase) -> tuple[int, int]:
     return int(env.batch_size[0]), int(env.batch_size[1])
 
 
-def _lane_vector_env(env: EnvBase) -> _LaneSyncVectorEnv | None:
+def _lane_vector_env(env: EnvBase) -> _LaneSyncVectorEnv | _ShardedLaneVectorEnv | None:
     """The gymnasium vector env under a :func:`make_lanes` env, None for any other env (e.g.
     one with more transforms, which the direct loop would bypass)."""
     if not (isinstance(env, TransformedEnv) and type(env.transform) is _LaneBatchSize):
         return None
     base = env.base_env
-    if isinstance(base, _LaneGymWrapper) and isinstance(base._env, _LaneSyncVectorEnv):
+    if isinstance(base, _LaneGymWrapper) and isinstance(
+            base._env, (_LaneSyncVectorEnv, _ShardedLaneVectorEnv)):
         return base._env
     return None
 

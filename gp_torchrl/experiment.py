@@ -107,7 +107,7 @@ KNOWN_KEYS = {
          "progress", "logger", "evolution", "resume", "final_prune", "final_validation"},
     "final_prune": {"episodes", "max_steps"},
     "final_validation": {"candidates", "episodes"},
-    "env": {"name", "id", "max_episode_steps"},
+    "env": {"name", "id", "max_episode_steps", "workers"},
     "evolution": {"mu", "lambda_", "generations", "max_episodes", "max_frames", "cxpb", "mutpb",
                   "height_limit", "init_min_depth", "init_max_depth", "distinct_objectives"},
     "algo@gpdqn": _TREE_ALGO | {"train_episodes", "eval_episodes", "lanes_per_individual",
@@ -198,6 +198,20 @@ def _check_lineargp(cfg: DictConfig) -> None:
         raise ConfigError(f"algo: {error}".splitlines()[0]) from None
 
 
+def _check_device(cfg: DictConfig) -> None:
+    """``device``: cpu, or cuda (cuda:N) where torch sees a CUDA GPU."""
+    device = str(cfg.get("device", "cpu"))
+    try:
+        kind = torch.device(device).type
+    except (RuntimeError, ValueError):
+        raise ConfigError(f"unknown device {device!r}: cpu or cuda") from None
+    if kind == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device={device} needs a CUDA GPU, and torch sees none on this "
+                          f"machine (torch.cuda.is_available() is False): use device=cpu")
+    if kind not in ("cpu", "cuda"):
+        raise ConfigError(f"unknown device {device!r}: cpu or cuda")
+
+
 def validate(cfg: DictConfig) -> None:
     """Check the names, keys and sizes that cannot work, before any work (ConfigError)."""
     if cfg.algo.name not in ALGORITHMS:
@@ -214,6 +228,9 @@ def validate(cfg: DictConfig) -> None:
         _integer(cfg, "final_validation.candidates", minimum=0)
         _integer(cfg, "final_validation.episodes")
     _integer(cfg, "threads")
+    if cfg.env.get("workers") is not None:
+        _integer(cfg, "env.workers")
+    _check_device(cfg)
     evo = cfg.evolution
     _probability(cfg, "evolution.cxpb")
     _probability(cfg, "evolution.mutpb")
@@ -315,7 +332,8 @@ def make_logger(cfg: DictConfig, out_dir: Path):
 # only redoes its final outputs (e.g. another final pick or more final episodes)
 _NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo.final_pick",
                     "algo.final_pick_share", "algo.final_pick_min_episodes", "final_prune",
-                    "final_validation")
+                    "final_validation",
+                    "env.workers")  # (every W gives the same lanes: a run resumes on any W)
 
 
 # the constant search's keys added after the search itself

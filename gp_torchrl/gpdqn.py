@@ -369,7 +369,7 @@ def train_population(
 
         _collect_direct(vec, greedy, eps, accounts, follow_completed, learn,
                         k, n, steps_per_batch,
-                        _LanePool(accounts, len(vec.envs)) if pooled else None)
+                        _LanePool(accounts, vec.num_envs) if pooled else None)
         returns = torch.from_numpy(accounts.returns)
         return result(accounts.frames, int(accounts.completed.sum()), returns)
 
@@ -411,7 +411,7 @@ def train_population(
             if tracker.finished:
                 break
     finally:
-        collector.shutdown()
+        collector.shutdown(close_env=False)  # (the env is the caller's: its workers live on)
     return result(int(tracker.frames), tracker.episodes, tracker.returns)
 
 
@@ -496,8 +496,8 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: _LaneAccounts, on_
         if pool is None:
             starting = accounts.active.reshape(-1)
         else:
-            starting = np.zeros(len(vec.envs), dtype=bool)
-            starting[pool.assign(np.arange(len(vec.envs)))] = True
+            starting = np.zeros(vec.num_envs, dtype=bool)
+            starting[pool.assign(np.arange(vec.num_envs))] = True
         # only the lanes that start an episode are reset (a Lunar Lander reset costs about
         # 0.8 ms); the others, not run in this call, show zeros
         obs, _ = vec.reset() if starting.all() else vec.reset(options={"reset_mask": starting})
@@ -559,7 +559,7 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: _LaneAccounts, on_
                 if pool is None:  # the lanes that go on (one ending its last episode waits)
                     reset = restart.reshape(-1)
                 else:  # lanes that go on in their slot, and freed lanes given to others
-                    reset = np.zeros(len(vec.envs), dtype=bool)
+                    reset = np.zeros(vec.num_envs, dtype=bool)
                     reset[pool.slot_lane[restart.reshape(-1)]] = True
                     freed = np.sort(pool.slot_lane[(ended & ~restart).reshape(-1)])
                     pool.release(freed)

@@ -15,6 +15,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 from tqdm import tqdm
 
+from gp_torchrl.envs import EnvWorkerError
 from gp_torchrl.experiment import ConfigError, run, validate
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
@@ -55,6 +56,10 @@ def main(cfg: DictConfig) -> None:
             result = run(cfg, out_dir, progress)
         except ConfigError as error:  # e.g. a checkpoint of another config in the folder
             fail(str(error), out_dir, fresh)
+        except EnvWorkerError as error:  # the run stops; its last checkpoint.json resumes it
+            print(f"error: {error}; the run stopped: the same command resumes it from its last "
+                  f"checkpoint", file=sys.stderr)
+            sys.exit(1)
     best = result["best"]
     print(f"best: return {best['return_mean']:.2f} +- {best['return_std']:.2f} over "
           f"{best['episodes']} episodes, complexity {best['complexity']}: {best['formula']}")
