@@ -10,6 +10,7 @@
     python scripts/bench.py gpdqn --train-freq 8  # 8 env steps per collector batch (algo.dqn)
     python scripts/bench.py baselines           # Tree GP assessment frames/s vs raw env stepping
     python scripts/bench.py baselines --algo lineargp --quick
+    python scripts/bench.py workers             # env.workers: W=1 vs W=2 (scripts/benchmarks/)
 
 Every subcommand is a function in ``COMMANDS`` (name -> function taking the parsed arguments);
 each prints its own table and returns an exit status. To add one, write ``bench_<name>(args)``
@@ -1622,17 +1623,32 @@ def bench_baselines(args) -> int:
                  "ratio", "target", "result"], rows, markdown=True)
     return 0  # a missed speed target is reported, not an error
 
+def bench_workers(args) -> int:
+    """Frames/s of a GP-DQN generation and a Tree GP assessment round on W env workers."""
+    from benchmarks import workers  # scripts/benchmarks/workers.py
+
+    return workers.main(args)
+
+
+def workers_args(parser: argparse.ArgumentParser) -> None:
+    from benchmarks import workers
+
+    workers.add_arguments(parser)
+
+
 # --- CLI -----------------------------------------------------------------------------------------
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "forest": bench_forest,
     "gpdqn": bench_gpdqn,
     "baselines": bench_baselines,
+    "workers": bench_workers,
 }
 """Subcommand name -> benchmark function (prints its own table, returns an exit status)."""
 
 COMMAND_ARGS: dict[str, Callable[[argparse.ArgumentParser], None]] = {
     "gpdqn": gpdqn_args,
     "baselines": baselines_args,
+    "workers": workers_args,
 }
 """Subcommand name -> function adding that subcommand's own options to its parser."""
 

@@ -182,7 +182,7 @@ def test_device_cuda_without_a_gpu_is_refused_before_any_work():
 
 
 # --- 2. a worker that dies, a main process that dies ----------------------------------------------
-LONG = [*TINY["gpdqn"], *COMMON, "evolution.generations=10"]
+LONG = [*TINY["gpdqn"], *COMMON, "evolution.generations=6"]
 
 
 @pytest.fixture(scope="module")
@@ -219,7 +219,7 @@ def test_a_killed_worker_stops_the_run_with_one_error_line_and_the_rerun_resumes
             time.sleep(0.05)
         assert not alive(pid), pid
     killed_at = generation(run_dir)
-    assert killed_at is not None and killed_at < 10
+    assert killed_at is not None and killed_at < 6
     train(run_dir, command)  # the same command resumes
     assert outputs(run_dir) == uninterrupted
 

@@ -1,0 +1,212 @@
+"""``python scripts/bench.py workers``: env lanes in W worker processes (``env.workers``) vs one.
+
+Two cases, each on the project's Hydra config with its tuned file:
+
+(a) one GP-DQN LunarLander-v3 generation (``env=lunar algo=gpdqn``: generation 0, ``mu``
+    individuals each trained for ``algo.train_episodes`` DQN episodes then assessed greedily
+    for ``algo.eval_episodes``, on K x N lanes), frames/s of the whole generation;
+(b) one Tree GP CartPole-v1 assessment round (``env=cartpole algo=treegp``: ``lambda_`` random
+    individuals, ``algo.reevaluation.simulation_budget`` greedy episodes each, one lane each).
+
+For every W (``--workers``, default 1,2) a RunContext of that W runs the same work: the same
+population, seeds and call counter, so every W steps exactly the same episodes (the runs are
+byte-identical on every W) and only the wall time differs. The W's are interleaved, repeat by
+repeat (W=1, W=2, W=1, W=2, ...), beside a raw single-process gymnasium ``SyncVectorEnv`` of
+the same number of lanes stepping random actions (default autoreset), so that the shared
+machine's changes of speed fall on all of them alike; each rate is the median over repeats,
+each ratio the median of the repeats' own ratios. The machine's load average is printed before
+and after (the 2-core machine these figures come from is shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+TARGET_A = 1.4  # W=2 against W=1, case (a), on a 2-core machine
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--workers", default="1,2",
+                        help="comma-separated W values, the first is the baseline (default 1,2)")
+    parser.add_argument("--cases", default="gpdqn,treegp",
+                        help="comma-separated cases: gpdqn (a), treegp (b) (default both)")
+
+
+def _compose(overrides: list[str]):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+        return compose("config", overrides=overrides)
+
+
+def _context(cfg, workers: int):
+    from omegaconf import OmegaConf
+
+    from gp_torchrl.algorithm import RunContext
+    from gp_torchrl.experiment import probe_env
+
+    cfg = OmegaConf.merge(cfg, {"env": {"workers": workers}})
+    return cfg, RunContext(cfg, *probe_env(cfg.env.id))
+
+
+def _gpdqn_case(args, workers: int):
+    """(a): a callable running GP-DQN generation 0 afresh (same seeds every call) -> frames."""
+    from gp_torchrl.gpdqn import GPDQN
+
+    overrides = ["env=lunar", "algo=gpdqn"]
+    if args.quick:
+        overrides += ["evolution.mu=6", "algo.eval_episodes=2", "env.max_episode_steps=200"]
+    cfg, ctx = _context(_compose(overrides), workers)
+    algorithm = GPDQN(cfg, ctx)
+
+    def generation() -> int:
+        random.seed(args.seed)
+        torch.manual_seed(args.seed)
+        ctx.totals.update(episodes=0, frames=0, diverged=0, env_calls=0)
+        algorithm.initial_population()
+        return ctx.totals["frames"]
+
+    lanes = cfg.evolution.mu * cfg.algo.lanes_per_individual
+    note = (f"(a) GP-DQN {cfg.env.id} generation 0 (tuned config): K={cfg.evolution.mu} x "
+            f"N={cfg.algo.lanes_per_individual} lanes, {cfg.algo.train_episodes} training + "
+            f"{cfg.algo.eval_episodes} greedy episodes per individual, train_freq "
+            f"{cfg.algo.dqn.train_freq}, max_episode_steps {cfg.env.max_episode_steps}")
+    return generation, ctx, lanes, cfg, note
+
+
+def _treegp_case(args, workers: int):
+    """(b): a callable running one Tree GP assessment round (same seeds every call) -> frames."""
+    from gp_torchrl.treegp import TreeGP
+
+    overrides = ["env=cartpole", "algo=treegp"]
+    if args.quick:
+        overrides += ["evolution.lambda_=8", "env.max_episode_steps=100"]
+    cfg, ctx = _context(_compose(overrides), workers)
+    algorithm = TreeGP(cfg, ctx)
+    random.seed(args.seed)
+    population = algorithm.new_individuals(cfg.evolution.lambda_)
+    policy = algorithm.policy(population)
+    k, episodes = len(population), int(cfg.algo.reevaluation.simulation_budget)
+
+    def round_() -> int:
+        ctx.totals.update(episodes=0, frames=0, diverged=0, env_calls=0)
+        return ctx.assess(policy, k, 1, episodes).frames
+
+    note = (f"(b) Tree GP {cfg.env.id} assessment round (tuned config): K={k} random "
+            f"individuals x 1 lane, {episodes} greedy episodes each (simulation_budget), "
+            f"max_episode_steps {cfg.env.max_episode_steps}")
+    return round_, ctx, k, cfg, note
+
+
+def _raw(cfg, lanes: int, seed: int) -> tuple[Callable[[], int], object]:
+    """A raw single-process SyncVectorEnv of ``lanes`` lanes, random actions: one step -> frames."""
+    import gymnasium as gym
+
+    vec = gym.vector.SyncVectorEnv(
+        [lambda: gym.make(cfg.env.id, max_episode_steps=cfg.env.max_episode_steps)
+         for _ in range(lanes)])
+    vec.reset(seed=seed)
+    vec.action_space.seed(seed)
+
+    def step() -> int:
+        vec.step(vec.action_space.sample())
+        return lanes
+
+    return step, vec
+
+
+def _timed(fn: Callable[[], int]) -> tuple[int, float]:
+    t0 = time.perf_counter()
+    frames = fn()
+    return frames, time.perf_counter() - t0
+
+
+def _raw_for(step: Callable[[], int], seconds: float) -> tuple[int, float]:
+    frames, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        frames += step()
+    return frames, time.perf_counter() - t0
+
+
+def _bench_case(name: str, args, workers: list[int]) -> tuple[list, list[str]]:
+    make = {"gpdqn": _gpdqn_case, "treegp": _treegp_case}[name]
+    runs, ctxs = {}, []
+    try:
+        for w in workers:
+            fn, ctx, lanes, cfg, note = make(args, w)
+            ctxs.append(ctx)
+            runs[w] = fn
+        raw_step, vec = _raw(cfg, lanes, args.seed)
+        frames = {w: runs[w]() for w in workers}  # warm-up (workers started, code compiled)
+        if len(set(frames.values())) != 1:
+            raise RuntimeError(f"{name}: the W's stepped different frames: {frames}")
+        rates: dict[int, list[float]] = {w: [] for w in workers}
+        raw_rates: list[float] = []
+        for _ in range(args.repeats):
+            for w in workers:
+                f, seconds = _timed(runs[w])
+                rates[w].append(f / seconds)
+            raw_frames, raw_seconds = _raw_for(raw_step, max(0.2, seconds / len(workers)))
+            raw_rates.append(raw_frames / raw_seconds)
+        vec.close()
+    finally:
+        for ctx in ctxs:
+            ctx.close()
+    base = workers[0]
+    rows = []
+    for w in workers:
+        ratio = statistics.median(a / b for a, b in zip(rates[w], rates[base], strict=True))
+        raw_ratio = statistics.median(a / b for a, b in zip(rates[w], raw_rates, strict=True))
+        target = ""
+        if name == "gpdqn" and base == 1 and w == 2:
+            target = f">= {TARGET_A:g}x: **{'PASS' if ratio >= TARGET_A else 'FAIL'}**"
+        rows.append([name, cfg.env.id, f"W={w}", f"{statistics.median(rates[w]):,.0f}",
+                     f"{statistics.median(raw_rates):,.0f}", f"{ratio:.2f}x",
+                     f"{raw_ratio:.2f}x", target])
+    notes = [note + f"; {frames[base]:,} frames per call, {lanes} raw lanes"]
+    return rows, notes
+
+
+def main(args) -> int:
+    from bench import print_table
+
+    torch.set_num_threads(1)
+    try:
+        workers = [int(w) for w in args.workers.split(",") if w.strip()]
+    except ValueError:
+        workers = []
+    if not workers or min(workers) < 1:
+        print(f"error: --workers must be comma-separated integers >= 1, got {args.workers!r}")
+        return 2
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    unknown = sorted(set(cases) - {"gpdqn", "treegp"})
+    if unknown or not cases:
+        print(f"error: unknown case(s) {unknown or cases}: gpdqn, treegp")
+        return 2
+    load_before = os.getloadavg()
+    rows, notes = [], []
+    for name in cases:
+        case_rows, case_notes = _bench_case(name, args, workers)
+        rows += case_rows
+        notes += case_notes
+    load_after = os.getloadavg()
+    print(f"env workers: frames/s of the same work on W = {', '.join(map(str, workers))} worker "
+          f"processes (W=1: in-process), {args.repeats} interleaved repeats (medians), beside a "
+          f"raw single-process gymnasium SyncVectorEnv of the same lanes (random actions)")
+    print(f"- machine: {os.cpu_count()} CPUs; load average (1, 5, 15 min) before "
+          f"{', '.join(f'{x:.2f}' for x in load_before)}, after "
+          f"{', '.join(f'{x:.2f}' for x in load_after)}")
+    for note in notes:
+        print(f"- {note}")
+    print_table(["case", "env", "workers", "frames/s", "raw 1-process frames/s",
+                 f"vs W={workers[0]}", "vs raw", "target"], rows, markdown=True)
+    return 0
