@@ -1007,6 +1007,9 @@ def _assess_direct(vec: _LaneSyncVectorEnv, policy, accounts: _LaneAccounts, k: 
     td = TensorDict({}, batch_size=[k, n])
     array_chain = _array_chain(policy, n)
     chain = None if array_chain is not None else _tensor_chain(policy)
+    # (a CUDA policy: the CPU lanes' observations go to its device)
+    tensor = next(iter([*policy.parameters(), *policy.buffers()]), None)
+    policy_device = torch.device("cpu") if tensor is None else tensor.device
     copy, vec.copy = vec.copy, False  # each observation is read before the next step
     try:
         obs, _ = vec.reset()
@@ -1017,10 +1020,10 @@ def _assess_direct(vec: _LaneSyncVectorEnv, policy, accounts: _LaneAccounts, k: 
                 actions = array_chain(obs.astype(np.float32, copy=False))
             elif chain is not None:
                 observation = torch.as_tensor(obs, dtype=torch.float32).reshape(k, n, -1)
-                actions = chain(observation).reshape(-1).cpu().numpy()
+                actions = chain(observation.to(policy_device)).reshape(-1).cpu().numpy()
             else:
                 observation = torch.as_tensor(obs, dtype=torch.float32).reshape(k, n, -1)
-                td.set("observation", observation)
+                td.set("observation", observation.to(policy_device))
                 actions = policy(td).get("action").reshape(-1).cpu().numpy()
             if vec.step_mask is None or accounts.active is not active:  # (set once per mask)
                 active = accounts.active
