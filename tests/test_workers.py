@@ -57,7 +57,10 @@ def outputs(run_dir: Path) -> dict:
     assert rows
     for row in rows:
         del row["wall_s"]
-    return {"stats": rows, **{name: (run_dir / name).read_bytes() for name in OUTPUTS}}
+    checkpoint = json.loads((run_dir / "checkpoint.json").read_text())
+    checkpoint.pop("wall_s")
+    return {"stats": rows, "checkpoint": checkpoint,
+            **{name: (run_dir / name).read_bytes() for name in OUTPUTS}}
 
 
 def train_cmd(run_dir: Path, overrides) -> list[str]:
