@@ -48,4 +48,4 @@ hydra:
     chdir: false
     config:
       override_dirname:
-        exclude_keys: [env, algo, seed, progress, resume]
+        exclude_keys: [env, algo, seed, progress, resume, env.workers]  # (env.workers: the same run on every W)
