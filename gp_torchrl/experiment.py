@@ -223,7 +223,8 @@ def make_logger(cfg: DictConfig, out_dir: Path):
 # only redoes its final outputs (e.g. another final pick or more final episodes)
 _NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo.final_pick",
                     "algo.final_pick_share", "algo.final_pick_min_episodes", "final_prune",
-                    "final_validation")
+                    "final_validation",
+                    "env.workers")  # (every W gives the same lanes: a run resumes on any W)
 
 
 # the constant search's keys added after the search itself

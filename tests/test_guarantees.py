@@ -71,6 +71,7 @@ BAD_VALUES: dict[str, tuple] = {
     "env.name": (5, None),
     "env.id": (5, "NoSuchEnv-v0"),
     "env.max_episode_steps": (10.5, 0),
+    "env.workers": (1.5, 0),
     "algo.name": (5, "nosuch"),
     "algo.primitives": (5, ["add", "nosuch"]),
     "algo.constant_range": ("[-1, 1]", [1.0, -1.0]),
