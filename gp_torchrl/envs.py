@@ -43,8 +43,8 @@ reseeds the vector env with ``s + i`` for sub-env i.)
 
 from __future__ import annotations
 
-from collections.abc import Callable
 import os
+from collections.abc import Callable
 from copy import deepcopy
 from dataclasses import dataclass
 from typing import Any
