@@ -45,7 +45,7 @@ from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
 from gp_torchrl.config import FIT_LOSSES, FIT_WEIGHTS, DaggerSettings, FitSettings, from_node
 from gp_torchrl.constant_search import constant_search_settings
 from gp_torchrl.forest import Forest
-from gp_torchrl.gpdqn import GPDQN, _clip_per_individual, _set_fitness
+from gp_torchrl.gpdqn import GPDQN, _set_fitness
 from gp_torchrl.teacher import (
     Teacher,
     TeacherError,
@@ -134,6 +134,18 @@ def imitation_loss(outputs: torch.Tensor, teacher: torch.Tensor, settings: FitSe
     return per_state
 
 
+def _clip_rows(grad: torch.Tensor, n_constants: torch.Tensor, max_norm: float) -> None:
+    """Scale each row of ``grad [K, C_max]`` (an individual) to norm at most ``max_norm``, in
+    place. The norm runs over the row's own ``n_constants`` as a running sum in their order
+    (``cumsum``), so it is the same number whatever the padding of the other individuals: an
+    individual's clipping, like the rest of its fit, does not depend on who it is fitted with
+    (a plain row norm's vectorised reduction rounds differently for other row lengths)."""
+    running = grad.pow(2).cumsum(1)
+    last = running.gather(1, (n_constants - 1).clamp(min=0)[:, None])[:, 0]
+    norms = torch.where(n_constants > 0, last, 0.0).sqrt()[:, None]
+    grad.mul_((max_norm / (norms + 1e-6)).clamp(max=1.0))
+
+
 def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings) -> torch.Tensor:
     """Fit the constants of every individual of ``forest`` to the teacher on ``dataset``:
     ``steps`` Adam steps on batches of ``batch_size`` states (the same batch for all), each
@@ -146,6 +158,7 @@ def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings)
     if len(dataset) == 0 or settings.steps == 0:
         return diverged
     optimizer = torch.optim.Adam([forest.constants], lr=settings.lr)
+    n_constants = torch.tensor(forest.n_constants, device=forest.constants.device)
     for _ in range(settings.steps):
         batch = dataset.sample(settings.batch_size)
         per_individual = imitation_loss(forest(batch["observation"], shared=True), batch["teacher"],
@@ -158,7 +171,7 @@ def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings)
         per_individual.sum().backward()
         grad = forest.constants.grad
         grad.masked_fill_(diverged[:, None] | ~torch.isfinite(grad), 0.0)
-        _clip_per_individual(grad, settings.grad_clip)
+        _clip_rows(grad, n_constants, settings.grad_clip)
         kept = forest.constants.detach()[diverged] if diverged.any() else None
         optimizer.step()
         if kept is not None:

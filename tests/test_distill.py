@@ -148,8 +148,10 @@ def test_fitting_k_individuals_at_once_equals_fitting_each_alone():
     states, _ = visited_states(teacher.policy(), 1, 4, seed=7)
     pset = make_pset(4, "gpdqn")
     random.seed(1)
-    population = init_population(pset, 5, 2, min_depth=2, max_depth=4)
-    settings = FitSettings(loss="ce", weight="gap", steps=25, batch_size=128, lr=0.05)
+    population = init_population(pset, 24, 2, min_depth=2, max_depth=5)
+    # grad_clip small: the clipping is active (its norm must not depend on the padding)
+    settings = FitSettings(loss="ce", weight="gap", steps=25, batch_size=128, lr=0.05,
+                           grad_clip=0.05)
 
     def fitted(individuals):
         dataset = DAggerDataset(teacher, capacity=100_000)
