@@ -297,14 +297,16 @@ BAND_LABEL = {"std": "mean ± 1 std over seeds", "minmax": "mean, band: min–ma
 
 
 def plot_learning_curves(
-    groups: dict[str, Sequence[Run]], env_id: str, path: Path, band: str = "std"
+    groups: dict[str, Sequence[Run]], env_id: str, path: Path, band: str = "std",
+    x: str = "episodes",
 ) -> Path:
     """One env's figure: per algorithm, the mean over seeds of ``best_return`` against
-    cumulative episodes (step-aligned, see :func:`aggregate_curves`) and the spread band."""
+    cumulative ``x`` (``episodes`` or ``frames``: env steps, a distill run's teacher's first;
+    step-aligned, see :func:`aggregate_curves`) and the spread band."""
     colors = _colors(list(groups))
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=110)
     for algo, runs in sorted(groups.items()):
-        curves = [(r.stats.get("episodes", []), r.stats.get("best_return", [])) for r in runs]
+        curves = [(r.stats.get(x, []), r.stats.get("best_return", [])) for r in runs]
         curves = [(x, y) for x, y in curves if len(x)]
         if not curves:
             continue
@@ -327,7 +329,8 @@ def plot_learning_curves(
             band_label = "± 1 std" if band == "std" else "min–max"
             ax.fill_between(agg.grid, agg.low, agg.high, step="post", color=color, alpha=0.2,
                             lw=0, label=f"{algo} {band_label} (where ≥ 2 seeds)")
-    ax.set_xlabel("environment episodes (cumulative, training + assessment)")
+    ax.set_xlabel(f"environment {x} (cumulative, training + assessment"
+                  f"{', teachers included' if x == 'frames' else ''})")
     ax.set_ylabel("best return in the population")
     ax.set_title(f"{env_id}: learning curves ({BAND_LABEL[band]})", fontsize=10)
     ax.grid(alpha=0.3)
@@ -552,11 +555,18 @@ def write_report(root: str | Path, out: str | Path | None = None, band: str = "s
     for env_id, algos in by_env.items():
         slug = _slug(next(iter(algos.values()))[0].env_name)
         curve = plot_learning_curves(algos, env_id, out / f"{slug}_learning_curves.png", band)
+        by_frames = plot_learning_curves(algos, env_id, out / f"{slug}_learning_frames.png",
+                                         band, x="frames")
         front = plot_pareto(algos, env_id, out / f"{slug}_pareto.png")
         lines += [
             f"## {env_id}",
             "",
             f"![{env_id} learning curves]({curve.name})",
+            "",
+            f"![{env_id} learning curves over frames]({by_frames.name})",
+            "",
+            "The same against environment frames (a distill run's teacher's frames counted "
+            "first, from 0): the sample efficiency of each algorithm.",
             "",
             f"Best return in the population against cumulative environment episodes; line: "
             f"mean over seeds (dotted where some seeds have ended), thin: each seed, shaded: "

@@ -32,7 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--individuals", type=int, default=100, help="K (default 100)")
     parser.add_argument("--states", type=int, default=65536, help="dataset size (default 64k)")
     parser.add_argument("--steps", type=int, default=10, help="Adam steps per fit (default 10)")
-    parser.add_argument("--batch", type=int, default=4096, help="states per step (default 4096)")
+    parser.add_argument("--batch", type=int, default=512,
+                        help="states per step (default 512, algo.fit.batch_size)")
     parser.add_argument("--loss", default="ce", choices=("ce", "kl", "advantage"))
 
 
