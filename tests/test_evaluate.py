@@ -42,7 +42,7 @@ def mean_of(stdout: str) -> float:
 
 @pytest.mark.slow
 def test_evaluate_committed_best_and_write_a_gif(tmp_path):
-    gif = tmp_path / "sub" / "cartpole.gif"
+    gif = tmp_path / "cartpole.gif"  # (a missing folder is refused: test_guarantees.py)
     done = run_script(BEST, "episodes=3", "env=cartpole", f"video={gif}", "video_steps=20")
     assert done.returncode == 0, done.stderr
     assert "Traceback" not in done.stderr

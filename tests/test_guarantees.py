@@ -21,18 +21,18 @@ from pathlib import Path
 
 import pytest
 import torch
-from omegaconf import OmegaConf
-from test_reliability import (
+from conftest import (
     EVALUATE,
     GPDQN_RUN,
     ROOT,
     TREEGP_RUN,
     assert_one_line_error,
     compose_cfg,
-    stats_without_wall,
     train,
     train_cmd,
 )
+from omegaconf import OmegaConf
+from test_reliability import stats_without_wall
 
 from gp_torchrl.checkpoint import content_hash
 from gp_torchrl.config import ALGORITHM_SCHEMAS, ConfigError, markdown_table, schema_rows

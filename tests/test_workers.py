@@ -59,6 +59,7 @@ def outputs(run_dir: Path) -> dict:
         del row["wall_s"]
     checkpoint = json.loads((run_dir / "checkpoint.json").read_text())
     checkpoint.pop("wall_s")
+    checkpoint.pop("sha256", None)  # (a hash over the whole checkpoint, wall_s included)
     return {"stats": rows, "checkpoint": checkpoint,
             **{name: (run_dir / name).read_bytes() for name in OUTPUTS}}
 
@@ -178,9 +179,9 @@ def test_workers_must_be_a_positive_integer():
 def test_device_cuda_without_a_gpu_is_refused_before_any_work():
     if torch.cuda.is_available():
         pytest.skip("this machine has a GPU: tests/test_cuda.py runs device=cuda")
-    with pytest.raises(ConfigError, match="device=cuda needs a CUDA GPU"):
+    with pytest.raises(ConfigError, match="device=cuda: this machine has no CUDA GPU"):
         validate(compose_cfg([*TINY["gpdqn"], *COMMON, "device=cuda"]))
-    with pytest.raises(ConfigError, match="unknown device"):
+    with pytest.raises(ConfigError, match="device must be cpu, cuda or cuda:N"):
         validate(compose_cfg([*TINY["gpdqn"], *COMMON, "device=tpu"]))
 
 
