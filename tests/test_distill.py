@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import assert_one_line_error
 from deap import gp
 from torch import nn
 
@@ -222,15 +223,6 @@ def test_teacher_files_round_trip_and_bad_ones_are_refused(tmp_path):
 def train(run_dir: Path, overrides, timeout: float = 600):
     return subprocess.run([sys.executable, str(TRAIN), *overrides, f"hydra.run.dir={run_dir}"],
                           capture_output=True, text=True, timeout=timeout, cwd=run_dir.parent)
-
-
-def assert_one_line_error(done, *needles):
-    assert "Traceback" not in done.stderr, done.stderr[-3000:]
-    assert done.returncode == 2, (done.returncode, done.stderr[-3000:])
-    errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]
-    assert len(errors) == 1, done.stderr[-3000:]
-    for needle in needles:
-        assert needle in errors[0], (needle, errors[0])
 
 
 def without_teacher_wall(best_json: Path) -> dict:
