@@ -44,6 +44,7 @@ from gp_torchrl.actors import make_policy_actor
 from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
 from gp_torchrl.config import FIT_LOSSES, FIT_WEIGHTS, DaggerSettings, FitSettings, from_node
 from gp_torchrl.constant_search import constant_search_settings
+from gp_torchrl.export import atomic_write_bytes
 from gp_torchrl.forest import Forest
 from gp_torchrl.gpdqn import GPDQN, _set_fitness
 from gp_torchrl.teacher import (
@@ -296,9 +297,7 @@ class Distill(GPDQN):
     def checkpoint_state(self, out_dir: Path, generation: int) -> dict:
         data = self.dataset.to_bytes()
         name = f"dagger-{generation}.pt"
-        from gp_torchrl.experiment import _atomic_write_bytes
-
-        _atomic_write_bytes(out_dir / name, data)
+        atomic_write_bytes(out_dir / name, data)
         for old in out_dir.glob("dagger-*.pt"):  # the one the previous checkpoint names stays
             if old.name not in (name, f"dagger-{generation - 1}.pt"):
                 old.unlink()

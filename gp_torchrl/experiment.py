@@ -44,7 +44,7 @@ from gp_torchrl.config import (
 )
 from gp_torchrl.distill import Distill
 from gp_torchrl.envs import assess, make_lanes, reseed
-from gp_torchrl.export import save_individuals
+from gp_torchrl.export import atomic_write_bytes, save_individuals
 from gp_torchrl.gpdqn import GPDQN
 from gp_torchrl.lineargp import LinearGP
 from gp_torchrl.teacher import TeacherError
@@ -121,19 +121,8 @@ def _check_episode_budget(cfg: DictConfig) -> None:
 
 
 # --- outputs ------------------------------------------------------------------------------------
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to a temporary file beside ``path``, fsync it, then rename it over
-    ``path``: a kill at any moment leaves either the old file or the new one."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _atomic_write_text(path: Path, text: str) -> None:
-    _atomic_write_bytes(path, text.encode())
+    atomic_write_bytes(path, text.encode())
 
 
 LOCK_NAME = "run.lock"

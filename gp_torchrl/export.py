@@ -468,6 +468,18 @@ def _json_default(obj):
     raise TypeError(f"{type(obj).__name__} is not JSON serializable")
 
 
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to a temporary file beside ``path``, fsync it, then rename it over
+    ``path``: a kill at any moment leaves either the old file or the new one."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
 def output_problem(path: str | os.PathLike, *, folder: bool = False) -> str | None:
     """Why ``path`` cannot be written as a file (``folder``: made as a folder), or None: checked
     before any work, so that a run or a measurement does not end in an error at its end."""

@@ -27,7 +27,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -47,6 +46,7 @@ from torchrl.objectives.value import GAE
 
 from gp_torchrl.actors import make_policy_actor
 from gp_torchrl.envs import assess, make_lanes, reseed
+from gp_torchrl.export import atomic_write_bytes
 
 __all__ = [
     "TEACHER_FILES",
@@ -127,15 +127,6 @@ def _state_bytes(network: nn.Module) -> bytes:
     return buffer.getvalue()
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def save_teacher(folder: str | Path, teacher: Teacher) -> None:
     """``teacher.pt`` (state dict) then ``teacher.json`` (spec, with the weights' sha256) in
     ``folder``, each written atomically (the JSON last: a folder with it holds both)."""
@@ -143,8 +134,8 @@ def save_teacher(folder: str | Path, teacher: Teacher) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     data = _state_bytes(teacher.network)
     teacher.spec.weights_sha256 = hashlib.sha256(data).hexdigest()
-    _atomic_write(folder / "teacher.pt", data)
-    _atomic_write(folder / "teacher.json",
+    atomic_write_bytes(folder / "teacher.pt", data)
+    atomic_write_bytes(folder / "teacher.json",
                   json.dumps(dataclasses.asdict(teacher.spec), indent=1, allow_nan=False).encode())
 
 
