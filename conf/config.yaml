@@ -36,6 +36,7 @@ evolution:
   cxpb: 0.3                # varOr: crossover probability
   mutpb: 0.6               # varOr: mutation probability (reproduction: 1 - cxpb - mutpb)
   height_limit: 8          # staticLimit on every tree's height
+  complexity_limit: null   # staticLimit on an individual's complexity (trees; null: none)
   distinct_objectives: false  # NSGA-II (GP-DQN, Tree GP): true takes an individual whose (return,
                            # complexity) equals an earlier one's only after every distinct one
   init_min_depth: 1        # genHalfAndHalf depths of the initial population

@@ -241,6 +241,8 @@ class EvolutionConfig(Schema):
     cxpb: float = key(0.3, "varOr crossover probability", "float", low=0, high=1)
     mutpb: float = key(0.6, "varOr mutation probability", "float", low=0, high=1)
     height_limit: int = key(8, "staticLimit on every tree's height (trees)", "int", low=1)
+    complexity_limit: int | None = key(None, "staticLimit on an individual's complexity (trees; "
+                                       "null: none)", "int", low=1, null=True)
     distinct_objectives: bool = key(False, "NSGA-II takes copies of one (return, complexity) "
                                     "only after every distinct one", "bool")
     init_min_depth: int = key(1, "genHalfAndHalf least depth of the initial trees", "int",
@@ -544,12 +546,16 @@ class LinearGPConfig(_Baseline):
     def check_run(values: dict) -> None:
         if values["evolution"].cxpb != 0:
             raise ConfigError("Linear GP is mutation only: set evolution.cxpb=0")
+        if values["evolution"].complexity_limit is not None:
+            raise ConfigError("evolution.complexity_limit is the trees' (Linear GP bounds its "
+                              "programs by algo.max_length): set it to null")
         if values["evolution"].distinct_objectives:
             raise ConfigError("evolution.distinct_objectives is for NSGA-II (gpdqn, treegp); "
                               "Linear GP chooses its survivors by tournaments")
 
 
 FIT_LOSSES = ("ce", "kl", "advantage")
+DISTILL_INITS = ("halfandhalf", "linear")
 FIT_WEIGHTS = ("none", "gap")
 
 
@@ -676,13 +682,40 @@ class DistillConfig(_TreeAlgo):
     lamarckian: bool = key(True, "fitted constants written back into the trees", "bool")
     constant_relative: bool = key(True, "constant mutation c + N(0, sigma |c|), else "
                                   "c + N(0, sigma)", "bool")
+    init: str = key("halfandhalf", "initial trees: halfandhalf (evolution.init_*_depth) or "
+                    "linear (sums of c * x_i + c)", "str", choices=DISTILL_INITS)
+    linear_terms: list = key([1, 4], "init linear: least and most inputs per tree", "ints",
+                             low=0, length=2)
+    term_mutation_rate: float = key(0.0, "share of the other mutations that add, drop or "
+                                    "change a linear term", "float", low=0, high=1)
     fit: FitSettings = group(FitSettings, "the fit to the teacher")
     dagger: DaggerSettings = group(DaggerSettings, "the DAgger dataset")
 
+    def check(self) -> None:
+        super().check()
+        least, most = self.linear_terms
+        if least > most:
+            raise ConfigError(f"algo.linear_terms must be [least, most] with least <= most, "
+                              f"got {list(self.linear_terms)}")
+        from gp_torchrl.primitives import resolve_names
+
+        if self.init == "linear" and not {"add", "mul"} <= set(resolve_names(
+                self.primitives if isinstance(self.primitives, str) else list(self.primitives))):
+            raise ConfigError("algo.init=linear needs the primitives add and mul")
+
     @staticmethod
     def check_run(values: dict) -> None:
+        algo, evo = values["algo"], values["evolution"]
+        if algo.init == "linear":
+            from gp_torchrl.evolution import linear_height
+
+            height = linear_height(algo.linear_terms[1])
+            if height > evo.height_limit:
+                raise ConfigError(f"algo.linear_terms: trees of {algo.linear_terms[1]} inputs "
+                                  f"are {height} high, over evolution.height_limit="
+                                  f"{evo.height_limit}")
         teacher = values["teacher"]
-        if teacher.kind != "file":
+        if teacher.kind != "file" and algo.init != "linear":
             return
         from gp_torchrl.experiment import probe_env
         from gp_torchrl.teacher import TeacherError, load_teacher
@@ -691,6 +724,11 @@ class DistillConfig(_TreeAlgo):
             n_inputs, n_actions = probe_env(values["env"].id)
         except ConfigError:
             return  # (the env's own error comes next)
+        if algo.init == "linear" and algo.linear_terms[1] > n_inputs:
+            raise ConfigError(f"algo.linear_terms: at most {n_inputs} inputs in "
+                              f"{values['env'].id}, got {list(algo.linear_terms)}")
+        if teacher.kind != "file":
+            return
         try:
             load_teacher(teacher.path, env_id=values["env"].id, n_inputs=n_inputs,
                          n_actions=n_actions)

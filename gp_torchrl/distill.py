@@ -44,6 +44,7 @@ from gp_torchrl.actors import make_policy_actor
 from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
 from gp_torchrl.config import FIT_LOSSES, FIT_WEIGHTS, DaggerSettings, FitSettings, from_node
 from gp_torchrl.constant_search import constant_search_settings
+from gp_torchrl.evolution import linear_population
 from gp_torchrl.export import atomic_write_bytes
 from gp_torchrl.forest import Forest
 from gp_torchrl.gpdqn import GPDQN, _set_fitness
@@ -264,6 +265,14 @@ class Distill(GPDQN):
             keep = torch.randperm(len(states))[: self.dagger.states_per_generation]
             states = states[keep.sort().values.numpy()]
         self.dataset.add(states)
+
+    def draw_trees(self, n: int) -> list:
+        """``algo.init``: GP-DQN's half-and-half trees, or sparse linear trees
+        (:func:`~gp_torchrl.evolution.linear_population`, ``algo.linear_terms`` inputs each)."""
+        if self.cfg.algo.init == "linear":
+            return linear_population(self.pset, n, self.ctx.n_actions,
+                                     terms=self.cfg.algo.linear_terms)
+        return super().draw_trees(n)
 
     def initial_population(self) -> list:
         spec, ctx = self.teacher.spec, self.ctx

@@ -23,12 +23,16 @@ __all__ = [
     "gaussian_constant_mutation",
     "init_population",
     "insert_linear",
+    "linear_height",
+    "linear_population",
     "make_toolbox",
     "max_height",
     "perturb_constants",
     "perturb_value",
     "select_nsga2",
+    "term_mutation",
     "vary",
+    "within_complexity",
 ]
 
 
@@ -78,6 +82,73 @@ def init_population(
         )
         for _ in range(n)
     ]
+
+
+def linear_population(pset, n: int, n_outputs: int, *, terms: Sequence[int]) -> list[Individual]:
+    """``n`` individuals of ``n_outputs`` sparse linear trees: each tree a balanced ``add`` of
+    ``mul(c, x_i)`` over ``k`` distinct inputs drawn at random (``k`` uniform in ``terms``, a
+    ``[least, most]`` pair) and one constant ``c`` (the bias; ``k = 0``: the constant alone);
+    constants drawn as initial ones. A start where fitting constants is a convex problem
+    (cross-entropy of a linear softmax), for :class:`~gp_torchrl.distill.Distill`; variation
+    then grows the trees beyond it. Python's ``random`` draws everything."""
+    least, most = (int(k) for k in terms)
+    prims = {p.name: p for p in pset.primitives.get(float, ())}
+    constants = [t for t in pset.terminals.get(float, ()) if isinstance(t, gp.MetaEphemeral)]
+    if "add" not in prims or "mul" not in prims or not constants:
+        raise ValueError("linear trees need the primitives add and mul and constants")
+    inputs = [t for t in pset.terminals[float] if getattr(t, "name", None) in pset.arguments]
+    inputs.sort(key=lambda t: pset.arguments.index(t.name))
+    if not 0 <= least <= most <= len(inputs):
+        raise ValueError(f"terms must be 0 <= least <= most <= {len(inputs)} inputs, got "
+                         f"{list(terms)}")
+    const = constants[0]
+
+    def balanced_sum(parts: list[list]) -> list:
+        if len(parts) == 1:
+            return parts[0]
+        half = (len(parts) + 1) // 2
+        return [prims["add"], *balanced_sum(parts[:half]), *balanced_sum(parts[half:])]
+
+    def tree() -> gp.PrimitiveTree:
+        chosen = sorted(random.sample(range(len(inputs)), random.randint(least, most)))
+        parts = [[prims["mul"], const(), inputs[i]] for i in chosen] + [[const()]]
+        return gp.PrimitiveTree(balanced_sum(parts))
+
+    return [Individual(tree() for _ in range(n_outputs)) for _ in range(n)]
+
+
+def term_mutation(individual: Individual, pset) -> tuple[Individual]:
+    """On one random tree, in place: add a term (the tree or a random argument ``t`` of
+    one of its ``add`` nodes becomes ``add(t, mul(c, x_j))``, ``c`` drawn as an initial
+    constant), drop one (a random ``add`` replaced by one of its two arguments), or change an
+    input (``x_i`` becomes another ``x_j``), each as likely (among those the tree allows). The
+    linear trees' own variation (:func:`linear_population`)."""
+    prims = {p.name: p for p in pset.primitives.get(float, ())}
+    const = next(t for t in pset.terminals[float] if isinstance(t, gp.MetaEphemeral))
+    inputs = [t for t in pset.terminals[float] if getattr(t, "name", None) in pset.arguments]
+    tree = individual[random.randrange(len(individual))]
+    adds = [i for i, node in enumerate(tree) if node.name == "add"]
+    reads = [i for i, node in enumerate(tree) if node.name in pset.arguments]
+    moves = ["add"] + (["drop"] if adds else []) + (["swap"] if reads and len(inputs) > 1 else [])
+    move = random.choice(moves)
+    if move == "add":
+        summands = [0] + [j for i in adds for j in (i + 1, tree.searchSubtree(i + 1).stop)]
+        where = tree.searchSubtree(random.choice(summands))
+        tree[where] = [prims["add"], *tree[where], prims["mul"], const(), random.choice(inputs)]
+    elif move == "drop":
+        i = random.choice(adds)
+        first = tree.searchSubtree(i + 1)
+        kept = first if random.random() < 0.5 else tree.searchSubtree(first.stop)
+        tree[tree.searchSubtree(i)] = tree[kept]
+    else:
+        i = random.choice(reads)
+        tree[i] = random.choice([t for t in inputs if t.name != tree[i].name])
+    return (individual,)
+
+
+def linear_height(most_terms: int) -> int:
+    """The height of :func:`linear_population`'s tallest tree (``most_terms`` inputs)."""
+    return math.ceil(math.log2(most_terms + 1)) + (1 if most_terms else 0)
 
 
 def gaussian_constant_mutation(
@@ -179,16 +250,19 @@ def _crossover(ind1: Individual, ind2: Individual) -> tuple[Individual, Individu
 
 def _mutation(
     individual: Individual, *, pset, subtree_expr, constant_rate: float, constant_sigma: float,
-    constant_relative: bool, node_replacement_rate: float = 0.0,
+    constant_relative: bool, node_replacement_rate: float = 0.0, term_rate: float = 0.0,
 ) -> tuple[Individual]:
     """With probability ``constant_rate`` Gaussian constant mutation (when the individual has
-    constants), else, on one random tree, node replacement (``gp.mutNodeReplacement``) with
-    probability ``node_replacement_rate`` or subtree mutation (``gp.mutUniform``)."""
+    constants), else with probability ``term_rate`` :func:`term_mutation`, else, on one random
+    tree, node replacement (``gp.mutNodeReplacement``) with probability
+    ``node_replacement_rate`` or subtree mutation (``gp.mutUniform``)."""
     has_constants = any(isinstance(type(n), gp.MetaEphemeral) for tree in individual for n in tree)
     if has_constants and random.random() < constant_rate:
         return gaussian_constant_mutation(
             individual, sigma=constant_sigma, relative=constant_relative
         )
+    if term_rate > 0 and random.random() < term_rate:
+        return term_mutation(individual, pset)
     a = random.randrange(len(individual))
     if node_replacement_rate > 0 and random.random() < node_replacement_rate:
         (individual[a],) = gp.mutNodeReplacement(individual[a], pset=pset)
@@ -207,11 +281,16 @@ def make_toolbox(
     constant_sigma: float = 0.1,
     constant_relative: bool = True,
     node_replacement_rate: float = 0.0,
+    complexity_limit: int | None = None,
+    term_rate: float = 0.0,
 ) -> base.Toolbox:
-    """A DEAP toolbox with ``clone``, ``mate`` and ``mutate`` under a static height limit.
+    """A DEAP toolbox with ``clone``, ``mate`` and ``mutate`` under a static height limit (and,
+    with ``complexity_limit``, a static limit on the individual's complexity: an offspring over
+    either is replaced by its parent, DEAP's ``staticLimit``).
 
     GP-DQN uses constant or subtree mutation; Videau's Tree GP also node replacement
-    (``node_replacement_rate`` of the non-constant mutations; 0.4 in their code)."""
+    (``node_replacement_rate`` of the non-constant mutations; 0.4 in their code); distillation's
+    linear trees :func:`term_mutation` (``term_rate`` of them)."""
     toolbox = base.Toolbox()
     toolbox.register(
         "mate",
@@ -226,11 +305,34 @@ def make_toolbox(
         constant_sigma=constant_sigma,
         constant_relative=constant_relative,
         node_replacement_rate=node_replacement_rate,
+        term_rate=term_rate,
     )
     limit = gp.staticLimit(key=max_height, max_value=height_limit)
     toolbox.decorate("mate", limit)
     toolbox.decorate("mutate", limit)
+    if complexity_limit is not None:
+        size = gp.staticLimit(key=complexity, max_value=complexity_limit)
+        toolbox.decorate("mate", size)
+        toolbox.decorate("mutate", size)
     return toolbox
+
+
+def within_complexity(draw, n: int, limit: int | None, tries: int = 1000) -> list[Individual]:
+    """``n`` individuals of ``draw(1)`` (a function of a count returning that many), each drawn
+    again until its complexity is at most ``limit`` (None: any); ValueError after ``tries``
+    draws of one individual."""
+    if limit is None:
+        return draw(n)
+    kept = []
+    while len(kept) < n:
+        for _ in range(tries):
+            (ind,) = draw(1)
+            if ind.complexity <= limit:
+                kept.append(ind)
+                break
+        else:
+            raise ValueError(f"no initial individual within complexity {limit} in {tries} draws")
+    return kept
 
 
 def vary(

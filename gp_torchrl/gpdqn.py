@@ -43,7 +43,13 @@ from gp_torchrl.envs import (
     _LaneAccounts,
     _quota,
 )
-from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2, vary
+from gp_torchrl.evolution import (
+    init_population,
+    make_toolbox,
+    select_nsga2,
+    vary,
+    within_complexity,
+)
 from gp_torchrl.forest import Forest
 from gp_torchrl.primitives import make_pset, resolve_names
 
@@ -565,9 +571,11 @@ class GPDQN(Algorithm):
         self.toolbox = make_toolbox(
             self.pset,
             height_limit=evo.height_limit,
+            complexity_limit=evo.get("complexity_limit"),
             constant_mutation_rate=algo.constant_mutation_rate,
             constant_sigma=algo.constant_sigma,
             constant_relative=algo.constant_relative,
+            term_rate=algo.get("term_mutation_rate") or 0.0,
         )
 
     def _train_and_assess(self, individuals: list) -> None:
@@ -632,12 +640,18 @@ class GPDQN(Algorithm):
             population = measured or population
         return super().recommend(population)
 
-    def initial_population(self) -> list:
+    def initial_trees(self, n: int) -> list:
+        """``n`` new individuals of ramped half-and-half trees (``evolution.init_*_depth``),
+        within ``evolution.complexity_limit``."""
+        return within_complexity(self.draw_trees, n, self.cfg.evolution.get("complexity_limit"))
+
+    def draw_trees(self, n: int) -> list:
         evo = self.cfg.evolution
-        population = init_population(
-            self.pset, evo.mu, self.ctx.n_actions, min_depth=evo.init_min_depth,
-            max_depth=evo.init_max_depth,
-        )
+        return init_population(self.pset, n, self.ctx.n_actions, min_depth=evo.init_min_depth,
+                               max_depth=evo.init_max_depth)
+
+    def initial_population(self) -> list:
+        population = self.initial_trees(self.cfg.evolution.mu)
         self._train_and_assess(population)
         self._search_constants(population)
         return population

@@ -23,7 +23,7 @@ from __future__ import annotations
 from omegaconf import DictConfig
 
 from gp_torchrl.algorithm import RunContext
-from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2
+from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2, within_complexity
 from gp_torchrl.primitives import make_pset, resolve_names
 from gp_torchrl.reevaluation import ReevaluatedAlgorithm
 
@@ -46,6 +46,7 @@ class TreeGP(ReevaluatedAlgorithm):
         self.toolbox = make_toolbox(
             self.pset,
             height_limit=evo.height_limit,
+            complexity_limit=evo.get("complexity_limit"),
             constant_mutation_rate=algo.constant_mutation_rate,
             constant_sigma=algo.constant_sigma,
             constant_relative=True,
@@ -55,8 +56,10 @@ class TreeGP(ReevaluatedAlgorithm):
 
     def new_individuals(self, n: int) -> list:
         evo = self.cfg.evolution
-        return init_population(self.pset, n, self.n_trees, min_depth=evo.init_min_depth,
-                               max_depth=evo.init_max_depth)
+        return within_complexity(
+            lambda m: init_population(self.pset, m, self.n_trees, min_depth=evo.init_min_depth,
+                                      max_depth=evo.init_max_depth),
+            n, evo.get("complexity_limit"))
 
     def select(self, pool: list, k: int) -> list:
         return select_nsga2(pool, k, distinct=self.cfg.evolution.get("distinct_objectives", False))

@@ -2,16 +2,21 @@
 
 import random
 
+import numpy as np
 from deap import gp
 
 from gp_torchrl.evolution import (
     Individual,
     gaussian_constant_mutation,
     init_population,
+    linear_height,
+    linear_population,
     make_toolbox,
     max_height,
     select_nsga2,
+    term_mutation,
     vary,
+    within_complexity,
 )
 from gp_torchrl.export import parse_tree
 from gp_torchrl.primitives import make_pset
@@ -143,3 +148,98 @@ def test_absolute_constant_mutation_moves_a_zero_constant_relative_does_not():
     absolute = Individual([parse_tree("add(x0, 0.0)", pset)])
     (absolute,) = gaussian_constant_mutation(absolute, sigma=0.1, relative=False)
     assert absolute[0][2].value != 0.0 and abs(absolute[0][2].value) < 1.0
+
+
+def test_linear_population_is_sums_of_scaled_distinct_inputs_and_one_bias():
+    """Each tree: a balanced add of mul(c, x_i) over k distinct inputs (k within terms) and
+    one constant; its height is linear_height(k) at most; the same seed, the same trees."""
+    pset = make_pset(8, "gpdqn")
+    random.seed(3)
+    population = linear_population(pset, 50, 4, terms=[0, 5])
+    random.seed(3)
+    assert [[str(t) for t in ind] for ind in linear_population(pset, 50, 4, terms=[0, 5])] == \
+        [[str(t) for t in ind] for ind in population]
+    seen_k = set()
+    for ind in population:
+        assert len(ind) == 4
+        for tree in ind:
+            names = [node.name for node in tree if isinstance(node, gp.Primitive)]
+            inputs = [node.name for node in tree if node.name in pset.arguments]
+            constants = [n for n in tree if isinstance(type(n), gp.MetaEphemeral)]
+            k = len(inputs)
+            seen_k.add(k)
+            assert 0 <= k <= 5 and len(set(inputs)) == k
+            assert names.count("mul") == k and names.count("add") == k
+            assert len(constants) == k + 1 and len(tree) == 4 * k + 1
+            assert tree.height <= linear_height(k)
+            for i, node in enumerate(tree):  # every input is scaled by a constant
+                if node.name in pset.arguments:
+                    assert tree[i - 2].name == "mul" and isinstance(type(tree[i - 1]),
+                                                                    gp.MetaEphemeral)
+    assert seen_k == {0, 1, 2, 3, 4, 5}
+    x = np.random.default_rng(0).normal(size=(8, 16))
+    for tree in population[0]:  # the value is sum c_i x_i + c (numpy reference compile)
+        value = gp.compile(tree, pset)(*x)
+        coefficients = dict.fromkeys(pset.arguments, 0.0)
+        nodes = list(tree)
+        for i, node in enumerate(nodes):
+            if node.name in pset.arguments:
+                coefficients[node.name] = nodes[i - 1].value
+        bias = [n.value for i, n in enumerate(nodes) if isinstance(type(n), gp.MetaEphemeral)
+                and not (i + 1 < len(nodes) and nodes[i + 1].name in pset.arguments)]
+        expected = sum(coefficients[f"x{j}"] * x[j] for j in range(8)) + bias[0]
+        np.testing.assert_allclose(np.broadcast_to(value, (16,)), expected, rtol=1e-12)
+
+
+def test_linear_population_refuses_what_it_cannot_build():
+    import pytest
+
+    with pytest.raises(ValueError, match="terms"):
+        linear_population(make_pset(3, "gpdqn"), 2, 2, terms=[1, 4])
+    with pytest.raises(ValueError, match="add and mul"):
+        linear_population(make_pset(3, ["sub", "div"]), 2, 2, terms=[1, 2])
+
+
+def test_term_mutation_adds_drops_or_changes_one_linear_term_and_stays_linear():
+    """Every move keeps a linear tree a sum of mul(c, x_i) and constants; over many draws it
+    adds a term, drops one and changes an input, on one tree at a time."""
+    pset = make_pset(8, "gpdqn")
+    random.seed(5)
+    (ind,) = linear_population(pset, 1, 3, terms=[2, 3])
+    moves = set()
+    for _ in range(300):
+        before = [list(tree) for tree in ind]
+        term_mutation(ind, pset)
+        changed = [a for a in range(3) if list(ind[a]) != before[a]]
+        assert len(changed) <= 1
+        for tree in ind:
+            for i, node in enumerate(tree):
+                if node.name in pset.arguments:  # an input is always scaled by a constant
+                    assert tree[i - 2].name == "mul"
+                assert node.name in ("add", "mul", *pset.arguments) or isinstance(
+                    type(node), gp.MetaEphemeral)
+        if changed:
+            old, new = before[changed[0]], ind[changed[0]]
+            reads = (sum(n.name in pset.arguments for n in old),
+                     sum(n.name in pset.arguments for n in new))
+            moves.add("add" if reads[1] > reads[0] else "drop" if reads[1] < reads[0]
+                      else "swap")
+    assert moves == {"add", "drop", "swap"}
+
+
+def test_complexity_limit_keeps_offspring_and_initial_individuals_within_it():
+    pset = make_pset(4, "gpdqn")
+    random.seed(2)
+    toolbox = make_toolbox(pset, height_limit=8, complexity_limit=12)
+    population = within_complexity(
+        lambda n: init_population(pset, n, 2, min_depth=1, max_depth=4), 30, 12)
+    assert all(ind.complexity <= 12 for ind in population)
+    for ind in population:
+        ind.fitness.values = (0.0, ind.complexity)
+    for _ in range(5):
+        offspring = vary(population, toolbox, 30, 0.3, 0.6)
+        assert all(ind.complexity <= 12 for ind in offspring)
+    # without a limit the same draws grow past it
+    random.seed(2)
+    free = init_population(pset, 30, 2, min_depth=1, max_depth=4)
+    assert max(ind.complexity for ind in free) > 12

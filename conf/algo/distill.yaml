@@ -16,6 +16,9 @@ lamarckian: true             # fitted constants written back into the trees
 constant_mutation_rate: 0.2  # share of mutations that perturb constants (else subtree mutation)
 constant_sigma: 0.1          # Gaussian constant mutation: c + N(0, sigma * |c|) ...
 constant_relative: true      # ... or, when false, c + N(0, sigma)
+init: halfandhalf            # initial trees: halfandhalf (evolution.init_*_depth) | linear
+linear_terms: [1, 4]         # init linear: each tree c1*x_i + ... + ck*x_j + c, k in [least, most]
+term_mutation_rate: 0.0      # share of the non-constant mutations that add, drop or change a term
 fit:                         # constants fitted to the teacher (one Adam over all offspring)
   loss: ce                   # ce: teacher's greedy action | kl: its softmax | advantage: regression
   weight: none               # none | gap: states weighted by the teacher's max - min output
