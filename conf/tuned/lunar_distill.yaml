@@ -1,12 +1,20 @@
 # @package _global_
-# LunarLander distilled from a PPO teacher: a frame budget that the teacher's frames count
-# against (4.6M, so the last generation ends under 5M), trees of height 5 at most
+# LunarLander distilled from a PPO teacher: sparse linear trees (a linear softmax policy fitted to
+# the teacher scores ~260), varied by adding, dropping and changing terms, every individual within
+# complexity 60; a frame budget that the teacher's frames count against (under 5M in all)
 evolution:
   mu: 40
   lambda_: 40
   generations: 300
   max_frames: 4600000
   height_limit: 5
+  complexity_limit: 60
 algo:
   eval_episodes: 10
   reassess_episodes: 5
+  init: linear
+  linear_terms: [0, 4]
+  term_mutation_rate: 0.5
+final_validation:  # the pick and the next 4 fittest on 100 paired episodes (150k frames, counted)
+  candidates: 5
+  episodes: 100
