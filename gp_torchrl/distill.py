@@ -83,7 +83,7 @@ class DAggerDataset:
     and ``"teacher"`` ``[A]``)."""
 
     def __init__(self, teacher: Teacher, capacity: int):
-        self.teacher = teacher
+        self.teacher, self.capacity = teacher, capacity
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity))
 
     def __len__(self) -> int:
@@ -103,8 +103,24 @@ class DAggerDataset:
 
     # (checkpoint: the buffer's own state dict, tensors and ints only: weights_only loading)
     def to_bytes(self) -> bytes:
+        """The buffer's state dict, the rows not yet written zeroed (the storage is allocated
+        uninitialised at its full capacity: its bytes would differ from run to run)."""
+        filled, capacity = len(self.buffer), self.capacity
+
+        def zero_unwritten(node):
+            if isinstance(node, dict):
+                copy = type(node)((key, zero_unwritten(value)) for key, value in node.items())
+                if hasattr(node, "_metadata"):  # (a TensorDict's state dict keeps its shape there)
+                    copy._metadata = node._metadata
+                return copy
+            if isinstance(node, torch.Tensor) and node.dim() > 0 and len(node) == capacity \
+                    and filled < capacity:
+                node = node.clone()
+                node[filled:] = 0
+            return node
+
         data = io.BytesIO()
-        torch.save(self.buffer.state_dict(), data)
+        torch.save(zero_unwritten(self.buffer.state_dict()), data)
         return data.getvalue()
 
     def load_bytes(self, data: bytes) -> None:

@@ -40,7 +40,6 @@ TINY = {
                  "algo.reevaluation.budget_schedule=[[1,3]]", "env.max_episode_steps=60"],
 }
 COMMON = ["final_eval_episodes=3", "progress=false", "logger=''"]
-OUTPUTS = ("pareto.json", "best.json")
 
 
 def compose_cfg(overrides):
@@ -51,7 +50,8 @@ def compose_cfg(overrides):
 
 
 def outputs(run_dir: Path) -> dict:
-    """stats.csv without wall_s, and the bytes of pareto.json and best.json."""
+    """stats.csv and checkpoint.json without wall_s, best.json without its records' wall_s,
+    and the bytes of pareto.json."""
     with (run_dir / "stats.csv").open(newline="") as f:
         rows = list(csv.DictReader(f))
     assert rows
@@ -60,8 +60,12 @@ def outputs(run_dir: Path) -> dict:
     checkpoint = json.loads((run_dir / "checkpoint.json").read_text())
     checkpoint.pop("wall_s")
     checkpoint.pop("sha256", None)  # (a hash over the whole checkpoint, wall_s included)
-    return {"stats": rows, "checkpoint": checkpoint,
-            **{name: (run_dir / name).read_bytes() for name in OUTPUTS}}
+    best = json.loads((run_dir / "best.json").read_text())
+    for record in ("validated", "pruned"):  # (their wall times, as stats.csv's)
+        if record in best:
+            best[record].pop("wall_s")
+    return {"stats": rows, "checkpoint": checkpoint, "best": best,
+            "pareto.json": (run_dir / "pareto.json").read_bytes()}
 
 
 def train_cmd(run_dir: Path, overrides) -> list[str]:
@@ -112,12 +116,29 @@ def start_and_wait(run_dir: Path, overrides, at_generation: int, timeout: float 
     return proc
 
 
+def saved_teacher(folder: Path) -> list[str]:
+    """A CartPole PPO-kind teacher of random weights saved in ``folder`` (the plumbing is
+    under test, not its return); the overrides that make a distill run load it."""
+    from gp_torchrl.teacher import Teacher, TeacherSpec, make_network, save_teacher
+
+    torch.manual_seed(0)
+    spec = TeacherSpec(kind="ppo", env_id="CartPole-v1", n_inputs=4, n_actions=2, hidden=[8],
+                       activation="tanh", return_mean=0.0, final_episodes=1)
+    save_teacher(folder, Teacher(make_network(spec), spec))
+    return ["algo=distill", "teacher=file", f"teacher.path={folder}", "evolution.mu=4",
+            "evolution.lambda_=4", "algo.eval_episodes=2", "algo.reassess_episodes=1",
+            "algo.lanes_per_individual=2", "algo.fit.steps=5", "algo.fit.batch_size=64",
+            "algo.dagger.teacher_episodes=2", "algo.dagger.states_per_generation=200",
+            "algo.init=linear", "algo.term_mutation_rate=0.5", "env.max_episode_steps=60"]
+
+
 # --- 1. the same outputs on every W ---------------------------------------------------------------
-@pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp"])
+@pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp", "distill"])
 def test_outputs_are_byte_identical_for_1_2_and_3_workers(algo, tmp_path):
     results = {}
+    tiny = saved_teacher(tmp_path / "teacher") if algo == "distill" else TINY[algo]
     for workers in (1, 2, 3):
-        cfg = compose_cfg([*TINY[algo], *COMMON, "evolution.generations=3",
+        cfg = compose_cfg([*tiny, *COMMON, "evolution.generations=3",
                            f"env.workers={workers}"])
         run(cfg, tmp_path / f"w{workers}")
         results[workers] = outputs(tmp_path / f"w{workers}")

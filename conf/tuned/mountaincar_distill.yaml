@@ -1,14 +1,19 @@
 # @package _global_
 # MountainCar, distilled from a DQN teacher (run with teacher=dqn: PPO rarely finds the goal of
-# this sparse task); 3 trees of height 5 at most, the pick validated and pruned on paired episodes
+# this sparse task): sparse linear trees in position and velocity, every individual within
+# complexity 20; the pick validated and pruned on paired episodes
 evolution:
   mu: 40
   lambda_: 40
   generations: 30
   height_limit: 5
+  complexity_limit: 20
 algo:
   eval_episodes: 10
   reassess_episodes: 5
+  init: linear
+  linear_terms: [0, 2]
+  term_mutation_rate: 0.3
 final_validation:
   candidates: 10
   episodes: 100
