@@ -688,11 +688,18 @@ class DistillConfig(_TreeAlgo):
                              low=0, length=2)
     term_mutation_rate: float = key(0.0, "share of the other mutations that add, drop or "
                                     "change a linear term", "float", low=0, high=1)
+    prescreen: int = key(1, "individuals fitted per one assessed: those agreeing most with "
+                         "the teacher are assessed (1: off)", "int", low=1)
+    prescreen_states: int = key(4096, "dataset states the prescreen's agreement is measured on",
+                                "int", low=1)
     fit: FitSettings = group(FitSettings, "the fit to the teacher")
     dagger: DaggerSettings = group(DaggerSettings, "the DAgger dataset")
 
     def check(self) -> None:
         super().check()
+        if self.prescreen > 1 and not self.lamarckian:
+            raise ConfigError("algo.prescreen > 1 keeps the prescreen's fit in the trees: it "
+                              "needs algo.lamarckian=true")
         least, most = self.linear_terms
         if least > most:
             raise ConfigError(f"algo.linear_terms must be [least, most] with least <= most, "

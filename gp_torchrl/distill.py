@@ -282,6 +282,33 @@ class Distill(GPDQN):
             states = states[keep.sort().values.numpy()]
         self.dataset.add(states)
 
+    # --- prescreening: more offspring fitted than assessed ---
+    def initial_trees(self, n: int) -> list:
+        return self.prescreened(super().initial_trees(n * self.cfg.algo.prescreen), n)
+
+    def make_offspring(self, population: list, n: int) -> list:
+        return self.prescreened(super().make_offspring(population, n * self.cfg.algo.prescreen),
+                                n)
+
+    def prescreened(self, candidates: list, n: int) -> list:
+        """With ``algo.prescreen`` > 1: the candidates' constants fitted to the teacher (all at
+        once, written back), and the ``n`` whose greedy actions agree most with the teacher's on
+        ``algo.prescreen_states`` states of the dataset (then the first drawn) kept, in their
+        order, to be fitted once more and assessed; the others are never run. Imitation only
+        filters what the environment measures: fitness stays the real return."""
+        if len(candidates) <= n:
+            return candidates
+        forest = Forest(candidates, self.pset, device=self.ctx.device)
+        diverged = fit_constants(forest, self.dataset, self.fit)
+        forest.write_back()
+        states = self.dataset.sample(self.cfg.algo.prescreen_states)
+        with torch.no_grad():
+            actions = forest(states["observation"], shared=True).argmax(-1)
+            agree = (actions == states["teacher"].argmax(-1)).double().mean(1)
+        agree[diverged] = -1.0
+        ranked = sorted(range(len(candidates)), key=lambda i: (-float(agree[i]), i))
+        return [candidates[i] for i in sorted(ranked[:n])]
+
     def draw_trees(self, n: int) -> list:
         """``algo.init``: GP-DQN's half-and-half trees, or sparse linear trees
         (:func:`~gp_torchrl.evolution.linear_population`, ``algo.linear_terms`` inputs each)."""

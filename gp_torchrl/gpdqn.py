@@ -658,7 +658,7 @@ class GPDQN(Algorithm):
 
     def next_generation(self, population: list, generation: int) -> list:
         evo = self.cfg.evolution
-        offspring = vary(population, self.toolbox, evo.lambda_, evo.cxpb, evo.mutpb)
+        offspring = self.make_offspring(population, evo.lambda_)
         if self.cfg.algo.train_survivors:
             self._train_and_assess(offspring + population)
         else:
@@ -667,6 +667,11 @@ class GPDQN(Algorithm):
         pool = population + offspring
         self._search_constants(pool)
         return self.select(pool, evo.mu)
+
+    def make_offspring(self, population: list, n: int) -> list:
+        """``n`` new individuals by ``varOr`` (``evolution.cxpb``, ``mutpb``)."""
+        evo = self.cfg.evolution
+        return vary(population, self.toolbox, n, evo.cxpb, evo.mutpb)
 
     def select(self, pool: list, k: int) -> list:
         """``k`` survivors of ``pool`` by NSGA-II (``evolution.distinct_objectives``)."""

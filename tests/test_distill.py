@@ -370,3 +370,48 @@ def test_each_teacher_kind_trains_on_torchrl_and_saves_loadably(kind, tmp_path):
     torch.manual_seed(0)
     again = train_teacher(settings, "CartPole-v1", 100, 4, 2, seed=5)
     assert torch.equal(again.outputs(obs), teacher.outputs(obs))
+
+
+def test_prescreen_assesses_the_fitted_candidates_that_agree_most_with_the_teacher(tmp_path):
+    """algo.prescreen=P: P x n candidates are fitted, and the n whose greedy actions agree most
+    with the teacher on the dataset's states are kept (in their drawn order); P=1 keeps all."""
+    from omegaconf import OmegaConf
+
+    from gp_torchrl.algorithm import RunContext
+    from gp_torchrl.distill import Distill
+    from gp_torchrl.experiment import validate
+
+    torch.manual_seed(0)  # a saved MLP teacher (random weights: agreement is what is tested)
+    spec = TeacherSpec(kind="ppo", env_id="CartPole-v1", n_inputs=4, n_actions=2, hidden=[8],
+                       activation="tanh", return_mean=0.0, final_episodes=1)
+    save_teacher(tmp_path / "teacher", Teacher(make_network(spec), spec))
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=[
+            "algo=distill", "env=cartpole", "teacher=file", f"teacher.path={tmp_path / 'teacher'}",
+            "algo.prescreen=4", "algo.prescreen_states=2000", "algo.fit.steps=20",
+            "algo.init=linear", "evolution.complexity_limit=null"])
+    validate(cfg)
+    OmegaConf.set_struct(cfg, False)
+    distill = Distill(cfg, RunContext(cfg, n_inputs=4, n_actions=2))
+    teacher = distill.teacher
+    states, _ = visited_states(formula_teacher().policy(), 1, 10, seed=3)
+    distill.dataset.add(states)
+    random.seed(0)
+    torch.manual_seed(0)
+    candidates = distill.draw_trees(24)
+    kept = distill.prescreened(candidates, 6)
+    assert len(kept) == 6 and all(any(k is c for c in candidates) for k in kept)
+    assert [candidates.index(k) for k in kept] == sorted(candidates.index(k) for k in kept)
+    obs = torch.as_tensor(states)
+    labels = teacher.outputs(obs).argmax(-1)
+    with torch.no_grad():  # the kept ones (fitted, written back) agree more than the others
+        agree = (Forest(candidates, distill.pset)(obs.expand(24, *obs.shape)).argmax(-1)
+                 == labels).double().mean(1)
+    kept_ids = {id(k) for k in kept}
+    kept_agree = [float(a) for c, a in zip(candidates, agree, strict=True) if id(c) in kept_ids]
+    other = [float(a) for c, a in zip(candidates, agree, strict=True) if id(c) not in kept_ids]
+    assert min(kept_agree) >= max(other) - 0.02  # (measured on all states, chosen on a sample)
+    assert np.mean(kept_agree) > np.mean(other)
+    assert distill.prescreened(candidates[:5], 6) == candidates[:5]  # nothing to screen out

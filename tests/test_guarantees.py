@@ -140,6 +140,8 @@ BAD_VALUES: dict[str, tuple] = {
     "algo.init": (1, "full"),
     "algo.linear_terms": ([1.5, 2], [-1, 2]),
     "algo.term_mutation_rate": ("0.5", 1.5),
+    "algo.prescreen": (2.5, 0),
+    "algo.prescreen_states": ("4096", 0),
     "algo.fit.loss": (1, "l1"),
     "algo.fit.weight": (1, "heavy"),
     "algo.fit.temperature": ("1", 0),

@@ -19,6 +19,9 @@ constant_relative: true      # ... or, when false, c + N(0, sigma)
 init: halfandhalf            # initial trees: halfandhalf (evolution.init_*_depth) | linear
 linear_terms: [1, 4]         # init linear: each tree c1*x_i + ... + ck*x_j + c, k in [least, most]
 term_mutation_rate: 0.0      # share of the non-constant mutations that add, drop or change a term
+prescreen: 1                 # individuals fitted per one assessed: the P x lambda fitted
+                             #   offspring agreeing most with the teacher are assessed (1: off)
+prescreen_states: 4096       # dataset states that agreement is measured on
 fit:                         # constants fitted to the teacher (one Adam over all offspring)
   loss: ce                   # ce: teacher's greedy action | kl: its softmax | advantage: regression
   weight: none               # none | gap: states weighted by the teacher's max - min output
