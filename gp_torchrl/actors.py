@@ -31,7 +31,9 @@ __all__ = [
     "ArgmaxAction",
     "IndividualInputs",
     "OneHotAction",
+    "action_count",
     "action_encoding",
+    "leaf_action_spec",
     "make_logits_module",
     "make_policy_actor",
     "make_probabilistic_actor",
@@ -41,7 +43,7 @@ __all__ = [
 _ENCODINGS = ("one_hot", "categorical")
 
 
-def _action_spec(env=None, spec=None, action_key="action"):
+def leaf_action_spec(env=None, spec=None, action_key="action"):
     """The action's own spec from an env, a ``Composite`` or a leaf spec (or None)."""
     if env is not None:
         if spec is not None:
@@ -65,13 +67,14 @@ def action_encoding(spec) -> str:
     )
 
 
-def _n_actions(spec) -> int:
+def action_count(spec) -> int:
+    """The number of discrete actions of an action spec (its ``space.n``)."""
     return int(spec.space.n)
 
 
 def _encoding(env, spec, action_space, action_key, *, required: bool) -> tuple[str, object]:
     """(encoding, action spec or None) from env / spec / action_space; a clash is an error."""
-    spec = _action_spec(env, spec, action_key)
+    spec = leaf_action_spec(env, spec, action_key)
     if action_space is not None and action_space not in _ENCODINGS:
         raise ValueError(f"action_space must be one of {_ENCODINGS}, got {action_space!r}")
     if spec is None:
@@ -110,7 +113,7 @@ def _check_env(forest, env, observation_key) -> None:
 def _check_outputs(forest, spec, n_outputs_of_bool_tree: int | None = None) -> None:
     if spec is None or not isinstance(forest, (Forest,)):
         return
-    n = _n_actions(spec)
+    n = action_count(spec)
     outputs = forest.n_outputs
     if outputs != n and not (n_outputs_of_bool_tree and outputs == 1 and n == 2):
         raise ValueError(f"the Forest has {outputs} outputs, the action spec {n} actions")
@@ -233,7 +236,7 @@ def make_policy_actor(
     _check_env(forest, env, in_key)
     _check_outputs(forest, action_spec, n_outputs_of_bool_tree=True)
     if encoding == "one_hot":
-        n_actions = _n_actions(action_spec) if action_spec is not None else max(
+        n_actions = action_count(action_spec) if action_spec is not None else max(
             2, forest.n_outputs)
         choose = OneHotAction(n_actions)
     else:

@@ -47,7 +47,7 @@ from gp_torchrl.constant_search import constant_search_settings
 from gp_torchrl.evolution import linear_population
 from gp_torchrl.export import atomic_write_bytes
 from gp_torchrl.forest import Forest
-from gp_torchrl.gpdqn import GPDQN, _set_fitness
+from gp_torchrl.gpdqn import GPDQN, set_fitness
 from gp_torchrl.teacher import (
     Teacher,
     TeacherError,
@@ -242,7 +242,7 @@ class Distill(GPDQN):
                                                 diverged.tolist(), strict=True):
             ind.phenotype = None if algo.lamarckian else phenotype
             ind.returns = [float(r) for r in returns]
-            _set_fitness(ind, bad)
+            set_fitness(ind, bad)
 
     def _reassess(self, survivors: list) -> None:
         episodes = self.cfg.algo.get("reassess_episodes") or 0
@@ -254,7 +254,7 @@ class Distill(GPDQN):
         for ind, returns in zip(survivors, assessment.returns.tolist(), strict=True):
             diverged = ind.fitness.values[0] == DIVERGED_RETURN
             ind.returns = ind.returns + [float(r) for r in returns]
-            _set_fitness(ind, diverged)
+            set_fitness(ind, diverged)
 
     def _grow_dataset(self) -> None:
         """The generation's visited states (at most ``states_per_generation``, drawn at random)

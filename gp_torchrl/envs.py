@@ -65,9 +65,12 @@ __all__ = [
     "Assessment",
     "EnvWorkerError",
     "EpisodeTracker",
+    "LaneAccounts",
     "TrackEpisodes",
     "assess",
+    "episode_quota",
     "lane_seeds",
+    "lane_vector_env",
     "make_lanes",
     "reseed",
 ]
@@ -796,7 +799,7 @@ def _lane_shape(env: EnvBase) -> tuple[int, int]:
     return int(env.batch_size[0]), int(env.batch_size[1])
 
 
-def _lane_vector_env(env: EnvBase) -> _LaneSyncVectorEnv | _ShardedLaneVectorEnv | None:
+def lane_vector_env(env: EnvBase) -> _LaneSyncVectorEnv | _ShardedLaneVectorEnv | None:
     """The gymnasium vector env under a :func:`make_lanes` env, None for any other env (e.g.
     one with more transforms, which the direct loop would bypass)."""
     if not (isinstance(env, TransformedEnv) and type(env.transform) is _LaneBatchSize):
@@ -843,10 +846,10 @@ def assess(
     """
     k, n = _lane_shape(env)
     on_cpu = env.device is None or env.device.type == "cpu"
-    vec = _lane_vector_env(env) if direct and on_cpu else None
+    vec = lane_vector_env(env) if direct and on_cpu else None
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         if vec is not None:
-            accounts = _LaneAccounts(k, n, _quota(n_episodes, k))
+            accounts = LaneAccounts(k, n, episode_quota(n_episodes, k))
             _assess_direct(vec, policy, accounts, k, n, max_steps, observe)
             return Assessment(returns=torch.from_numpy(accounts.returns),
                               lengths=torch.from_numpy(accounts.lengths),
@@ -909,7 +912,7 @@ def _tensor_chain(policy):
     return chain
 
 
-class _LaneAccounts:
+class LaneAccounts:
     """:class:`EpisodeTracker`'s accounting (the same rules) in numpy, for :func:`assess`'s direct
     loop: on a few dozen lanes a numpy op costs a fraction of a torch op's call overhead, and the
     narrow steps of an assessment's last episodes are where its time goes. Returns and lengths are
@@ -973,7 +976,7 @@ class _LaneAccounts:
         self.n_active = int(self.active.sum())
 
 
-def _quota(n_episodes: int | Tensor, k: int) -> np.ndarray:
+def episode_quota(n_episodes: int | Tensor, k: int) -> np.ndarray:
     """``[K]`` int64 quotas (as :class:`EpisodeTracker` takes them)."""
     quota = np.array(torch.as_tensor(n_episodes, dtype=torch.long).expand(k).cpu().numpy())
     if (quota < 0).any():
@@ -1006,7 +1009,7 @@ def _array_chain(policy, n: int):
     return chain
 
 
-def _assess_direct(vec: _LaneSyncVectorEnv, policy, accounts: _LaneAccounts, k: int, n: int,
+def _assess_direct(vec: _LaneSyncVectorEnv, policy, accounts: LaneAccounts, k: int, n: int,
                    max_steps, observe=None) -> None:
     """:func:`assess`'s loop on the vector env itself (what torchrl's loop does, minus its
     per-call machinery): a full reset, then per step the policy on a ``[K, N]`` tensordict (or,

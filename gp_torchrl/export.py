@@ -27,6 +27,7 @@ __all__ = [
     "MAX_DEPTH",
     "MAX_NODES",
     "MAX_TEXT_LENGTH",
+    "RoundedPrinter",
     "TreeParseError",
     "formula_strings",
     "individual_from_dict",
@@ -34,6 +35,12 @@ __all__ = [
     "load_individuals",
     "parse_tree",
     "save_individuals",
+    "simplify_formula",
+    "sympy_div",
+    "sympy_exp",
+    "sympy_if",
+    "sympy_log",
+    "sympy_number",
     "to_string",
     "to_sympy",
 ]
@@ -249,7 +256,7 @@ def parse_tree(text: str, pset: gp.PrimitiveSetTyped) -> gp.PrimitiveTree:
 
 
 # --- sympy ----------------------------------------------------------------------------------------
-def _number(expr) -> float | None:
+def sympy_number(expr) -> float | None:
     """The value of a numeric (symbol-free, real) sympy expression, else None."""
     if not expr.is_number:
         return None
@@ -259,22 +266,25 @@ def _number(expr) -> float | None:
         return None
 
 
-def _sympy_div(a, b):
-    value = _number(b)
+def sympy_div(a, b):
+    """``div`` in sympy: 1.0 where ``b`` is a number within ``DIV_EPS`` of 0, else ``a / b``."""
+    value = sympy_number(b)
     if value is not None and abs(value) <= DIV_EPS:
         return sympy.Float(1.0)
     return a / b
 
 
-def _sympy_log(a):
-    value = _number(a)
+def sympy_log(a):
+    """``log`` in sympy: 0.0 where ``a`` is a number within ``LOG_EPS`` of 0, else ``log(|a|)``."""
+    value = sympy_number(a)
     if value is not None and abs(value) <= LOG_EPS:
         return sympy.Float(0.0)
     return sympy.log(sympy.Abs(a))
 
 
-def _sympy_exp(a):
-    value = _number(a)
+def sympy_exp(a):
+    """``exp`` in sympy, its argument clipped at ``EXP_MAX`` where it is a number."""
+    value = sympy_number(a)
     return sympy.exp(sympy.Float(EXP_MAX) if value is not None and value > EXP_MAX else a)
 
 
@@ -283,7 +293,8 @@ def _sympy_dif(a, b, c):
     return c + (b - c) / (1 + sympy.exp(-a))
 
 
-def _sympy_if(a, b, c):
+def sympy_if(a, b, c):
+    """``if_then_else`` in sympy: ``b`` if ``a`` else ``c`` (folded where ``a`` is known)."""
     if a is sympy.true or b == c:
         return b
     if a is sympy.false:
@@ -296,16 +307,16 @@ _SYMPY_PRIMITIVES: dict[str, Callable] = {
     "add": lambda a, b: a + b,
     "sub": lambda a, b: a - b,
     "mul": lambda a, b: a * b,
-    "div": _sympy_div,
+    "div": sympy_div,
     "sin": sympy.sin,
     "dif": _sympy_dif,
-    "exp": _sympy_exp,
-    "log": _sympy_log,
+    "exp": sympy_exp,
+    "log": sympy_log,
     "gt": sympy.Gt,
     "lt": sympy.Lt,
     "and_": sympy.And,
     "or_": sympy.Or,
-    "if_then_else": _sympy_if,
+    "if_then_else": sympy_if,
 }
 
 
@@ -327,7 +338,7 @@ def _sympy_primitive(node, args):
         raise ValueError(f"primitive {node.name!r} has no sympy form") from None
 
 
-def _simplify(expr):
+def simplify_formula(expr):
     """Cheap, bounded simplification: common factors pulled out of sums, kept if shorter.
 
     ``sympy.simplify`` is not used: it took more than 3 s on some random 8-operation GP-DQN
@@ -342,7 +353,7 @@ def _simplify(expr):
 
 def _tree_sympy(tree: gp.PrimitiveTree, simplify: bool):
     expr = _fold(tree, _sympy_leaf, _sympy_primitive)
-    return _simplify(expr) if simplify else expr
+    return simplify_formula(expr) if simplify else expr
 
 
 def to_sympy(x: gp.PrimitiveTree | Sequence[gp.PrimitiveTree], *, simplify: bool = True):
@@ -365,7 +376,7 @@ def to_sympy(x: gp.PrimitiveTree | Sequence[gp.PrimitiveTree], *, simplify: bool
     return exprs[0] if single else exprs
 
 
-class _RoundedPrinter(StrPrinter):
+class RoundedPrinter(StrPrinter):
     """sympy's str printer with floats rounded to ``digits`` significant digits."""
 
     def __init__(self, digits: int):
@@ -382,7 +393,7 @@ def formula_strings(
     """Readable simplified formulas, one per tree, constants rounded to ``digits`` significant
     digits (e.g. ``3.013*x2 + x3``); for JSON output and reports."""
     trees, _ = _split(individual)
-    printer = _RoundedPrinter(digits)
+    printer = RoundedPrinter(digits)
     strings = []
     for tree in trees:
         try:
@@ -390,6 +401,11 @@ def formula_strings(
         except RecursionError:  # a sympy pathology on deeply nested formulas: show the tree
             strings.append(to_string(tree))
     return strings
+
+
+# The old private names, still imported by lineargp.py until its split: remove then.
+_number, _RoundedPrinter, _simplify = sympy_number, RoundedPrinter, simplify_formula
+_sympy_div, _sympy_exp, _sympy_if, _sympy_log = sympy_div, sympy_exp, sympy_if, sympy_log
 
 
 # --- JSON -----------------------------------------------------------------------------------------

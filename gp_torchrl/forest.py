@@ -12,7 +12,7 @@ accumulates gradients into a buffer ``G`` with ``index_add_``. Letting autograd 
 the gathers would allocate a zero tensor the size of the whole buffer for every gather.
 
 Without gradients on the CPU, forward runs a compiled C++ interpreter of the same trees instead
-(``gp_torchrl._native``: one call per forward, values kept in cache, same semantics); the torch
+(``gp_torchrl.native``: one call per forward, values kept in cache, same semantics); the torch
 path above stays for gradients, other devices, and when the extension cannot be built.
 """
 
@@ -31,7 +31,7 @@ import torch.nn.functional as F
 from deap import gp
 from torch import nn
 
-from gp_torchrl import _native
+from gp_torchrl import native as _native
 from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS, PRIMITIVES
 
 __all__ = ["Forest", "STATE_FORMAT"]
@@ -797,7 +797,7 @@ class Forest(nn.Module):
         n_constants: ``[K]`` number of constants of each individual.
 
     Without gradients (grad mode off, or neither the constants nor the observations require
-    grad) on the CPU, forward runs the compiled evaluator of ``gp_torchrl._native`` (see
+    grad) on the CPU, forward runs the compiled evaluator of ``gp_torchrl.native`` (see
     ``native``); otherwise, or where it cannot be built, the torch program: without gradients
     ``chunk_elements // n_nodes`` observation columns at a time (a cache-sized value buffer), with
     gradients the whole batch at once.

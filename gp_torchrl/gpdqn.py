@@ -38,10 +38,10 @@ from gp_torchrl.config import DQNSettings, ReplaySettings, TargetSettings, from_
 from gp_torchrl.constant_search import constant_search_settings
 from gp_torchrl.envs import (
     EpisodeTracker,
+    LaneAccounts,
     TrackEpisodes,
-    _lane_vector_env,
-    _LaneAccounts,
-    _quota,
+    episode_quota,
+    lane_vector_env,
 )
 from gp_torchrl.evolution import (
     init_population,
@@ -60,6 +60,7 @@ __all__ = [
     "TargetSettings",
     "TrainResult",
     "dqn_settings",
+    "set_fitness",
     "train_population",
 ]
 
@@ -330,12 +331,12 @@ def train_population(
                            diverged=diverged.cpu(), returns=returns.cpu(),
                            trained=forest.individuals)
 
-    vec = _lane_vector_env(env) if direct and torch.device(device).type == "cpu" else None
+    vec = lane_vector_env(env) if direct and torch.device(device).type == "cpu" else None
     on_cpu = env.device is None or env.device.type == "cpu"
     greedy = forest.numpy_forward(n) if vec is not None and on_cpu else None
     if greedy is not None:
         pooled = lanes_per_individual is not None
-        accounts = _LaneAccounts(k, n, _quota(train_episodes, k), idle=pooled)
+        accounts = LaneAccounts(k, n, episode_quota(train_episodes, k), idle=pooled)
 
         def follow_completed() -> None:  # after a step where episodes ended
             eps.copy_(_epsilon(dqn, torch.from_numpy(accounts.completed), train_episodes)[:, None])
@@ -401,7 +402,7 @@ class _LanePool:
     on N fixed lanes. Each individual still trains on exactly its episodes, in start order.
     """
 
-    def __init__(self, accounts: _LaneAccounts, n_lanes: int):
+    def __init__(self, accounts: LaneAccounts, n_lanes: int):
         self.accounts = accounts
         self.k, self.n = accounts.active.shape
         self.lane_slot = np.full(n_lanes, -1, dtype=np.int64)  # flat slot k * N + j, -1 free
@@ -437,7 +438,7 @@ class _LanePool:
         self.lane_slot[lanes] = -1
 
 
-def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: _LaneAccounts, on_episode_end,
+def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_episode_end,
                     learn, k: int, n: int, steps_per_batch: int,
                     pool: _LanePool | None = None) -> None:
     """:func:`train_population`'s steps without the collector: what its rollout does, on the
@@ -447,7 +448,7 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: _LaneAccounts, on_
     ``[K, N, A]``) on the current observations; epsilon-greedy with ``EGreedyModule``'s draws in
     its order (``torch.rand([K, N]) < eps``, then the random actions ``torch.randint``), so the
     torch random stream is the collector's; the step with the paused lanes masked; the numpy
-    accounting (:class:`~gp_torchrl.envs._LaneAccounts`); the transition as a ``[K, N]``
+    accounting (:class:`~gp_torchrl.envs.LaneAccounts`); the transition as a ``[K, N]``
     tensordict of the keys and dtypes the collector gives; a reset of the lanes whose counted
     episode ended and that start another (torchrl resets every lane whose episode ended, and
     all lanes at the start: the lanes it resets and this loop does not are never stepped again
@@ -601,7 +602,7 @@ class GPDQN(Algorithm):
         ):
             ind.phenotype = None if algo.lamarckian else phenotype
             ind.returns = [float(r) for r in returns]
-            _set_fitness(ind, diverged)
+            set_fitness(ind, diverged)
 
     def _reassess(self, survivors: list) -> None:
         """``reassess_episodes`` more greedy episodes for each survivor (not trained), added to
@@ -615,7 +616,7 @@ class GPDQN(Algorithm):
         for ind, returns in zip(survivors, assessment.returns.tolist(), strict=True):
             diverged = ind.fitness.values[0] == DIVERGED_RETURN
             ind.returns = ind.returns + [float(r) for r in returns]
-            _set_fitness(ind, diverged)
+            set_fitness(ind, diverged)
 
     @classmethod
     def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:
@@ -677,11 +678,11 @@ class GPDQN(Algorithm):
         """The constant search (``algo.constant_search``) on the greedy policies of ``pool``,
         after training: a kept mutant is a new individual of the searched constants (not
         diverged); a parent that stays keeps its mark."""
-        self.constant_search.run(pool, lambda ind: _set_fitness(
+        self.constant_search.run(pool, lambda ind: set_fitness(
             ind, ind.fitness.valid and ind.fitness.values[0] == DIVERGED_RETURN))
 
 
-def _set_fitness(ind, diverged: bool) -> None:
+def set_fitness(ind, diverged: bool) -> None:
     """(mean return, complexity); a diverged individual (or a non-finite mean) is marked worst."""
     mean = float(np.mean(ind.returns))
     if diverged or not math.isfinite(mean):

@@ -1056,7 +1056,7 @@ class ProgramBatch(nn.Module):
         pow and mod are left to torch), a CUDA batch, or the compiled evaluator unavailable
         (see :mod:`gp_torchrl._native`). For narrow calls in a loop (an assessment's steps): the
         output array is reused by the next call."""
-        from gp_torchrl import _native
+        from gp_torchrl import native as _native
 
         constants = self.constants
         ops = {ins.op for program in self.effective for ins in program}

@@ -25,7 +25,7 @@ import torch
 from deap import gp
 from tensordict import TensorDictBase
 
-from gp_torchrl.actors import _action_spec, _n_actions
+from gp_torchrl.actors import action_count, leaf_action_spec
 from gp_torchrl.forest import Forest
 from gp_torchrl.primitives import make_pset
 
@@ -95,7 +95,7 @@ def random_forest(
     obs = observation_spec[observation_key] if observation_key in observation_spec.keys() else (
         observation_spec)
     n_inputs = int(obs.shape[-1])
-    n_actions = _n_actions(_action_spec(spec=action_spec))
+    n_actions = action_count(leaf_action_spec(spec=action_spec))
     k = 1 if n_individuals is None else int(n_individuals)
     if k < 1:
         raise ValueError(f"n_individuals must be >= 1, got {n_individuals}")

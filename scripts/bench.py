@@ -27,11 +27,13 @@ Node evaluations: every node of every tree, leaves included, times the number of
 ``gpdqn``: env frames per second of ``train_population`` (learning on: policy, DQN updates,
 target updates) on the project's default GP-DQN config (Hydra ``conf/``, K = evolution.mu,
 N = algo.lanes_per_individual), beside a raw gymnasium ``SyncVectorEnv`` of the same K*N lanes
-stepping random actions, repeats interleaved; then, from separate instrumented runs, where the
-training wall time goes (env, policy, DQN update, replay, setup, gc). ``--train-freq T`` sets
-algo.dqn.train_freq: T env steps per collector batch, then algo.dqn.updates_per_step updates, so
-the update parts fall to about 1/T per env step. Episode lengths (so the number of env steps and
-the share of paused lanes) follow the learning, so frames and steps differ between values of T.
+stepping random actions, repeats interleaved; then, from separate runs under cProfile (the
+standard library's profiler: no function of the code under test is replaced), where the
+training wall time goes, by the files it is spent in (env, policy, DQN update, loop).
+``--train-freq T`` sets algo.dqn.train_freq: T env steps per collector batch, then
+algo.dqn.updates_per_step updates, so the update parts fall to about 1/T per env step. Episode
+lengths (so the number of env steps and the share of paused lanes) follow the learning, so frames
+and steps differ between values of T.
 Exit 0 even when a target FAILs (2 for bad arguments).
 
 Exit status of ``forest``: 0 when everything ran, even if speed targets FAIL; 1 when the Forest
@@ -900,7 +902,7 @@ def gpdqn_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--collector", action="store_true",
                         help="gather the steps with torchrl's Collector, not the direct loop")
     parser.add_argument("--split-runs", type=int, default=None,
-                        help="instrumented runs per env for the time split (default 3, quick 1; "
+                        help="cProfile'd runs per env for the time split (default 3, quick 1; "
                              "0: no split)")
     parser.add_argument("--profile", type=int, default=0, metavar="N",
                         help="also print the top N functions of one cProfile'd run per env")
@@ -1029,278 +1031,132 @@ def _raw_stepper(case: GpdqnCase, seed: int):
     return vec, step
 
 
-class PartTimer:
-    """Exclusive (self) wall time of labelled calls, nested through a stack.
-
-    :meth:`wrap` replaces a class attribute by a timing wrapper (undone by :meth:`restore`);
-    a call's time goes to its label minus the time of the labelled calls nested inside it, so
-    the parts add up to the wall time of the outermost call. ``label`` may be a function of the
-    labels on the stack (None: the call is not timed). Garbage-collector pauses are a part too.
-    """
-
-    def __init__(self):
-        self.self_s: dict[str, float] = {}
-        self.calls: dict[str, int] = {}
-        self.stack: list[list] = []  # [label, start, seconds of nested labelled calls]
-        self._patches: list[tuple[type, str, object, bool]] = []
-        self.spans: dict[str, float] = {}
-        self._span_start: dict[str, float] = {}
-
-    def enter(self, label: str) -> None:
-        self.stack.append([label, time.perf_counter(), 0.0])
-
-    def exit(self) -> None:
-        label, start, nested = self.stack.pop()
-        dt = time.perf_counter() - start
-        self.self_s[label] = self.self_s.get(label, 0.0) + dt - nested
-        self.calls[label] = self.calls.get(label, 0) + 1
-        if self.stack:
-            self.stack[-1][2] += dt
-
-    def labels(self) -> list[str]:
-        return [frame[0] for frame in self.stack]
-
-    def wrap(self, cls: type, attr: str, label, span_start: str | None = None,
-             span_end: str | None = None) -> None:
-        original = cls.__dict__.get(attr)
-        owned = original is not None
-        if original is None:
-            original = getattr(cls, attr)
-        timer = self
-        choose = label if callable(label) else (lambda _stack, label=label: label)
-
-        def timed(*a, **kw):
-            name = choose(timer.labels())
-            if name is None:
-                return original(*a, **kw)
-            if span_start:
-                timer._span_start[span_start] = time.perf_counter()
-            timer.enter(name)
-            try:
-                return original(*a, **kw)
-            finally:
-                timer.exit()
-                if span_end and span_end in timer._span_start:
-                    dt = time.perf_counter() - timer._span_start.pop(span_end)
-                    timer.spans[span_end] = timer.spans.get(span_end, 0.0) + dt
-
-        timed.hooked = getattr(original, "hooked", False)  # torch.optim's step hook marker
-        self._patches.append((cls, attr, cls.__dict__.get(attr), owned))
-        setattr(cls, attr, timed)
-
-    def wrap_iter(self, cls: type, label: str) -> None:
-        """Time each ``next()`` of ``cls.__iter__``'s iterator (a collector's batches)."""
-        original = cls.__iter__
-        timer = self
-
-        def timed_iter(obj):
-            inner = original(obj)
-            try:
-                while True:
-                    timer.enter(label)
-                    try:
-                        item = next(inner)
-                    except StopIteration:
-                        return
-                    finally:
-                        timer.exit()
-                    yield item
-            finally:
-                inner.close()
-
-        self._patches.append((cls, "__iter__", cls.__dict__.get("__iter__"),
-                              "__iter__" in cls.__dict__))
-        cls.__iter__ = timed_iter
-
-    def _gc(self, phase: str, info: dict) -> None:
-        if phase == "start":
-            self.enter("gc")
-        elif self.stack and self.stack[-1][0] == "gc":
-            self.exit()
-
-    def __enter__(self) -> PartTimer:
-        gc.callbacks.append(self._gc)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        gc.callbacks.remove(self._gc)
-        self.restore()
-
-    def restore(self) -> None:
-        while self._patches:
-            cls, attr, original, owned = self._patches.pop()
-            if owned:
-                setattr(cls, attr, original)
-            else:
-                delattr(cls, attr)
-
-
-# (group, part, what it covers); the order of the split table
+# (group, part, path fragments, what it covers); the order of the split table. A function's own
+# time goes to the first part one of whose fragments is in its file's path ("/"-separated);
+# builtins, the standard library and numpy belong to no part: their time goes to their callers.
 GPDQN_PARTS = (
-    ("env", "gym step (simulator)", "_LaneSyncVectorEnv.step: the K*N gymnasium sub-env steps"),
-    ("env", "gym partial reset", "SyncVectorEnv.reset(reset_mask) of the lanes that finished"),
-    ("env", "torchrl env.step", "EnvBase.step minus gym and the tracker: _LaneGymWrapper._step, "
-     "action and obs/reward/done conversion into a tensordict, BatchSizeTransform, the "
-     "TrackEpisodes transform, spec checks"),
-    ("env", "torchrl env.reset", "EnvBase.reset with the '_reset' mask, minus gym"),
-    ("env", "torchrl step_mdp etc.", "EnvBase.step_and_maybe_reset minus env.step and env.reset: "
-     "step_mdp (next root tensordict), done checks"),
-    ("env", "collector overhead", "Collector iteration minus policy and env: carrier updates, "
-     "stacking the batch's train_freq steps, frame counting (calls: batches)"),
-    ("policy", "Forest fwd (policy)", "Forest.forward on [K, N, n] observations, no_grad"),
-    ("policy", "e-greedy fwd", "EGreedyModule.forward (random actions, epsilon mixing)"),
-    ("policy", "policy rest", "TensorDictSequential plumbing, QValueModule argmax, _ActiveLanes"),
-    ("update", "replay sample", "_Replay.sample"),
-    ("update", "DQNLoss fwd (rest)", "DQNLoss.forward minus the parts below: td clone, gather, "
-     "distance loss, priority write, QValueModule"),
-    ("update", "param swap (to_module)", "TensorDict.to_module + its __exit__: functional "
-     "online/target params swapped into the actor"),
-    ("update", "TD(0) target (rest)", "TD0Estimator.value_estimate minus the target Forest call"),
-    ("update", "Forest fwd (loss, online)", "Forest.forward with grad on observations (the "
-     "compiled value buffer, _native.evaluate_rows)"),
-    ("update", "Forest fwd (loss, target)", "Forest.forward of the target params on next obs"),
-    ("update", "backward (autograd rest)", "Tensor.backward minus the Forest's reverse sweep"),
-    ("update", "Forest bwd sweep", "_CompiledForestFunction.backward (the compiled reverse "
-     "sweep; _ForestFunction.backward, the torch one, with Forest.native_grad off)"),
-    ("update", "zero_grad", "Optimizer.zero_grad"),
-    ("update", "grad clip", "_clip_per_individual"),
-    ("update", "Adam step", "Adam.step (with torch.optim's hooks)"),
-    ("update", "target update", "HardUpdate/SoftUpdate.step"),
-    ("update", "update() glue", "the rest of gpdqn's update(): weights, loss reduction, "
-     "isfinite checks, grad masking"),
-    ("loop", "replay add", "_Replay.add / add_step: select keys, weight entry, [K, N, T] batch "
-     "to the buffer's layout"),
-    ("loop", "episode tracker", "_LaneAccounts.update (direct loop) or EpisodeTracker.update "
-     "(collector: every env step, inside env.step, the "
-     "TrackEpisodes transform)"),
-    ("loop", "epsilon schedule", "gpdqn._epsilon: per-individual epsilon from completed episodes "
-     "(recomputed after the steps where an episode ended)"),
-    ("loop", "tensordict reads", "TensorDict __getitem__ in train_population's own code "
-     "(update(): batch['weight'])"),
-    ("loop", "direct loop", "_collect_direct's own work: the compiled greedy policy on numpy "
-     "observations, exploration draws, lane pool gathers, the step's transition tensordict"),
-    ("loop", "lane pool", "_LanePool.assign/release: free lanes to the individuals"),
-    ("loop", "train loop glue", "the rest of train_population's loop (tracking.take, "
-     "buffer.ready, tracker.finished, resuming the collector generator)"),
-    ("setup", "setup: Forest compile", "Forest(...) of the K individuals"),
-    ("setup", "setup: DQNLoss", "DQNLoss(...) + make_value_estimator + target updater"),
-    ("setup", "setup: Collector", "Collector(...): env reset, spec checks, policy probe call"),
-    ("setup", "teardown", "collector.shutdown + forest.write_back"),
-    ("setup", "setup: other", "EGreedyModule, EpisodeTracker, Adam, _Replay construction"),
-    ("other", "gc", "garbage-collector pauses (gc.callbacks)"),
+    ("env", "gym simulators", ("/gymnasium/envs/", "/Box2D/"),
+     "the environments' own code (gymnasium/envs: CartPole, LunarLander's Box2D calls)"),
+    ("env", "gymnasium vector, wrappers", ("/gymnasium/",),
+     "SyncVectorEnv, TimeLimit / order-enforcing / checker wrappers, spaces (sampling, checks)"),
+    ("env", "gp_torchrl lanes", ("/gp_torchrl/envs.py",),
+     "the lane vector env (partial resets, step mask), LaneAccounts / EpisodeTracker, "
+     "TrackEpisodes"),
+    ("env", "torchrl envs", ("/torchrl/envs/",),
+     "EnvBase.step / reset / step_and_maybe_reset, GymWrapper, transforms, step_mdp"),
+    ("env", "torchrl collector", ("/torchrl/collectors/",),
+     "Collector iteration (with --collector; the direct loop does not use it)"),
+    ("policy", "Forest", ("/gp_torchrl/forest.py", "/gp_torchrl/native/"),
+     "Forest forward (policy, loss online and target), the reverse sweep, compile, write-back; "
+     "the compiled evaluator's Python side"),
+    ("policy", "torchrl modules", ("/torchrl/modules/",),
+     "EGreedyModule, QValueModule, actors' plumbing"),
+    ("policy", "gp_torchrl actors", ("/gp_torchrl/actors.py",), "the Forest's TensorDict actors"),
+    ("update", "torchrl objectives", ("/torchrl/objectives/",),
+     "DQNLoss, the TD(0) estimator, HardUpdate / SoftUpdate"),
+    ("update", "torchrl data", ("/torchrl/data/",), "replay buffers, storages, samplers, specs"),
+    ("update", "torch optim", ("/torch/optim/",), "Adam step, zero_grad, optimizer hooks"),
+    ("update", "torch autograd", ("/torch/autograd/", "/torch/_tensor.py"),
+     "Tensor.backward and the autograd Function machinery"),
+    ("loop", "gpdqn", ("/gp_torchrl/gpdqn.py",),
+     "train_population: the direct loop, update(), epsilon schedule, lane pool, replay adapter"),
+    ("loop", "tensordict", ("/tensordict/",), "TensorDict construction, indexing, to_module"),
+    ("loop", "torch (Python)", ("/torch/",), "torch's other Python layers (nn.Module calls, ...)"),
+    ("other", "gp_torchrl (other)", ("/gp_torchrl/",), "the rest of gp_torchrl"),
+    ("other", "other Python", ("",), "any other package (hydra, omegaconf, deap, ...)"),
 )
+STEP_FUNCTION = ("/gp_torchrl/envs.py", "step")  # one call per env step of all lanes
 
 
-def _instrument(timer: PartTimer) -> None:
-    """Wrap the calls that ``train_population`` makes (classes of gymnasium, torchrl, ours)."""
-    from gymnasium.vector import SyncVectorEnv
-    from tensordict import TensorDictBase
-    from tensordict.nn import TensorDictSequential
-    from torchrl.collectors import Collector
-    from torchrl.envs import EnvBase
-    from torchrl.modules import EGreedyModule
-    from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
-    from torchrl.objectives.utils import TargetNetUpdater
-    from torchrl.objectives.value import TD0Estimator
+def _transparent(path: str, stdlib: str) -> bool:
+    """Builtins, the standard library and numpy: their own time goes to their callers."""
+    return path == "~" or path.startswith("<") or path.startswith(stdlib) or "/numpy/" in path
 
-    import gp_torchrl.gpdqn as gpdqn
-    from gp_torchrl import envs, forest
 
-    def forest_label(stack):
-        if "DQNLoss fwd (rest)" in stack:
-            return ("Forest fwd (loss, target)" if "TD(0) target (rest)" in stack
-                    else "Forest fwd (loss, online)")
-        return "Forest fwd (policy)" if "policy rest" in stack else None
+def _part_of(path: str) -> str:
+    return next(part for _g, part, fragments, _w in GPDQN_PARTS
+                if any(f in path for f in fragments))
 
-    timer.wrap(envs._LaneSyncVectorEnv, "step", "gym step (simulator)")
-    timer.wrap(envs._LaneSyncVectorEnv, "reset", "gym partial reset")
-    timer.wrap(EnvBase, "step_and_maybe_reset", "torchrl step_mdp etc.")
-    timer.wrap(EnvBase, "step",
-               lambda s: "torchrl env.step" if s and s[-1] == "torchrl step_mdp etc." else None)
-    timer.wrap(EnvBase, "reset",
-               lambda s: "torchrl env.reset" if s and s[-1] == "torchrl step_mdp etc." else None)
-    timer.wrap_iter(Collector, "collector overhead")
-    timer.wrap(forest.Forest, "forward", forest_label)
-    timer.wrap(forest._ForestFunction, "backward", "Forest bwd sweep")
-    timer.wrap(forest._CompiledForestFunction, "backward", "Forest bwd sweep")
-    timer.wrap(EGreedyModule, "forward",
-               lambda s: "e-greedy fwd" if s and s[-1] == "policy rest" else None)
-    timer.wrap(TensorDictSequential, "forward",
-               lambda s: "policy rest" if s and s[-1] == "collector overhead" else None)
-    timer.wrap(gpdqn._Replay, "sample", "replay sample", span_start="update")
-    timer.wrap(gpdqn._Replay, "add", "replay add")
-    timer.wrap(gpdqn._Replay, "add_step", "replay add")
-    timer.wrap(DQNLoss, "forward", "DQNLoss fwd (rest)")
-    def swap_label(stack):  # (a swap-out, __exit__, calls to_module itself: one call)
-        if "DQNLoss fwd (rest)" in stack and stack[-1] != "param swap (to_module)":
-            return "param swap (to_module)"
-        return None
 
-    timer.wrap(TensorDictBase, "to_module", swap_label)
-    timer.wrap(TensorDictBase, "__exit__", swap_label)
-    timer.wrap(TD0Estimator, "value_estimate", "TD(0) target (rest)")
-    timer.wrap(torch.Tensor, "backward", "backward (autograd rest)")
-    timer.wrap(torch.optim.Optimizer, "zero_grad", "zero_grad")
-    timer.wrap(gpdqn, "_clip_per_individual", "grad clip")
-    timer.wrap(torch.optim.Adam, "step", "Adam step")
-    def outer_update(stack):
-        return None if stack and stack[-1] == "target update" else "target update"
+def profile_parts(stats: dict) -> tuple[dict[str, float], dict[str, int], int]:
+    """{part: own seconds}, {part: Python calls}, env steps, from ``pstats.Stats(...).stats``.
 
-    for cls in (HardUpdate, SoftUpdate, TargetNetUpdater):  # (HardUpdate.step calls super())
-        if "step" in cls.__dict__:
-            timer.wrap(cls, "step", outer_update, span_end="update")
-    timer.wrap(envs.EpisodeTracker, "update", "episode tracker")
-    timer.wrap(envs._LaneAccounts, "update", "episode tracker")
-    timer.wrap(gpdqn, "_collect_direct", "direct loop")
-    timer.wrap(gpdqn._LanePool, "assign", "lane pool")
-    timer.wrap(gpdqn._LanePool, "release", "lane pool")
-    timer.wrap(TensorDictBase, "__getitem__",
-               lambda s: "tensordict reads" if s == ["root"] else None)
-    timer.wrap(gpdqn, "_epsilon", "epsilon schedule")
-    timer.wrap(forest.Forest, "__init__", "setup: Forest compile")
-    timer.wrap(DQNLoss, "__init__", "setup: DQNLoss")
-    timer.wrap(DQNLoss, "make_value_estimator", "setup: DQNLoss")
-    timer.wrap(gpdqn, "_target_updater", "setup: DQNLoss")
-    timer.wrap(Collector, "__init__", "setup: Collector")
-    timer.wrap(Collector, "shutdown", "teardown")
-    timer.wrap(forest.Forest, "write_back", "teardown")
-    for cls in (EGreedyModule, envs.EpisodeTracker, torch.optim.Adam, gpdqn._Replay):
-        timer.wrap(cls, "__init__", lambda s: "setup: other" if s == ["root"] else None)
-    del SyncVectorEnv  # (the lane class overrides step; reset is inherited and wrapped there)
+    Each function's own time (cProfile's ``tottime``) goes to its part; a builtin's, a standard
+    library or numpy function's goes to its callers in proportion to the time it spent called
+    from each (cProfile's per-caller cumulative time), through chains of such functions.
+    """
+    import sysconfig
+
+    stdlib = sysconfig.get_paths()["stdlib"].replace("\\", "/")
+    shares: dict[tuple, dict[str, float]] = {}
+
+    def share(key, seen=()) -> dict[str, float]:  # {part: fraction} of a function's own time
+        if key in shares:
+            return shares[key]
+        path = key[0].replace("\\", "/")
+        if not _transparent(path, stdlib):
+            shares[key] = {_part_of(path): 1.0}
+            return shares[key]
+        callers = {c: v[3] for c, v in stats[key][4].items() if c not in seen and c != key}
+        total = sum(callers.values())
+        if not callers or total <= 0:
+            return {"other Python": 1.0}
+        out: dict[str, float] = {}
+        for caller, ct in callers.items():
+            for part, f in share(caller, (*seen, key)).items():
+                out[part] = out.get(part, 0.0) + f * ct / total
+        if not seen:
+            shares[key] = out
+        return out
+
+    seconds: dict[str, float] = {}
+    calls: dict[str, int] = {}
+    steps = 0
+    for key, (_cc, nc, tt, _ct, _callers) in stats.items():
+        path = key[0].replace("\\", "/")
+        for part, f in share(key).items():
+            seconds[part] = seconds.get(part, 0.0) + f * tt
+        if not _transparent(path, stdlib):
+            part = _part_of(path)
+            calls[part] = calls.get(part, 0) + nc
+        if path.endswith(STEP_FUNCTION[0]) and key[2] == STEP_FUNCTION[1]:
+            steps += nc
+    return seconds, calls, steps
 
 
 def _gpdqn_split(case: GpdqnCase, seed: int, runs: int):
-    """Instrumented runs: {part: seconds per run}, calls per run, env steps per run, walls."""
+    """Profiled runs (cProfile): {part: seconds per run}, calls per run, env steps per run,
+    walls, garbage-collector seconds per run (``gc.callbacks``; inside the parts' times)."""
+    import cProfile
+    import pstats
+
     totals: dict[str, float] = {}
     calls: dict[str, float] = {}
-    walls, steps = [], []
+    walls, steps, gc_s = [], [], []
     for _ in range(runs):
-        with PartTimer() as timer:
-            _instrument(timer)
-            timer.enter("root")
-            try:
-                result, _ = _gpdqn_train(case, seed)
-            finally:
-                timer.exit()
-        wall = sum(timer.self_s.values())
-        walls.append(wall)
-        steps.append(timer.calls.get("gym step (simulator)", 0))
-        parts = dict(timer.self_s)
-        # update(): from replay sample to target update; its own code is in the root's time
-        span = timer.spans.get("update", 0.0)
-        inner = sum(v for p, v in parts.items()
-                    if p in {name for g, name, _ in GPDQN_PARTS if g == "update"})
-        glue = max(0.0, span - inner)
-        parts["update() glue"] = glue
-        # update()'s own code runs inside the loop that calls it: the direct loop, or the root
-        caller = "direct loop" if parts.get("direct loop") else "root"
-        parts[caller] = parts.get(caller, 0.0) - glue
-        parts["train loop glue"] = parts.pop("root", 0.0)
-        for p, v in parts.items():
+        pauses = []
+
+        def on_gc(phase, _info, pauses=pauses):
+            pauses.append((phase, time.perf_counter()))
+
+        gc.callbacks.append(on_gc)
+        profiler = cProfile.Profile()
+        t0 = time.perf_counter()
+        try:
+            profiler.enable()
+            result, _ = _gpdqn_train(case, seed)
+        finally:
+            profiler.disable()
+            gc.callbacks.remove(on_gc)
+        walls.append(time.perf_counter() - t0)
+        gc_s.append(sum(b[1] - a[1] for a, b in zip(pauses[::2], pauses[1::2], strict=False)))
+        seconds, n_calls, n_steps = profile_parts(pstats.Stats(profiler).stats)
+        steps.append(n_steps)
+        for p, v in seconds.items():
             totals[p] = totals.get(p, 0.0) + v / runs
-        for p, c in timer.calls.items():
+        for p, c in n_calls.items():
             calls[p] = calls.get(p, 0) + c / runs
-    return totals, calls, steps, walls, result
+    return totals, calls, steps, walls, statistics.median(gc_s), result
 
 
 def _gpdqn_profile(case: GpdqnCase, seed: int, top: int) -> None:
@@ -1317,7 +1173,7 @@ def _gpdqn_profile(case: GpdqnCase, seed: int, top: int) -> None:
 
 
 def _gpdqn_measure(name: str, args, split_runs: int, raw_time: float, notes: list[str]):
-    """One env: interleaved timed repeats (GP-DQN, raw), then the instrumented split runs."""
+    """One env: interleaved timed repeats (GP-DQN, raw), then the profiled split runs."""
     case = _gpdqn_case(name, args)
     notes.extend(case.notes)
     lanes = case.lanes
@@ -1405,41 +1261,38 @@ def bench_gpdqn(args) -> int:
         )
         if split is None:  # --split-runs 0
             continue
-        parts, calls, steps, walls, _ = split
+        parts, calls, steps, walls, gc_s, _ = split
         n_steps = statistics.median(steps)
         wall = statistics.median(walls)
         used = statistics.median(frames) / (n_steps * lanes) if n_steps else float("nan")
         print(
-            f"time split ({len(walls)} instrumented run(s), {fmt_time(wall)} wall, "
-            f"{(wall / gp_t.median - 1):+.0%} vs uninstrumented): {n_steps:,.0f} env steps of "
+            f"time split ({len(walls)} cProfile'd run(s), {fmt_time(wall)} wall, "
+            f"{(wall / gp_t.median - 1):+.0%} vs unprofiled): {n_steps:,.0f} env steps of "
             f"{lanes} lanes, {used:.0%} of lane-steps counted (the rest: lanes paused once "
             f"their individual has its episodes); per step {fmt_time(wall / max(n_steps, 1))} "
             f"in all, raw stepping of all {lanes} lanes {fmt_time(raw_t.median)}"
         )
         total = sum(parts.values())
         rows, group_s = [], {}
-        for group, part, _what in GPDQN_PARTS:
+        for group, part, _fragments, _what in GPDQN_PARTS:
             s = parts.get(part, 0.0)
             group_s[group] = group_s.get(group, 0.0) + s
             c = calls.get(part, 0)
             rows.append([group, part, f"{c:,.0f}", fmt_time(s), fmt_time(s / c) if c else "-",
                          fmt_time(s / n_steps) if n_steps else "-", f"{s / total:.1%}"])
-        extra = sorted(set(parts) - {p for _, p, _ in GPDQN_PARTS})
-        for part in extra:  # labels not in the table (should not happen)
-            share = f"{parts[part] / total:.1%}"
-            rows.append(["?", part, "", fmt_time(parts[part]), "", "", share])
         print_table(["group", "part", "calls", "time/run", "per call", "per env step", "share"],
                     rows)
-        print("groups: " + ", ".join(f"{g} {s / total:.1%}" for g, s in group_s.items()))
+        print("groups: " + ", ".join(f"{g} {s / total:.1%}" for g, s in group_s.items())
+              + f"; garbage collection {fmt_time(gc_s)} per run, inside the parts")
         target = GPDQN_TARGETS.get(case.env_id)
         if target is not None and n_steps:
             per_step = statistics.median(frames) / n_steps
             budget = per_step / (target * raw_rate)
-            sim = (parts.get("gym step (simulator)", 0.0)
-                   + parts.get("gym partial reset", 0.0)) / n_steps
+            sim = (parts.get("gym simulators", 0.0)
+                   + parts.get("gymnasium vector, wrappers", 0.0)) / n_steps
             print(
                 f"budget: {target:g}x of raw needs <= {fmt_time(budget)} per env step at this "
-                f"run's {per_step:.1f} counted frames per step; gym (step + partial reset) "
+                f"run's {per_step:.1f} counted frames per step; gym (simulators, vector env) "
                 f"takes {fmt_time(sim)} of it, leaving {fmt_time(budget - sim)} for everything "
                 f"else, which takes {fmt_time(total / n_steps - sim)} now "
                 f"({(total / n_steps - sim) / max(budget - sim, 1e-9):.1f}x over)"
@@ -1450,7 +1303,10 @@ def bench_gpdqn(args) -> int:
             )
 
     print()
-    for _group, part, what in GPDQN_PARTS:
+    print("- parts: each function's own time (cProfile tottime) by the file it is in; builtins, "
+          "the standard library and numpy count for their callers; calls: Python calls in the "
+          "part's files")
+    for _group, part, _fragments, what in GPDQN_PARTS:
         print(f"- {part}: {what}")
     for note in notes:
         print(f"- {note}")

@@ -13,7 +13,7 @@ from gp_torchrl import Forest, make_policy_actor, make_pset, parse_tree
 from gp_torchrl.envs import (
     Assessment,
     EpisodeTracker,
-    _LaneAccounts,
+    LaneAccounts,
     assess,
     lane_seeds,
     make_lanes,
@@ -221,7 +221,7 @@ def test_tracker_exact_quota(n_lanes):
     counted = batched.update_rollout(rewards.permute(1, 2, 0), dones.permute(1, 2, 0))
     assert counted.shape == (k, n_lanes, 200) and int(counted.sum()) == frames
     assert torch.equal(batched.returns.nan_to_num(-99), tracker.returns.nan_to_num(-99))
-    accounts = _LaneAccounts(k, n_lanes, quota.numpy())  # the direct loop's numpy twin
+    accounts = LaneAccounts(k, n_lanes, quota.numpy())  # the direct loop's numpy twin
     for t in range(steps):
         restart = accounts.update(rewards[t].numpy(), dones[t].numpy())
         if restart is not None:  # the lanes that start another episode: ended and under quota

@@ -24,7 +24,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from torch.func import functional_call
 
-from gp_torchrl import _native
+from gp_torchrl import native as _native
 from gp_torchrl.forest import Forest
 from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS, PRIMITIVES, make_pset
 
@@ -1010,7 +1010,7 @@ def test_deepcopy_is_independent(small_forest):
     torch.testing.assert_close(call(forest, X), call(clone, X), rtol=0, atol=0)
 
 
-# --- 7. the compiled no-grad evaluator (gp_torchrl._native) ---------------------------------
+# --- 7. the compiled no-grad evaluator (gp_torchrl.native) ---------------------------------
 def _same(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Elementwise bitwise-equal values (NaN equal to NaN)."""
     return (a == b) | (torch.isnan(a) & torch.isnan(b))

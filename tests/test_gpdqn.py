@@ -496,10 +496,10 @@ def test_train_freq_must_be_a_positive_integer():
 def test_lane_pool_gives_free_lanes_to_the_individuals_with_the_most_episodes_to_start():
     import numpy as np
 
-    from gp_torchrl.envs import _LaneAccounts
+    from gp_torchrl.envs import LaneAccounts
     from gp_torchrl.gpdqn import _LanePool
 
-    accounts = _LaneAccounts(3, 3, np.array([5, 2, 3]), idle=True)
+    accounts = LaneAccounts(3, 3, np.array([5, 2, 3]), idle=True)
     assert accounts.n_active == 0
     pool = _LanePool(accounts, 4)
     started = pool.assign(np.arange(4))

@@ -265,7 +265,7 @@ def test_numpy_forward_gives_forwards_outputs_bit_for_bit(threshold, dtype):
     register limit) with edge observations and constants: the very outputs of forward, NaN and
     infinities included; its output array is reused; wrong shapes raise; programs with an op
     it leaves to torch (sin) give None."""
-    from gp_torchrl import _native
+    from gp_torchrl import native as _native
     from gp_torchrl.lineargp import NATIVE_LGP_OPS
 
     assert _native.load() is not None, _native._state["error"]  # CI has g++: never skip

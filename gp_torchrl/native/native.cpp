@@ -1,5 +1,5 @@
-// The compiled evaluators of gp_torchrl (see gp_torchrl/_native.py, which builds this file with
-// torch.utils.cpp_extension.load at first use and documents the semantics and roundings):
+// The compiled evaluators of gp_torchrl (see gp_torchrl/native/__init__.py, which builds this file
+// with torch.utils.cpp_extension.load at first use and documents the semantics and roundings):
 // the Forest's postfix interpreter (evaluate, evaluate_rows) and its reverse sweep (sweep),
 // and the Linear GP register-program interpreter (evaluate_lgp).
 #include <Python.h>
@@ -587,12 +587,12 @@ PyObject* evaluate_rows(PyObject*, PyObject* args) {
 }
 
 PyMethodDef methods[] = {
-  {"evaluate", evaluate, METH_VARARGS, "Run a compiled forest program (see gp_torchrl._native)."},
+  {"evaluate", evaluate, METH_VARARGS, "Run a compiled forest program (see gp_torchrl.native)."},
   {"evaluate_lgp", evaluate_lgp, METH_VARARGS,
-   "Run Linear GP register programs (see gp_torchrl._native)."},
-  {"sweep", sweep_grads, METH_VARARGS, "The Forest's reverse sweep (gp_torchrl._native)."},
+   "Run Linear GP register programs (see gp_torchrl.native)."},
+  {"sweep", sweep_grads, METH_VARARGS, "The Forest's reverse sweep (gp_torchrl.native)."},
   {"evaluate_rows", evaluate_rows, METH_VARARGS,
-   "The Forest's value buffer, as the torch program's (gp_torchrl._native)."},
+   "The Forest's value buffer, as the torch program's (gp_torchrl.native)."},
   {nullptr, nullptr, 0, nullptr},
 };
 

@@ -25,7 +25,7 @@ The same module holds a plain interpreter of Linear GP register programs (``eval
 the ops whose IEEE results are exact (+, -, *, protected /, the comparisons, ifneg and the
 branches), so it gives ``ProgramBatch``'s torch outputs bit for bit.
 
-The C++ is ``gp_torchrl/native/native.cpp`` (package data), compiled with
+The C++ is ``native.cpp`` beside this ``__init__.py`` (package data), compiled with
 ``torch.utils.cpp_extension.load`` at first use (1.5-3 s on this project's machines: the source
 includes only ``Python.h``, no torch headers; it links libtorch_cpu for VML and SLEEF) and
 cached by torch in its extensions folder (default ``~/.cache/torch_extensions``, or
@@ -66,8 +66,8 @@ NATIVE_OPS = (
 )  # fmt: skip
 """Instruction codes (the index in this tuple), the same order as the C++ enum of ``native.cpp``."""
 
-SOURCE_PATH = Path(__file__).resolve().parent / "native" / "native.cpp"
-"""The C++ source of the compiled evaluators (package data, beside this module)."""
+SOURCE_PATH = Path(__file__).resolve().parent / "native.cpp"
+"""The C++ source of the compiled evaluators (package data of this package)."""
 
 
 _lock = threading.Lock()
