@@ -10,7 +10,6 @@ import builtins
 import json
 import subprocess
 import sys
-import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -40,14 +39,12 @@ BAD_TRAIN_INPUT = {
 
 def run_table(base: Path, cases: dict, command) -> dict:
     """``command(folder, case)`` for every case, two at a time (each in its own empty folder):
-    {case: (folder, completed process, seconds)}."""
+    {case: (folder, completed process)}."""
     def one(item):
         index, case = item
         folder = base / f"case{index}"
         folder.mkdir()
-        start = time.monotonic()
-        done = command(folder, case)
-        return case, (folder, done, time.monotonic() - start)
+        return case, (folder, command(folder, case))
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         return dict(pool.map(one, enumerate(cases)))
@@ -66,7 +63,7 @@ def train_table(tmp_path_factory):
 @pytest.mark.parametrize("case", list(BAD_TRAIN_INPUT))
 def test_bad_input_to_train_fails_fast_in_one_line_and_leaves_no_run_folder(case, train_table):
     expected = BAD_TRAIN_INPUT[case][1]
-    folder, done, _ = train_table[case]
+    folder, done = train_table[case]
     if isinstance(expected, tuple):  # refused by Hydra, before any code of ours
         assert done.returncode != 0 and "Traceback" not in done.stderr, done.stderr[-3000:]
         assert expected[1] in done.stderr, done.stderr[-3000:]
@@ -111,18 +108,18 @@ def evaluate_table(tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.parametrize("case", list(BAD_SAVED_FILES))
 def test_bad_saved_file_is_refused_in_one_line_without_being_evaluated(case, evaluate_table):
-    folder, done, seconds = evaluate_table[case]
+    folder, done = evaluate_table[case]  # (evaluate's timeout: a hang guard)
     assert not (folder / MARKER).exists()
     assert_one_line_error(done, BAD_SAVED_FILES[case][1])
-    assert seconds < 60  # the process start (torch, gymnasium) is most of it
+    assert "episodes (seed" not in done.stdout  # refused before any episode ran
 
 
 @pytest.mark.slow
 def test_evaluate_measures_a_good_saved_file(evaluate_table):
     """The control of the table above: the same command on a good entry works."""
-    _, done, _ = evaluate_table["good"]
+    _, done = evaluate_table["good"]
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "2 episodes" in done.stdout
+    assert "2 episodes (seed" in done.stdout
 
 
 # --- 2. no eval / exec / unpickling ---------------------------------------------------------------

@@ -6,7 +6,6 @@ import builtins
 import json
 import random
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -254,6 +253,29 @@ def _balanced(depth: int) -> str:
     return "x0" if depth == 0 else f"add({_balanced(depth - 1)}, {_balanced(depth - 1)})"
 
 
+def calls_made(fn) -> int:
+    """How many Python and C function calls ``fn()`` makes (``sys.setprofile``): a measure of
+    its work that does not depend on the machine's speed or load."""
+    count = [0]
+
+    def profile(_frame, event, _arg):
+        if event in ("call", "c_call"):
+            count[0] += 1
+
+    previous = sys.getprofile()
+    sys.setprofile(profile)
+    try:
+        fn()
+    finally:
+        sys.setprofile(previous)
+    return count[0]
+
+
+def test_calls_made_counts_the_work():
+    assert calls_made(lambda: None) < 5
+    assert calls_made(lambda: [abs(i) for i in range(1000)]) >= 1000
+
+
 def test_size_limits():
     chain = "sin(" * MAX_DEPTH + "x0" + ")" * MAX_DEPTH
     assert len(parse_tree(chain, GPDQN)) == MAX_DEPTH + 1
@@ -267,10 +289,12 @@ def test_size_limits():
         parse_tree(_balanced(13), GPDQN)
     with pytest.raises(TreeParseError, match="characters"):
         parse_tree(" " * MAX_TEXT_LENGTH + "x0", GPDQN)
-    start = time.perf_counter()
-    with pytest.raises(TreeParseError):
-        parse_tree("9" * (MAX_TEXT_LENGTH - 1) + "*", GPDQN)
-    assert time.perf_counter() - start < 0.5
+    def longest_number():
+        with pytest.raises(TreeParseError, match="not a finite float"):
+            parse_tree("9" * (MAX_TEXT_LENGTH - 1) + "*", GPDQN)
+
+    # one token, one float(): no scan per character (that would be 100,000 calls and more)
+    assert calls_made(longest_number) < 1_000
 
 
 # --- files ----------------------------------------------------------------------------------------
@@ -444,13 +468,14 @@ def test_to_sympy_matches_compile():
 
 
 def test_to_sympy_is_cheap_on_deep_trees():
+    # bounded work per node: the formulas of these trees take 500 to 4,100 function calls per
+    # node; sympy.simplify on the first of them did not end within 10 minutes
     for name in ("gpdqn", "small"):
         random.seed(5)
         for _ in range(5):
             tree = gp.PrimitiveTree(gp.genFull(PSETS[name], 6, 6))
-            start = time.perf_counter()
-            formula_strings([tree])
-            assert time.perf_counter() - start < 5.0, str(tree)
+            calls = calls_made(lambda tree=tree: formula_strings([tree]))
+            assert calls <= 20_000 * len(tree), (calls, str(tree))
 
 
 # --- fuzzing --------------------------------------------------------------------------------------
@@ -465,14 +490,10 @@ def _parse_or_reject(text: str, pset) -> None:
             assert tree[0].ret == pset.ret and len(tree) == len(tree[: tree.searchSubtree(0).stop])
             assert_same_tree(parse_tree(to_string(tree), pset), tree)
 
-    # no blow-up: under 0.1 s in at least one of three tries (a pause of the shared machine,
-    # seen once at 0.23 s, hits one try; a slow parse is slow every time)
-    for _ in range(3):
-        start = time.perf_counter()
-        check()
-        if time.perf_counter() - start < 0.1:
-            return
-    raise AssertionError(f"parsing {text!r} took 0.1 s or more three times")
+    # no blow-up: work linear in the text (at most 39 calls per character seen, with the
+    # round trip through to_string)
+    calls = calls_made(check)
+    assert calls <= 200 + 100 * len(text), f"parsing {text!r} made {calls} calls"
 
 
 @pytest.mark.slow

@@ -316,11 +316,11 @@ def test_a_checkpoint_is_parsed_never_evaluated(reference, tmp_path):
     checkpoint = json.loads(path.read_text())
     checkpoint["population"][0]["trees"][0] = f"__import__('os').system('touch {marker}')"
     path.write_text(json.dumps(checkpoint))
-    start = time.monotonic()
-    done = train(run_dir, GPDQN_RUN, ok=False, timeout=120)
+    before = result_bytes(run_dir)
+    done = train(run_dir, GPDQN_RUN, ok=False, timeout=120)  # (the timeout: a hang guard)
     assert not marker.exists()
-    assert time.monotonic() - start < 60
     assert_one_line_error(done, "__import__")
+    assert result_bytes(run_dir) == before  # refused before any generation ran
 
 
 # --- 2. determinism -------------------------------------------------------------------------------
