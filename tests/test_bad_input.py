@@ -135,10 +135,10 @@ FORBIDDEN = {
 # (file, what) -> why it is allowed. The package itself needs none.
 ALLOWED = {
     # a speed baseline: DEAP's own compile of trees the benchmark generated, never loaded ones
-    ("scripts/bench.py", "deap.gp.compile"),
+    ("scripts/benchmarks/naive.py", "deap.gp.compile"),
 }
 SCANNED = sorted(
-    [*ROOT.glob("gp_torchrl/**/*.py"), *ROOT.glob("scripts/*.py")], key=lambda p: str(p)
+    [*ROOT.glob("gp_torchrl/**/*.py"), *ROOT.glob("scripts/**/*.py")], key=lambda p: str(p)
 )
 
 

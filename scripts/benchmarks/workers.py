@@ -177,7 +177,8 @@ def _bench_case(name: str, args, workers: list[int]) -> tuple[list, list[str]]:
 
 
 def main(args) -> int:
-    from bench import print_table
+    """Frames/s of a GP-DQN generation and a Tree GP assessment round on W env workers."""
+    from benchmarks.timing import print_table
 
     torch.set_num_threads(1)
     try:
