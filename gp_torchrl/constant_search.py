@@ -36,7 +36,7 @@ class ConstantSearch:
     time, changed by the algorithm's mutation; or, a share ``insert_rate`` of the other times,
     with a new constant term: for trees ``add(s, c)`` or ``mul(s, c)`` put in place of a random
     subtree ``s`` (:func:`~gp_torchrl.evolution.insert_linear`), for Linear GP an instruction
-    ``r = x + c`` or ``r = x * c`` (:func:`~gp_torchrl.lineargp.insert_input_term`), c a new
+    ``r = x + c`` or ``r = x * c`` (:func:`~gp_torchrl.linear.mutation.insert_input_term`), c a new
     constant; or, a share ``shrink_rate`` of the remaining times, made smaller: for trees by
     DEAP's ``gp.mutShrink``, for Linear GP by deleting an effective instruction, so that ties
     also let complexity fall.

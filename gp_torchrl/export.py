@@ -392,6 +392,13 @@ def formula_strings(
     return strings
 
 
+# Public names of the sympy helpers, for Linear GP's formulas (gp_torchrl.linear.export).
+number = _number
+sympy_div, sympy_exp, sympy_if, sympy_log = _sympy_div, _sympy_exp, _sympy_if, _sympy_log
+simplify = _simplify
+RoundedPrinter = _RoundedPrinter
+
+
 # --- JSON -----------------------------------------------------------------------------------------
 _RESERVED = ("trees", "complexity", "formula")
 

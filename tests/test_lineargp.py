@@ -22,8 +22,8 @@ import sympy
 import torch
 from deap import algorithms
 
-from gp_torchrl import lineargp
 from gp_torchrl.actors import ArgmaxAction
+from gp_torchrl.linear import mutation as lgp_mutation
 from gp_torchrl.lineargp import (
     MAX_FORMULA_NODES,
     MAX_PROGRAM_LENGTH,
@@ -447,13 +447,13 @@ def test_deletion_twice_as_likely_as_insertion(monkeypatch, exclusive):
     exactly one per call."""
     counts = {"delete": 0, "insert": 0, "swap": 0, "modify": 0}
     for name in counts:
-        original = getattr(lineargp, f"_mut_{name}")
+        original = getattr(lgp_mutation, f"_mut_{name}")
 
         def counting(*args, _name=name, _original=original, **kwargs):
             counts[_name] += 1
             return _original(*args, **kwargs)
 
-        monkeypatch.setattr(lineargp, f"_mut_{name}", counting)
+        monkeypatch.setattr(lgp_mutation, f"_mut_{name}", counting)
     spec = make_spec(4, 2, ops="extended", max_length=40)
     random.seed(99)
     prog = random_program(spec, 20, 20)
