@@ -5,9 +5,10 @@ touches an environment goes through it and reseeds the lanes from the run seed a
 counter (:meth:`RunContext.next_seed`), so a run resumed from a checkpoint replays exactly what
 an uninterrupted one would (the counter is part of the checkpoint).
 
-:class:`Algorithm` is the interface ``experiment.run`` drives, one generation at a time; its
-default methods are those of tree individuals (``evolution.Individual``): JSON entries, the
-checkpoint form, and the greedy policy used for the final re-measurement.
+:class:`Algorithm` is the interface ``experiment.run`` drives, one generation at a time. What
+depends on the representation of an individual (the batched module, variation, smaller variants,
+identity, complexity, JSON entries and the checkpoint form) is its genome's, ``self.genome``
+(:class:`~gp_torchrl.genome.Genome`: trees or register programs); the rest is written once here.
 """
 
 from __future__ import annotations
@@ -18,16 +19,13 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
-from deap import gp
 from omegaconf import DictConfig
 from torchrl.envs import EnvBase
 
 from gp_torchrl.actors import make_policy_actor
 from gp_torchrl.constant_search import ConstantSearch, constant_search_settings
 from gp_torchrl.envs import Assessment, assess, make_lanes, reseed
-from gp_torchrl.evolution import Individual, insert_linear, perturb_constants
-from gp_torchrl.export import individual_to_dict, parse_tree, to_string
-from gp_torchrl.forest import Forest
+from gp_torchrl.genome import Genome
 
 __all__ = ["DIVERGED_RETURN", "Algorithm", "RunContext", "SEED_CALLS"]
 
@@ -97,13 +95,16 @@ class RunContext:
 
 
 class Algorithm:
-    """One algorithm of a run. Subclasses set ``name`` and implement :meth:`initial_population`
-    and :meth:`next_generation`; the rest has tree-individual defaults (``self.pset``)."""
+    """One algorithm of a run. Subclasses set ``name`` and ``self.genome`` (the
+    :class:`~gp_torchrl.genome.Genome` of their individuals) and implement
+    :meth:`initial_population` and :meth:`next_generation`."""
 
     name = ""
-    pset = None
-    primitives: Sequence[str] = ()
-    perturb_constants = staticmethod(perturb_constants)  # of an individual, in place
+    genome: Genome
+    # the keys of the genome's checkpoint form (its ``state_keys``, ``state_required``), on the
+    # class: ``experiment`` checks a checkpoint before it builds the algorithm
+    state_keys: tuple[str, ...] = ()
+    state_required: tuple[str, ...] = ()
 
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         self.cfg, self.ctx = cfg, ctx
@@ -132,53 +133,30 @@ class Algorithm:
         return max(population, key=lambda ind: (ind.fitness.values[0], -ind.fitness.values[1]))
 
     def perturbed(self, ind):
-        """For the constant search (``algo.constant_search``): a new individual, the assessed
-        trees of ``ind`` with their constants changed (or, with probability ``mutation_rate``,
-        changed by the algorithm's mutation, or else, with probability ``insert_rate``, by
-        :meth:`insert_term`, or else, with probability ``shrink_rate``, by :meth:`shrink`), or
-        None when that cannot change it."""
-        search = self.constant_search.settings
-        mutant = Individual(gp.PrimitiveTree(list(tree)) for tree in ind.assessed_trees)
-        return self._perturb(mutant, search)
+        """For the constant search (``algo.constant_search``): a new individual, what was
+        assessed of ``ind`` with its constants changed (or, with probability ``mutation_rate``,
+        changed by the genome's mutation, or else, with probability ``insert_rate``, by its
+        ``insert_term``, or else, with probability ``shrink_rate``, by its ``shrink``), or None
+        when that cannot change it."""
+        return self._perturb(self.genome.assessed_copy(ind), self.constant_search.settings)
 
     def _perturb(self, mutant, search):
         """``mutant`` (a fresh copy) changed in place for :meth:`perturbed`, or None."""
+        genome = self.genome
         if search.mutation_rate > 0 and random.random() < search.mutation_rate:
-            (mutant,) = self.toolbox.mutate(mutant)
-            return mutant
-        if search.insert_rate > 0 and random.random() < search.insert_rate and self.insert_term(
-                mutant):
+            return genome.mutate(mutant)
+        if search.insert_rate > 0 and random.random() < search.insert_rate and \
+                genome.insert_term(mutant):
             if search.insert_grid:
-                mutant.grid = self.insert_grid(mutant, search.insert_grid)
+                mutant.grid = genome.insert_grid(mutant, search.insert_grid)
             return mutant
-        if search.shrink_rate > 0 and random.random() < search.shrink_rate and self.shrink(
+        if search.shrink_rate > 0 and random.random() < search.shrink_rate and genome.shrink(
                 mutant):
             return mutant
-        if not self.perturb_constants(mutant, rate=search.rate, log_sigma=search.log_sigma,
-                                      sigma=search.sigma):
+        if not genome.perturb_constants(mutant, rate=search.rate, log_sigma=search.log_sigma,
+                                        sigma=search.sigma):
             return None
         return mutant
-
-    def insert_term(self, mutant) -> bool:
-        """For the constant search's ``insert_rate``: a new constant term in ``mutant``, in
-        place (trees: :func:`~gp_torchrl.evolution.insert_linear`); False when none fits."""
-        return insert_linear(mutant, self.pset, height_limit=self.cfg.evolution.height_limit)
-
-    def insert_grid(self, mutant, n: int) -> list:
-        """For ``insert_grid``: ``n`` copies of a mutant :meth:`insert_term` made, its new
-        constant at ``n`` evenly spaced values of the insertion's range (Linear GP only)."""
-        raise NotImplementedError(f"{self.name}: insert_grid is not implemented (Linear GP has it)")
-
-    def shrink(self, mutant) -> bool:
-        """For the constant search's ``shrink_rate``: DEAP's ``gp.mutShrink`` (a branch replaced
-        by one of its arguments, never the root) on a random tree of ``mutant`` that it can
-        shrink, in place; False when none can be."""
-        for a in random.sample(range(len(mutant)), len(mutant)):
-            before = list(mutant[a])
-            gp.mutShrink(mutant[a])
-            if list(mutant[a]) != before:
-                return True
-        return False
 
     # --- the final validation (``final_validation``) ---
     def final_candidate(self, ind) -> bool:
@@ -216,27 +194,9 @@ class Algorithm:
 
     # --- the final pruning (``final_prune``) ---
     def smaller_variants(self, ind) -> list:
-        """Every individual one edit smaller than ``ind``: in one of its (assessed) trees one
-        node replaced by one of its arguments of the node's type (the root too), each distinct
-        variant once."""
-        variants, seen = [], {self.key(ind)}
-        trees = [gp.PrimitiveTree(list(tree)) for tree in ind.assessed_trees]
-        for a, tree in enumerate(trees):
-            for i, node in enumerate(tree):
-                end = tree.searchSubtree(i).stop
-                child = i + 1
-                for arg_type in getattr(node, "args", ()):
-                    child_end = tree.searchSubtree(child).stop
-                    if arg_type == node.ret:
-                        new = tree[:i] + tree[child:child_end] + tree[end:]
-                        variant = Individual(
-                            gp.PrimitiveTree(new) if b == a else gp.PrimitiveTree(list(other))
-                            for b, other in enumerate(trees))
-                        if self.key(variant) not in seen:
-                            seen.add(self.key(variant))
-                            variants.append(variant)
-                    child = child_end
-        return variants
+        """Every individual one edit smaller than ``ind`` (the genome's), each distinct one
+        once."""
+        return self.genome.smaller_variants(ind)
 
     def prune(self, ind, episodes: int, max_steps: int):
         """``ind`` made smaller while its greedy policy does not lose return: each step, it and
@@ -253,7 +213,7 @@ class Algorithm:
             results = self._assess_paired([current, *variants], episodes)
             self.ctx.close((1 + len(variants), episodes))  # a shape per step: not kept
             mine = float(np.mean(results[0]))
-            kept = [(variant.complexity, -float(np.mean(returns)), k)
+            kept = [(self.genome.complexity(variant), -float(np.mean(returns)), k)
                     for k, (variant, returns) in enumerate(zip(variants, results[1:],
                                                               strict=True))
                     if np.mean(returns) >= mine]
@@ -273,10 +233,9 @@ class Algorithm:
         return [[float(r) for r in row] for row in result.returns.tolist()]
 
     def policy(self, individuals: Sequence):
-        """A greedy actor for ``individuals`` (reads ``"observation"`` ``[K, N, n]``)."""
-        forest = Forest([ind.assessed_trees for ind in individuals], self.pset,
-                        device=self.ctx.device)
-        return make_policy_actor(forest)
+        """A greedy actor for ``individuals`` (reads ``"observation"`` ``[K, N, n]``): the
+        argmax of the genome's batched module."""
+        return make_policy_actor(self.genome.compile(individuals, device=self.ctx.device))
 
     # --- state beyond the population (e.g. a dataset), and best.json's extras ---
     def checkpoint_state(self, out_dir, generation: int) -> dict | None:
@@ -295,19 +254,18 @@ class Algorithm:
         """Entries best.json adds (after its fresh episodes, seen by :meth:`final_recorder`)."""
         return {}
 
-    # --- files ---
+    # --- files (the genome's forms) ---
     def key(self, ind) -> tuple:
         """What makes two individuals the same entry of ``pareto.json``."""
-        return tuple(to_string(ind.assessed_trees))
+        return self.genome.key(ind)
 
     def entry(self, ind, **extra) -> dict:
         """The JSON entry of ``pareto.json`` / ``best.json`` (docs/design.md schema)."""
         returns = ind.returns
-        return individual_to_dict(
-            ind.assessed_trees,
+        return self.genome.to_entry(
+            ind,
             env=self.ctx.env_id,
             algo=self.name,
-            primitives=list(self.primitives),
             return_mean=float(np.mean(returns)) if returns else math.nan,
             return_std=float(np.std(returns)) if returns else math.nan,
             episodes=len(returns),
@@ -315,32 +273,13 @@ class Algorithm:
         )
 
     def save(self, ind) -> dict:
-        """The checkpoint form of an individual (exact: constants as ``repr`` floats)."""
-        return {
-            "trees": to_string(ind),
-            "fitness": list(ind.fitness.values),
-            "returns": list(ind.returns),
-            "phenotype": None if ind.phenotype is None else to_string(ind.phenotype),
-        }
-
-    # the keys of :meth:`save`'s dict, and those every saved individual has
-    state_keys: tuple[str, ...] = ("trees", "fitness", "returns", "phenotype")
-    state_required: tuple[str, ...] = ("trees", "fitness", "returns")
+        """The checkpoint form of an individual (exact)."""
+        return self.genome.save(ind)
 
     def load(self, state: dict):
         """The individual :meth:`save` wrote (a null return: NaN)."""
-        ind = Individual(parse_tree(text, self.pset) for text in state["trees"])
-        ind.fitness.values = tuple(state["fitness"])
-        ind.returns = [math.nan if r is None else float(r) for r in state["returns"]]
-        if state.get("phenotype") is not None:
-            ind.phenotype = [parse_tree(text, self.pset) for text in state["phenotype"]]
-        return ind
+        return self.genome.load(state)
 
     def check_loaded(self, ind) -> None:
-        """ValueError when a loaded individual does not fit this run (here: its number of trees,
-        ``self.n_trees`` or one per action)."""
-        expected = getattr(self, "n_trees", self.ctx.n_actions)
-        for name, trees in (("trees", ind), ("phenotype", ind.phenotype)):
-            if trees is not None and len(trees) != expected:
-                raise ValueError(f"{name}: {len(trees)} trees, this run's individuals have "
-                                 f"{expected}")
+        """ValueError when a loaded individual does not fit this run."""
+        self.genome.check_loaded(ind)

@@ -47,11 +47,11 @@ from gp_torchrl.evolution import (
     init_population,
     make_toolbox,
     select_nsga2,
-    vary,
     within_complexity,
 )
 from gp_torchrl.forest import Forest
 from gp_torchrl.primitives import make_pset, resolve_names
+from gp_torchrl.trees import TreeGenome
 
 __all__ = [
     "GPDQN",
@@ -555,6 +555,7 @@ class GPDQN(Algorithm):
     episodes then assessed greedily for ``eval_episodes``; NSGA-II on (mean return, complexity)."""
 
     name = "gpdqn"
+    state_keys, state_required = TreeGenome.state_keys, TreeGenome.state_required
 
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         super().__init__(cfg, ctx)
@@ -562,7 +563,7 @@ class GPDQN(Algorithm):
         self.dqn, self.replay, self.target = dqn_settings(cfg)
 
     def setup_trees(self, cfg: DictConfig, ctx: RunContext) -> None:
-        """The primitive set (one float tree per action) and the DEAP toolbox."""
+        """The primitive set (one float tree per action), the DEAP toolbox and the genome."""
         algo, evo = cfg.algo, cfg.evolution
         self.primitives = list(resolve_names(algo.primitives))
         self.pset = make_pset(
@@ -577,6 +578,8 @@ class GPDQN(Algorithm):
             constant_relative=algo.constant_relative,
             term_rate=algo.get("term_mutation_rate") or 0.0,
         )
+        self.genome = TreeGenome(self.pset, self.toolbox, primitives=self.primitives,
+                                 n_trees=ctx.n_actions, height_limit=evo.height_limit)
 
     def _train_and_assess(self, individuals: list) -> None:
         if not individuals:
@@ -658,7 +661,7 @@ class GPDQN(Algorithm):
 
     def next_generation(self, population: list, generation: int) -> list:
         evo = self.cfg.evolution
-        offspring = vary(population, self.toolbox, evo.lambda_, evo.cxpb, evo.mutpb)
+        offspring = self.genome.vary(population, evo.lambda_, evo.cxpb, evo.mutpb)
         if self.cfg.algo.train_survivors:
             self._train_and_assess(offspring + population)
         else:

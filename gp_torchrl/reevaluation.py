@@ -30,7 +30,6 @@ import numpy as np
 from gp_torchrl.algorithm import Algorithm
 from gp_torchrl.config import ReevaluationSettings, from_node
 from gp_torchrl.constant_search import constant_search_settings
-from gp_torchrl.evolution import vary
 
 __all__ = [
     "ReevaluatedAlgorithm",
@@ -172,8 +171,8 @@ def pick_most_assessed(individuals: Sequence, share: float = 0.8):
 
 
 class ReevaluatedAlgorithm(Algorithm):
-    """An algorithm on Videau's generation (Tree GP, Linear GP): subclasses set ``toolbox``
-    (``clone``, ``mutate``, ``mate``) and implement :meth:`new_individuals` and :meth:`select`;
+    """An algorithm on Videau's generation (Tree GP, Linear GP): subclasses set ``genome``
+    (whose ``vary`` draws the offspring) and implement :meth:`new_individuals` and :meth:`select`;
     ``self.reevaluation`` is built from ``algo.reevaluation`` by :meth:`setup_reevaluation`."""
 
     def setup_reevaluation(self, complexity_of: Callable) -> None:
@@ -216,7 +215,7 @@ class ReevaluatedAlgorithm(Algorithm):
         evo = self.cfg.evolution
         budget = self.settings.budget(generation)
         offsets = [len(ind.returns) for ind in population]  # episodes before this generation
-        offspring = vary(population, self.toolbox, evo.lambda_, evo.cxpb, evo.mutpb)
+        offspring = self.genome.vary(population, evo.lambda_, evo.cxpb, evo.mutpb)
         self.reevaluation.assess_new(offspring, budget)
         pool = population + offspring
         offsets += [0] * len(offspring)

@@ -26,12 +26,14 @@ from gp_torchrl.algorithm import RunContext
 from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2, within_complexity
 from gp_torchrl.primitives import make_pset, resolve_names
 from gp_torchrl.reevaluation import ReevaluatedAlgorithm
+from gp_torchrl.trees import TreeGenome
 
 __all__ = ["TreeGP"]
 
 
 class TreeGP(ReevaluatedAlgorithm):
     name = "treegp"
+    state_keys, state_required = TreeGenome.state_keys, TreeGenome.state_required
 
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         super().__init__(cfg, ctx)
@@ -52,7 +54,9 @@ class TreeGP(ReevaluatedAlgorithm):
             constant_relative=True,
             node_replacement_rate=algo.node_replacement_rate,
         )
-        self.setup_reevaluation(lambda ind: ind.complexity)
+        self.genome = TreeGenome(self.pset, self.toolbox, primitives=self.primitives,
+                                 n_trees=self.n_trees, height_limit=evo.height_limit)
+        self.setup_reevaluation(self.genome.complexity)
 
     def new_individuals(self, n: int) -> list:
         evo = self.cfg.evolution

@@ -86,7 +86,8 @@ code), :mod:`~gp_torchrl.linear.mutation` (random programs, mutation, the consta
 edits), :mod:`~gp_torchrl.linear.reference` (the numpy reference interpreter),
 :mod:`~gp_torchrl.linear.batch` (the torch :class:`ProgramBatch` and its C++ twin),
 :mod:`~gp_torchrl.linear.export` (listing, sympy, JSON), :mod:`~gp_torchrl.linear.algorithm`
-(the :class:`LinearGP` algorithm).
+(the :class:`LinearGP` algorithm), :mod:`~gp_torchrl.linear.genome` (:class:`ProgramGenome`,
+the programs behind :class:`gp_torchrl.genome.Genome`).
 """
 
 from gp_torchrl.linear.algorithm import LinearGP
@@ -102,6 +103,7 @@ from gp_torchrl.linear.export import (
     to_listing,
     to_sympy,
 )
+from gp_torchrl.linear.genome import ProgramGenome
 from gp_torchrl.linear.mutation import (
     delete_effective,
     init_population,
@@ -146,6 +148,7 @@ __all__ = [
     "OpSpec",
     "Program",
     "ProgramBatch",
+    "ProgramGenome",
     "ProgramParseError",
     "check_program",
     "complexity",
