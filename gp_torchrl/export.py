@@ -403,9 +403,6 @@ def formula_strings(
     return strings
 
 
-# The old private names, still imported by lineargp.py until its split: remove then.
-_number, _RoundedPrinter, _simplify = sympy_number, RoundedPrinter, simplify_formula
-_sympy_div, _sympy_exp, _sympy_if, _sympy_log = sympy_div, sympy_exp, sympy_if, sympy_log
 
 
 # --- JSON -----------------------------------------------------------------------------------------

@@ -15,16 +15,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# Findings still expected on this branch, as (file, what): lineargp.py's import of the export's
-# sympy helpers is left to the split of lineargp.py (export.py keeps the old names as aliases
-# until then). Remove an entry when its finding goes; a stale entry fails the test.
-PENDING = {
-    ("gp_torchrl/lineargp.py", f"from gp_torchrl.export import {name}")
-    for name in ("_number", "_RoundedPrinter", "_simplify", "_sympy_div", "_sympy_exp",
-                 "_sympy_if", "_sympy_log")
-}
-
-
 def _private(name: str) -> bool:
     return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
 
@@ -90,11 +80,8 @@ def sources() -> list[Path]:
 def test_no_private_names_across_modules():
     findings = {(str(path.relative_to(ROOT)), line, what)
                 for path in sources() for line, what in private_uses(path)}
-    pending = {(f, w) for f, _line, w in findings if (f, w) in PENDING}
-    report = [f"{f}:{line}: {what}" for f, line, what in sorted(findings)
-              if (f, what) not in PENDING]
+    report = [f"{f}:{line}: {what}" for f, line, what in sorted(findings)]
     assert not report, f"{len(report)} private name(s) used across modules:\n" + "\n".join(report)
-    assert pending == PENDING, f"stale PENDING entries, remove them: {sorted(PENDING - pending)}"
 
 
 def test_the_check_finds_each_kind_of_private_use(tmp_path, monkeypatch):
