@@ -1,0 +1,6 @@
+- env=lunar
+- algo=distill
+- seed=1
+- progress=False
+- teacher=file
+- teacher.path=results/lunar_distill/teacher

@@ -1,0 +1,6 @@
+- env=lunar
+- algo=distill
+- seed=2
+- progress=False
+- teacher=file
+- teacher.path=results/lunar_distill/teacher

@@ -1,0 +1,80 @@
+seed: 4
+device: cpu
+final_eval_episodes: 100
+final_validation:
+  candidates: 5
+  episodes: 100
+final_prune:
+  episodes: 0
+  max_steps: 20
+threads: 1
+progress: false
+logger: csv
+resume: true
+evolution:
+  mu: 40
+  lambda_: 40
+  generations: 300
+  max_episodes: null
+  max_frames: 4600000
+  cxpb: 0.3
+  mutpb: 0.6
+  height_limit: 5
+  complexity_limit: 60
+  distinct_objectives: false
+  init_min_depth: 1
+  init_max_depth: 3
+env:
+  name: lunar
+  id: LunarLander-v3
+  max_episode_steps: 1000
+  workers: 1
+teacher:
+  kind: file
+  path: results/lunar_distill/teacher
+  target_return: null
+algo:
+  constant_search:
+    top: 0
+    steps: 1
+    episodes: 50
+    mutants: 1
+    rate: 0.7
+    log_sigma: 0.5
+    sigma: 0.1
+    mutation_rate: 0.0
+    insert_rate: 0.0
+    shrink_rate: 0.0
+    ties: accept
+    max_complexity: null
+    insert_grid: 0
+  name: distill
+  primitives: gpdqn
+  constant_range:
+  - -1.0
+  - 1.0
+  eval_episodes: 10
+  reassess_episodes: 5
+  lanes_per_individual: 4
+  train_survivors: false
+  lamarckian: true
+  constant_mutation_rate: 0.2
+  constant_sigma: 0.1
+  constant_relative: true
+  init: linear
+  linear_terms:
+  - 0
+  - 4
+  term_mutation_rate: 0.5
+  fit:
+    loss: ce
+    weight: none
+    temperature: 1.0
+    steps: 100
+    batch_size: 512
+    lr: 0.05
+    grad_clip: 10.0
+  dagger:
+    teacher_episodes: 20
+    capacity: 200000
+    states_per_generation: 20000
