@@ -304,10 +304,16 @@ def test_logits_module_trains_under_clip_ppo_loss():
 
 
 # --- the README's section ---------------------------------------------------------------------
-def readme_snippets() -> list[str]:
-    text = (ROOT / "README.md").read_text()
-    section = text.split("## Use it in your TorchRL code", 1)[1].split("\n## ", 1)[0]
+def section_snippets(path: Path, heading: str) -> list[str]:
+    text = path.read_text()
+    section = text.split(f"## {heading}", 1)[1].split("\n## ", 1)[0]
     return re.findall(r"```python\n(.*?)```", section, flags=re.S)
+
+
+def readme_snippets() -> list[str]:
+    """The README's "Use it in your TorchRL code" and docs/torchrl.md's population section."""
+    return [*section_snippets(ROOT / "README.md", "Use it in your TorchRL code"),
+            *section_snippets(ROOT / "docs" / "torchrl.md", "A population on batched envs")]
 
 
 def test_readme_torchrl_snippets_run(tmp_path):
