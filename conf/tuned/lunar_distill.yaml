@@ -15,6 +15,7 @@ algo:
   init: linear
   linear_terms: [0, 4]
   term_mutation_rate: 0.5
+  prescreen: 5      # 200 offspring fitted a generation, the 40 agreeing most with the teacher run
 final_validation:  # the pick and the next 4 fittest on 100 paired episodes (150k frames, counted)
   candidates: 5
   episodes: 100

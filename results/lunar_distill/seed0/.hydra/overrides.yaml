@@ -1,6 +1,7 @@
-- env=lunar
 - algo=distill
+- env=lunar
 - seed=0
-- progress=False
 - teacher=file
 - teacher.path=results/lunar_distill/teacher
+- algo.prescreen=5
+- progress=false

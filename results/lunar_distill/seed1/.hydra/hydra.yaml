@@ -1,22 +1,11 @@
 hydra:
   run:
-    dir: outputs/${env.name}_${algo.name}_seed${seed}/${hydra.job.override_dirname}
+    dir: /work/trial/p1
   sweep:
-    dir: results
-    subdir: ${env.name}_${algo.name}/seed${seed}
+    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${env.name}_${algo.name}_seed${seed}
   launcher:
-    _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
-    n_jobs: 2
-    backend: null
-    prefer: processes
-    require: null
-    verbose: 0
-    timeout: null
-    pre_dispatch: 2*n_jobs
-    batch_size: auto
-    temp_folder: null
-    max_nbytes: null
-    mmap_mode: r
+    _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
   sweeper:
     _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
     max_batch_size: null
@@ -115,29 +104,28 @@ hydra:
       - file
     disable_existing_loggers: false
   env: {}
-  mode: MULTIRUN
+  mode: RUN
   searchpath: []
   callbacks: {}
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=results
-    - hydra.sweep.subdir=${env.name}_${algo.name}/seed${seed}
-    - hydra/launcher=local
-    - hydra.mode=MULTIRUN
+    - hydra.run.dir=/work/trial/p1
+    - hydra.mode=RUN
     task:
-    - env=lunar
     - algo=distill
+    - env=lunar
     - seed=1
-    - progress=False
     - teacher=file
     - teacher.path=results/lunar_distill/teacher
+    - algo.prescreen=5
+    - progress=false
   job:
     name: train
     chdir: false
-    override_dirname: teacher.path=results/lunar_distill/teacher,teacher=file
-    id: train_1
-    num: 1
+    override_dirname: algo.prescreen=5,teacher.path=results/lunar_distill/teacher,teacher=file
+    id: ???
+    num: ???
     config_name: config
     env_set: {}
     env_copy: []
@@ -155,18 +143,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/runs-wt
+    cwd: /work/merge-test
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/runs-wt/conf
+    - path: /work/merge-test/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/runs-wt/results/lunar_distill/seed1
+    output_dir: /work/trial/p1
     choices:
       algo: distill
       constant_search@algo.constant_search: default
@@ -183,6 +171,6 @@ hydra:
       hydra/hydra_help: default
       hydra/help: default
       hydra/sweeper: basic
-      hydra/launcher: local
+      hydra/launcher: basic
       hydra/output: default
   verbose: false

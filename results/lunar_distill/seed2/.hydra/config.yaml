@@ -66,6 +66,8 @@ algo:
   - 0
   - 4
   term_mutation_rate: 0.5
+  prescreen: 5
+  prescreen_states: 4096
   fit:
     loss: ce
     weight: none

@@ -4,3 +4,4 @@
 - progress=False
 - teacher=file
 - teacher.path=results/lunar_distill/teacher
+- algo.prescreen=5

@@ -2,11 +2,11 @@ hydra:
   run:
     dir: outputs/${env.name}_${algo.name}_seed${seed}/${hydra.job.override_dirname}
   sweep:
-    dir: results
-    subdir: ${env.name}_${algo.name}/seed${seed}
+    dir: /work/trial/ps
+    subdir: seed${seed}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
-    n_jobs: 2
+    n_jobs: 3
     backend: null
     prefer: processes
     require: null
@@ -121,9 +121,10 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=results
-    - hydra.sweep.subdir=${env.name}_${algo.name}/seed${seed}
     - hydra/launcher=local
+    - hydra.launcher.n_jobs=3
+    - hydra.sweep.dir=/work/trial/ps
+    - hydra.sweep.subdir=seed${seed}
     - hydra.mode=MULTIRUN
     task:
     - env=lunar
@@ -132,12 +133,13 @@ hydra:
     - progress=False
     - teacher=file
     - teacher.path=results/lunar_distill/teacher
+    - algo.prescreen=5
   job:
     name: train
     chdir: false
-    override_dirname: teacher.path=results/lunar_distill/teacher,teacher=file
-    id: train_4
-    num: 4
+    override_dirname: algo.prescreen=5,teacher.path=results/lunar_distill/teacher,teacher=file
+    id: train_2
+    num: 2
     config_name: config
     env_set: {}
     env_copy: []
@@ -155,18 +157,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/runs-wt
+    cwd: /work/main
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/runs-wt/conf
+    - path: /work/main/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/runs-wt/results/lunar_distill/seed4
+    output_dir: /work/trial/ps/seed4
     choices:
       algo: distill
       constant_search@algo.constant_search: default
