@@ -585,6 +585,7 @@ def single(tmp_path_factory):
     return folder
 
 
+@pytest.mark.slow  # (an end-to-end subprocess run)
 @pytest.mark.parametrize("overrides", [["algo.dqn.lr=nan"], ["device=cuda:99"],
                                        [f"seed={2**64}"]], ids=["lr nan", "device", "seed"])
 def test_a_bad_value_aimed_at_a_run_folder_is_one_line_and_touches_nothing(overrides, single,
@@ -597,6 +598,7 @@ def test_a_bad_value_aimed_at_a_run_folder_is_one_line_and_touches_nothing(overr
     assert _run_files(folder) == before
 
 
+@pytest.mark.slow  # (an end-to-end subprocess run)
 def test_a_corrupted_checkpoint_is_one_line_through_train_py(single, tmp_path):
     folder = tmp_path / "run"
     shutil.copytree(single, folder)
@@ -608,6 +610,7 @@ def test_a_corrupted_checkpoint_is_one_line_through_train_py(single, tmp_path):
     assert _run_files(folder) == before
 
 
+@pytest.mark.slow  # (an end-to-end subprocess run)
 def test_two_processes_on_one_folder_then_a_sigkilled_holder(single, tmp_path):
     """A holds the folder (stopped mid-run): B gets one error line naming A's pid, exit 2, and
     touches nothing. A is then SIGKILLed; its lock file stays but does not block: C resumes and
@@ -643,6 +646,7 @@ def test_two_processes_on_one_folder_then_a_sigkilled_holder(single, tmp_path):
         assert (folder / name).read_bytes() == (single / name).read_bytes(), name
 
 
+@pytest.mark.slow  # (an end-to-end subprocess run)
 def test_evaluate_refuses_a_bad_video_path_in_a_subprocess(tmp_path):
     """The script's own process: one error line, exit 2, no traceback."""
     best = tmp_path / "best.json"

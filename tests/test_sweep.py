@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY_TREEGP = [
     "algo=treegp", "evolution.mu=4", "evolution.lambda_=4", "evolution.generations=1",
@@ -18,6 +20,7 @@ TINY_TREEGP = [
 ]
 
 
+@pytest.mark.slow  # (an end-to-end subprocess run)
 def test_a_two_job_sweep_on_submitit_local_writes_both_run_folders(tmp_path):
     sweep = tmp_path / "sweep"
     done = subprocess.run(

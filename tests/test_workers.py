@@ -217,6 +217,7 @@ def uninterrupted(tmp_path_factory):
     return outputs(run_dir)
 
 
+@pytest.mark.slow  # (an end-to-end subprocess run)
 def test_a_killed_worker_stops_the_run_with_one_error_line_and_the_rerun_resumes(
         uninterrupted, tmp_path):
     run_dir = tmp_path / "run"
@@ -249,6 +250,7 @@ def test_a_killed_worker_stops_the_run_with_one_error_line_and_the_rerun_resumes
     assert outputs(run_dir) == uninterrupted
 
 
+@pytest.mark.slow  # (an end-to-end subprocess run)
 def test_a_sigkilled_run_on_2_workers_resumes_on_3_to_the_uninterrupted_outputs(
         uninterrupted, tmp_path):
     run_dir = tmp_path / "run"
