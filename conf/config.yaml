@@ -18,6 +18,8 @@ final_eval_episodes: 100   # best.json is re-measured on this many fresh episode
 final_validation:          # before that, best.json's pick checked on fresh episodes (off below
   candidates: 0            #   2 candidates): it and the next fittest (this many in all) run
   episodes: 100            #   this many paired episodes each, and the highest mean is the pick
+  pool: fittest            #   (or: the others from the first Pareto front, pool: front)
+  tolerance: 0.0           #   (or: the least complex within this of the highest mean)
 final_prune:               # then best.json's pick made smaller (off at episodes 0): each
   episodes: 0              #   step it and every variant one edit smaller run this many paired
   max_steps: 20            #   episodes; the least complex variant at least as good replaces it

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
+from deap import tools
 from omegaconf import DictConfig
 from torchrl.envs import EnvBase
 
@@ -163,10 +164,16 @@ class Algorithm:
         """Whether ``ind`` may stand beside the recommended pick in the final validation."""
         return True
 
-    def final_candidates(self, population: Sequence, first, k: int) -> list:
+    def final_candidates(self, population: Sequence, first, k: int,
+                         pool: str = "fittest") -> list:
         """``first`` (the recommended pick), then the fittest others of ``population`` (highest
         mean return, then the least complex; each distinct individual once, diverged ones and
-        those :meth:`final_candidate` rejects left out), ``k`` at most in all."""
+        those :meth:`final_candidate` rejects left out), ``k`` at most in all. ``pool="front"``:
+        the others come from the population's first Pareto front (return and complexity) only,
+        so the candidates span the complexities that trade return."""
+        if pool == "front":
+            population = tools.sortNondominated(population, len(population),
+                                                first_front_only=True)[0]
         chosen, seen = [first], {self.key(first)}
         for ind in sorted(population, key=lambda ind: (-ind.fitness.values[0],
                                                        ind.fitness.values[1])):  # stable
@@ -180,16 +187,18 @@ class Algorithm:
             chosen.append(ind)
         return chosen
 
-    def validate(self, candidates: Sequence, episodes: int) -> tuple:
+    def validate(self, candidates: Sequence, episodes: int, tolerance: float = 0.0) -> tuple:
         """``candidates`` on ``episodes`` paired episodes each (common start states, one batch,
-        its env closed after): the one with the highest mean (then the least complex, then the
-        first), its place in ``candidates`` and that mean. Its returns and fitness stay those of
-        the run."""
+        its env closed after): the least complex of those whose mean is within ``tolerance`` of
+        the highest mean (then the highest mean, then the first; at 0: the highest mean, then
+        the least complex), its place in ``candidates`` and its mean. Its returns and fitness
+        stay those of the run."""
         results = self._assess_paired(candidates, episodes)
         self.ctx.close((len(candidates), episodes))  # a shape of its own: not kept
         means = [float(np.mean(returns)) for returns in results]
-        rank = max(range(len(candidates)), key=lambda i: (
-            means[i], -candidates[i].fitness.values[1], -i))
+        top = max(means)
+        rank = min((i for i in range(len(candidates)) if means[i] >= top - tolerance),
+                   key=lambda i: (candidates[i].fitness.values[1], -means[i], i))
         return candidates[rank], rank, means[rank]
 
     # --- the final pruning (``final_prune``) ---

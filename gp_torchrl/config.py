@@ -278,6 +278,11 @@ class FinalValidationConfig(Schema):
     candidates: int = key(0, "the pick and the next fittest, this many in all (< 2: off)", "int",
                           low=0)
     episodes: int = key(100, "paired fresh episodes per candidate", "int", low=1)
+    pool: str = key("fittest", "where the others come from: the fittest of the population, or "
+                    "its first Pareto front (return and complexity), the fittest first", "str",
+                    choices=("fittest", "front"))
+    tolerance: float = key(0.0, "the pick: the least complex candidate whose mean is within this "
+                           "of the highest mean (0: the highest mean)", "float", low=0)
 
 
 @dataclass

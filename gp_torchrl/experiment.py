@@ -416,10 +416,12 @@ def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_
     validation = cfg.get("final_validation")
     if validation is not None and validation.candidates > 1:
         before, start = dict(algorithm.ctx.totals), time.perf_counter()
-        candidates = algorithm.final_candidates(population, best, validation.candidates)
+        candidates = algorithm.final_candidates(population, best, validation.candidates,
+                                                validation.pool)
         rank, mean = 0, None  # a pick alone is not run
         if len(candidates) > 1:
-            best, rank, mean = algorithm.validate(candidates, validation.episodes)
+            best, rank, mean = algorithm.validate(candidates, validation.episodes,
+                                                  validation.tolerance)
         validated = {
             "candidates": len(candidates), "rank": rank, "return_mean": mean,
             "episodes": algorithm.ctx.totals["episodes"] - before["episodes"],

@@ -58,6 +58,22 @@ def test_baseline_candidates_need_the_final_picks_episodes():
     assert chosen == [pick, enough, more]
 
 
+def test_front_candidates_are_the_pick_then_the_non_dominated_fittest_first():
+    """``pool="front"``: beside the pick, only individuals no other beats on both return and
+    complexity, the fittest first, so the candidates span the return a complexity costs."""
+    algorithm = algorithm_for(["algo=gpdqn", "env=mountaincar"], 2, 3)
+    texts = [["x0", "x1", "x0"], ["x1", "x1", "x0"], ["x0", "x0", "x0"], ["x1", "x0", "x1"],
+             ["x0", "x1", "x1"]]
+    a, b, c, d, e = (individual(algorithm, t) for t in texts)
+    population = [with_fitness(a, -100.0, 9), with_fitness(b, -105.0, 9),  # b: a beats it
+                  with_fitness(c, -110.0, 5), with_fitness(d, -120.0, 3),
+                  with_fitness(e, -115.0, 6)]  # e: c beats it
+    chosen = algorithm.final_candidates(population, a, 10, pool="front")
+    assert chosen == [a, c, d]
+    assert algorithm.final_candidates(population, a, 10) == [a, b, c, e, d]  # the fittest
+    assert algorithm.final_candidates(population, a, 2, pool="front") == [a, c]
+
+
 # --- the choice -----------------------------------------------------------------------------------
 def test_validation_takes_the_highest_mean_on_its_episodes_in_one_batch():
     algorithm = algorithm_for(["algo=gpdqn", "env=mountaincar"], 2, 3)
@@ -76,6 +92,21 @@ def test_validation_takes_the_highest_mean_on_its_episodes_in_one_batch():
     # on a tie of mean and complexity: the first (the recommended pick comes first)
     scripted_returns(algorithm, lambda trees: -110.0, log)
     assert algorithm.validate(candidates, 2)[:2] == (candidates[0], 0)
+
+
+def test_validation_with_a_tolerance_takes_the_least_complex_close_to_the_highest_mean():
+    algorithm = algorithm_for(["algo=gpdqn", "env=mountaincar"], 2, 3)
+    candidates = [with_fitness(individual(algorithm, texts), ret, cx) for texts, ret, cx in [
+        (["add(x0, x1)", "x1", "add(x0, x1)"], -100.0, 7), (["x1", "x1", "add(x0, x1)"], -101.0, 5),
+        (["x0", "x1", "x1"], -102.0, 3), (["x1", "x0", "x0"], -103.0, 3)]]
+    fresh = {("add(x0, x1)", "x1", "add(x0, x1)"): -100.0, ("x1", "x1", "add(x0, x1)"): -104.0,
+             ("x0", "x1", "x1"): -111.0, ("x1", "x0", "x0"): -106.0}
+    scripted_returns(algorithm, lambda trees: fresh[tuple(trees)], [])
+    assert algorithm.validate(candidates, 3)[:3] == (candidates[0], 0, -100.0)
+    assert algorithm.validate(candidates, 3, tolerance=5.0)[:3] == (candidates[1], 1, -104.0)
+    # within 6: -106 at complexity 3; -111 is as simple but out of reach
+    assert algorithm.validate(candidates, 3, tolerance=6.0)[:3] == (candidates[3], 3, -106.0)
+    assert algorithm.validate(candidates, 3, tolerance=11.0)[:2] == (candidates[3], 3)  # -106 > -111
 
 
 def test_validation_on_real_episodes_counts_them_and_closes_its_env():
