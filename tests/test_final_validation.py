@@ -106,7 +106,8 @@ def test_validation_with_a_tolerance_takes_the_least_complex_close_to_the_highes
     assert algorithm.validate(candidates, 3, tolerance=5.0)[:3] == (candidates[1], 1, -104.0)
     # within 6: -106 at complexity 3; -111 is as simple but out of reach
     assert algorithm.validate(candidates, 3, tolerance=6.0)[:3] == (candidates[3], 3, -106.0)
-    assert algorithm.validate(candidates, 3, tolerance=11.0)[:2] == (candidates[3], 3)  # -106 > -111
+    # within 11: both of complexity 3, then the higher mean (-106 against -111)
+    assert algorithm.validate(candidates, 3, tolerance=11.0)[:2] == (candidates[3], 3)
 
 
 def test_validation_on_real_episodes_counts_them_and_closes_its_env():
