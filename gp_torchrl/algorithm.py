@@ -191,15 +191,15 @@ class Algorithm:
         """``candidates`` on ``episodes`` paired episodes each (common start states, one batch,
         its env closed after): the least complex of those whose mean is within ``tolerance`` of
         the highest mean (then the highest mean, then the first; at 0: the highest mean, then
-        the least complex), its place in ``candidates`` and its mean. Its returns and fitness
-        stay those of the run."""
+        the least complex), its place in ``candidates``, its mean and every candidate's mean.
+        Its returns and fitness stay those of the run."""
         results = self._assess_paired(candidates, episodes)
         self.ctx.close((len(candidates), episodes))  # a shape of its own: not kept
         means = [float(np.mean(returns)) for returns in results]
         top = max(means)
         rank = min((i for i in range(len(candidates)) if means[i] >= top - tolerance),
                    key=lambda i: (candidates[i].fitness.values[1], -means[i], i))
-        return candidates[rank], rank, means[rank]
+        return candidates[rank], rank, means[rank], means
 
     # --- the final pruning (``final_prune``) ---
     def smaller_variants(self, ind) -> list:

@@ -418,12 +418,13 @@ def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_
         before, start = dict(algorithm.ctx.totals), time.perf_counter()
         candidates = algorithm.final_candidates(population, best, validation.candidates,
                                                 validation.pool)
-        rank, mean = 0, None  # a pick alone is not run
+        rank, mean, means = 0, None, []  # a pick alone is not run
         if len(candidates) > 1:
-            best, rank, mean = algorithm.validate(candidates, validation.episodes,
-                                                  validation.tolerance)
+            best, rank, mean, means = algorithm.validate(candidates, validation.episodes,
+                                                         validation.tolerance)
         validated = {
             "candidates": len(candidates), "rank": rank, "return_mean": mean,
+            "means": means, "complexities": [int(ind.fitness.values[1]) for ind in candidates],
             "episodes": algorithm.ctx.totals["episodes"] - before["episodes"],
             "frames": algorithm.ctx.totals["frames"] - before["frames"],
             "wall_s": round(time.perf_counter() - start, 3),

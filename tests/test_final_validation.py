@@ -84,7 +84,8 @@ def test_validation_takes_the_highest_mean_on_its_episodes_in_one_batch():
              ("x0", "x0", "add(x0, x1)"): -104.0, ("x1", "x0", "x1"): -104.0}
     log = []
     scripted_returns(algorithm, lambda trees: fresh[tuple(trees)], log)
-    best, rank, mean = algorithm.validate(candidates, 7)
+    best, rank, mean, means = algorithm.validate(candidates, 7)
+    assert means == [-115.0, -108.0, -104.0, -104.0]
     # -104 twice: the least complex of the two
     assert best is candidates[3] and rank == 3 and mean == -104.0
     assert log == [(4, 7)]
@@ -115,7 +116,7 @@ def test_validation_on_real_episodes_counts_them_and_closes_its_env():
                               2, 3)
     candidates = [with_fitness(individual(algorithm, texts), -30.0, 3) for texts in
                   (["x0", "x1", "x0"], ["x1", "x1", "x0"], ["x1", "x0", "x1"])]
-    best, rank, mean = algorithm.validate(candidates, 4)
+    best, rank, mean, _ = algorithm.validate(candidates, 4)
     assert algorithm.ctx.totals["episodes"] == 3 * 4
     assert algorithm.ctx.totals["frames"] == 3 * 4 * 30  # none reaches the goal in 30 steps
     assert mean == -30.0 and rank == 0 and best is candidates[0]
@@ -140,6 +141,8 @@ def test_a_finished_run_validated_again_only_redoes_best_json_and_counts_it(algo
     record = best["validated"]
     n = record["candidates"]
     assert 2 <= n <= 3 and 0 <= record["rank"] < n
+    assert len(record["means"]) == len(record["complexities"]) == n
+    assert record["means"][record["rank"]] == record["return_mean"]
     assert record["episodes"] == n * 4 and record["frames"] > 0
     assert best["episodes"] == plain["episodes"]  # re-measured on fresh episodes as always
     if record["rank"] == 0:
