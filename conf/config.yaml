@@ -19,7 +19,8 @@ final_validation:          # before that, best.json's pick checked on fresh epis
   candidates: 0            #   2 candidates): it and the next fittest (this many in all) run
   episodes: 100            #   this many paired episodes each, and the highest mean is the pick
   pool: fittest            #   (or: the others from the first Pareto front, pool: front)
-  tolerance: 0.0           #   (or: the least complex within this of the highest mean)
+  tolerance: 0.0           #   (or: the least complex within this of the highest mean,
+  min_return: null         #   or reaching this where it is lower)
 final_prune:               # then best.json's pick made smaller (off at episodes 0): each
   episodes: 0              #   step it and every variant one edit smaller run this many paired
   max_steps: 20            #   episodes; the least complex variant at least as good replaces it

@@ -187,17 +187,21 @@ class Algorithm:
             chosen.append(ind)
         return chosen
 
-    def validate(self, candidates: Sequence, episodes: int, tolerance: float = 0.0) -> tuple:
+    def validate(self, candidates: Sequence, episodes: int, tolerance: float = 0.0,
+                 min_return: float | None = None) -> tuple:
         """``candidates`` on ``episodes`` paired episodes each (common start states, one batch,
-        its env closed after): the least complex of those whose mean is within ``tolerance`` of
-        the highest mean (then the highest mean, then the first; at 0: the highest mean, then
-        the least complex), its place in ``candidates``, its mean and every candidate's mean.
-        Its returns and fitness stay those of the run."""
+        its env closed after): the least complex of those whose mean reaches the highest mean
+        less ``tolerance``, or ``min_return`` where that is lower (then the highest mean, then
+        the first; at 0 and None: the highest mean, then the least complex), its place in
+        ``candidates``, its mean and every candidate's mean. Its returns and fitness stay those
+        of the run."""
         results = self._assess_paired(candidates, episodes)
         self.ctx.close((len(candidates), episodes))  # a shape of its own: not kept
         means = [float(np.mean(returns)) for returns in results]
-        top = max(means)
-        rank = min((i for i in range(len(candidates)) if means[i] >= top - tolerance),
+        bar = max(means) - tolerance
+        if min_return is not None:
+            bar = min(bar, min_return)
+        rank = min((i for i in range(len(candidates)) if means[i] >= bar),
                    key=lambda i: (candidates[i].fitness.values[1], -means[i], i))
         return candidates[rank], rank, means[rank], means
 

@@ -283,6 +283,8 @@ class FinalValidationConfig(Schema):
                     choices=("fittest", "front"))
     tolerance: float = key(0.0, "the pick: the least complex candidate whose mean is within this "
                            "of the highest mean (0: the highest mean)", "float", low=0)
+    min_return: float | None = key(None, "or whose mean reaches this, if lower (e.g. the score "
+                                   "that solves the task; null: off)", "float", null=True)
 
 
 @dataclass

@@ -421,7 +421,8 @@ def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_
         rank, mean, means = 0, None, []  # a pick alone is not run
         if len(candidates) > 1:
             best, rank, mean, means = algorithm.validate(candidates, validation.episodes,
-                                                         validation.tolerance)
+                                                         validation.tolerance,
+                                                         validation.min_return)
         validated = {
             "candidates": len(candidates), "rank": rank, "return_mean": mean,
             "means": means, "complexities": [int(ind.fitness.values[1]) for ind in candidates],

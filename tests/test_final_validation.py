@@ -109,6 +109,13 @@ def test_validation_with_a_tolerance_takes_the_least_complex_close_to_the_highes
     assert algorithm.validate(candidates, 3, tolerance=6.0)[:3] == (candidates[3], 3, -106.0)
     # within 11: both of complexity 3, then the higher mean (-106 against -111)
     assert algorithm.validate(candidates, 3, tolerance=11.0)[:2] == (candidates[3], 3)
+    # min_return: the least complex reaching it (where it is below the highest mean less the
+    # tolerance); above the highest mean it changes nothing
+    assert algorithm.validate(candidates, 3, min_return=-104.5)[:2] == (candidates[1], 1)
+    assert algorithm.validate(candidates, 3, min_return=-107.0)[:2] == (candidates[3], 3)
+    assert algorithm.validate(candidates, 3, tolerance=5.0, min_return=-90.0)[:2] == (
+        candidates[1], 1)
+    assert algorithm.validate(candidates, 3, min_return=-90.0)[:2] == (candidates[0], 0)
 
 
 def test_validation_on_real_episodes_counts_them_and_closes_its_env():

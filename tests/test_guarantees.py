@@ -53,6 +53,7 @@ BAD_VALUES: dict[str, tuple] = {
     "final_validation.episodes": (True, 0),
     "final_validation.pool": (1, "pareto"),
     "final_validation.tolerance": ("5", -1.0),
+    "final_validation.min_return": ("200", None),
     "final_prune.episodes": (0.5, -1),
     "final_prune.max_steps": ("20", 0),
     "threads": (1.0, 0),
