@@ -16,6 +16,8 @@ algo:
   linear_terms: [0, 4]
   term_mutation_rate: 0.5
   prescreen: 5      # 200 offspring fitted a generation, the 40 agreeing most with the teacher run
-final_validation:  # the pick and the next 4 fittest on 100 paired episodes (150k frames, counted)
-  candidates: 5
-  episodes: 100
+final_validation:  # the pick and 5 more of the Pareto front on 100 paired episodes (~180k frames,
+  candidates: 6    # counted); the least complex whose mean solves the task (200, Gymnasium's
+  episodes: 100    # "solved") is the pick: the simplest formula that still lands
+  pool: front
+  min_return: 200.0

@@ -1,6 +1,6 @@
 hydra:
   run:
-    dir: /work/trial/p0
+    dir: /work/refinal/seed0
   sweep:
     dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${env.name}_${algo.name}_seed${seed}
@@ -110,20 +110,19 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.run.dir=/work/trial/p0
+    - hydra.run.dir=/work/refinal/seed0
     - hydra.mode=RUN
     task:
-    - algo=distill
     - env=lunar
+    - algo=distill
     - seed=0
+    - progress=false
     - teacher=file
     - teacher.path=results/lunar_distill/teacher
-    - algo.prescreen=5
-    - progress=false
   job:
     name: train
     chdir: false
-    override_dirname: algo.prescreen=5,teacher.path=results/lunar_distill/teacher,teacher=file
+    override_dirname: teacher.path=results/lunar_distill/teacher,teacher=file
     id: ???
     num: ???
     config_name: config
@@ -154,7 +153,7 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/trial/p0
+    output_dir: /work/refinal/seed0
     choices:
       algo: distill
       constant_search@algo.constant_search: default

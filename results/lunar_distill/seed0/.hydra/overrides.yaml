@@ -1,7 +1,6 @@
-- algo=distill
 - env=lunar
+- algo=distill
 - seed=0
+- progress=false
 - teacher=file
 - teacher.path=results/lunar_distill/teacher
-- algo.prescreen=5
-- progress=false

@@ -2,8 +2,11 @@ seed: 1
 device: cpu
 final_eval_episodes: 100
 final_validation:
-  candidates: 5
+  candidates: 6
   episodes: 100
+  pool: front
+  tolerance: 0.0
+  min_return: 200.0
 final_prune:
   episodes: 0
   max_steps: 20

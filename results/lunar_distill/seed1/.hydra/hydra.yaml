@@ -1,6 +1,6 @@
 hydra:
   run:
-    dir: /work/trial/p1
+    dir: /work/refinal/seed1
   sweep:
     dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${env.name}_${algo.name}_seed${seed}
@@ -110,20 +110,19 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.run.dir=/work/trial/p1
+    - hydra.run.dir=/work/refinal/seed1
     - hydra.mode=RUN
     task:
-    - algo=distill
     - env=lunar
+    - algo=distill
     - seed=1
+    - progress=false
     - teacher=file
     - teacher.path=results/lunar_distill/teacher
-    - algo.prescreen=5
-    - progress=false
   job:
     name: train
     chdir: false
-    override_dirname: algo.prescreen=5,teacher.path=results/lunar_distill/teacher,teacher=file
+    override_dirname: teacher.path=results/lunar_distill/teacher,teacher=file
     id: ???
     num: ???
     config_name: config
@@ -143,18 +142,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/merge-test
+    cwd: /work/main
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/merge-test/conf
+    - path: /work/main/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/trial/p1
+    output_dir: /work/refinal/seed1
     choices:
       algo: distill
       constant_search@algo.constant_search: default

@@ -1,22 +1,11 @@
 hydra:
   run:
-    dir: outputs/${env.name}_${algo.name}_seed${seed}/${hydra.job.override_dirname}
+    dir: /work/refinal/seed2
   sweep:
-    dir: /work/trial/ps
-    subdir: seed${seed}
+    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${env.name}_${algo.name}_seed${seed}
   launcher:
-    _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
-    n_jobs: 3
-    backend: null
-    prefer: processes
-    require: null
-    verbose: 0
-    timeout: null
-    pre_dispatch: 2*n_jobs
-    batch_size: auto
-    temp_folder: null
-    max_nbytes: null
-    mmap_mode: r
+    _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
   sweeper:
     _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
     max_batch_size: null
@@ -115,31 +104,27 @@ hydra:
       - file
     disable_existing_loggers: false
   env: {}
-  mode: MULTIRUN
+  mode: RUN
   searchpath: []
   callbacks: {}
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra/launcher=local
-    - hydra.launcher.n_jobs=3
-    - hydra.sweep.dir=/work/trial/ps
-    - hydra.sweep.subdir=seed${seed}
-    - hydra.mode=MULTIRUN
+    - hydra.run.dir=/work/refinal/seed2
+    - hydra.mode=RUN
     task:
     - env=lunar
     - algo=distill
     - seed=2
-    - progress=False
+    - progress=false
     - teacher=file
     - teacher.path=results/lunar_distill/teacher
-    - algo.prescreen=5
   job:
     name: train
     chdir: false
-    override_dirname: algo.prescreen=5,teacher.path=results/lunar_distill/teacher,teacher=file
-    id: train_0
-    num: 0
+    override_dirname: teacher.path=results/lunar_distill/teacher,teacher=file
+    id: ???
+    num: ???
     config_name: config
     env_set: {}
     env_copy: []
@@ -168,7 +153,7 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/trial/ps/seed2
+    output_dir: /work/refinal/seed2
     choices:
       algo: distill
       constant_search@algo.constant_search: default
@@ -185,6 +170,6 @@ hydra:
       hydra/hydra_help: default
       hydra/help: default
       hydra/sweeper: basic
-      hydra/launcher: local
+      hydra/launcher: basic
       hydra/output: default
   verbose: false

@@ -1,7 +1,6 @@
 - env=lunar
 - algo=distill
 - seed=2
-- progress=False
+- progress=false
 - teacher=file
 - teacher.path=results/lunar_distill/teacher
-- algo.prescreen=5
