@@ -4,15 +4,17 @@ A population of small symbolic programs (DEAP syntax trees) is compiled into one
 differentiable torch module, the :class:`Forest`, whose numeric constants are trainable.
 """
 
-from gp_torchrl.actors import (
+from gp_torchrl.linear import Program, ProgramBatch, program_from_dict, program_to_dict
+from gp_torchrl.rl.actors import (
     ArgmaxAction,
     make_logits_module,
     make_policy_actor,
     make_probabilistic_actor,
     make_q_actor,
 )
-from gp_torchrl.envs import Assessment, EpisodeTracker, assess, lane_seeds, make_lanes
-from gp_torchrl.export import (
+from gp_torchrl.rl.envs import Assessment, EpisodeTracker, assess, lane_seeds, make_lanes
+from gp_torchrl.rl.policies import policy_from_entry
+from gp_torchrl.trees.export import (
     TreeParseError,
     formula_strings,
     individual_from_dict,
@@ -23,16 +25,14 @@ from gp_torchrl.export import (
     to_string,
     to_sympy,
 )
-from gp_torchrl.forest import Forest
-from gp_torchrl.lineargp import Program, ProgramBatch, program_from_dict, program_to_dict
-from gp_torchrl.policies import policy_from_entry
-from gp_torchrl.population import (
+from gp_torchrl.trees.forest import Forest
+from gp_torchrl.trees.population import (
     individual_major,
     per_individual_loss,
     random_forest,
     replay_rows,
 )
-from gp_torchrl.primitives import PRIMITIVE_SETS, PRIMITIVES, complexity, make_pset
+from gp_torchrl.trees.primitives import PRIMITIVE_SETS, PRIMITIVES, complexity, make_pset
 
 __all__ = [
     "PRIMITIVES",

@@ -1,11 +1,11 @@
 """What an algorithm needs from a genome: the :class:`Genome` protocol.
 
 A *genome* is one kind of individual and everything the algorithms do with it that depends on
-its representation. :class:`~gp_torchrl.algorithm.Algorithm` is written against this protocol
-(``self.genome``); each algorithm builds one genome for its run:
+its representation. :class:`~gp_torchrl.algorithms.algorithm.Algorithm` is written against this
+protocol (``self.genome``); each algorithm builds one genome for its run:
 
-* :class:`gp_torchrl.trees.TreeGenome`: DEAP syntax trees (``evolution.Individual``, one tree
-  per output), compiled to a :class:`~gp_torchrl.forest.Forest`: GP-DQN, Tree GP and distill;
+* :class:`gp_torchrl.trees.trees.TreeGenome`: DEAP syntax trees (``evolution.Individual``, one tree
+  per output), compiled to a :class:`~gp_torchrl.trees.forest.Forest`: GP-DQN, Tree GP and distill;
 * :class:`gp_torchrl.linear.genome.ProgramGenome`: register programs
   (:class:`~gp_torchrl.linear.program.Program`), compiled to a
   :class:`~gp_torchrl.linear.batch.ProgramBatch`: Linear GP.
@@ -30,7 +30,7 @@ __all__ = ["Genome"]
 
 @runtime_checkable
 class Genome(Protocol):
-    """What :class:`~gp_torchrl.algorithm.Algorithm` needs from a kind of individual."""
+    """What :class:`~gp_torchrl.algorithms.algorithm.Algorithm` needs from a kind of individual."""
 
     toolbox: base.Toolbox
     """DEAP's ``clone`` and ``mutate`` (and ``mate`` where crossover exists), under the run's

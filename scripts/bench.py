@@ -32,7 +32,7 @@ from pathlib import Path
 import torch
 
 try:  # run from a checkout without installing the package
-    import gp_torchrl.primitives  # noqa: F401
+    import gp_torchrl.trees.primitives  # noqa: F401
 except ImportError:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 

@@ -37,9 +37,9 @@ import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
-from gp_torchrl.envs import assess, lane_seeds, make_lanes  # noqa: E402
-from gp_torchrl.export import output_problem  # noqa: E402
-from gp_torchrl.policies import policy_from_entry  # noqa: E402
+from gp_torchrl.rl.envs import assess, lane_seeds, make_lanes  # noqa: E402
+from gp_torchrl.rl.policies import policy_from_entry  # noqa: E402
+from gp_torchrl.trees.export import output_problem  # noqa: E402
 
 ENV_CONF_DIR = Path(__file__).resolve().parent.parent / "conf" / "env"
 DEFAULT_SEED = 12345

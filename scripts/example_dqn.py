@@ -22,7 +22,7 @@ from torchrl.modules import EGreedyModule
 from torchrl.objectives import DQNLoss, HardUpdate
 
 from gp_torchrl import Forest, formula_strings, make_pset, make_q_actor, parse_tree
-from gp_torchrl.population import individual_major, per_individual_loss, replay_rows
+from gp_torchrl.trees.population import individual_major, per_individual_loss, replay_rows
 
 
 def make_env():

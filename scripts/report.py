@@ -4,7 +4,7 @@ Finds every run folder below the given folder (stats.csv + .hydra/config.yaml), 
 (env, algo) and writes into DIR (default: FOLDER/report): per environment a learning-curve figure
 (best return against cumulative episodes, mean over seeds with a spread band) and a Pareto-front
 figure (return against complexity), and report.md with the figures, a results table and each
-run's best formula (plain text and LaTeX). See gp_torchrl/reporting.py.
+run's best formula (plain text and LaTeX). See gp_torchrl/run/reporting.py.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from gp_torchrl.reporting import BANDS, write_report
+from gp_torchrl.run.reporting import BANDS, write_report
 
 
 def main(argv: list[str] | None = None) -> int:

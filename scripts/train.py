@@ -15,8 +15,8 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from gp_torchrl.envs import EnvWorkerError
-from gp_torchrl.experiment import ConfigError, RunFolderBusy, run, validate
+from gp_torchrl.rl.envs import EnvWorkerError
+from gp_torchrl.run.experiment import ConfigError, RunFolderBusy, run, validate
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 

@@ -16,8 +16,14 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-from gp_torchrl.experiment import ConfigError, probe_env
-from gp_torchrl.teacher import TeacherError, check_target, save_teacher, teacher_seed, train_teacher
+from gp_torchrl.rl.teacher import (
+    TeacherError,
+    check_target,
+    save_teacher,
+    teacher_seed,
+    train_teacher,
+)
+from gp_torchrl.run.experiment import ConfigError, probe_env
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 

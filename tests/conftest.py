@@ -5,7 +5,7 @@ Test files import these by name (``from conftest import ROOT, train``): pytest p
 ``sys.path`` because it has no ``__init__.py``.
 
 Markers: ``slow`` is an end-to-end run (``scripts/train.py`` or another script as a subprocess,
-or ``gp_torchrl.experiment.run`` in-process) or a sweep over hundreds of random trees or
+or ``gp_torchrl.run.experiment.run`` in-process) or a sweep over hundreds of random trees or
 programs (tens of CPU seconds each). ``pytest -m "not slow"`` is the development loop; the plain
 ``pytest -q`` (CI) runs everything.
 """

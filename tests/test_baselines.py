@@ -10,8 +10,7 @@ import sys
 import pytest
 from conftest import EVALUATE, ROOT, train
 
-from gp_torchrl.evolution import Individual
-from gp_torchrl.reevaluation import (
+from gp_torchrl.algorithms.reevaluation import (
     Reevaluation,
     ReevaluationSettings,
     pick_best_assessed,
@@ -19,6 +18,7 @@ from gp_torchrl.reevaluation import (
     simulation_budget,
     ucb_fitness,
 )
+from gp_torchrl.trees.evolution import Individual
 
 
 # --- fitness and budget ---------------------------------------------------------------------------
@@ -169,9 +169,9 @@ def test_tree_gp_bool_policy_tree_drives_cartpole():
     """The classic `3*theta + theta_dot > 0` CartPole policy, as a Tree GP individual."""
     from omegaconf import OmegaConf
 
-    from gp_torchrl.algorithm import RunContext
-    from gp_torchrl.export import parse_tree
-    from gp_torchrl.treegp import TreeGP
+    from gp_torchrl.algorithms.algorithm import RunContext
+    from gp_torchrl.algorithms.treegp import TreeGP
+    from gp_torchrl.trees.export import parse_tree
 
     cfg = OmegaConf.load(ROOT / "conf" / "algo" / "treegp.yaml")
     cfg.merge_with({"env": {"id": "CartPole-v1", "max_episode_steps": 500}, "seed": 0,
@@ -271,8 +271,8 @@ def test_linear_gp_end_to_end_counts_episodes_and_its_best_json_replays(tmp_path
 def test_linear_gp_tournament_keeps_the_best_and_never_aliases_survivors():
     from omegaconf import OmegaConf
 
-    from gp_torchrl.algorithm import RunContext
-    from gp_torchrl.lineargp import LinearGP, Program
+    from gp_torchrl.algorithms.algorithm import RunContext
+    from gp_torchrl.linear import LinearGP, Program
 
     cfg = OmegaConf.load(ROOT / "conf" / "algo" / "lineargp.yaml")
     cfg.merge_with({"env": {"id": "CartPole-v1", "max_episode_steps": 50}, "seed": 0,

@@ -9,11 +9,8 @@ import torch
 from conftest import RUNS, TREEGP_RUN, compose_cfg, stats_rows, train
 from deap import gp
 
-from gp_torchrl.constant_search import ConstantSearch, ConstantSearchSettings
-from gp_torchrl.envs import lane_seeds, make_lanes, reseed
-from gp_torchrl.evolution import Individual, insert_linear, perturb_constants, perturb_value
-from gp_torchrl.export import parse_tree, to_string
-from gp_torchrl.lineargp import (
+from gp_torchrl.algorithms.constant_search import ConstantSearch, ConstantSearchSettings
+from gp_torchrl.linear import (
     Instruction,
     Program,
     delete_effective,
@@ -22,8 +19,11 @@ from gp_torchrl.lineargp import (
     make_spec,
     reference_outputs,
 )
-from gp_torchrl.lineargp import perturb_constants as perturb_program_constants
-from gp_torchrl.primitives import make_pset
+from gp_torchrl.linear import perturb_constants as perturb_program_constants
+from gp_torchrl.rl.envs import lane_seeds, make_lanes, reseed
+from gp_torchrl.trees.evolution import Individual, insert_linear, perturb_constants, perturb_value
+from gp_torchrl.trees.export import parse_tree, to_string
+from gp_torchrl.trees.primitives import make_pset
 
 
 # --- common start states --------------------------------------------------------------------------
@@ -122,8 +122,8 @@ def test_linear_gp_perturbation_changes_only_the_constants_effective_code_reads(
 
 @pytest.mark.parametrize("algo", ["treegp", "lineargp"])
 def test_mutation_rate_makes_mutants_by_the_algorithms_own_mutation(algo):
-    from gp_torchrl.algorithm import RunContext
-    from gp_torchrl.experiment import ALGORITHMS
+    from gp_torchrl.algorithms.algorithm import RunContext
+    from gp_torchrl.run.experiment import ALGORITHMS
 
     cfg = compose_cfg([f"algo={algo}", "env=mountaincar"])
     ctx = RunContext(cfg, n_inputs=2, n_actions=3)
@@ -254,8 +254,8 @@ def test_insert_input_term_adds_a_shifted_or_scaled_input_that_reaches_an_output
 
 
 def test_insert_rate_makes_mutants_by_insertion():
-    from gp_torchrl.algorithm import RunContext
-    from gp_torchrl.experiment import ALGORITHMS, validate
+    from gp_torchrl.algorithms.algorithm import RunContext
+    from gp_torchrl.run.experiment import ALGORITHMS, validate
 
     cfg = compose_cfg(["algo=gpdqn", "env=mountaincar"])
     algorithm = ALGORITHMS["gpdqn"](cfg, RunContext(cfg, n_inputs=2, n_actions=3))
@@ -288,8 +288,8 @@ def test_insert_rate_makes_mutants_by_insertion():
 
 
 def test_insert_grid_gives_an_insertion_as_copies_at_evenly_spaced_constants():
-    from gp_torchrl.algorithm import RunContext
-    from gp_torchrl.experiment import ALGORITHMS, ConfigError, validate
+    from gp_torchrl.algorithms.algorithm import RunContext
+    from gp_torchrl.run.experiment import ALGORITHMS, ConfigError, validate
 
     cfg = compose_cfg(["algo=lineargp", "env=mountaincar",
                        "++algo.constant_search.insert_rate=1.0",
@@ -322,8 +322,8 @@ def test_shrink_rate_makes_smaller_mutants():
     """shrink_rate: trees by DEAP's mutShrink (a non-root branch replaced by one of its
     arguments) on a tree that can shrink; Linear GP by deleting an effective instruction (never
     an intron, never below min_length); None where nothing can shrink and nothing else is left."""
-    from gp_torchrl.algorithm import RunContext
-    from gp_torchrl.experiment import ALGORITHMS
+    from gp_torchrl.algorithms.algorithm import RunContext
+    from gp_torchrl.run.experiment import ALGORITHMS
 
     cfg = compose_cfg(["algo=gpdqn", "env=mountaincar", "algo.constant_search.shrink_rate=1.0",
                        "algo.constant_search.mutation_rate=0.0",
@@ -583,7 +583,7 @@ SEARCH = ["algo.constant_search.top=2", "algo.constant_search.steps=2",
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp"])
 def test_a_run_with_the_search_counts_its_episodes_and_replays_exactly(algo, tmp_path):
-    from gp_torchrl.experiment import ALGORITHMS
+    from gp_torchrl.run.experiment import ALGORITHMS
 
     base = [o for o in RUNS[algo] if "generations" not in o]
     run = [*base, "evolution.generations=4", *SEARCH]
@@ -614,7 +614,7 @@ def test_a_run_with_the_search_counts_its_episodes_and_replays_exactly(algo, tmp
 def test_a_checkpoint_from_before_the_search_existed_resumes_only_with_it_off():
     from omegaconf import OmegaConf
 
-    from gp_torchrl.experiment import _run_config
+    from gp_torchrl.run.experiment import _run_config
 
     cfg = compose_cfg(TREEGP_RUN)
     assert cfg.algo.constant_search.top == 0
@@ -635,7 +635,7 @@ def test_a_search_from_before_a_later_key_resumes_only_with_its_old_behaviour(ke
     accept and no complexity limit, and only under them."""
     from omegaconf import OmegaConf
 
-    from gp_torchrl.experiment import _run_config
+    from gp_torchrl.run.experiment import _run_config
 
     for top in (0, 8):
         cfg = compose_cfg([*TREEGP_RUN, f"algo.constant_search.top={top}"])
@@ -650,7 +650,7 @@ def test_a_search_from_before_a_later_key_resumes_only_with_its_old_behaviour(ke
 def test_a_linear_gp_search_from_before_insert_grid_resumes_only_without_the_grid():
     from omegaconf import OmegaConf
 
-    from gp_torchrl.experiment import _run_config
+    from gp_torchrl.run.experiment import _run_config
 
     cfg = compose_cfg([*RUNS["lineargp"], "algo.constant_search.top=8"])
     assert cfg.algo.constant_search.insert_grid == 0

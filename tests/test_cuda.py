@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from gp_torchrl.evolution import init_population
-from gp_torchrl.forest import Forest
-from gp_torchrl.primitives import make_pset
+from gp_torchrl.trees.evolution import init_population
+from gp_torchrl.trees.forest import Forest
+from gp_torchrl.trees.primitives import make_pset
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
 
@@ -58,7 +58,7 @@ def test_forest_on_cuda_matches_the_cpu_forest(dtype, per_individual):
 def test_a_short_gpdqn_run_on_cuda_end_to_end(workers, tmp_path):
     from hydra import compose, initialize_config_dir
 
-    from gp_torchrl.experiment import run
+    from gp_torchrl.run.experiment import run
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("config", overrides=[

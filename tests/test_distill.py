@@ -1,4 +1,5 @@
-"""algo=distill: a neural teacher imitated by Q-trees (gp_torchrl.distill, gp_torchrl.teacher).
+"""algo=distill: a neural teacher imitated by Q-trees (gp_torchrl.algorithms.distill,
+gp_torchrl.rl.teacher).
 
 Unit level: a teacher that is a known formula is distilled back; DAgger labels are the teacher's
 outputs on the states the students visited; fitting K individuals at once equals fitting each
@@ -26,18 +27,16 @@ from deap import gp
 from torch import nn
 
 from gp_torchrl import make_pset, parse_tree
-from gp_torchrl.actors import make_policy_actor
-from gp_torchrl.distill import (
+from gp_torchrl.algorithms.distill import (
     DAggerDataset,
     FitSettings,
     StateRecorder,
     fit_constants,
     imitation_loss,
 )
-from gp_torchrl.envs import assess, make_lanes, reseed
-from gp_torchrl.evolution import Individual, init_population
-from gp_torchrl.forest import Forest
-from gp_torchrl.teacher import (
+from gp_torchrl.rl.actors import make_policy_actor
+from gp_torchrl.rl.envs import assess, make_lanes, reseed
+from gp_torchrl.rl.teacher import (
     Teacher,
     TeacherError,
     TeacherSpec,
@@ -45,6 +44,8 @@ from gp_torchrl.teacher import (
     make_network,
     save_teacher,
 )
+from gp_torchrl.trees.evolution import Individual, init_population
+from gp_torchrl.trees.forest import Forest
 
 ROOT = Path(__file__).resolve().parents[1]
 TRAIN = ROOT / "scripts" / "train.py"
@@ -347,7 +348,7 @@ def test_states_of_a_paused_lane_are_not_recorded():
 def test_each_teacher_kind_trains_on_torchrl_and_saves_loadably(kind, tmp_path):
     from omegaconf import OmegaConf
 
-    from gp_torchrl.teacher import train_teacher
+    from gp_torchrl.rl.teacher import train_teacher
 
     settings = OmegaConf.load(ROOT / "conf" / "teacher" / f"{kind}.yaml")
     small = {"max_frames": 600, "eval_every": 100 if kind == "dqn" else 1, "eval_episodes": 2,
@@ -377,9 +378,9 @@ def test_prescreen_assesses_the_fitted_candidates_that_agree_most_with_the_teach
     with the teacher on the dataset's states are kept (in their drawn order); P=1 keeps all."""
     from omegaconf import OmegaConf
 
-    from gp_torchrl.algorithm import RunContext
-    from gp_torchrl.distill import Distill
-    from gp_torchrl.experiment import validate
+    from gp_torchrl.algorithms.algorithm import RunContext
+    from gp_torchrl.algorithms.distill import Distill
+    from gp_torchrl.run.experiment import validate
 
     torch.manual_seed(0)  # a saved MLP teacher (random weights: agreement is what is tested)
     spec = TeacherSpec(kind="ppo", env_id="CartPole-v1", n_inputs=4, n_actions=2, hidden=[8],

@@ -10,7 +10,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from gp_torchrl import Forest, make_policy_actor, make_pset, parse_tree
-from gp_torchrl.envs import (
+from gp_torchrl.rl.envs import (
     Assessment,
     EpisodeTracker,
     LaneAccounts,
@@ -313,8 +313,8 @@ def test_direct_assessment_equals_the_torchrl_loop(env_id, steps):
     returns (float32 rewards), lengths and frames, with per-individual quotas and paused lanes."""
     import random
 
-    from gp_torchrl.envs import reseed
-    from gp_torchrl.evolution import init_population
+    from gp_torchrl.rl.envs import reseed
+    from gp_torchrl.trees.evolution import init_population
 
     probe = gym.make(env_id)
     n_inputs, n_actions = probe.observation_space.shape[0], int(probe.action_space.n)
@@ -345,8 +345,8 @@ def test_direct_loop_calls_a_plain_policy_chain_on_tensors_and_anything_else_by_
     from tensordict import TensorDict
 
     from gp_torchrl import make_q_actor
-    from gp_torchrl.envs import _tensor_chain
-    from gp_torchrl.evolution import init_population
+    from gp_torchrl.rl.envs import _tensor_chain
+    from gp_torchrl.trees.evolution import init_population
 
     pset = make_pset(4, "small", constant_range=(-2.0, 2.0))
     random.seed(3)
@@ -373,9 +373,9 @@ def test_direct_loop_runs_forest_and_program_policies_on_numpy_arrays(monkeypatc
     from tensordict import TensorDict
 
     from gp_torchrl import make_q_actor
-    from gp_torchrl.envs import _array_chain
-    from gp_torchrl.evolution import init_population
-    from gp_torchrl.lineargp import LinearGPSpec, ProgramBatch, random_program
+    from gp_torchrl.linear import LinearGPSpec, ProgramBatch, random_program
+    from gp_torchrl.rl.envs import _array_chain
+    from gp_torchrl.trees.evolution import init_population
 
     k, n = 5, 3
     observation = torch.randn(k, n, 4)

@@ -11,7 +11,7 @@ import imageio.v3 as iio
 import pytest
 from conftest import EVALUATE, ROOT
 
-from gp_torchrl.policies import policy_from_entry
+from gp_torchrl.rl.policies import policy_from_entry
 
 BEST = ROOT / "results" / "cartpole_gpdqn" / "seed0" / "best.json"
 SCRIPT = EVALUATE

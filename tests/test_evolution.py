@@ -5,7 +5,7 @@ import random
 import numpy as np
 from deap import gp
 
-from gp_torchrl.evolution import (
+from gp_torchrl.trees.evolution import (
     Individual,
     gaussian_constant_mutation,
     init_population,
@@ -18,8 +18,8 @@ from gp_torchrl.evolution import (
     vary,
     within_complexity,
 )
-from gp_torchrl.export import parse_tree
-from gp_torchrl.primitives import make_pset
+from gp_torchrl.trees.export import parse_tree
+from gp_torchrl.trees.primitives import make_pset
 
 
 def hand_made(fitnesses):
@@ -86,8 +86,8 @@ def test_distinct_objectives_is_the_survivor_choice_of_gpdqn_and_treegp_not_line
     import pytest
     from hydra import compose, initialize_config_dir
 
-    from gp_torchrl.algorithm import RunContext
-    from gp_torchrl.experiment import ALGORITHMS, ConfigError, validate
+    from gp_torchrl.algorithms.algorithm import RunContext
+    from gp_torchrl.run.experiment import ALGORITHMS, ConfigError, validate
 
     conf = Path(__file__).resolve().parent.parent / "conf"
     population = hand_made([(-200, 3)] * 6 + [(-110, 30), (-120, 20), (-150, 25)])

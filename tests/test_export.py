@@ -1,4 +1,4 @@
-"""Tests of gp_torchrl.export: strings, the safe parser, sympy formulas and JSON files."""
+"""Tests of gp_torchrl.trees.export: strings, the safe parser, sympy formulas and JSON files."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from deap import gp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gp_torchrl.export import (
+from gp_torchrl.trees.export import (
     MAX_DEPTH,
     MAX_NODES,
     MAX_TEXT_LENGTH,
@@ -28,7 +28,7 @@ from gp_torchrl.export import (
     to_string,
     to_sympy,
 )
-from gp_torchrl.primitives import DIV_EPS, complexity, make_pset
+from gp_torchrl.trees.primitives import DIV_EPS, complexity, make_pset
 
 PSETS = {
     "gpdqn": make_pset(4, "gpdqn"),

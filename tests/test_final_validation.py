@@ -8,9 +8,9 @@ import pytest
 from conftest import ROOT, RUNS, stats_rows, train
 from test_prune import algorithm_for, individual, scripted_returns
 
-from gp_torchrl.algorithm import DIVERGED_RETURN
-from gp_torchrl.export import to_string
-from gp_torchrl.lineargp import Instruction, Program
+from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN
+from gp_torchrl.linear import Instruction, Program
+from gp_torchrl.trees.export import to_string
 
 
 def with_fitness(ind, ret, complexity, returns=None):
@@ -186,7 +186,7 @@ def test_the_tables_add_the_validation_and_the_pruning_to_the_runs_totals(tmp_pa
     import subprocess
     import sys
 
-    from gp_torchrl.reporting import Run
+    from gp_torchrl.run.reporting import Run
 
     after = {"validated": {"candidates": 5, "rank": 1, "return_mean": -108.0, "episodes": 500,
                            "frames": 60000, "wall_s": 15.0},

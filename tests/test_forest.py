@@ -1,7 +1,8 @@
-"""Tests of gp_torchrl.forest.Forest against independent references.
+"""Tests of gp_torchrl.trees.forest.Forest against independent references.
 
 * Values: DEAP's ``gp.compile`` on the primitive set, whose callables are the numpy reference
-  semantics of ``gp_torchrl.primitives.numpy_primitives`` (docs/design.md, "Primitive semantics").
+  semantics of ``gp_torchrl.trees.primitives.numpy_primitives`` (docs/design.md, "Primitive
+  semantics").
 * Gradients: an independent recursive per-tree torch evaluator in this file (one leaf tensor per
   constant, torch autograd), plus ``torch.autograd.gradcheck``.
 * Properties (hypothesis): no NaN, finiteness where the float64 reference stays moderate.
@@ -25,8 +26,8 @@ from hypothesis import strategies as st
 from torch.func import functional_call
 
 from gp_torchrl import native as _native
-from gp_torchrl.forest import Forest
-from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS, PRIMITIVES, make_pset
+from gp_torchrl.trees.forest import Forest
+from gp_torchrl.trees.primitives import DIV_EPS, EXP_MAX, LOG_EPS, PRIMITIVES, make_pset
 
 N_INPUTS = 4
 PSETS = {

@@ -10,10 +10,10 @@ import pytest
 import torch
 from conftest import compose_cfg
 
-from gp_torchrl.algorithm import RunContext
+from gp_torchrl.algorithms.algorithm import RunContext
 from gp_torchrl.genome import Genome
 from gp_torchrl.linear import ProgramGenome
-from gp_torchrl.trees import TreeGenome
+from gp_torchrl.trees.trees import TreeGenome
 
 MEMBERS = [name for name in dir(Genome) if not name.startswith("_")] + [
     "toolbox", "state_keys", "state_required"]
@@ -27,7 +27,7 @@ ALGORITHMS = {
 
 
 def algorithm_for(name):
-    from gp_torchrl.experiment import ALGORITHMS as BUILT
+    from gp_torchrl.run.experiment import ALGORITHMS as BUILT
 
     overrides, n_inputs, n_actions, _ = ALGORITHMS[name]
     cfg = compose_cfg(overrides)
@@ -96,7 +96,7 @@ def test_a_genomes_forms_fit_together(name):
 def test_every_algorithm_class_carries_its_genomes_checkpoint_keys():
     """experiment checks a checkpoint's individuals with the class's keys, before it builds the
     algorithm: they must be its genome's."""
-    from gp_torchrl.experiment import ALGORITHMS as BUILT
+    from gp_torchrl.run.experiment import ALGORITHMS as BUILT
 
     genomes = {"gpdqn": TreeGenome, "treegp": TreeGenome, "distill": TreeGenome,
                "lineargp": ProgramGenome}

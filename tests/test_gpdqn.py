@@ -13,9 +13,7 @@ from tensordict import TensorDict
 from torchrl.objectives import DQNLoss
 
 from gp_torchrl import Forest, make_pset, make_q_actor, parse_tree
-from gp_torchrl.envs import make_lanes
-from gp_torchrl.evolution import Individual, init_population
-from gp_torchrl.gpdqn import (
+from gp_torchrl.algorithms.gpdqn import (
     DQNSettings,
     ReplaySettings,
     TargetSettings,
@@ -23,6 +21,8 @@ from gp_torchrl.gpdqn import (
     _target_updater,
     train_population,
 )
+from gp_torchrl.rl.envs import make_lanes
+from gp_torchrl.trees.evolution import Individual, init_population
 
 K, N, N_INPUTS, A = 3, 2, 4, 2
 
@@ -260,8 +260,8 @@ def test_survivors_reassessed_each_generation_accumulate_their_returns(tmp_path)
 def test_with_reassessment_best_json_recommends_among_the_reassessed():
     from hydra import compose, initialize_config_dir
 
-    from gp_torchrl.algorithm import RunContext
-    from gp_torchrl.gpdqn import GPDQN
+    from gp_torchrl.algorithms.algorithm import RunContext
+    from gp_torchrl.algorithms.gpdqn import GPDQN
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("config", overrides=["algo.eval_episodes=2", "algo.reassess_episodes=3"])
@@ -287,7 +287,7 @@ def test_with_reassessment_best_json_recommends_among_the_reassessed():
 def test_reassessment_and_training_survivors_exclude_each_other():
     from hydra import compose, initialize_config_dir
 
-    from gp_torchrl.experiment import ConfigError, validate
+    from gp_torchrl.run.experiment import ConfigError, validate
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("config", overrides=["algo.reassess_episodes=2",
@@ -312,7 +312,7 @@ def test_bad_config_fails_fast_with_one_line_and_no_run_folder(tmp_path):
 def test_a_config_key_the_code_does_not_read_is_an_error():
     from hydra import compose, initialize_config_dir
 
-    from gp_torchrl.experiment import ConfigError, validate
+    from gp_torchrl.run.experiment import ConfigError, validate
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         validate(compose("config"))
@@ -450,7 +450,7 @@ def test_direct_steps_train_as_the_collector_does_bit_for_bit(mode, train_freq, 
 @pytest.mark.parametrize("mode", ["none", "individual", "shared"])
 @pytest.mark.parametrize("train_freq", [3, 8])
 def test_several_steps_per_batch_train_exactly_their_episodes(mode, train_freq, monkeypatch):
-    from gp_torchrl import envs
+    from gp_torchrl.rl import envs
 
     simulated = []  # lanes the simulator stepped, per step
     original = envs._LaneSyncVectorEnv.step
@@ -471,7 +471,7 @@ def test_several_steps_per_batch_train_exactly_their_episodes(mode, train_freq, 
 
 
 def test_no_buffer_with_train_freq_trains_on_every_counted_transition_once(monkeypatch):
-    from gp_torchrl import gpdqn
+    from gp_torchrl.algorithms import gpdqn
 
     sampled = []
     original = gpdqn._Replay.sample
@@ -496,8 +496,8 @@ def test_train_freq_must_be_a_positive_integer():
 def test_lane_pool_gives_free_lanes_to_the_individuals_with_the_most_episodes_to_start():
     import numpy as np
 
-    from gp_torchrl.envs import LaneAccounts
-    from gp_torchrl.gpdqn import _LanePool
+    from gp_torchrl.algorithms.gpdqn import _LanePool
+    from gp_torchrl.rl.envs import LaneAccounts
 
     accounts = LaneAccounts(3, 3, np.array([5, 2, 3]), idle=True)
     assert accounts.n_active == 0
@@ -536,7 +536,8 @@ def test_lane_pool_gives_free_lanes_to_the_individuals_with_the_most_episodes_to
 
 @pytest.mark.parametrize("mode", ["none", "individual", "shared"])
 def test_lane_pool_trains_exactly_its_episodes_with_at_most_n_lanes_each(mode, monkeypatch):
-    from gp_torchrl import envs, gpdqn
+    from gp_torchrl.algorithms import gpdqn
+    from gp_torchrl.rl import envs
 
     simulated, most = [], []
     original_step, original_assign = envs._LaneSyncVectorEnv.step, gpdqn._LanePool.assign

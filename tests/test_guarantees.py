@@ -34,10 +34,10 @@ from conftest import (
 from omegaconf import OmegaConf
 from test_reliability import stats_without_wall
 
-from gp_torchrl.checkpoint import content_hash
-from gp_torchrl.config import ALGORITHM_SCHEMAS, ConfigError, markdown_table, schema_rows
-from gp_torchrl.experiment import LOCK_NAME, run, validate
-from gp_torchrl.export import save_individuals
+from gp_torchrl.run.checkpoint import content_hash
+from gp_torchrl.run.config import ALGORITHM_SCHEMAS, ConfigError, markdown_table, schema_rows
+from gp_torchrl.run.experiment import LOCK_NAME, run, validate
+from gp_torchrl.trees.export import save_individuals
 
 NAN = float("nan")
 

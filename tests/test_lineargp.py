@@ -1,4 +1,4 @@
-"""Tests of gp_torchrl.lineargp: the Linear GP register machine (Videau et al. 2022).
+"""Tests of gp_torchrl.linear: the Linear GP register machine (Videau et al. 2022).
 
 * Values: ProgramBatch (torch, batched over the population) against ``reference_outputs``, the
   plain instruction-by-instruction numpy interpreter, on random programs of every op with edge
@@ -22,9 +22,7 @@ import sympy
 import torch
 from deap import algorithms
 
-from gp_torchrl.actors import ArgmaxAction
-from gp_torchrl.linear import mutation as lgp_mutation
-from gp_torchrl.lineargp import (
+from gp_torchrl.linear import (
     MAX_FORMULA_NODES,
     MAX_PROGRAM_LENGTH,
     OP_SETS,
@@ -51,6 +49,8 @@ from gp_torchrl.lineargp import (
     to_listing,
     to_sympy,
 )
+from gp_torchrl.linear import mutation as lgp_mutation
+from gp_torchrl.rl.actors import ArgmaxAction
 
 ALL_OPS = tuple(OPS)
 I = Instruction  # noqa: E741
@@ -266,7 +266,7 @@ def test_numpy_forward_gives_forwards_outputs_bit_for_bit(threshold, dtype):
     infinities included; its output array is reused; wrong shapes raise; programs with an op
     it leaves to torch (sin) give None."""
     from gp_torchrl import native as _native
-    from gp_torchrl.lineargp import NATIVE_LGP_OPS
+    from gp_torchrl.linear import NATIVE_LGP_OPS
 
     assert _native.load() is not None, _native._state["error"]  # CI has g++: never skip
     spec = LinearGPSpec(n_inputs=3, n_outputs=1 if threshold else 2, n_calc=4,

@@ -10,14 +10,14 @@ from pathlib import Path
 import pytest
 from conftest import EVALUATE, ROOT, RUNS, compose_cfg, stats_rows, train
 
-from gp_torchrl.algorithm import RunContext
-from gp_torchrl.evolution import Individual
-from gp_torchrl.export import parse_tree, to_string
-from gp_torchrl.lineargp import Instruction, Program
+from gp_torchrl.algorithms.algorithm import RunContext
+from gp_torchrl.linear import Instruction, Program
+from gp_torchrl.trees.evolution import Individual
+from gp_torchrl.trees.export import parse_tree, to_string
 
 
 def algorithm_for(overrides, n_inputs, n_actions):
-    from gp_torchrl.experiment import ALGORITHMS
+    from gp_torchrl.run.experiment import ALGORITHMS
 
     cfg = compose_cfg(overrides)
     return ALGORITHMS[cfg.algo.name](cfg, RunContext(cfg, n_inputs=n_inputs, n_actions=n_actions))
@@ -202,7 +202,7 @@ def test_bad_prune_settings_fail_fast(bad, tmp_path):
 
 
 def test_the_report_table_adds_the_pruning_to_the_runs_totals():
-    from gp_torchrl.reporting import Run, results_table
+    from gp_torchrl.run.reporting import Run, results_table
 
     stats = {"episodes": [50.0, 100.0], "frames": [9000.0, 20000.0], "wall_s": [30.0, 60.0]}
     best = {"return_mean": -110.0, "complexity": 9,

@@ -2,7 +2,7 @@
 soak (bad input and the eval/exec/unpickling scan: ``test_bad_input.py``).
 
 Most runs go through ``scripts/train.py`` as a subprocess (what a user or a cluster job runs);
-the divergence and soak tests call ``gp_torchrl.experiment.run`` in-process on a composed Hydra
+the divergence and soak tests call ``gp_torchrl.run.experiment.run`` in-process on a composed Hydra
 config, so they can inject an individual or sample the memory of the process that runs.
 """
 
@@ -33,10 +33,10 @@ from conftest import (
 from omegaconf import OmegaConf
 
 from gp_torchrl import make_pset, parse_tree
-from gp_torchrl.algorithm import DIVERGED_RETURN, SEED_CALLS, RunContext
-from gp_torchrl.envs import LANE_SEED_STRIDE, lane_seeds, make_lanes, reseed
-from gp_torchrl.evolution import Individual
-from gp_torchrl.export import to_string
+from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN, SEED_CALLS, RunContext
+from gp_torchrl.rl.envs import LANE_SEED_STRIDE, lane_seeds, make_lanes, reseed
+from gp_torchrl.trees.evolution import Individual
+from gp_torchrl.trees.export import to_string
 
 RESULT_FILES = ("checkpoint.json", "stats.csv", "pareto.json", "best.json")
 
@@ -149,7 +149,7 @@ def test_run_killed_twice_resumes_to_exactly_the_uninterrupted_result(algo, refe
 
 
 def test_atomic_write_keeps_the_old_file_when_the_write_dies_midway(tmp_path, monkeypatch):
-    from gp_torchrl import experiment
+    from gp_torchrl.run import experiment
 
     path = tmp_path / "checkpoint.json"
     experiment._atomic_write_text(path, '{"generation": 3}')
@@ -200,7 +200,7 @@ def test_atomic_write_keeps_the_old_file_when_the_write_dies_midway(tmp_path, mo
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp"])
 def test_checkpoint_is_plain_json_data(algo, reference):
-    from gp_torchrl.experiment import ALGORITHMS, probe_env
+    from gp_torchrl.run.experiment import ALGORITHMS, probe_env
 
     run_dir = reference(algo)
     raw = (run_dir / "checkpoint.json").read_bytes()
@@ -217,7 +217,7 @@ def test_checkpoint_is_plain_json_data(algo, reference):
     assert len(checkpoint["population"]) == cfg.evolution.mu
     for state in checkpoint["population"]:
         if algo == "lineargp":  # a program as plain JSON data, read back by the strict parser
-            from gp_torchrl.lineargp import program_body
+            from gp_torchrl.linear import program_body
 
             assert program_body(algorithm.load(state)) == state["program"]
             continue
@@ -282,7 +282,7 @@ def test_resuming_a_run_past_a_smaller_budget_is_a_one_line_error(smaller, refer
 
 @pytest.mark.slow
 def test_resume_false_starts_afresh_in_a_folder_of_another_config(reference, tmp_path):
-    from gp_torchrl.experiment import run
+    from gp_torchrl.run.experiment import run
 
     old = tmp_path / "old"
     shutil.copytree(reference("gpdqn"), old)
@@ -327,7 +327,7 @@ def test_a_checkpoint_is_parsed_never_evaluated(reference, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp"])
 def test_same_seed_gives_identical_outputs_and_another_seed_does_not(algo, reference, tmp_path):
-    from gp_torchrl.experiment import run
+    from gp_torchrl.run.experiment import run
 
     reference_dir = reference(algo)
     again = tmp_path / "again"
@@ -427,7 +427,12 @@ BENIGN = {
 
 
 def train_batch(middle: list[str], buffer: str):
-    from gp_torchrl.gpdqn import DQNSettings, ReplaySettings, TargetSettings, train_population
+    from gp_torchrl.algorithms.gpdqn import (
+        DQNSettings,
+        ReplaySettings,
+        TargetSettings,
+        train_population,
+    )
 
     random.seed(0)
     torch.manual_seed(0)
@@ -462,8 +467,8 @@ def test_a_diverging_individual_is_marked_and_leaves_the_others_untouched(buffer
 
 @pytest.mark.slow
 def test_a_run_with_a_diverging_individual_completes_and_leaves_it_out(tmp_path, monkeypatch):
-    from gp_torchrl import gpdqn
-    from gp_torchrl.experiment import run
+    from gp_torchrl.algorithms import gpdqn
+    from gp_torchrl.run.experiment import run
 
     real_init = gpdqn.init_population
 
@@ -513,7 +518,7 @@ def non_dominated(values: list[tuple[float, float]]) -> list[tuple[float, float]
 # --- 4. soak --------------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_soak_300_generations_without_memory_growth(tmp_path):
-    from gp_torchrl.experiment import run
+    from gp_torchrl.run.experiment import run
 
     generations = 300
     cfg = compose_cfg([
@@ -541,7 +546,7 @@ def test_soak_300_generations_without_memory_growth(tmp_path):
 def test_a_checkpoint_from_before_a_config_key_existed_resumes_only_under_its_old_value():
     """``algo.dqn.train_freq`` came after runs were made: a checkpoint config without it is the
     same run as train_freq 1 (what the code computed before), and another run for any other."""
-    from gp_torchrl.experiment import _run_config
+    from gp_torchrl.run.experiment import _run_config
 
     cfg = compose_cfg([*GPDQN_RUN, "algo.dqn.train_freq=1"])  # (the tuned CartPole uses 8)
     old = OmegaConf.to_container(cfg, resolve=True)

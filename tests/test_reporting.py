@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from gp_torchrl.reporting import (
+from gp_torchrl.run.reporting import (
     Run,
     aggregate_curves,
     episode_grid,

@@ -67,7 +67,7 @@ def private_uses(path: Path) -> list[tuple[int, str]]:
         if isinstance(node, ast.Attribute) and _private(node.attr):
             base = node.value
             while isinstance(base, ast.Attribute) and not _private(base.attr):
-                base = base.value  # gp_torchrl.envs._x: the chain's root is the imported name
+                base = base.value  # gp_torchrl.rl.envs._x: the chain's root is the imported name
             if isinstance(base, ast.Name) and base.id in imported:
                 found.append((node.lineno, f"{ast.unparse(node)}"))
     return sorted(set(found))
@@ -91,24 +91,24 @@ def test_the_check_finds_each_kind_of_private_use(tmp_path, monkeypatch):
     module = tmp_path / "gp_torchrl" / "probe.py"
     module.write_text(
         "import gp_torchrl._hidden\n"
-        "import gp_torchrl.envs as envs\n"
+        "import gp_torchrl.rl.envs as envs\n"
         "from gp_torchrl import _native, forest\n"
-        "from gp_torchrl.gpdqn import _set_fitness, GPDQN\n"
+        "from gp_torchrl.algorithms.gpdqn import _set_fitness, GPDQN\n"
         "from . import _sibling\n"
         "from gp_torchrl.probe import _own\n"  # its own private names: fine
         "envs._quota(1, 2)\n"
         "forest.Forest.__init__\n"  # dunder: fine
         "GPDQN._private_method\n"
-        "gp_torchrl.envs._LaneAccounts\n"
+        "gp_torchrl.rl.envs._LaneAccounts\n"
         "other._x\n"  # not imported from gp_torchrl: not ours to judge
     )
     assert [what for _line, what in private_uses(module)] == [
         "import gp_torchrl._hidden",
         "from gp_torchrl import _native",
-        "from gp_torchrl.gpdqn import _set_fitness",
+        "from gp_torchrl.algorithms.gpdqn import _set_fitness",
         "from gp_torchrl import _sibling",
         "envs._quota",
         "GPDQN._private_method",
-        "gp_torchrl.envs._LaneAccounts",
+        "gp_torchrl.rl.envs._LaneAccounts",
     ]
     assert [line for line, _what in private_uses(module)] == [1, 3, 4, 5, 7, 9, 10]

@@ -3,7 +3,7 @@
 * A DQN loop in the shape of TorchRL's ``sota-implementations/dqn/dqn_cartpole.py`` (GymEnv with
   its default one-hot actions, QValueActor, EGreedyModule, Collector, TensorDictReplayBuffer,
   DQNLoss, HardUpdate) runs with an MLP and with a Forest, the network line the only change;
-  the same for K = 2 individuals on SerialEnv(2) (gp_torchrl.population's reshapes).
+  the same for K = 2 individuals on SerialEnv(2) (gp_torchrl.trees.population's reshapes).
 * One-hot and categorical envs apply the argmax action; a 2-D input a population could read two
   ways is an error; torch.compile(fullgraph=True) equals eager; the state dict describes its
   trees (refused by other trees, enough to rebuild the Forest); the logits module trains under
@@ -28,8 +28,8 @@ from torchrl.objectives import ClipPPOLoss, DQNLoss, HardUpdate
 from torchrl.objectives.value import GAE
 
 from gp_torchrl import Forest, make_pset, parse_tree
-from gp_torchrl.actors import make_policy_actor, make_probabilistic_actor, make_q_actor
-from gp_torchrl.population import (
+from gp_torchrl.rl.actors import make_policy_actor, make_probabilistic_actor, make_q_actor
+from gp_torchrl.trees.population import (
     individual_major,
     per_individual_loss,
     random_forest,

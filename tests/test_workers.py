@@ -20,11 +20,16 @@ import pytest
 import torch
 
 from gp_torchrl import Forest, make_pset
-from gp_torchrl.actors import make_policy_actor
-from gp_torchrl.envs import EnvWorkerError, assess, make_lanes, reseed
-from gp_torchrl.evolution import Individual, init_population
-from gp_torchrl.experiment import ConfigError, run, validate
-from gp_torchrl.gpdqn import DQNSettings, ReplaySettings, TargetSettings, train_population
+from gp_torchrl.algorithms.gpdqn import (
+    DQNSettings,
+    ReplaySettings,
+    TargetSettings,
+    train_population,
+)
+from gp_torchrl.rl.actors import make_policy_actor
+from gp_torchrl.rl.envs import EnvWorkerError, assess, make_lanes, reseed
+from gp_torchrl.run.experiment import ConfigError, run, validate
+from gp_torchrl.trees.evolution import Individual, init_population
 
 ROOT = Path(__file__).resolve().parents[1]
 TRAIN = ROOT / "scripts" / "train.py"
@@ -119,7 +124,7 @@ def start_and_wait(run_dir: Path, overrides, at_generation: int, timeout: float 
 def saved_teacher(folder: Path) -> list[str]:
     """A CartPole PPO-kind teacher of random weights saved in ``folder`` (the plumbing is
     under test, not its return); the overrides that make a distill run load it."""
-    from gp_torchrl.teacher import Teacher, TeacherSpec, make_network, save_teacher
+    from gp_torchrl.rl.teacher import Teacher, TeacherSpec, make_network, save_teacher
 
     torch.manual_seed(0)
     spec = TeacherSpec(kind="ppo", env_id="CartPole-v1", n_inputs=4, n_actions=2, hidden=[8],

@@ -1,5 +1,5 @@
 # Distillation: GP-DQN's (mu + lambda) loop where each new individual's constants are fitted to
-# a neural teacher's outputs on a DAgger dataset instead of DQN episodes (gp_torchrl/distill.py);
+# a neural teacher's outputs on a DAgger dataset instead of DQN episodes (gp_torchrl/algorithms/distill.py);
 # fitness stays the real return on real episodes
 defaults:
   - /constant_search@constant_search: default  # the one block (conf/constant_search/default.yaml)

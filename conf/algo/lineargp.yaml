@@ -1,6 +1,6 @@
 # @package _global_
 # Linear GP (Videau et al. 2022, Brameier & Banzhaf register machines): mutation only, one
-# episode per new program plus re-evaluation rounds, tournament survivors (gp_torchrl/lineargp.py).
+# episode per new program plus re-evaluation rounds, tournament survivors (gp_torchrl/linear/).
 defaults:
   - /constant_search@algo.constant_search: default  # the one block (conf/constant_search/default.yaml)
   - _self_

@@ -1,6 +1,6 @@
 # @package _global_
 # Tree GP (Videau et al. 2022): policies as typed trees, NSGA-II on (mean return, complexity),
-# re-evaluation of the fittest on a growing simulation budget (gp_torchrl/treegp.py).
+# re-evaluation of the fittest on a growing simulation budget (gp_torchrl/algorithms/treegp.py).
 defaults:
   - /constant_search@algo.constant_search: default  # the one block (conf/constant_search/default.yaml)
   - _self_

@@ -7,7 +7,7 @@
 # or, `mutation_rate` of the mutants, by the algorithm's mutation; or, `insert_rate` of the
 # others, by a new constant term (trees: add(s, c) / mul(s, c) for a random subtree s; Linear
 # GP: r = x + c / r = x * c); or, `shrink_rate` of the others, made smaller (mutShrink, or an
-# effective line deleted). Every key's doc and bounds: gp_torchrl/config.py.
+# effective line deleted). Every key's doc and bounds: gp_torchrl/run/config.py.
 top: 0
 steps: 1
 episodes: 50

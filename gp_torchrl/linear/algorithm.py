@@ -4,20 +4,21 @@ from __future__ import annotations
 
 from omegaconf import OmegaConf
 
+from gp_torchrl.algorithms.reevaluation import ReevaluatedAlgorithm
 from gp_torchrl.linear.genome import ProgramGenome
 from gp_torchrl.linear.mutation import make_toolbox
 from gp_torchrl.linear.program import make_spec
-from gp_torchrl.reevaluation import ReevaluatedAlgorithm
 
 __all__ = ["LinearGP"]
 
 
-# --- the evolutionary loop (driven by gp_torchrl.experiment.run) ------------------------------
+# --- the evolutionary loop (driven by gp_torchrl.run.experiment.run) --------------------------
 class LinearGP(ReevaluatedAlgorithm):
     """Videau's Linear GP: mutation only (``varOr`` with ``cxpb = 0``), one episode per new
-    program and the re-evaluation rounds of ``gp_torchrl.reevaluation``, ``mu`` survivors by a
-    tournament of ``tournament_size`` (5) on (mean return, complexity); ``best.json``: the least
-    complex among the programs with at least ``final_pick_share`` of the most episodes."""
+    program and the re-evaluation rounds of ``gp_torchrl.algorithms.reevaluation``, ``mu``
+    survivors by a tournament of ``tournament_size`` (5) on (mean return, complexity);
+    ``best.json``: the least complex among the programs with at least ``final_pick_share`` of the
+    most episodes."""
 
     name = "lineargp"
     state_keys, state_required = ProgramGenome.state_keys, ProgramGenome.state_required

@@ -33,7 +33,7 @@ from gp_torchrl.linear.program import (
     remove_introns,
     sources,
 )
-from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS
+from gp_torchrl.trees.primitives import DIV_EPS, EXP_MAX, LOG_EPS
 
 __all__ = ["NATIVE_LGP_OPS", "ProgramBatch"]
 

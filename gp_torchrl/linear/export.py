@@ -11,15 +11,6 @@ from typing import Any
 
 import sympy
 
-from gp_torchrl.export import (
-    RoundedPrinter,
-    simplify_formula,
-    sympy_div,
-    sympy_exp,
-    sympy_if,
-    sympy_log,
-    sympy_number,
-)
 from gp_torchrl.linear.program import (
     MAX_REGISTERS,
     MOD_EPS,
@@ -36,6 +27,15 @@ from gp_torchrl.linear.program import (
     is_finite_real,
     remove_introns,
     sources,
+)
+from gp_torchrl.trees.export import (
+    RoundedPrinter,
+    simplify_formula,
+    sympy_div,
+    sympy_exp,
+    sympy_if,
+    sympy_log,
+    sympy_number,
 )
 
 __all__ = [
@@ -157,7 +157,7 @@ def to_sympy(program: Program, *, simplify: bool = True) -> list:
     instructions.
 
     Inputs are ``sympy.Symbol("x0") ..``, constants ``sympy.Float``, calculation registers
-    start at 0. div, log, exp are written as gp_torchrl.export writes them (``a/b``,
+    start at 0. div, log, exp are written as gp_torchrl.trees.export writes them (``a/b``,
     ``log(Abs(a))``, ``exp(a)``; protections applied where the argument is a number, not shown
     otherwise), ``pow`` as ``Abs(a)**b`` and ``mod`` as ``fmod(a, b)`` likewise; ``ifneg`` and
     ``gt``/``lt`` are ``Piecewise``; a guarded instruction gives ``Piecewise((new, conditions),

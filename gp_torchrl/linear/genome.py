@@ -14,7 +14,6 @@ from collections.abc import Sequence
 import numpy as np
 from deap import base
 
-from gp_torchrl.evolution import vary
 from gp_torchrl.linear.batch import ProgramBatch
 from gp_torchrl.linear.export import program_body, program_from_dict, program_to_dict
 from gp_torchrl.linear.mutation import delete_effective, insert_input_term, perturb_constants
@@ -25,6 +24,7 @@ from gp_torchrl.linear.program import (
     effective_instructions,
     remove_introns,
 )
+from gp_torchrl.trees.evolution import vary
 
 __all__ = ["ProgramGenome"]
 

@@ -12,7 +12,6 @@ from collections.abc import Sequence
 
 from deap import base, tools
 
-from gp_torchrl.evolution import perturb_value
 from gp_torchrl.linear.program import (
     OPS,
     Instruction,
@@ -24,6 +23,7 @@ from gp_torchrl.linear.program import (
     liveness,
     sources,
 )
+from gp_torchrl.trees.evolution import perturb_value
 
 __all__ = [
     "delete_effective",
@@ -172,8 +172,8 @@ def perturb_constants(program: Program, *, rate: float, log_sigma: float,
 
 def insert_input_term(program: Program, constant_range: tuple[float, float]) -> bool:
     """Insert ``r[d] = x_i + c`` or ``r[d] = x_i * c`` (as often) at a uniform position, in
-    place: the Linear GP counterpart of :func:`gp_torchrl.evolution.insert_linear`, a shifted or
-    scaled input as a new term. ``d`` is drawn from the calculation registers live there (so the
+    place: the Linear GP counterpart of :func:`gp_torchrl.trees.evolution.insert_linear`, a shifted
+    or scaled input as a new term. ``d`` is drawn from the calculation registers live there (so the
     term reaches an output), ``x_i`` is a uniform input and ``c`` a constant register that no
     effective instruction reads, set to a new constant uniform on ``constant_range``. Where the
     term matters little to the argmax the policy stays the same, and the constant search may

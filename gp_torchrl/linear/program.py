@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from gp_torchrl.evolution import ReturnComplexityFitness
+from gp_torchrl.trees.evolution import ReturnComplexityFitness
 
 __all__ = [
     "MAX_PROGRAM_LENGTH",

@@ -18,7 +18,7 @@ from gp_torchrl.linear.program import (
     Program,
     is_branch,
 )
-from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS
+from gp_torchrl.trees.primitives import DIV_EPS, EXP_MAX, LOG_EPS
 
 __all__ = ["reference_outputs"]
 

@@ -9,7 +9,7 @@ goes to the output ``[K, B, A]``. Variables are read from a transposed copy of t
 observations; constants and literals are broadcast into their slot. One C++ call per forward,
 float32 or float64, one thread, the GIL released.
 
-Semantics are those of the torch kernels in ``gp_torchrl.forest`` (docs/design.md, "Primitive
+Semantics are those of the torch kernels in ``gp_torchrl.trees.forest`` (docs/design.md, "Primitive
 semantics"), operation for operation, and so are the roundings where possible: ``sin``, ``exp``
 and ``log`` call what torch's CPU kernels call, MKL's VML (high-accuracy mode) when libtorch_cpu
 carries it, and the SLEEF vectors of torch's CPU capability (AVX2 / AVX-512) for the sigmoid of
@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS
+from gp_torchrl.trees.primitives import DIV_EPS, EXP_MAX, LOG_EPS
 
 _FLOAT64 = torch.float64
 
@@ -224,7 +224,8 @@ def build_program(raw, op_names: Sequence[str], arities: np.ndarray, c_max: int,
                   leaf_kinds: tuple[int, int, int], n_leaf_kinds: int,
                   node_rows: np.ndarray | None = None,
                   node_place: np.ndarray | None = None) -> NativeProgram:
-    """Instructions from ``gp_torchrl.forest._compile``'s arrays (vectorised, no loop per node).
+    """Instructions from ``gp_torchrl.trees.forest._compile``'s arrays (vectorised, no loop per
+    node).
 
     Nodes come tree after tree, each tree in reversed prefix order, so a stack evaluates them:
     a node with arity ``r`` finds its children on top of the stack and leaves its value at stack
@@ -328,8 +329,8 @@ def sweep(module, program: NativeProgram, values, grad_roots, n_const: int,
 
 def evaluate_rows(module, program: NativeProgram, constants, obs, per_individual: bool,
                   n_nodes: int, input_row: int):
-    """The torch program's value buffer ``[n_nodes, B]`` (``gp_torchrl.forest._Program``'s rows)
-    for contiguous CPU ``obs`` ([B, n] or [K, B, n]) and ``constants``, of one dtype."""
+    """The torch program's value buffer ``[n_nodes, B]`` (``gp_torchrl.trees.forest._Program``'s
+    rows) for contiguous CPU ``obs`` ([B, n] or [K, B, n]) and ``constants``, of one dtype."""
     batch, n_inputs = obs.shape[-2], obs.shape[-1]
     values = constants.new_empty((n_nodes, batch))
     module.evaluate_rows(

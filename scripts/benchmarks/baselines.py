@@ -37,9 +37,9 @@ def _baseline_populations(algorithm, k: int, env_name: str, algo: str) -> dict[s
     cycled to ``k``), whose longer episodes keep more lanes busy."""
     import json
 
-    from gp_torchrl.evolution import Individual, init_population
-    from gp_torchrl.export import individual_from_dict
-    from gp_torchrl.lineargp import program_from_dict
+    from gp_torchrl.linear import program_from_dict
+    from gp_torchrl.trees.evolution import Individual, init_population
+    from gp_torchrl.trees.export import individual_from_dict
 
     if algo == "lineargp":
         populations = {"initial (random)": algorithm.toolbox.population(k)}
@@ -94,9 +94,9 @@ def _bench_baseline_env(name: str, args, min_time: float) -> tuple[list, list]:
     import gymnasium as gym
     from hydra import compose, initialize_config_dir
 
-    from gp_torchrl.algorithm import RunContext
-    from gp_torchrl.envs import assess, make_lanes, reseed
-    from gp_torchrl.experiment import ALGORITHMS
+    from gp_torchrl.algorithms.algorithm import RunContext
+    from gp_torchrl.rl.envs import assess, make_lanes, reseed
+    from gp_torchrl.run.experiment import ALGORITHMS
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         cfg = compose("config", overrides=[f"env={name}", f"algo={args.algo}"])

@@ -1,7 +1,7 @@
 """``python scripts/bench.py distill``: fitting the constants of K individuals to a teacher.
 
-One batched Forest of K individuals (``gp_torchrl.distill.fit_constants``: one Adam over the
-``[K, C]`` constants, one forward and one reverse sweep per step for all K) against a loop over
+One batched Forest of K individuals (``gp_torchrl.algorithms.distill.fit_constants``: one Adam over
+the ``[K, C]`` constants, one forward and one reverse sweep per step for all K) against a loop over
 K single-individual Forests, each fitted alone with the same settings, the same steps and the
 same batches (the same seed before each fit). Individuals: A = 4 random trees each (Lunar
 Lander's 8 inputs, GP-DQN's primitive set, genHalfAndHalf of depth 2-4); dataset: ``--states``
@@ -20,10 +20,10 @@ import time
 import torch
 
 from gp_torchrl import make_pset
-from gp_torchrl.distill import DAggerDataset, FitSettings, fit_constants
-from gp_torchrl.evolution import init_population
-from gp_torchrl.forest import Forest
-from gp_torchrl.teacher import Teacher, TeacherSpec, make_network
+from gp_torchrl.algorithms.distill import DAggerDataset, FitSettings, fit_constants
+from gp_torchrl.rl.teacher import Teacher, TeacherSpec, make_network
+from gp_torchrl.trees.evolution import init_population
+from gp_torchrl.trees.forest import Forest
 
 TARGET = 10.0
 

@@ -32,7 +32,7 @@ from benchmarks.naive import (
 )
 from benchmarks.operon import pyoperon_setup
 from benchmarks.timing import Timing, fmt_rate, fmt_time, measure, print_table
-from gp_torchrl.primitives import make_pset
+from gp_torchrl.trees.primitives import make_pset
 
 N_INPUTS = 8
 N_TREES = 4  # A: trees (outputs) per individual
@@ -108,7 +108,7 @@ class ForestError(RuntimeError):
 
 def _import_forest():
     try:
-        from gp_torchrl.forest import Forest
+        from gp_torchrl.trees.forest import Forest
     except Exception as e:
         return None, f"{type(e).__name__}: {e}"
     return Forest, None
@@ -493,7 +493,7 @@ def main(args) -> int:
     Forest, import_error = _import_forest()
     notes: list[str] = []
     if Forest is None:
-        notes.append(f"gp_torchrl.forest.Forest not importable: {import_error}")
+        notes.append(f"gp_torchrl.trees.forest.Forest not importable: {import_error}")
     sizes = FOREST_SIZES["quick" if args.quick else "full"]
     cases = [
         ("inference", case_inference),

@@ -32,7 +32,7 @@ import torch
 
 from benchmarks.profiling import profile_parts
 from benchmarks.timing import Timing, fmt_time, print_table, time_calls
-from gp_torchrl.primitives import make_pset
+from gp_torchrl.trees.primitives import make_pset
 
 GPDQN_ENVS = ("lunar", "cartpole")  # conf/env/<name>.yaml
 GPDQN_TARGETS = {"LunarLander-v3": 0.5, "CartPole-v1": 0.3}  # GP-DQN frames/s over raw frames/s
@@ -99,8 +99,8 @@ def _gpdqn_case(name: str, args) -> GpdqnCase:
     import gymnasium as gym
     from hydra import compose, initialize_config_dir
 
-    from gp_torchrl.evolution import init_population
-    from gp_torchrl.gpdqn import dqn_settings
+    from gp_torchrl.algorithms.gpdqn import dqn_settings
+    from gp_torchrl.trees.evolution import init_population
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         cfg = compose("config", overrides=[f"env={name}"])
@@ -149,8 +149,8 @@ def _gpdqn_train(case: GpdqnCase, seed: int):
     """
     import copy
 
-    from gp_torchrl.envs import make_lanes
-    from gp_torchrl.gpdqn import train_population
+    from gp_torchrl.algorithms.gpdqn import train_population
+    from gp_torchrl.rl.envs import make_lanes
 
     shape = (1, case.pool) if case.pool else (case.k, case.n)
     env = make_lanes(case.env_id, *shape, seed=2 * seed, max_episode_steps=case.max_episode_steps)
@@ -196,33 +196,34 @@ GPDQN_PARTS = (
      "the environments' own code (gymnasium/envs: CartPole, LunarLander's Box2D calls)"),
     ("env", "gymnasium vector, wrappers", ("/gymnasium/",),
      "SyncVectorEnv, TimeLimit / order-enforcing / checker wrappers, spaces (sampling, checks)"),
-    ("env", "gp_torchrl lanes", ("/gp_torchrl/envs.py",),
+    ("env", "gp_torchrl lanes", ("/gp_torchrl/rl/envs.py",),
      "the lane vector env (partial resets, step mask), LaneAccounts / EpisodeTracker, "
      "TrackEpisodes"),
     ("env", "torchrl envs", ("/torchrl/envs/",),
      "EnvBase.step / reset / step_and_maybe_reset, GymWrapper, transforms, step_mdp"),
     ("env", "torchrl collector", ("/torchrl/collectors/",),
      "Collector iteration (with --collector; the direct loop does not use it)"),
-    ("policy", "Forest", ("/gp_torchrl/forest.py", "/gp_torchrl/native/"),
+    ("policy", "Forest", ("/gp_torchrl/trees/forest.py", "/gp_torchrl/native/"),
      "Forest forward (policy, loss online and target), the reverse sweep, compile, write-back; "
      "the compiled evaluator's Python side"),
     ("policy", "torchrl modules", ("/torchrl/modules/",),
      "EGreedyModule, QValueModule, actors' plumbing"),
-    ("policy", "gp_torchrl actors", ("/gp_torchrl/actors.py",), "the Forest's TensorDict actors"),
+    ("policy", "gp_torchrl actors", ("/gp_torchrl/rl/actors.py",),
+     "the Forest's TensorDict actors"),
     ("update", "torchrl objectives", ("/torchrl/objectives/",),
      "DQNLoss, the TD(0) estimator, HardUpdate / SoftUpdate"),
     ("update", "torchrl data", ("/torchrl/data/",), "replay buffers, storages, samplers, specs"),
     ("update", "torch optim", ("/torch/optim/",), "Adam step, zero_grad, optimizer hooks"),
     ("update", "torch autograd", ("/torch/autograd/", "/torch/_tensor.py"),
      "Tensor.backward and the autograd Function machinery"),
-    ("loop", "gpdqn", ("/gp_torchrl/gpdqn.py",),
+    ("loop", "gpdqn", ("/gp_torchrl/algorithms/gpdqn.py",),
      "train_population: the direct loop, update(), epsilon schedule, lane pool, replay adapter"),
     ("loop", "tensordict", ("/tensordict/",), "TensorDict construction, indexing, to_module"),
     ("loop", "torch (Python)", ("/torch/",), "torch's other Python layers (nn.Module calls, ...)"),
     ("other", "gp_torchrl (other)", ("/gp_torchrl/",), "the rest of gp_torchrl"),
     ("other", "other Python", ("",), "any other package (hydra, omegaconf, deap, ...)"),
 )
-STEP_FUNCTION = ("/gp_torchrl/envs.py", "step")  # one call per env step of all lanes
+STEP_FUNCTION = ("/gp_torchrl/rl/envs.py", "step")  # one call per env step of all lanes
 
 
 def _gpdqn_split(case: GpdqnCase, seed: int, runs: int):

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from deap import gp
 
-from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS
+from gp_torchrl.trees.primitives import DIV_EPS, EXP_MAX, LOG_EPS
 
 
 def compile_numpy(individuals, pset):

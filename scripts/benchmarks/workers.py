@@ -51,8 +51,8 @@ def _compose(overrides: list[str]):
 def _context(cfg, workers: int):
     from omegaconf import OmegaConf
 
-    from gp_torchrl.algorithm import RunContext
-    from gp_torchrl.experiment import probe_env
+    from gp_torchrl.algorithms.algorithm import RunContext
+    from gp_torchrl.run.experiment import probe_env
 
     cfg = OmegaConf.merge(cfg, {"env": {"workers": workers}})
     return cfg, RunContext(cfg, *probe_env(cfg.env.id))
@@ -60,7 +60,7 @@ def _context(cfg, workers: int):
 
 def _gpdqn_case(args, workers: int):
     """(a): a callable running GP-DQN generation 0 afresh (same seeds every call) -> frames."""
-    from gp_torchrl.gpdqn import GPDQN
+    from gp_torchrl.algorithms.gpdqn import GPDQN
 
     overrides = ["env=lunar", "algo=gpdqn"]
     if args.quick:
@@ -85,7 +85,7 @@ def _gpdqn_case(args, workers: int):
 
 def _treegp_case(args, workers: int):
     """(b): a callable running one Tree GP assessment round (same seeds every call) -> frames."""
-    from gp_torchrl.treegp import TreeGP
+    from gp_torchrl.algorithms.treegp import TreeGP
 
     overrides = ["env=cartpole", "algo=treegp"]
     if args.quick:

@@ -32,7 +32,7 @@ from deap import gp
 from torch import nn
 
 from gp_torchrl import native as _native
-from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS, PRIMITIVES
+from gp_torchrl.trees.primitives import DIV_EPS, EXP_MAX, LOG_EPS, PRIMITIVES
 
 __all__ = ["Forest", "STATE_FORMAT"]
 
@@ -936,8 +936,8 @@ class Forest(nn.Module):
         alone: the primitive set from its description (``make_pset``), the trees parsed by
         :func:`gp_torchrl.parse_tree` (nothing evaluated), the constants loaded and written
         back into the trees."""
-        from gp_torchrl.export import parse_tree
-        from gp_torchrl.primitives import make_pset
+        from gp_torchrl.trees.export import parse_tree
+        from gp_torchrl.trees.primitives import make_pset
 
         state = state_dict.get(prefix + "_extra_state")
         constants = state_dict.get(prefix + "constants")

@@ -23,10 +23,10 @@ from deap import tools
 from omegaconf import DictConfig
 from torchrl.envs import EnvBase
 
-from gp_torchrl.actors import make_policy_actor
-from gp_torchrl.constant_search import ConstantSearch, constant_search_settings
-from gp_torchrl.envs import Assessment, assess, make_lanes, reseed
+from gp_torchrl.algorithms.constant_search import ConstantSearch, constant_search_settings
 from gp_torchrl.genome import Genome
+from gp_torchrl.rl.actors import make_policy_actor
+from gp_torchrl.rl.envs import Assessment, assess, make_lanes, reseed
 
 __all__ = ["DIVERGED_RETURN", "Algorithm", "RunContext", "SEED_CALLS"]
 
@@ -63,7 +63,7 @@ class RunContext:
 
     def lanes(self, k: int, n: int, *, common: bool = False) -> EnvBase:
         """A ``[k, n]`` env (built once per shape), reseeded for the next call (``common``: every
-        individual's lanes get the same seeds, :func:`~gp_torchrl.envs.reseed`)."""
+        individual's lanes get the same seeds, :func:`~gp_torchrl.rl.envs.reseed`)."""
         if (k, n) not in self._lanes:
             self._lanes[(k, n)] = make_lanes(
                 self.env_id, k, n, seed=0, max_episode_steps=self.max_episode_steps,
@@ -82,7 +82,7 @@ class RunContext:
                common: bool = False, observe=None) -> Assessment:
         """Greedy episodes of ``k`` individuals (``policy`` reads ``[k, lanes, n]``), counted;
         ``common``: on common start states (lane j of every individual seeded alike);
-        ``observe``: see :func:`~gp_torchrl.envs.assess`."""
+        ``observe``: see :func:`~gp_torchrl.rl.envs.assess`."""
         result = assess(self.lanes(k, lanes, common=common), policy, quota, observe=observe)
         self.count(result.episodes, result.frames)
         return result

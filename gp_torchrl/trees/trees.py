@@ -13,9 +13,9 @@ from collections.abc import Sequence
 
 from deap import base, gp
 
-from gp_torchrl.evolution import Individual, insert_linear, perturb_constants, vary
-from gp_torchrl.export import individual_to_dict, parse_tree, to_string
-from gp_torchrl.forest import Forest
+from gp_torchrl.trees.evolution import Individual, insert_linear, perturb_constants, vary
+from gp_torchrl.trees.export import individual_to_dict, parse_tree, to_string
+from gp_torchrl.trees.forest import Forest
 
 __all__ = ["TreeGenome"]
 
@@ -62,12 +62,12 @@ class TreeGenome:
         return Individual(gp.PrimitiveTree(list(tree)) for tree in ind.assessed_trees)
 
     def perturb_constants(self, ind, *, rate: float, log_sigma: float, sigma: float) -> bool:
-        """:func:`~gp_torchrl.evolution.perturb_constants`."""
+        """:func:`~gp_torchrl.trees.evolution.perturb_constants`."""
         return perturb_constants(ind, rate=rate, log_sigma=log_sigma, sigma=sigma)
 
     def insert_term(self, ind) -> bool:
-        """:func:`~gp_torchrl.evolution.insert_linear` (``add(s, c)`` or ``mul(s, c)`` in place
-        of a random subtree ``s``), within the height limit."""
+        """:func:`~gp_torchrl.trees.evolution.insert_linear` (``add(s, c)`` or ``mul(s, c)`` in
+        place of a random subtree ``s``), within the height limit."""
         return insert_linear(ind, self.pset, height_limit=self.height_limit)
 
     def insert_grid(self, ind, n: int) -> list:

@@ -20,8 +20,8 @@ from typing import Any
 
 import torch
 
-from gp_torchrl.algorithm import SEED_CALLS
-from gp_torchrl.export import finite_or_null
+from gp_torchrl.algorithms.algorithm import SEED_CALLS
+from gp_torchrl.trees.export import finite_or_null
 
 __all__ = ["CHECKPOINT_VERSION", "CheckpointError", "check_fields", "content_hash", "dumps",
            "parse", "verify_hash"]

@@ -832,7 +832,7 @@ def assess(
     ``direct`` (default): on a :func:`make_lanes` env, step its gymnasium vector env directly
     instead of through torchrl's ``step_and_maybe_reset`` (whose per-call overhead dominates
     narrow batches), with the accounting in numpy and, for a
-    :func:`~gp_torchrl.actors.make_policy_actor` policy around a Forest or a Linear GP
+    :func:`~gp_torchrl.rl.actors.make_policy_actor` policy around a Forest or a Linear GP
     ``ProgramBatch``, their compiled evaluator called on the numpy observations
     (:func:`_array_chain`): the same paused lanes, float32 observations and rewards, and the same
     episodes, returns and frames as the torchrl loop (``direct=False``; a test holds them
@@ -887,7 +887,7 @@ def _assess_torchrl(env: EnvBase, policy, tracker: EpisodeTracker, max_steps,
 def _tensor_chain(policy):
     """``observation -> action`` as plain tensor calls, for a ``TensorDictSequential`` of plain
     one-key ``TensorDictModule`` s chained from ``"observation"`` to ``"action"`` (what
-    :func:`~gp_torchrl.actors.make_policy_actor` builds); None for any other policy.
+    :func:`~gp_torchrl.rl.actors.make_policy_actor` builds); None for any other policy.
 
     The modules are the policy's own, called in its order: the same computation without the
     tensordict reads and writes around each of them (most of a narrow step's cost)."""
@@ -986,12 +986,12 @@ def episode_quota(n_episodes: int | Tensor, k: int) -> np.ndarray:
 
 def _array_chain(policy, n: int):
     """``[K*N, n]`` float32 numpy observations -> ``[K*N]`` numpy actions, for the policy
-    :func:`~gp_torchrl.actors.make_policy_actor` builds around a module that binds a numpy
-    evaluator (:meth:`Forest.numpy_forward <gp_torchrl.forest.Forest.numpy_forward>`): the same
-    actions as the actor's, without a tensor per call. None for any other policy."""
+    :func:`~gp_torchrl.rl.actors.make_policy_actor` builds around a module that binds a numpy
+    evaluator (:meth:`Forest.numpy_forward <gp_torchrl.trees.forest.Forest.numpy_forward>`): the
+    same actions as the actor's, without a tensor per call. None for any other policy."""
     if _tensor_chain(policy) is None:
         return None
-    from gp_torchrl.actors import ArgmaxAction
+    from gp_torchrl.rl.actors import ArgmaxAction
 
     modules = [module.module for module in policy.module]
     if len(modules) != 2 or type(modules[1]) is not ArgmaxAction:

@@ -32,23 +32,23 @@ from deap import tools
 from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import get_logger
 
-from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
-from gp_torchrl.checkpoint import CHECKPOINT_VERSION, CheckpointError, check_fields, verify_hash
-from gp_torchrl.checkpoint import dumps as dump_checkpoint
-from gp_torchrl.checkpoint import parse as parse_checkpoint
-from gp_torchrl.config import (
+from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN, Algorithm, RunContext
+from gp_torchrl.algorithms.distill import Distill
+from gp_torchrl.algorithms.gpdqn import GPDQN
+from gp_torchrl.algorithms.treegp import TreeGP
+from gp_torchrl.linear import LinearGP
+from gp_torchrl.rl.envs import assess, make_lanes, reseed
+from gp_torchrl.rl.teacher import TeacherError
+from gp_torchrl.run.checkpoint import CHECKPOINT_VERSION, CheckpointError, check_fields, verify_hash
+from gp_torchrl.run.checkpoint import dumps as dump_checkpoint
+from gp_torchrl.run.checkpoint import parse as parse_checkpoint
+from gp_torchrl.run.config import (
     ALGORITHM_SCHEMAS,
     ConfigError,
     ConstantSearchSettings,
     check_config,
 )
-from gp_torchrl.distill import Distill
-from gp_torchrl.envs import assess, make_lanes, reseed
-from gp_torchrl.export import atomic_write_bytes, save_individuals
-from gp_torchrl.gpdqn import GPDQN
-from gp_torchrl.lineargp import LinearGP
-from gp_torchrl.teacher import TeacherError
-from gp_torchrl.treegp import TreeGP
+from gp_torchrl.trees.export import atomic_write_bytes, save_individuals
 
 __all__ = ["ConfigError", "STATS_COLUMNS", "run"]
 
@@ -90,7 +90,7 @@ def probe_env(env_id: str) -> tuple[int, int]:
 
 
 def validate(cfg: DictConfig) -> None:
-    """Check the whole config against the schema (gp_torchrl/config.py: every key's type and
+    """Check the whole config against the schema (gp_torchrl/run/config.py: every key's type and
     bounds, unknown keys, the device), the episode budget and the env, before any work
     (ConfigError, one line)."""
     check_config(cfg)
@@ -297,7 +297,7 @@ def _set_random_states(states: dict) -> None:
 
 
 def _read_checkpoint(path: Path, cfg: DictConfig) -> dict | None:
-    """The checkpoint in ``path``, its fields checked (gp_torchrl/checkpoint.py) and its run
+    """The checkpoint in ``path``, its fields checked (gp_torchrl/run/checkpoint.py) and its run
     that of ``cfg`` within its budgets; None when there is none; else a ConfigError."""
     if not path.exists():
         return None

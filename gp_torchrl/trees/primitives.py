@@ -1,7 +1,7 @@
 """Primitive sets: names, arities, types, semantics and complexities (docs/design.md).
 
 The table below is the single source of truth for every primitive. The Forest's torch kernels
-(``gp_torchrl.forest``) and the numpy reference (``numpy_primitives``) implement exactly these
+(``gp_torchrl.trees.forest``) and the numpy reference (``numpy_primitives``) implement exactly these
 semantics; complexities follow Table 5.2 (GP-DQN) and Table 5.1 (Tree GP) of the thesis.
 """
 

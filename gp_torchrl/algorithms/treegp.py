@@ -2,7 +2,7 @@
 
 Policies are typed DEAP trees over Videau's "small" or "extended" primitive set: with two actions
 one bool tree (true = action 1), with more actions one float tree per action and the argmax
-(docs/design.md). A generation (see ``gp_torchrl.reevaluation``):
+(docs/design.md). A generation (see ``gp_torchrl.algorithms.reevaluation``):
 
 1. ``lambda_`` offspring by ``varOr``: ``cxOnePoint`` on one random tree (``cxpb``), mutation
    (``mutpb``): 20 % Gaussian perturbation of every constant (sigma = 0.1 |c|), else node
@@ -22,11 +22,16 @@ from __future__ import annotations
 
 from omegaconf import DictConfig
 
-from gp_torchrl.algorithm import RunContext
-from gp_torchrl.evolution import init_population, make_toolbox, select_nsga2, within_complexity
-from gp_torchrl.primitives import make_pset, resolve_names
-from gp_torchrl.reevaluation import ReevaluatedAlgorithm
-from gp_torchrl.trees import TreeGenome
+from gp_torchrl.algorithms.algorithm import RunContext
+from gp_torchrl.algorithms.reevaluation import ReevaluatedAlgorithm
+from gp_torchrl.trees.evolution import (
+    init_population,
+    make_toolbox,
+    select_nsga2,
+    within_complexity,
+)
+from gp_torchrl.trees.primitives import make_pset, resolve_names
+from gp_torchrl.trees.trees import TreeGenome
 
 __all__ = ["TreeGP"]
 

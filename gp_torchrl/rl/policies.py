@@ -2,7 +2,7 @@
 
 An entry (docs/design.md, "Run outputs") has either ``trees`` (DEAP prefix strings, one per output;
 GP-DQN and Tree GP) or ``program`` (Linear GP). Trees are parsed with
-:func:`gp_torchrl.export.individual_from_dict` (a tokenizer and a recursive-descent parser: no
+:func:`gp_torchrl.trees.export.individual_from_dict` (a tokenizer and a recursive-descent parser: no
 ``eval``), in the primitive set named by the entry's ``primitives`` field or, for entries written
 before that field existed, the default set of its ``algo`` (:data:`DEFAULT_PRIMITIVES`).
 
@@ -19,10 +19,10 @@ from typing import Any
 from deap import gp
 from tensordict.nn import TensorDictModuleBase
 
-from gp_torchrl.actors import make_policy_actor
-from gp_torchrl.export import individual_from_dict
-from gp_torchrl.forest import Forest
-from gp_torchrl.primitives import PRIMITIVE_SETS, PRIMITIVES, make_pset
+from gp_torchrl.rl.actors import make_policy_actor
+from gp_torchrl.trees.export import individual_from_dict
+from gp_torchrl.trees.forest import Forest
+from gp_torchrl.trees.primitives import PRIMITIVE_SETS, PRIMITIVES, make_pset
 
 __all__ = [
     "DEFAULT_PRIMITIVES",
@@ -104,7 +104,7 @@ def individual_from_entry(
 
     ValueError (one line, naming the entry's and the env's counts) if a tree reads an input the
     env does not have, or the number of trees fits neither ``n_actions`` outputs nor one bool tree
-    for two actions; :class:`gp_torchrl.export.TreeParseError` (a ValueError) for a bad tree.
+    for two actions; :class:`gp_torchrl.trees.export.TreeParseError` (a ValueError) for a bad tree.
     """
     _check_entry(entry)
     texts = _tree_texts(entry)
@@ -133,16 +133,16 @@ def _lineargp_policy(entry, n_inputs: int, n_actions: int, env_id: str, device):
     """Linear GP entry (``program``) -> argmax actor (one thresholded register: action 1 where
     it is true).
 
-    NOT IN THE TESTS YET: gp_torchrl.lineargp was being written when this was (only a manual
+    NOT IN THE TESTS YET: gp_torchrl.linear was being written when this was (only a manual
     smoke check was run against it); the lead tests it. API used: ``program_from_dict(entry) ->
     Program`` (``program.spec.n_inputs``, ``.n_outputs``) and ``ProgramBatch(programs,
     device=...)``, an ``nn.Module`` mapping ``[K, B, n]`` to ``[K, B, A]``.
     """
     try:
-        from gp_torchrl.lineargp import ProgramBatch, program_from_dict
+        from gp_torchrl.linear import ProgramBatch, program_from_dict
     except ImportError as error:
         raise ValueError(
-            f"the entry holds a Linear GP 'program' but gp_torchrl.lineargp cannot be imported "
+            f"the entry holds a Linear GP 'program' but gp_torchrl.linear cannot be imported "
             f"({error})"
         ) from None
     program = program_from_dict(entry)  # ProgramParseError (a ValueError), nothing evaluated
@@ -168,14 +168,14 @@ def policy_from_entry(
     """The greedy TorchRL actor of a saved entry, for the Gymnasium env ``env_id``.
 
     Reads ``"observation"`` ``[K, N, n]`` (K = 1: one individual; ``[1, N, n]`` as
-    :func:`gp_torchrl.envs.make_lanes` gives with one individual) and writes ``"action"``
+    :func:`gp_torchrl.rl.envs.make_lanes` gives with one individual) and writes ``"action"``
     ``[1, N]`` (plus the raw outputs under ``"policy_output"``). ``n`` and the number of actions
-    come from the env (:func:`gp_torchrl.experiment.probe_env`).
+    come from the env (:func:`gp_torchrl.run.experiment.probe_env`).
 
     Raises ValueError (one line) for an unknown or unsuitable env, a malformed entry, an unknown
     token or primitive, or an entry whose inputs or outputs do not fit the env.
     """
-    from gp_torchrl.experiment import probe_env  # (experiment imports much; only needed here)
+    from gp_torchrl.run.experiment import probe_env  # (experiment imports much; only needed here)
 
     _check_entry(entry)
     n_inputs, n_actions = probe_env(env_id)

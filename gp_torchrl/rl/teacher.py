@@ -44,9 +44,9 @@ from torchrl.modules import MLP, EGreedyModule, ProbabilisticActor, QValueActor,
 from torchrl.objectives import ClipPPOLoss, DQNLoss, HardUpdate
 from torchrl.objectives.value import GAE
 
-from gp_torchrl.actors import make_policy_actor
-from gp_torchrl.envs import assess, make_lanes, reseed
-from gp_torchrl.export import atomic_write_bytes
+from gp_torchrl.rl.actors import make_policy_actor
+from gp_torchrl.rl.envs import assess, make_lanes, reseed
+from gp_torchrl.trees.export import atomic_write_bytes
 
 __all__ = [
     "TEACHER_FILES",
@@ -410,7 +410,7 @@ def _train_dqn(network: nn.Module, settings, run: TeacherRun, checkpoint) -> int
 
 def teacher_seed(run_seed: int) -> int:
     """The base env seed of the teacher of run ``run_seed``: disjoint from the run's training,
-    assessment and final calls (:class:`~gp_torchrl.algorithm.RunContext`)."""
-    from gp_torchrl.algorithm import SEED_CALLS
+    assessment and final calls (:class:`~gp_torchrl.algorithms.algorithm.RunContext`)."""
+    from gp_torchrl.algorithms.algorithm import SEED_CALLS
 
     return (2 * run_seed + 1) * SEED_CALLS + SEED_CALLS // 2

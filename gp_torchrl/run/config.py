@@ -341,7 +341,7 @@ class ReevaluationSettings(Schema):
     budget_schedule: list = key([], "[[g, v], ...]: generation > g -> budget v", "pairs")
 
     def budget(self, generation: int) -> int:
-        from gp_torchrl.reevaluation import simulation_budget
+        from gp_torchrl.algorithms.reevaluation import simulation_budget
 
         return simulation_budget(generation, self.simulation_budget, self.budget_schedule)
 
@@ -445,7 +445,7 @@ class _TreeAlgo(Schema):
         if not low < high:
             raise ConfigError(f"algo.constant_range must be [low, high] with low < high, got "
                               f"{list(self.constant_range)}")
-        from gp_torchrl.primitives import resolve_names
+        from gp_torchrl.trees.primitives import resolve_names
 
         try:
             resolve_names(self.primitives if isinstance(self.primitives, str)
@@ -540,7 +540,7 @@ class LinearGPConfig(_Baseline):
     def check(self) -> None:
         if not self.init_min_length <= self.init_max_length <= self.max_length:
             raise ConfigError("need algo.init_min_length <= init_max_length <= max_length")
-        from gp_torchrl.lineargp import make_spec
+        from gp_torchrl.linear import make_spec
 
         try:  # the spec checks the op set, the registers and the constants
             make_spec(2, 2, ops=self.operators if isinstance(self.operators, str)
@@ -711,7 +711,7 @@ class DistillConfig(_TreeAlgo):
         if least > most:
             raise ConfigError(f"algo.linear_terms must be [least, most] with least <= most, "
                               f"got {list(self.linear_terms)}")
-        from gp_torchrl.primitives import resolve_names
+        from gp_torchrl.trees.primitives import resolve_names
 
         if self.init == "linear" and not {"add", "mul"} <= set(resolve_names(
                 self.primitives if isinstance(self.primitives, str) else list(self.primitives))):
@@ -721,7 +721,7 @@ class DistillConfig(_TreeAlgo):
     def check_run(values: dict) -> None:
         algo, evo = values["algo"], values["evolution"]
         if algo.init == "linear":
-            from gp_torchrl.evolution import linear_height
+            from gp_torchrl.trees.evolution import linear_height
 
             height = linear_height(algo.linear_terms[1])
             if height > evo.height_limit:
@@ -731,8 +731,8 @@ class DistillConfig(_TreeAlgo):
         teacher = values["teacher"]
         if teacher.kind != "file" and algo.init != "linear":
             return
-        from gp_torchrl.experiment import probe_env
-        from gp_torchrl.teacher import TeacherError, load_teacher
+        from gp_torchrl.rl.teacher import TeacherError, load_teacher
+        from gp_torchrl.run.experiment import probe_env
 
         try:
             n_inputs, n_actions = probe_env(values["env"].id)

@@ -21,7 +21,7 @@ import sympy
 from deap import gp
 from sympy.printing.str import StrPrinter
 
-from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS, complexity
+from gp_torchrl.trees.primitives import DIV_EPS, EXP_MAX, LOG_EPS, complexity
 
 __all__ = [
     "MAX_DEPTH",

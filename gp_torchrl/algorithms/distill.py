@@ -3,7 +3,7 @@
 The thesis' future work ("differentiable trees would enable us to use supervised learning to
 learn to imitate a teacher in the form of a neural network"), on GP-DQN's (mu + lambda) loop:
 
-1. A teacher (``gp_torchrl.teacher``: DQN or PPO on TorchRL, or a saved one) is trained once, at
+1. A teacher (``gp_torchrl.rl.teacher``: DQN or PPO on TorchRL, or a saved one) is trained once, at
    the start of the run, and kept in the run folder (``teacher.pt``, ``teacher.json``). Its env
    frames and episodes are the run's first (``stats.csv`` counts them).
 2. The DAgger dataset (:class:`DAggerDataset`, a bounded TorchRL replay buffer of observations
@@ -40,15 +40,11 @@ from omegaconf import DictConfig
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from gp_torchrl.actors import make_policy_actor
-from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
-from gp_torchrl.config import FIT_LOSSES, FIT_WEIGHTS, DaggerSettings, FitSettings, from_node
-from gp_torchrl.constant_search import constant_search_settings
-from gp_torchrl.evolution import linear_population
-from gp_torchrl.export import atomic_write_bytes
-from gp_torchrl.forest import Forest
-from gp_torchrl.gpdqn import GPDQN, set_fitness
-from gp_torchrl.teacher import (
+from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN, Algorithm, RunContext
+from gp_torchrl.algorithms.constant_search import constant_search_settings
+from gp_torchrl.algorithms.gpdqn import GPDQN, set_fitness
+from gp_torchrl.rl.actors import make_policy_actor
+from gp_torchrl.rl.teacher import (
     Teacher,
     TeacherError,
     check_target,
@@ -57,6 +53,10 @@ from gp_torchrl.teacher import (
     teacher_seed,
     train_teacher,
 )
+from gp_torchrl.run.config import FIT_LOSSES, FIT_WEIGHTS, DaggerSettings, FitSettings, from_node
+from gp_torchrl.trees.evolution import linear_population
+from gp_torchrl.trees.export import atomic_write_bytes
+from gp_torchrl.trees.forest import Forest
 
 __all__ = ["DAggerDataset", "Distill", "FitSettings", "StateRecorder", "fit_constants",
            "imitation_loss"]
@@ -64,7 +64,7 @@ __all__ = ["DAggerDataset", "Distill", "FitSettings", "StateRecorder", "fit_cons
 
 # --- the dataset ----------------------------------------------------------------------------------
 class StateRecorder:
-    """An ``observe`` callback of :func:`~gp_torchrl.envs.assess`: keeps a copy of the
+    """An ``observe`` callback of :func:`~gp_torchrl.rl.envs.assess`: keeps a copy of the
     observations of the lanes that step (the states visited in counted episodes)."""
 
     def __init__(self):
@@ -204,7 +204,7 @@ def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings)
 def obtain_teacher(cfg: DictConfig, ctx: RunContext, out_dir: Path | None) -> Teacher:
     """The run's teacher: the one in the run folder (a resumed or restarted run), else the one of
     ``teacher=file`` (copied into the run folder), else a new one trained now (saved there).
-    Below ``teacher.target_return``: :class:`~gp_torchrl.teacher.TeacherError`."""
+    Below ``teacher.target_return``: :class:`~gp_torchrl.rl.teacher.TeacherError`."""
     settings, where = cfg.teacher, "the run folder"
     fits = {"env_id": ctx.env_id, "n_inputs": ctx.n_inputs, "n_actions": ctx.n_actions}
     if out_dir is not None and (out_dir / "teacher.json").exists():
@@ -311,7 +311,8 @@ class Distill(GPDQN):
 
     def draw_trees(self, n: int) -> list:
         """``algo.init``: GP-DQN's half-and-half trees, or sparse linear trees
-        (:func:`~gp_torchrl.evolution.linear_population`, ``algo.linear_terms`` inputs each)."""
+        (:func:`~gp_torchrl.trees.evolution.linear_population`, ``algo.linear_terms`` inputs
+        each)."""
         if self.cfg.algo.init == "linear":
             return linear_population(self.pset, n, self.ctx.n_actions,
                                      terms=self.cfg.algo.linear_terms)

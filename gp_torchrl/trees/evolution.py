@@ -15,7 +15,7 @@ from functools import partial
 
 from deap import algorithms, base, gp, tools
 
-from gp_torchrl.primitives import complexity
+from gp_torchrl.trees.primitives import complexity
 
 __all__ = [
     "Individual",
@@ -89,8 +89,8 @@ def linear_population(pset, n: int, n_outputs: int, *, terms: Sequence[int]) -> 
     ``mul(c, x_i)`` over ``k`` distinct inputs drawn at random (``k`` uniform in ``terms``, a
     ``[least, most]`` pair) and one constant ``c`` (the bias; ``k = 0``: the constant alone);
     constants drawn as initial ones. A start where fitting constants is a convex problem
-    (cross-entropy of a linear softmax), for :class:`~gp_torchrl.distill.Distill`; variation
-    then grows the trees beyond it. Python's ``random`` draws everything."""
+    (cross-entropy of a linear softmax), for :class:`~gp_torchrl.algorithms.distill.Distill`;
+    variation then grows the trees beyond it. Python's ``random`` draws everything."""
     least, most = (int(k) for k in terms)
     prims = {p.name: p for p in pset.primitives.get(float, ())}
     constants = [t for t in pset.terminals.get(float, ()) if isinstance(t, gp.MetaEphemeral)]

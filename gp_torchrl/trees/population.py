@@ -3,7 +3,7 @@
 A population Forest of K individuals reads ``[K, *batch, n]``: on a ``SerialEnv(K, make_env)``,
 a ``ParallelEnv(K, make_env)`` or any env of batch size ``[K, ...]`` (a gymnasium vector env of
 K lanes through ``GymWrapper``), env k is bound to individual k. The actors of
-:mod:`gp_torchrl.actors` take such an env (``make_q_actor(forest, env=env)``). The training loop
+:mod:`gp_torchrl.rl.actors` take such an env (``make_q_actor(forest, env=env)``). The training loop
 then needs three reshapes, which this module names:
 
 1. :func:`replay_rows`: a collector batch ``[K, *lanes, T]`` -> rows ``[T * lanes, K]``: one row
@@ -25,9 +25,9 @@ import torch
 from deap import gp
 from tensordict import TensorDictBase
 
-from gp_torchrl.actors import action_count, leaf_action_spec
-from gp_torchrl.forest import Forest
-from gp_torchrl.primitives import make_pset
+from gp_torchrl.rl.actors import action_count, leaf_action_spec
+from gp_torchrl.trees.forest import Forest
+from gp_torchrl.trees.primitives import make_pset
 
 __all__ = ["individual_major", "per_individual_loss", "random_forest", "replay_rows"]
 

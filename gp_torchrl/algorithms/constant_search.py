@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from gp_torchrl.config import ConstantSearchSettings, from_node
+from gp_torchrl.run.config import ConstantSearchSettings, from_node
 
 __all__ = ["ConstantSearch", "ConstantSearchSettings", "constant_search_settings"]
 
@@ -35,7 +35,7 @@ class ConstantSearch:
     mutant is a new individual with its constants changed; or, a share ``mutation_rate`` of the
     time, changed by the algorithm's mutation; or, a share ``insert_rate`` of the other times,
     with a new constant term: for trees ``add(s, c)`` or ``mul(s, c)`` put in place of a random
-    subtree ``s`` (:func:`~gp_torchrl.evolution.insert_linear`), for Linear GP an instruction
+    subtree ``s`` (:func:`~gp_torchrl.trees.evolution.insert_linear`), for Linear GP an instruction
     ``r = x + c`` or ``r = x * c`` (:func:`~gp_torchrl.linear.mutation.insert_input_term`), c a new
     constant; or, a share ``shrink_rate`` of the remaining times, made smaller: for trees by
     DEAP's ``gp.mutShrink``, for Linear GP by deleting an effective instruction, so that ties

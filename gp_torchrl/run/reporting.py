@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from sympy.printing.latex import LatexPrinter  # noqa: E402
 
-from gp_torchrl.export import output_problem  # noqa: E402
+from gp_torchrl.trees.export import output_problem  # noqa: E402
 
 __all__ = [
     "BANDS",
@@ -386,7 +386,7 @@ def _finite(value: Any) -> bool:
 
 @functools.cache
 def _probe_env(env_id: str) -> tuple[int, int]:
-    from gp_torchrl.experiment import probe_env
+    from gp_torchrl.run.experiment import probe_env
 
     return probe_env(env_id)
 
@@ -410,16 +410,16 @@ class _RoundedLatexPrinter(LatexPrinter):
 def formula_latex(entry: dict, env_id: str, digits: int = 4) -> list[str]:
     """LaTeX of each tree of a stored entry, rebuilt from its parsed trees (never ``sympify``,
     which evaluates text): the trees are parsed safely and turned into sympy by
-    :func:`gp_torchrl.export.to_sympy`. Raises ValueError if the entry does not parse."""
-    from gp_torchrl.export import to_sympy
-    from gp_torchrl.policies import individual_from_entry, max_input_index
+    :func:`gp_torchrl.trees.export.to_sympy`. Raises ValueError if the entry does not parse."""
+    from gp_torchrl.rl.policies import individual_from_entry, max_input_index
+    from gp_torchrl.trees.export import to_sympy
 
     printer = _RoundedLatexPrinter(digits)
     texts = entry.get("trees")
     if texts is None and "program" in entry:
-        # Linear GP (gp_torchrl.lineargp, not in the tests yet): its own safe parser and sympy
-        from gp_torchrl.lineargp import program_from_dict
-        from gp_torchrl.lineargp import to_sympy as program_sympy
+        # Linear GP (gp_torchrl.linear, not in the tests yet): its own safe parser and sympy
+        from gp_torchrl.linear import program_from_dict
+        from gp_torchrl.linear import to_sympy as program_sympy
 
         return [_latex(printer, expr) for expr in program_sympy(program_from_dict(entry))]
     if not isinstance(texts, list):

@@ -12,7 +12,7 @@ individual's own samples, so every individual's gradient has its own scale.
 
 The order of this file is the order of the algorithm: settings, replay, one generation's
 training (:func:`train_population`), then the evolutionary loop (:class:`GPDQN`, one generation
-at a time, driven by ``gp_torchrl.experiment.run``).
+at a time, driven by ``gp_torchrl.run.experiment.run``).
 """
 
 from __future__ import annotations
@@ -32,26 +32,26 @@ from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.modules import EGreedyModule
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
-from gp_torchrl.actors import make_policy_actor, make_q_actor
-from gp_torchrl.algorithm import DIVERGED_RETURN, Algorithm, RunContext
-from gp_torchrl.config import DQNSettings, ReplaySettings, TargetSettings, from_node
-from gp_torchrl.constant_search import constant_search_settings
-from gp_torchrl.envs import (
+from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN, Algorithm, RunContext
+from gp_torchrl.algorithms.constant_search import constant_search_settings
+from gp_torchrl.rl.actors import make_policy_actor, make_q_actor
+from gp_torchrl.rl.envs import (
     EpisodeTracker,
     LaneAccounts,
     TrackEpisodes,
     episode_quota,
     lane_vector_env,
 )
-from gp_torchrl.evolution import (
+from gp_torchrl.run.config import DQNSettings, ReplaySettings, TargetSettings, from_node
+from gp_torchrl.trees.evolution import (
     init_population,
     make_toolbox,
     select_nsga2,
     within_complexity,
 )
-from gp_torchrl.forest import Forest
-from gp_torchrl.primitives import make_pset, resolve_names
-from gp_torchrl.trees import TreeGenome
+from gp_torchrl.trees.forest import Forest
+from gp_torchrl.trees.primitives import make_pset, resolve_names
+from gp_torchrl.trees.trees import TreeGenome
 
 __all__ = [
     "GPDQN",
@@ -224,7 +224,7 @@ def train_population(
 ) -> TrainResult:
     """Train K individuals with DQN for exactly ``train_episodes`` episodes each.
 
-    ``env`` has batch size ``[K, N]`` (``gp_torchrl.envs.make_lanes``). The trained constants
+    ``env`` has batch size ``[K, N]`` (``gp_torchrl.rl.envs.make_lanes``). The trained constants
     are written back into the trees (``Forest.write_back``): into ``individuals`` themselves
     when ``lamarckian`` (offspring inherit them), else into copies (``TrainResult.trained``), so
     the genotypes keep their constants. Bootstrapping stops on termination, not on truncation
@@ -232,11 +232,11 @@ def train_population(
 
     The collector gathers ``dqn.train_freq`` env steps of all lanes per batch, then
     ``dqn.updates_per_step`` gradient updates follow. The episode tracker is updated inside the
-    rollout after every step (a :class:`~gp_torchrl.envs.TrackEpisodes` transform on a copy of
+    rollout after every step (a :class:`~gp_torchrl.rl.envs.TrackEpisodes` transform on a copy of
     ``env``'s transforms; ``env`` itself is not changed), so lanes pause the step after their
     individual has its episodes and epsilon follows the completed episodes step by step.
 
-    ``direct`` (default): on a CPU :func:`~gp_torchrl.envs.make_lanes` env, the steps are
+    ``direct`` (default): on a CPU :func:`~gp_torchrl.rl.envs.make_lanes` env, the steps are
     gathered by stepping its gymnasium vector env directly (:func:`_collect_direct`) instead of
     through the ``Collector``: the policy is the Forest's compiled evaluator on the numpy
     observations, exploration draws what ``EGreedyModule`` draws, and the episode accounting
@@ -448,7 +448,7 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_e
     ``[K, N, A]``) on the current observations; epsilon-greedy with ``EGreedyModule``'s draws in
     its order (``torch.rand([K, N]) < eps``, then the random actions ``torch.randint``), so the
     torch random stream is the collector's; the step with the paused lanes masked; the numpy
-    accounting (:class:`~gp_torchrl.envs.LaneAccounts`); the transition as a ``[K, N]``
+    accounting (:class:`~gp_torchrl.rl.envs.LaneAccounts`); the transition as a ``[K, N]``
     tensordict of the keys and dtypes the collector gives; a reset of the lanes whose counted
     episode ended and that start another (torchrl resets every lane whose episode ended, and
     all lanes at the start: the lanes it resets and this loop does not are never stepped again
@@ -550,7 +550,7 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_e
         vec.step_mask, vec.copy = None, copy
 
 
-# --- the evolutionary loop (driven by gp_torchrl.experiment.run) ------------------------------
+# --- the evolutionary loop (driven by gp_torchrl.run.experiment.run) ------------------------------
 class GPDQN(Algorithm):
     """Algorithm 3: mu + lambda Q-individuals, each new one trained for ``train_episodes`` DQN
     episodes then assessed greedily for ``eval_episodes``; NSGA-II on (mean return, complexity)."""

@@ -11,7 +11,8 @@
 
 A ``Forest(..., single=True)`` is batch-first (``[*batch, n] -> [*batch, A]``), as an MLP. A
 population Forest of K individuals reads ``[K, *batch, n]`` (individual k acts on env k of a
-``SerialEnv(K)``/``ParallelEnv(K)``, or on lanes ``[k, :]``): see :mod:`gp_torchrl.population`.
+``SerialEnv(K)``/``ParallelEnv(K)``, or on lanes ``[k, :]``): see
+:mod:`gp_torchrl.trees.population`.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from torch import nn
 from torchrl.data import Composite
 from torchrl.modules import ProbabilisticActor, QValueActor
 
-from gp_torchrl.forest import Forest
+from gp_torchrl.trees.forest import Forest
 
 __all__ = [
     "ArgmaxAction",
@@ -132,7 +133,7 @@ class IndividualInputs(nn.Module):
         return self.forest(observation, shared=False)
 
     def numpy_forward(self, rows: int):
-        """The Forest's :meth:`~gp_torchrl.forest.Forest.numpy_forward` (same layout)."""
+        """The Forest's :meth:`~gp_torchrl.trees.forest.Forest.numpy_forward` (same layout)."""
         return self.forest.numpy_forward(rows)
 
 

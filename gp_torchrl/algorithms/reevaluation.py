@@ -27,9 +27,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from gp_torchrl.algorithm import Algorithm
-from gp_torchrl.config import ReevaluationSettings, from_node
-from gp_torchrl.constant_search import constant_search_settings
+from gp_torchrl.algorithms.algorithm import Algorithm
+from gp_torchrl.algorithms.constant_search import constant_search_settings
+from gp_torchrl.run.config import ReevaluationSettings, from_node
 
 __all__ = [
     "ReevaluatedAlgorithm",
