@@ -12,7 +12,8 @@ from gp_torchrl.rl.actors import (
     make_probabilistic_actor,
     make_q_actor,
 )
-from gp_torchrl.rl.envs import Assessment, EpisodeTracker, assess, lane_seeds, make_lanes
+from gp_torchrl.rl.assessment import Assessment, EpisodeTracker, assess
+from gp_torchrl.rl.envs import lane_seeds, make_lanes
 from gp_torchrl.rl.policies import policy_from_entry
 from gp_torchrl.trees.export import (
     TreeParseError,

@@ -37,7 +37,8 @@ import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
-from gp_torchrl.rl.envs import assess, lane_seeds, make_lanes  # noqa: E402
+from gp_torchrl.rl.assessment import assess  # noqa: E402
+from gp_torchrl.rl.envs import lane_seeds, make_lanes  # noqa: E402
 from gp_torchrl.rl.policies import policy_from_entry  # noqa: E402
 from gp_torchrl.trees.export import output_problem  # noqa: E402
 

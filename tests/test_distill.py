@@ -35,7 +35,8 @@ from gp_torchrl.algorithms.distill import (
     imitation_loss,
 )
 from gp_torchrl.rl.actors import make_policy_actor
-from gp_torchrl.rl.envs import assess, make_lanes, reseed
+from gp_torchrl.rl.assessment import assess
+from gp_torchrl.rl.envs import make_lanes, reseed
 from gp_torchrl.rl.teacher import (
     Teacher,
     TeacherError,

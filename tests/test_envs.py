@@ -10,14 +10,8 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from gp_torchrl import Forest, make_policy_actor, make_pset, parse_tree
-from gp_torchrl.rl.envs import (
-    Assessment,
-    EpisodeTracker,
-    LaneAccounts,
-    assess,
-    lane_seeds,
-    make_lanes,
-)
+from gp_torchrl.rl.assessment import Assessment, EpisodeTracker, LaneAccounts, assess
+from gp_torchrl.rl.envs import lane_seeds, make_lanes
 
 torch.set_num_threads(1)
 
@@ -345,7 +339,7 @@ def test_direct_loop_calls_a_plain_policy_chain_on_tensors_and_anything_else_by_
     from tensordict import TensorDict
 
     from gp_torchrl import make_q_actor
-    from gp_torchrl.rl.envs import _tensor_chain
+    from gp_torchrl.rl.assessment import _tensor_chain
     from gp_torchrl.trees.evolution import init_population
 
     pset = make_pset(4, "small", constant_range=(-2.0, 2.0))
@@ -374,7 +368,7 @@ def test_direct_loop_runs_forest_and_program_policies_on_numpy_arrays(monkeypatc
 
     from gp_torchrl import make_q_actor
     from gp_torchrl.linear import LinearGPSpec, ProgramBatch, random_program
-    from gp_torchrl.rl.envs import _array_chain
+    from gp_torchrl.rl.assessment import _array_chain
     from gp_torchrl.trees.evolution import init_population
 
     k, n = 5, 3

@@ -497,7 +497,7 @@ def test_lane_pool_gives_free_lanes_to_the_individuals_with_the_most_episodes_to
     import numpy as np
 
     from gp_torchrl.algorithms.gpdqn import _LanePool
-    from gp_torchrl.rl.envs import LaneAccounts
+    from gp_torchrl.rl.assessment import LaneAccounts
 
     accounts = LaneAccounts(3, 3, np.array([5, 2, 3]), idle=True)
     assert accounts.n_active == 0

@@ -27,7 +27,8 @@ from gp_torchrl.algorithms.gpdqn import (
     train_population,
 )
 from gp_torchrl.rl.actors import make_policy_actor
-from gp_torchrl.rl.envs import EnvWorkerError, assess, make_lanes, reseed
+from gp_torchrl.rl.assessment import assess
+from gp_torchrl.rl.envs import EnvWorkerError, make_lanes, reseed
 from gp_torchrl.run.experiment import ConfigError, run, validate
 from gp_torchrl.trees.evolution import Individual, init_population
 

@@ -26,7 +26,8 @@ from torchrl.envs import EnvBase
 from gp_torchrl.algorithms.constant_search import ConstantSearch, constant_search_settings
 from gp_torchrl.genome import Genome
 from gp_torchrl.rl.actors import make_policy_actor
-from gp_torchrl.rl.envs import Assessment, assess, make_lanes, reseed
+from gp_torchrl.rl.assessment import Assessment, assess
+from gp_torchrl.rl.envs import make_lanes, reseed
 
 __all__ = ["DIVERGED_RETURN", "Algorithm", "RunContext", "SEED_CALLS"]
 
@@ -82,7 +83,7 @@ class RunContext:
                common: bool = False, observe=None) -> Assessment:
         """Greedy episodes of ``k`` individuals (``policy`` reads ``[k, lanes, n]``), counted;
         ``common``: on common start states (lane j of every individual seeded alike);
-        ``observe``: see :func:`~gp_torchrl.rl.envs.assess`."""
+        ``observe``: see :func:`~gp_torchrl.rl.assessment.assess`."""
         result = assess(self.lanes(k, lanes, common=common), policy, quota, observe=observe)
         self.count(result.episodes, result.frames)
         return result

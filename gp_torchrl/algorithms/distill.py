@@ -64,7 +64,7 @@ __all__ = ["DAggerDataset", "Distill", "FitSettings", "StateRecorder", "fit_cons
 
 # --- the dataset ----------------------------------------------------------------------------------
 class StateRecorder:
-    """An ``observe`` callback of :func:`~gp_torchrl.rl.envs.assess`: keeps a copy of the
+    """An ``observe`` callback of :func:`~gp_torchrl.rl.assessment.assess`: keeps a copy of the
     observations of the lanes that step (the states visited in counted episodes)."""
 
     def __init__(self):

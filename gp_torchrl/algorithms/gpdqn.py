@@ -35,13 +35,8 @@ from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN, Algorithm, RunContext
 from gp_torchrl.algorithms.constant_search import constant_search_settings
 from gp_torchrl.rl.actors import make_policy_actor, make_q_actor
-from gp_torchrl.rl.envs import (
-    EpisodeTracker,
-    LaneAccounts,
-    TrackEpisodes,
-    episode_quota,
-    lane_vector_env,
-)
+from gp_torchrl.rl.assessment import EpisodeTracker, LaneAccounts, TrackEpisodes, episode_quota
+from gp_torchrl.rl.envs import lane_vector_env
 from gp_torchrl.run.config import DQNSettings, ReplaySettings, TargetSettings, from_node
 from gp_torchrl.trees.evolution import (
     init_population,
@@ -232,9 +227,9 @@ def train_population(
 
     The collector gathers ``dqn.train_freq`` env steps of all lanes per batch, then
     ``dqn.updates_per_step`` gradient updates follow. The episode tracker is updated inside the
-    rollout after every step (a :class:`~gp_torchrl.rl.envs.TrackEpisodes` transform on a copy of
-    ``env``'s transforms; ``env`` itself is not changed), so lanes pause the step after their
-    individual has its episodes and epsilon follows the completed episodes step by step.
+    rollout after every step (a :class:`~gp_torchrl.rl.assessment.TrackEpisodes` transform on a
+    copy of ``env``'s transforms; ``env`` itself is not changed), so lanes pause the step after
+    their individual has its episodes and epsilon follows the completed episodes step by step.
 
     ``direct`` (default): on a CPU :func:`~gp_torchrl.rl.envs.make_lanes` env, the steps are
     gathered by stepping its gymnasium vector env directly (:func:`_collect_direct`) instead of
@@ -448,7 +443,7 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_e
     ``[K, N, A]``) on the current observations; epsilon-greedy with ``EGreedyModule``'s draws in
     its order (``torch.rand([K, N]) < eps``, then the random actions ``torch.randint``), so the
     torch random stream is the collector's; the step with the paused lanes masked; the numpy
-    accounting (:class:`~gp_torchrl.rl.envs.LaneAccounts`); the transition as a ``[K, N]``
+    accounting (:class:`~gp_torchrl.rl.assessment.LaneAccounts`); the transition as a ``[K, N]``
     tensordict of the keys and dtypes the collector gives; a reset of the lanes whose counted
     episode ended and that start another (torchrl resets every lane whose episode ended, and
     all lanes at the start: the lanes it resets and this loop does not are never stepped again

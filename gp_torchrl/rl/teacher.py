@@ -45,7 +45,8 @@ from torchrl.objectives import ClipPPOLoss, DQNLoss, HardUpdate
 from torchrl.objectives.value import GAE
 
 from gp_torchrl.rl.actors import make_policy_actor
-from gp_torchrl.rl.envs import assess, make_lanes, reseed
+from gp_torchrl.rl.assessment import assess
+from gp_torchrl.rl.envs import make_lanes, reseed
 from gp_torchrl.trees.export import atomic_write_bytes
 
 __all__ = [

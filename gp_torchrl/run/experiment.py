@@ -37,7 +37,8 @@ from gp_torchrl.algorithms.distill import Distill
 from gp_torchrl.algorithms.gpdqn import GPDQN
 from gp_torchrl.algorithms.treegp import TreeGP
 from gp_torchrl.linear import LinearGP
-from gp_torchrl.rl.envs import assess, make_lanes, reseed
+from gp_torchrl.rl.assessment import assess
+from gp_torchrl.rl.envs import make_lanes, reseed
 from gp_torchrl.rl.teacher import TeacherError
 from gp_torchrl.run.checkpoint import CHECKPOINT_VERSION, CheckpointError, check_fields, verify_hash
 from gp_torchrl.run.checkpoint import dumps as dump_checkpoint

@@ -95,7 +95,8 @@ def _bench_baseline_env(name: str, args, min_time: float) -> tuple[list, list]:
     from hydra import compose, initialize_config_dir
 
     from gp_torchrl.algorithms.algorithm import RunContext
-    from gp_torchrl.rl.envs import assess, make_lanes, reseed
+    from gp_torchrl.rl.assessment import assess
+    from gp_torchrl.rl.envs import make_lanes, reseed
     from gp_torchrl.run.experiment import ALGORITHMS
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):

@@ -196,7 +196,7 @@ GPDQN_PARTS = (
      "the environments' own code (gymnasium/envs: CartPole, LunarLander's Box2D calls)"),
     ("env", "gymnasium vector, wrappers", ("/gymnasium/",),
      "SyncVectorEnv, TimeLimit / order-enforcing / checker wrappers, spaces (sampling, checks)"),
-    ("env", "gp_torchrl lanes", ("/gp_torchrl/rl/envs.py",),
+    ("env", "gp_torchrl lanes", ("/gp_torchrl/rl/envs.py", "/gp_torchrl/rl/assessment.py"),
      "the lane vector env (partial resets, step mask), LaneAccounts / EpisodeTracker, "
      "TrackEpisodes"),
     ("env", "torchrl envs", ("/torchrl/envs/",),
