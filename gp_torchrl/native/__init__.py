@@ -9,16 +9,16 @@ goes to the output ``[K, B, A]``. Variables are read from a transposed copy of t
 observations; constants and literals are broadcast into their slot. One C++ call per forward,
 float32 or float64, one thread, the GIL released.
 
-Semantics are those of the torch kernels in ``gp_torchrl.trees.forest`` (docs/design.md, "Primitive
-semantics"), operation for operation, and so are the roundings where possible: ``sin``, ``exp``
-and ``log`` call what torch's CPU kernels call, MKL's VML (high-accuracy mode) when libtorch_cpu
-carries it, and the SLEEF vectors of torch's CPU capability (AVX2 / AVX-512) for the sigmoid of
-``dif``, whose ``s * b + (1 - s) * c`` ends in a fused multiply-add as torch's ``addcmul_`` does.
-No ``-ffast-math``, no other contraction. The results match the torch path bit for bit except
-where torch rounds the scalar tail of a SIMD loop differently (an ulp). Every function used works
-element by element (VML's array calls, SLEEF's exp with a padded tail, ``std::``), so results do
-not depend on the chunk size, the batch size or a row's position. Without VML / SLEEF (other CPUs
-or torch builds): ``std::sin``, ``std::exp``, ``std::log``.
+Semantics are those of the torch kernels in ``gp_torchrl.trees.program`` (docs/design.md, "Primitive
+semantics"), operation for operation, and so are the roundings where possible: ``sin``, ``exp`` and
+``log`` call what torch's CPU kernels call, MKL's VML (high-accuracy mode) when libtorch_cpu carries
+it, and the SLEEF vectors of torch's CPU capability (AVX2 / AVX-512) for the sigmoid of ``dif``,
+whose ``s * b + (1 - s) * c`` ends in a fused multiply-add as torch's ``addcmul_`` does. No
+``-ffast-math``, no other contraction. The results match the torch path bit for bit except where
+torch rounds the scalar tail of a SIMD loop differently (an ulp). Every function used works element
+by element (VML's array calls, SLEEF's exp with a padded tail, ``std::``), so results do not depend
+on the chunk size, the batch size or a row's position. Without VML / SLEEF (other CPUs or torch
+builds): ``std::sin``, ``std::exp``, ``std::log``.
 
 The same module holds a plain interpreter of Linear GP register programs (``evaluate_lgp``,
 ``ProgramBatch.numpy_forward``): program by program, row by row, instruction by instruction, for
@@ -224,8 +224,8 @@ def build_program(raw, op_names: Sequence[str], arities: np.ndarray, c_max: int,
                   leaf_kinds: tuple[int, int, int], n_leaf_kinds: int,
                   node_rows: np.ndarray | None = None,
                   node_place: np.ndarray | None = None) -> NativeProgram:
-    """Instructions from ``gp_torchrl.trees.forest._compile``'s arrays (vectorised, no loop per
-    node).
+    """Instructions from ``gp_torchrl.trees.program.compile_trees``'s arrays (vectorised, no loop
+    per node).
 
     Nodes come tree after tree, each tree in reversed prefix order, so a stack evaluates them:
     a node with arity ``r`` finds its children on top of the stack and leaves its value at stack
@@ -329,8 +329,9 @@ def sweep(module, program: NativeProgram, values, grad_roots, n_const: int,
 
 def evaluate_rows(module, program: NativeProgram, constants, obs, per_individual: bool,
                   n_nodes: int, input_row: int):
-    """The torch program's value buffer ``[n_nodes, B]`` (``gp_torchrl.trees.forest._Program``'s
-    rows) for contiguous CPU ``obs`` ([B, n] or [K, B, n]) and ``constants``, of one dtype."""
+    """The torch program's value buffer ``[n_nodes, B]`` (the rows of
+    ``gp_torchrl.trees.program.ForestProgram``) for contiguous CPU ``obs`` ([B, n] or [K, B, n])
+    and ``constants``, of one dtype."""
     batch, n_inputs = obs.shape[-2], obs.shape[-1]
     values = constants.new_empty((n_nodes, batch))
     module.evaluate_rows(

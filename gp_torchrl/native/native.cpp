@@ -346,7 +346,7 @@ PyObject* evaluate_lgp(PyObject*, PyObject* args) {
   });
 }
 
-// --- gradients: gp_torchrl.trees.forest's reverse sweep, on the torch program's value buffer ---------
+// --- gradients: gp_torchrl.trees.program's reverse sweep, on the torch program's value buffer ---
 // The sweep code is the evaluator's instruction list with rows of the torch program's buffer
 // (``_Program``: constants, literals, inputs, inner nodes): (op, own row, child rows). The
 // values are the torch forward's, so only the backward kernels run here.
@@ -361,7 +361,7 @@ struct SweepArgs {
   double div_eps, log_eps, exp_max;
 };
 
-// The kernels of gp_torchrl.trees.forest._BACKWARD, operation for operation: each child's gradient
+// The kernels of gp_torchrl.trees.program._BACKWARD, operation for operation: each child's gradient
 // from its parent's (every node has one parent, so it is written once), down to the constants;
 // literal and input rows get nothing (as the torch sweep for the constants alone)
 // torch.sigmoid runs SLEEF's exp on whole vector pairs of its tensor and std::exp on the rest
@@ -506,10 +506,10 @@ PyObject* sweep_grads(PyObject*, PyObject* args) {
   });
 }
 
-// The torch program's forward (gp_torchrl.trees.forest._FORWARD on its (height, primitive) groups) in
-// the evaluator's kernels, tree by tree, writing every node's row of the value buffer. torch's
-// dif takes the sigmoid of its group's [n_group, B] children tensor: std::exp past the last
-// full vector pair, as above; everything else rounds as the evaluator does.
+// The torch program's forward (gp_torchrl.trees.program._FORWARD on its (height, primitive)
+// groups) in the evaluator's kernels, tree by tree, writing every node's row of the value buffer.
+// torch's dif takes the sigmoid of its group's [n_group, B] children tensor: std::exp past the
+// last full vector pair, as above; everything else rounds as the evaluator does.
 struct RowsArgs {
   const int32_t* code;  // [n_code, 5] the sweep code
   const int32_t* place;  // [n_code, 3]

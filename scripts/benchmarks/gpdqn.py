@@ -203,7 +203,8 @@ GPDQN_PARTS = (
      "EnvBase.step / reset / step_and_maybe_reset, GymWrapper, transforms, step_mdp"),
     ("env", "torchrl collector", ("/torchrl/collectors/",),
      "Collector iteration (with --collector; the direct loop does not use it)"),
-    ("policy", "Forest", ("/gp_torchrl/trees/forest.py", "/gp_torchrl/native/"),
+    ("policy", "Forest",
+     ("/gp_torchrl/trees/forest.py", "/gp_torchrl/trees/program.py", "/gp_torchrl/native/"),
      "Forest forward (policy, loss online and target), the reverse sweep, compile, write-back; "
      "the compiled evaluator's Python side"),
     ("policy", "torchrl modules", ("/torchrl/modules/",),
