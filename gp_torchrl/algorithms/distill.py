@@ -164,6 +164,8 @@ def _clip_rows(grad: torch.Tensor, n_constants: torch.Tensor, max_norm: float) -
     grad.mul_((max_norm / (norms + 1e-6)).clamp(max=1.0))
 
 
+# held equal to fitting each individual alone by tests/test_distill.py::
+# test_fitting_k_individuals_at_once_equals_fitting_each_alone
 def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings) -> torch.Tensor:
     """Fit the constants of every individual of ``forest`` to the teacher on ``dataset``:
     ``steps`` Adam steps on batches of ``batch_size`` states (the same batch for all), each

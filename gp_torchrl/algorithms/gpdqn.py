@@ -433,6 +433,8 @@ class _LanePool:
         self.lane_slot[lanes] = -1
 
 
+# held equal to torchrl's Collector (direct=False) by tests/test_gpdqn.py::
+# test_direct_steps_train_as_the_collector_does_bit_for_bit
 def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_episode_end,
                     learn, k: int, n: int, steps_per_batch: int,
                     pool: _LanePool | None = None) -> None:

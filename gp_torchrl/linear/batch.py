@@ -289,6 +289,8 @@ class ProgramBatch(nn.Module):
         forward.arrays = (code, start, values)  # (kept alive with the function)
         return forward
 
+    # held equal to reference.reference_outputs (numpy) by tests/test_lineargp.py::
+    # test_program_batch_matches_reference
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         """``[K, *batch, n_inputs]`` or ``[B, n_inputs]`` observations -> ``[K, *batch, A]``."""
         K, n_in, n_calc = self.n_programs, self.n_inputs, self.n_calc

@@ -341,6 +341,7 @@ def _tensor_chain(policy):
     return chain
 
 
+# held equal to EpisodeTracker by tests/test_envs.py::test_tracker_exact_quota
 class LaneAccounts:
     """:class:`EpisodeTracker`'s accounting (the same rules) in numpy, for :func:`assess`'s direct
     loop: on a few dozen lanes a numpy op costs a fraction of a torch op's call overhead, and the
@@ -438,6 +439,9 @@ def _array_chain(policy, n: int):
     return chain
 
 
+# held equal to _assess_torchrl by tests/test_envs.py::
+# test_direct_assessment_equals_the_torchrl_loop, and to plain gymnasium by
+# ::test_assess_matches_plain_gymnasium
 def _assess_direct(vec: gym.vector.VectorEnv, policy, accounts: LaneAccounts, k: int, n: int,
                    max_steps, observe=None) -> None:
     """:func:`assess`'s loop on the vector env itself (what torchrl's loop does, minus its

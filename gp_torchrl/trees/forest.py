@@ -80,6 +80,8 @@ class _ForestFunction(torch.autograd.Function):
         return grad_constants, grad_inputs, None, None, None
 
 
+# held equal to _ForestFunction (the torch sweep) by tests/test_forest.py::
+# test_compiled_gradients_equal_the_torch_sweep_bit_for_bit
 class _CompiledForestFunction(torch.autograd.Function):
     """:class:`_ForestFunction` for gradients to the constants alone, in the compiled evaluator:
     the torch program's value buffer (``_native.evaluate_rows``) and its reverse sweep
@@ -588,6 +590,8 @@ class Forest(nn.Module):
             )
         return self._native_program
 
+    # held equal to Forest.forward by tests/test_forest.py::
+    # test_numpy_forward_gives_forwards_outputs
     def numpy_forward(self, rows: int):
         """The compiled evaluator bound to this forest's current constants, as a function of
         numpy observations ``[K * rows, n_inputs]`` (row ``k * rows + j``: individual k's row
@@ -624,6 +628,8 @@ class Forest(nn.Module):
         forward.constants = constants  # (kept alive with the function)
         return forward
 
+    # held equal to the torch program (ForestProgram.evaluate) by tests/test_forest.py::
+    # test_native_matches_torch_path
     def _native_forward(self, module, constants, observation, per_individual) -> torch.Tensor:
         """``[K, B, A]`` from the compiled evaluator (no autograd)."""
         program = self._native_program_for(constants)

@@ -265,6 +265,9 @@ class _Group:
         return children
 
 
+# held equal to DEAP's gp.compile + numpy (float64, float32) by tests/test_forest.py::
+# test_forest_matches_numpy_reference_on_random_trees and
+# ::test_float32_forest_matches_float32_reference
 @dataclass
 class ForestProgram:
     """The compiled layout of a Forest: plain index tensors, no autograd state.
@@ -352,6 +355,8 @@ class ForestProgram:
             out[begin : begin + width] = values.index_select(0, self.roots).t()
         return out
 
+    # held equal to per-tree torch autograd by tests/test_forest.py::
+    # test_gradients_match_per_tree_autograd (and ::test_gradcheck)
     def backward(
         self,
         values: torch.Tensor,
