@@ -33,7 +33,7 @@ from gp_torchrl.linear.program import (
     remove_introns,
     sources,
 )
-from gp_torchrl.primitives import DIV_EPS, EXP_MAX, LOG_EPS
+from gp_torchrl.trees.primitives import DIV_EPS, EXP_MAX, LOG_EPS
 
 __all__ = ["NATIVE_LGP_OPS", "ProgramBatch"]
 
@@ -289,6 +289,8 @@ class ProgramBatch(nn.Module):
         forward.arrays = (code, start, values)  # (kept alive with the function)
         return forward
 
+    # held equal to reference.reference_outputs (numpy) by tests/test_lineargp.py::
+    # test_program_batch_matches_reference
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         """``[K, *batch, n_inputs]`` or ``[B, n_inputs]`` observations -> ``[K, *batch, A]``."""
         K, n_in, n_calc = self.n_programs, self.n_inputs, self.n_calc
