@@ -1,6 +1,6 @@
 hydra:
   run:
-    dir: /work/refinal/seed3
+    dir: /work/timing-runs/seed3
   sweep:
     dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${env.name}_${algo.name}_seed${seed}
@@ -110,7 +110,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.run.dir=/work/refinal/seed3
+    - hydra.run.dir=/work/timing-runs/seed3
     - hydra.mode=RUN
     task:
     - env=lunar
@@ -142,18 +142,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /work/timing
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/main/conf
+    - path: /work/timing/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/refinal/seed3
+    output_dir: /work/timing-runs/seed3
     choices:
       algo: distill
       constant_search@algo.constant_search: default
