@@ -1,5 +1,6 @@
-"""Shared test helpers: the repository paths, the tiny runs, and ``scripts/train.py`` as a
-subprocess (what a user or a cluster job runs).
+"""Shared test helpers: the repository paths, the tiny runs, and ``scripts/train.py`` (and the
+other scripts) in a process of their own, as a user or a cluster job runs them
+(:func:`run_script`: forked from ``tests/script_server.py``, which has their imports done).
 
 Test files import these by name (``from conftest import ROOT, train``): pytest puts ``tests/`` on
 ``sys.path`` because it has no ``__init__.py``.
@@ -12,9 +13,17 @@ programs (tens of CPU seconds each). ``pytest -m "not slow"`` is the development
 
 from __future__ import annotations
 
+import atexit
 import csv
+import json
+import os
+import select
+import signal
 import subprocess
 import sys
+import tempfile
+import threading
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,11 +51,92 @@ def train_cmd(run_dir: Path, overrides) -> list[str]:
     return [sys.executable, str(TRAIN), *overrides, f"hydra.run.dir={run_dir}"]
 
 
+class ScriptServer:
+    """``tests/script_server.py``: a parent with the scripts' imports done, forking one process
+    per run (its docstring). A pytest worker starts one on first use, and one more for each
+    run started while all others are busy (tests that run two at a time from threads)."""
+
+    _idle: list[ScriptServer] = []
+    _lock = threading.Lock()
+
+    def __init__(self):
+        self.process = subprocess.Popen([sys.executable, str(ROOT / "tests" / "script_server.py")],
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, bufsize=0,
+                                        cwd=ROOT)
+        self.pending = b""
+        atexit.register(self.close)
+
+    @classmethod
+    def take(cls) -> ScriptServer:
+        with cls._lock:
+            while cls._idle:
+                server = cls._idle.pop()
+                if server.process.poll() is None:
+                    return server
+        return cls()
+
+    def give_back(self) -> None:
+        with self._lock:
+            self._idle.append(self)
+
+    def close(self) -> None:
+        if self.process.poll() is None:
+            self.process.stdin.close()
+            self.process.wait(timeout=30)
+
+    def _reply(self, timeout: float | None) -> dict | None:
+        """The next JSON line from the server, None after ``timeout`` seconds without one."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while b"\n" not in self.pending:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not select.select([self.process.stdout], [], [], left)[0]:
+                return None
+            chunk = os.read(self.process.stdout.fileno(), 65536)
+            if not chunk:
+                raise RuntimeError("tests/script_server.py ended")
+            self.pending += chunk
+        line, self.pending = self.pending.split(b"\n", 1)
+        return json.loads(line)
+
+    def run(self, cmd: list[str], cwd: Path, timeout: float,
+            env: dict | None) -> subprocess.CompletedProcess:
+        with tempfile.TemporaryDirectory() as tmp:
+            out, err = Path(tmp) / "stdout", Path(tmp) / "stderr"
+            request = {"script": cmd[1], "args": cmd[2:], "cwd": str(cwd),
+                       "env": dict(os.environ if env is None else env),
+                       "stdout": str(out), "stderr": str(err)}
+            self.process.stdin.write((json.dumps(request) + "\n").encode())
+            pid = self._reply(60)["pid"]
+            reply = self._reply(timeout)
+            if reply is None:
+                os.kill(pid, signal.SIGKILL)
+                self._reply(60)
+                raise subprocess.TimeoutExpired(cmd, timeout, out.read_text(), err.read_text())
+            return subprocess.CompletedProcess(cmd, reply["status"], out.read_text(),
+                                               err.read_text())
+
+
+def run_script(script: Path, args, *, cwd: Path = ROOT, timeout: float = 120,
+               env: dict | None = None) -> subprocess.CompletedProcess:
+    """``python script args`` in ``cwd`` (``env``: its environment, else this one's), in a
+    process of its own: forked by :class:`ScriptServer`, or a fresh interpreter with
+    ``GP_TORCHRL_TEST_SUBPROCESS=1``. Returns the completed process (text stdout, stderr)."""
+    cmd = [sys.executable, str(script), *map(str, args)]
+    if os.environ.get("GP_TORCHRL_TEST_SUBPROCESS") == "1":
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=cwd,
+                              env=env)
+    server = ScriptServer.take()
+    try:
+        return server.run(cmd, cwd, timeout, env)
+    finally:
+        server.give_back()
+
+
 def train(run_dir: Path, overrides, *, ok: bool = True, timeout: float = 300):
-    """``scripts/train.py overrides`` into ``run_dir``, run from its parent folder; with ``ok``
-    the run must succeed. Returns the completed process."""
-    done = subprocess.run(train_cmd(run_dir, overrides), capture_output=True, text=True,
-                          timeout=timeout, cwd=run_dir.parent)
+    """``scripts/train.py overrides`` into ``run_dir``, run from its parent folder
+    (:func:`run_script`); with ``ok`` the run must succeed. Returns the completed process."""
+    done = run_script(TRAIN, [*overrides, f"hydra.run.dir={run_dir}"], cwd=run_dir.parent,
+                      timeout=timeout)
     if ok:
         assert done.returncode == 0, done.stderr[-3000:]
     return done

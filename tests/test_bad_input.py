@@ -8,13 +8,11 @@ from __future__ import annotations
 import ast
 import builtins
 import json
-import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-from conftest import EVALUATE, GPDQN_RUN, ROOT, assert_one_line_error, train
+from conftest import EVALUATE, GPDQN_RUN, ROOT, assert_one_line_error, run_script, train
 
 # --- 1. bad input ---------------------------------------------------------------------------------
 # (overrides, expected): expected is the text the one "error:" line must hold, or ("hydra",
@@ -87,8 +85,7 @@ BAD_SAVED_FILES = {
 
 
 def evaluate(path: Path, *args: str, timeout: float = 120):
-    return subprocess.run([sys.executable, str(EVALUATE), str(path), *args],
-                          capture_output=True, text=True, timeout=timeout, cwd=path.parent)
+    return run_script(EVALUATE, [path, *args], timeout=timeout, cwd=path.parent)
 
 
 @pytest.fixture(scope="module")

@@ -4,11 +4,9 @@ import csv
 import json
 import math
 import random
-import subprocess
-import sys
 
 import pytest
-from conftest import EVALUATE, ROOT, train
+from conftest import EVALUATE, ROOT, run_script, train
 
 from gp_torchrl.algorithms.reevaluation import (
     Reevaluation,
@@ -259,11 +257,7 @@ def test_linear_gp_end_to_end_counts_episodes_and_its_best_json_replays(tmp_path
     assert len(best["formula"]) == 2  # two output registers (argmax) for CartPole's 2 actions
     assert best["episodes"] == 3
     # the saved program replays through scripts/evaluate.py (parsed, never evaluated)
-    done = subprocess.run(
-        [sys.executable, str(EVALUATE), str(run_dir / "best.json"),
-         "episodes=3", "seed=7"],
-        capture_output=True, text=True, timeout=120,
-    )
+    done = run_script(EVALUATE, [run_dir / "best.json", "episodes=3", "seed=7"])
     assert done.returncode == 0, done.stderr[-2000:]
     assert "mean" in done.stdout
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import assert_one_line_error
+from conftest import assert_one_line_error, run_script
 from deap import gp
 from torch import nn
 
@@ -223,8 +223,8 @@ def test_teacher_files_round_trip_and_bad_ones_are_refused(tmp_path):
 
 # --- end to end ----------------------------------------------------------------------------------
 def train(run_dir: Path, overrides, timeout: float = 600):
-    return subprocess.run([sys.executable, str(TRAIN), *overrides, f"hydra.run.dir={run_dir}"],
-                          capture_output=True, text=True, timeout=timeout, cwd=run_dir.parent)
+    return run_script(TRAIN, [*overrides, f"hydra.run.dir={run_dir}"], cwd=run_dir.parent,
+                      timeout=timeout)
 
 
 def without_teacher_wall(best_json: Path) -> dict:

@@ -4,12 +4,12 @@ import importlib.util
 import json
 import os
 import re
-import subprocess
 import sys
 
 import imageio.v3 as iio
 import pytest
 from conftest import EVALUATE, ROOT
+from conftest import run_script as run_any_script
 
 from gp_torchrl.rl.policies import policy_from_entry
 
@@ -30,8 +30,7 @@ evaluate = load_script()
 
 def run_script(*args):
     env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120, env=env)
+    return run_any_script(SCRIPT, args, env=env)
 
 
 def mean_of(stdout: str) -> float:

@@ -5,7 +5,7 @@ import json
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, RUNS, stats_rows, train
+from conftest import ROOT, RUNS, run_script, stats_rows, train
 from test_prune import algorithm_for, individual, scripted_returns
 
 from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN
@@ -183,8 +183,6 @@ def test_bad_validation_settings_fail_fast(bad, tmp_path):
 @pytest.mark.slow
 def test_the_tables_add_the_validation_and_the_pruning_to_the_runs_totals(tmp_path):
     import csv
-    import subprocess
-    import sys
 
     from gp_torchrl.run.reporting import Run
 
@@ -204,9 +202,7 @@ def test_the_tables_add_the_validation_and_the_pruning_to_the_runs_totals(tmp_pa
         writer.writerow(["generation", "episodes", "frames", "wall_s"])
         writer.writerow([0, 100, 20000, 60.0])
     (folder / "best.json").write_text(json.dumps(best))
-    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "results_table.py"),
-                           str(tmp_path / "results")], capture_output=True, text=True,
-                          timeout=60)
+    done = run_script(ROOT / "scripts" / "results_table.py", [tmp_path / "results"], timeout=60)
     assert done.returncode == 0, done.stderr
     row = next(line for line in done.stdout.splitlines() if "lineargp" in line)
     assert "| 650 |" in row and "| 86000 |" in row and "1.8 min" in row

@@ -2,13 +2,11 @@
 
 import json
 import random
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
-from conftest import ROOT, train
+from conftest import ROOT, run_script, train
 from tensordict import TensorDict
 from torchrl.objectives import DQNLoss
 
@@ -344,8 +342,8 @@ def test_without_lamarckian_write_back_the_genotypes_keep_their_constants():
 
 @pytest.mark.slow
 def test_plain_torchrl_example_runs_and_trains_constants():
-    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "example_dqn.py"), "--serial",
-                           "--iterations", "6"], capture_output=True, text=True, timeout=300)
+    done = run_script(ROOT / "scripts" / "example_dqn.py", ["--serial", "--iterations", "6"],
+                      timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     lines = done.stdout.splitlines()
     iterations = [line for line in lines if line.startswith("iteration")]

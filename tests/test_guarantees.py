@@ -28,6 +28,7 @@ from conftest import (
     TREEGP_RUN,
     assert_one_line_error,
     compose_cfg,
+    run_script,
     train,
     train_cmd,
 )
@@ -655,6 +656,5 @@ def test_evaluate_refuses_a_bad_video_path_in_a_subprocess(tmp_path):
     best = tmp_path / "best.json"
     best.write_text(json.dumps(GOOD_ENTRY))
     (tmp_path / "v.gif").mkdir()
-    done = subprocess.run([sys.executable, str(EVALUATE), str(best), f"video={tmp_path}/v.gif"],
-                          capture_output=True, text=True, timeout=120)
+    done = run_script(EVALUATE, [best, f"video={tmp_path}/v.gif"])
     assert_one_line_error(done, "video=")

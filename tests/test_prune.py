@@ -3,12 +3,10 @@ and programs, the greedy step on paired returns, and a run that prunes."""
 
 import csv
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from conftest import EVALUATE, ROOT, RUNS, compose_cfg, stats_rows, train
+from conftest import EVALUATE, ROOT, RUNS, compose_cfg, run_script, stats_rows, train
 
 from gp_torchrl.algorithms.algorithm import RunContext
 from gp_torchrl.linear import Instruction, Program
@@ -166,9 +164,7 @@ def test_a_finished_run_pruned_again_only_redoes_best_json_and_counts_the_prunin
     record.pop("wall_s"), fresh["pruned"].pop("wall_s")
     assert fresh == best
     # best.json replays
-    done = subprocess.run([sys.executable, str(EVALUATE),
-                           str(tmp_path / "run" / "best.json"), "episodes=2"],
-                          capture_output=True, text=True, timeout=120)
+    done = run_script(EVALUATE, [tmp_path / "run" / "best.json", "episodes=2"])
     assert done.returncode == 0, done.stderr[-2000:]
 
 
@@ -184,9 +180,7 @@ def test_results_table_adds_the_pruning_to_the_runs_totals(tmp_path):
             "episodes": 100, "pruned": {"from_complexity": 20, "steps": 2, "episodes": 50,
                                         "frames": 6000, "wall_s": 30.0}}
     (folder / "best.json").write_text(json.dumps(best))
-    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "results_table.py"),
-                           str(tmp_path / "results")], capture_output=True, text=True,
-                          timeout=60)
+    done = run_script(ROOT / "scripts" / "results_table.py", [tmp_path / "results"], timeout=60)
     assert done.returncode == 0, done.stderr
     row = next(line for line in done.stdout.splitlines() if "gpdqn" in line)
     assert "| 150 |" in row and "| 26000 |" in row and "1.5 min" in row

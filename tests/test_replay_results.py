@@ -4,11 +4,9 @@ give exactly their saved figures, and a file whose figures were changed does not
 import importlib.util
 import json
 import shutil
-import subprocess
-import sys
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, run_script
 
 SCRIPT = ROOT / "scripts" / "replay_results.py"
 # one tree individual (GP-DQN, CartPole) and one register program (Linear GP, MountainCar, after
@@ -30,8 +28,7 @@ def test_committed_results_replay_and_a_changed_one_does_not(tmp_path):
     best = json.loads((changed / "best.json").read_text())
     best["return_std"] += 1e-9  # the last digits count
     (changed / "best.json").write_text(json.dumps(best))
-    done = subprocess.run([sys.executable, str(SCRIPT), *REPLAYED, str(changed)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=600)
+    done = run_script(SCRIPT, [*REPLAYED, changed], timeout=600)
     assert done.returncode == 1, done.stderr[-3000:]
     lines = done.stdout.splitlines()
     assert [line.split(": ")[1].split()[0] for line in lines[:3]] == ["ok", "ok", "MISMATCH"]

@@ -5,13 +5,12 @@ import importlib.util
 import json
 import math
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import ROOT
+from conftest import run_script as run_any_script
 
 from gp_torchrl.run.reporting import (
     Run,
@@ -143,8 +142,7 @@ def test_report_script_on_a_folder_without_runs(tmp_path, capsys):
 
 def run_script(*args, timeout=120):
     env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
-    return subprocess.run([sys.executable, *map(str, args)], cwd=ROOT, capture_output=True,
-                          text=True, timeout=timeout, env=env)
+    return run_any_script(args[0], args[1:], timeout=timeout, env=env)
 
 
 @pytest.mark.slow

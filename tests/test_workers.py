@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import run_script
 
 from gp_torchrl import Forest, make_pset
 from gp_torchrl.algorithms.gpdqn import (
@@ -79,8 +80,8 @@ def train_cmd(run_dir: Path, overrides) -> list[str]:
 
 
 def train(run_dir: Path, overrides, timeout: float = 300):
-    done = subprocess.run(train_cmd(run_dir, overrides), capture_output=True, text=True,
-                          timeout=timeout, cwd=run_dir.parent)
+    done = run_script(TRAIN, [*overrides, f"hydra.run.dir={run_dir}"], cwd=run_dir.parent,
+                      timeout=timeout)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "Traceback" not in done.stderr
     return done
