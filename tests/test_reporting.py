@@ -192,3 +192,17 @@ def test_real_sweep_with_the_local_launcher_then_report(tmp_path):
         for formula in b["formula"]:
             assert f"`{formula}`" in report
     assert report.count("$$y_{0} = ") == 2 and report.count("$$y_{1} = ") == 2
+
+
+def test_totals_add_the_final_validation_pruning_and_a_teachers_time():
+    """A run's totals (the report's episodes, frames and wall time) are stats.csv's last row plus
+    what ran after it (validation, pruning) and, for distill, the teacher's time: its frames
+    are counted in stats.csv already, its time is not."""
+    stats = {"episodes": [10.0, 20.0], "frames": [100.0, 200.0], "wall_s": [1.0, 2.0]}
+    best = {"validated": {"episodes": 5, "frames": 50, "wall_s": 0.5},
+            "pruned": {"episodes": 3, "frames": 30, "wall_s": 0.25},
+            "teacher": {"frames": 1000, "wall_s": 60.0}}
+    run = Run(Path("."), "LunarLander-v3", "lunar", "distill", 0, stats, best=best)
+    assert run.totals == {"episodes": 28.0, "frames": 280.0, "wall_s": 62.75}
+    plain = Run(Path("."), "LunarLander-v3", "lunar", "gpdqn", 0, stats, best={})
+    assert plain.totals == {"episodes": 20.0, "frames": 200.0, "wall_s": 2.0}

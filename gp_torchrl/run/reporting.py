@@ -182,13 +182,16 @@ class Run:
     def totals(self) -> dict[str, float]:
         """The last stats.csv row with best.json's final validation and pruning added (their
         ``validated`` and ``pruned`` records' episodes, frames and wall_s: spent after that
-        row)."""
+        row), and a distill run's teacher's wall_s (its frames are in stats.csv already)."""
         totals = self.last
         for record in ("validated", "pruned"):
             after = (self.best or {}).get(record) or {}
             for key in ("episodes", "frames", "wall_s"):
                 if key in totals and _finite(after.get(key)):
                     totals[key] += after[key]
+        teacher = (self.best or {}).get("teacher") or {}
+        if "wall_s" in totals and _finite(teacher.get("wall_s")):
+            totals["wall_s"] += teacher["wall_s"]
         return totals
 
 
@@ -543,7 +546,7 @@ def write_report(root: str | Path, out: str | Path | None = None, band: str = "s
         "episodes), mean ± sample std over seeds. Episodes used: cumulative env episodes "
         "(training and assessment) at the last generation of stats.csv, plus best.json's final "
         "pruning if any, mean over seeds. Wall time: stats.csv's last wall_s (plus the "
-        "pruning's), mean over seeds.",
+        "validation's and pruning's, and a distill run's teacher's), mean over seeds.",
         "",
     ]
     for (env_id, algo), group in groups.items():
