@@ -10,12 +10,13 @@ over seeds of best.json's re-measured return and its complexity, episodes and fr
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import statistics
 import sys
 from collections import defaultdict
 from pathlib import Path
+
+from gp_torchrl.run.reporting import Run, read_stats
 
 
 def run_folders(roots: list[Path]) -> list[Path]:
@@ -29,21 +30,21 @@ def run_folders(roots: list[Path]) -> list[Path]:
 
 def summarise(folder: Path) -> dict:
     best = json.loads((folder / "best.json").read_text())
-    with (folder / "stats.csv").open() as f:
-        last = list(csv.DictReader(f))[-1]
-    # the final validation and pruning ran after stats.csv's last row
-    after = [best.get(record) or {} for record in ("validated", "pruned")]
-    teacher = best.get("teacher") or {}  # distill: frames counted in stats.csv, time not
+    # stats.csv's last row plus what ran after it (validation, pruning) and a distill run's
+    # teacher's time: the report's own totals (gp_torchrl.run.reporting.Run.totals)
+    run = Run(folder, best["env"], best["env"], best["algo"], None,
+              read_stats(folder / "stats.csv"), best=best)
+    totals = run.totals
+    teacher = best.get("teacher") or {}
     return {
         "env": best["env"],
         "algo": best["algo"],
         "return": float(best["return_mean"]),
         "complexity": int(best["complexity"]),
         "final_episodes": int(best["episodes"]),
-        "episodes": int(last["episodes"]) + sum(int(r.get("episodes", 0)) for r in after),
-        "frames": int(last["frames"]) + sum(int(r.get("frames", 0)) for r in after),
-        "wall_s": float(last["wall_s"]) + sum(float(r.get("wall_s", 0.0)) for r in after)
-        + float(teacher.get("wall_s", 0.0)),
+        "episodes": int(totals["episodes"]),
+        "frames": int(totals["frames"]),
+        "wall_s": float(totals["wall_s"]),
         "teacher_return": teacher.get("return_mean"),
         "teacher_frames": teacher.get("frames"),
         "formula": best.get("formula"),
