@@ -47,10 +47,6 @@ RUNS = {"gpdqn": GPDQN_RUN, "treegp": TREEGP_RUN, "lineargp": LINEARGP_RUN}
 GENERATIONS = 12
 
 
-def train_cmd(run_dir: Path, overrides) -> list[str]:
-    return [sys.executable, str(TRAIN), *overrides, f"hydra.run.dir={run_dir}"]
-
-
 class ScriptServer:
     """``tests/script_server.py``: a parent with the scripts' imports done, forking one process
     per run (its docstring). A pytest worker starts one on first use, and one more for each
@@ -98,38 +94,110 @@ class ScriptServer:
         line, self.pending = self.pending.split(b"\n", 1)
         return json.loads(line)
 
-    def run(self, cmd: list[str], cwd: Path, timeout: float,
-            env: dict | None) -> subprocess.CompletedProcess:
-        with tempfile.TemporaryDirectory() as tmp:
-            out, err = Path(tmp) / "stdout", Path(tmp) / "stderr"
-            request = {"script": cmd[1], "args": cmd[2:], "cwd": str(cwd),
-                       "env": dict(os.environ if env is None else env),
-                       "stdout": str(out), "stderr": str(err)}
-            self.process.stdin.write((json.dumps(request) + "\n").encode())
-            pid = self._reply(60)["pid"]
-            reply = self._reply(timeout)
-            if reply is None:
-                os.kill(pid, signal.SIGKILL)
-                self._reply(60)
-                raise subprocess.TimeoutExpired(cmd, timeout, out.read_text(), err.read_text())
-            return subprocess.CompletedProcess(cmd, reply["status"], out.read_text(),
-                                               err.read_text())
+    def start(self, cmd: list[str], cwd: Path, env: dict | None, out: Path, err: Path) -> int:
+        """Fork ``cmd`` (``python script args``), its stdout and stderr into ``out`` and
+        ``err``; returns its pid. The server is this run's until its status is read."""
+        request = {"script": cmd[1], "args": cmd[2:], "cwd": str(cwd),
+                   "env": dict(os.environ if env is None else env),
+                   "stdout": str(out), "stderr": str(err)}
+        self.process.stdin.write((json.dumps(request) + "\n").encode())
+        return self._reply(60)["pid"]
+
+    def status(self, timeout: float | None) -> int | None:
+        """The exit status of the run started last, None if it has not ended in ``timeout``."""
+        reply = self._reply(timeout)
+        return None if reply is None else reply["status"]
+
+
+class ScriptProcess:
+    """A script running in a process of its own, as :class:`subprocess.Popen` has it (``pid``,
+    ``poll``, ``wait``, ``send_signal``, ``kill``, ``returncode``), its stdout and stderr in
+    files (``stdout_text()``, ``stderr_text()``): forked by a :class:`ScriptServer`, or a fresh
+    interpreter with ``GP_TORCHRL_TEST_SUBPROCESS=1``."""
+
+    def __init__(self, script: Path, args, *, cwd: Path = ROOT, env: dict | None = None):
+        self.args = [sys.executable, str(script), *map(str, args)]
+        self._tmp = tempfile.TemporaryDirectory()
+        self.stdout_path = Path(self._tmp.name) / "stdout"
+        self.stderr_path = Path(self._tmp.name) / "stderr"
+        self.returncode: int | None = None
+        self._server: ScriptServer | None = None
+        self._popen: subprocess.Popen | None = None
+        if os.environ.get("GP_TORCHRL_TEST_SUBPROCESS") == "1":
+            with self.stdout_path.open("w") as out, self.stderr_path.open("w") as err:
+                self._popen = subprocess.Popen(self.args, stdin=subprocess.DEVNULL, stdout=out,
+                                               stderr=err, cwd=cwd, env=env)
+            self.pid = self._popen.pid
+        else:
+            self._server = ScriptServer.take()
+            self.pid = self._server.start(self.args, cwd, env, self.stdout_path,
+                                          self.stderr_path)
+
+    def wait(self, timeout: float | None = None) -> int:
+        """The exit status; :class:`subprocess.TimeoutExpired` if it has not ended in
+        ``timeout`` seconds (the process is left running)."""
+        if self.returncode is None:
+            if self._popen is not None:
+                self.returncode = self._popen.wait(timeout)
+            else:
+                status = self._server.status(timeout)
+                if status is None:
+                    raise subprocess.TimeoutExpired(self.args, timeout)
+                self.returncode = status
+                self._server.give_back()
+                self._server = None
+        return self.returncode
+
+    def poll(self) -> int | None:
+        try:
+            return self.wait(0)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            try:
+                os.kill(self.pid, sig)
+            except ProcessLookupError:  # it ended since the poll
+                pass
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+    def stdout_text(self) -> str:
+        return self.stdout_path.read_text()
+
+    def stderr_text(self) -> str:
+        return self.stderr_path.read_text()
+
+    def completed(self, timeout: float | None = None) -> subprocess.CompletedProcess:
+        """Wait (SIGKILL after ``timeout`` seconds: :class:`subprocess.TimeoutExpired`) and
+        return the completed process, its output as text."""
+        try:
+            self.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            self.wait(60)
+            raise subprocess.TimeoutExpired(self.args, timeout, self.stdout_text(),
+                                            self.stderr_text()) from None
+        done = subprocess.CompletedProcess(self.args, self.returncode, self.stdout_text(),
+                                           self.stderr_text())
+        self._tmp.cleanup()
+        return done
 
 
 def run_script(script: Path, args, *, cwd: Path = ROOT, timeout: float = 120,
                env: dict | None = None) -> subprocess.CompletedProcess:
     """``python script args`` in ``cwd`` (``env``: its environment, else this one's), in a
-    process of its own: forked by :class:`ScriptServer`, or a fresh interpreter with
-    ``GP_TORCHRL_TEST_SUBPROCESS=1``. Returns the completed process (text stdout, stderr)."""
-    cmd = [sys.executable, str(script), *map(str, args)]
-    if os.environ.get("GP_TORCHRL_TEST_SUBPROCESS") == "1":
-        return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=cwd,
-                              env=env)
-    server = ScriptServer.take()
-    try:
-        return server.run(cmd, cwd, timeout, env)
-    finally:
-        server.give_back()
+    process of its own (:class:`ScriptProcess`), to its end. Returns the completed process
+    (text stdout, stderr)."""
+    return ScriptProcess(script, args, cwd=cwd, env=env).completed(timeout)
+
+
+def start_train(run_dir: Path, overrides) -> ScriptProcess:
+    """``scripts/train.py overrides`` into ``run_dir``, from its parent folder, started and
+    left running (:class:`ScriptProcess`)."""
+    return ScriptProcess(TRAIN, [*overrides, f"hydra.run.dir={run_dir}"], cwd=run_dir.parent)
 
 
 def train(run_dir: Path, overrides, *, ok: bool = True, timeout: float = 300):

@@ -14,15 +14,13 @@ import json
 import random
 import shutil
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from conftest import assert_one_line_error, run_script
+from conftest import assert_one_line_error, run_script, start_train
 from deap import gp
 from torch import nn
 
@@ -266,8 +264,7 @@ def test_a_short_distill_run_writes_every_output(reference):
 @pytest.mark.slow
 def test_a_killed_distill_run_resumes_to_the_uninterrupted_outputs(reference, tmp_path):
     run_dir = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, str(TRAIN), *TINY, f"hydra.run.dir={run_dir}"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=tmp_path)
+    proc = start_train(run_dir, TINY)
     deadline = time.monotonic() + 300
     try:
         while proc.poll() is None:

@@ -14,7 +14,6 @@ import json
 import math
 import shutil
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -29,8 +28,8 @@ from conftest import (
     assert_one_line_error,
     compose_cfg,
     run_script,
+    start_train,
     train,
-    train_cmd,
 )
 from omegaconf import OmegaConf
 from test_reliability import stats_without_wall
@@ -620,14 +619,12 @@ def test_two_processes_on_one_folder_then_a_sigkilled_holder(single, tmp_path):
     touches nothing. A is then SIGKILLed; its lock file stays but does not block: C resumes and
     ends exactly as the single uninterrupted run."""
     folder = tmp_path / "run"
-    log = (tmp_path / "a.stderr").open("w")
-    holder = subprocess.Popen(train_cmd(folder, GPDQN_RUN), stdout=subprocess.DEVNULL,
-                              stderr=log, cwd=tmp_path)
+    holder = start_train(folder, GPDQN_RUN)
     try:
         deadline = time.monotonic() + 120
         lock = folder / LOCK_NAME
         while not (lock.exists() and lock.read_text().strip() == str(holder.pid)):
-            assert holder.poll() is None, (tmp_path / "a.stderr").read_text()[-3000:]
+            assert holder.poll() is None, holder.stderr_text()[-3000:]
             assert time.monotonic() < deadline, "the first run never took the lock"
             time.sleep(0.002)
         holder.send_signal(signal.SIGSTOP)
@@ -641,7 +638,6 @@ def test_two_processes_on_one_folder_then_a_sigkilled_holder(single, tmp_path):
         if holder.poll() is None:
             holder.kill()
             holder.wait()
-        log.close()
     assert (folder / LOCK_NAME).read_text().strip() == str(holder.pid)  # stale, left behind
     train(folder, GPDQN_RUN)
     assert not (folder / LOCK_NAME).exists()

@@ -14,7 +14,6 @@ import os
 import random
 import shutil
 import signal
-import subprocess
 import time
 from pathlib import Path
 
@@ -26,9 +25,9 @@ from conftest import (
     RUNS,
     assert_one_line_error,
     compose_cfg,
+    start_train,
     stats_rows,
     train,
-    train_cmd,
 )
 from omegaconf import OmegaConf
 
@@ -71,27 +70,24 @@ def start_and_kill(run_dir: Path, overrides, at_generation: int, timeout: float 
 
     Returns the generation of the checkpoint the kill left and the stats.csv rows it left.
     Fails if the run ended on its own before the kill (it must really be interrupted)."""
-    log = run_dir.parent / f"{run_dir.name}.kill{at_generation}.stderr"
-    with log.open("w") as err:
-        proc = subprocess.Popen(train_cmd(run_dir, overrides), stdout=subprocess.DEVNULL,
-                                stderr=err, cwd=run_dir.parent)
-        deadline = time.monotonic() + timeout
-        try:
-            while proc.poll() is None:
-                generation = checkpoint_generation(run_dir / "checkpoint.json")
-                if generation is not None and generation >= at_generation:
-                    proc.send_signal(signal.SIGKILL)
-                    break
-                if time.monotonic() > deadline:
-                    pytest.fail(f"no checkpoint of generation {at_generation} in {timeout} s")
-                time.sleep(0.002)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-            proc.wait()
+    proc = start_train(run_dir, overrides)
+    deadline = time.monotonic() + timeout
+    try:
+        while proc.poll() is None:
+            generation = checkpoint_generation(run_dir / "checkpoint.json")
+            if generation is not None and generation >= at_generation:
+                proc.send_signal(signal.SIGKILL)
+                break
+            if time.monotonic() > deadline:
+                pytest.fail(f"no checkpoint of generation {at_generation} in {timeout} s")
+            time.sleep(0.002)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
     assert proc.returncode == -signal.SIGKILL, (
         f"the run was not killed (exit {proc.returncode}): it ended before its checkpoint "
-        f"reported generation {at_generation}\n{log.read_text()[-3000:]}"
+        f"reported generation {at_generation}\n{proc.stderr_text()[-3000:]}"
     )
     assert not (run_dir / "best.json").exists() and not (run_dir / "pareto.json").exists()
     return checkpoint_generation(run_dir / "checkpoint.json"), stats_rows(run_dir)

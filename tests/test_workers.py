@@ -12,13 +12,12 @@ import os
 import random
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
-from conftest import run_script
+from conftest import run_script, start_train
 
 from gp_torchrl import Forest, make_pset
 from gp_torchrl.algorithms.gpdqn import (
@@ -75,10 +74,6 @@ def outputs(run_dir: Path) -> dict:
             "pareto.json": (run_dir / "pareto.json").read_bytes()}
 
 
-def train_cmd(run_dir: Path, overrides) -> list[str]:
-    return [sys.executable, str(TRAIN), *overrides, f"hydra.run.dir={run_dir}"]
-
-
 def train(run_dir: Path, overrides, timeout: float = 300):
     done = run_script(TRAIN, [*overrides, f"hydra.run.dir={run_dir}"], cwd=run_dir.parent,
                       timeout=timeout)
@@ -109,13 +104,12 @@ def alive(pid: int) -> bool:
 
 def start_and_wait(run_dir: Path, overrides, at_generation: int, timeout: float = 240):
     """Start train.py; return the process once its checkpoint reports ``at_generation``."""
-    proc = subprocess.Popen(train_cmd(run_dir, overrides), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=run_dir.parent)
+    proc = start_train(run_dir, overrides)
     deadline = time.monotonic() + timeout
     while (generation(run_dir) or -1) < at_generation:
         if proc.poll() is not None:
             pytest.fail(f"the run ended (exit {proc.returncode}) before generation "
-                        f"{at_generation}: {proc.stderr.read()[-3000:]}")
+                        f"{at_generation}: {proc.stderr_text()[-3000:]}")
         if time.monotonic() > deadline:
             proc.kill()
             pytest.fail(f"no checkpoint of generation {at_generation} in {timeout} s")
@@ -237,9 +231,8 @@ def test_a_killed_worker_stops_the_run_with_one_error_line_and_the_rerun_resumes
     assert workers, "no env worker processes under the run"
     os.kill(workers[-1], signal.SIGKILL)
     try:
-        _, stderr = proc.communicate(timeout=60)  # never a hang
+        stderr = proc.completed(timeout=60).stderr  # never a hang
     except subprocess.TimeoutExpired:
-        proc.kill()
         pytest.fail("the run hung after its worker died")
     assert proc.returncode not in (0, None), stderr[-3000:]
     assert "Traceback" not in stderr, stderr[-3000:]
@@ -264,7 +257,7 @@ def test_a_sigkilled_run_on_2_workers_resumes_on_3_to_the_uninterrupted_outputs(
     proc = start_and_wait(run_dir, [*LONG, "env.workers=2"], at_generation=2)
     workers = children(proc.pid)
     proc.send_signal(signal.SIGKILL)
-    proc.communicate()
+    proc.wait()
     for pid in workers:  # orphaned workers notice and end
         deadline = time.monotonic() + 10
         while alive(pid) and time.monotonic() < deadline:
