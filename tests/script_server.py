@@ -3,7 +3,7 @@ paying the interpreter's start each time.
 
 A pytest worker starts this once (``conftest.run_script``). It imports what the scripts import
 (torch, tensordict, torchrl, Hydra, gp_torchrl: about 5 s of a 2-core machine's CPU per process)
-and then, for each request on stdin (one JSON line: ``script``, ``args``, ``cwd``, ``env``,
+and what a run would do before its first step (:func:`warm_up`: about 2 s more), and then, for each request on stdin (one JSON line: ``script``, ``args``, ``cwd``, ``env``,
 ``stdout``, ``stderr``), forks a child that runs ``script args`` as ``__main__`` in ``cwd`` with
 that environment, its stdout and stderr in those files, its stdin on ``/dev/null`` and
 ``sys.path[0]`` the script's folder. Each run is its own process, forked from this pristine
@@ -59,6 +59,26 @@ def child(request: dict) -> None:
     raise SystemExit(0 if code is None else code)  # the interpreter's own exit (atexit runs)
 
 
+def warm_up() -> None:
+    """What every run would otherwise do first, done once here: the modules imported lazily on
+    a run's way (pandas, by tensordict's first module call; setuptools, by torch's extension
+    loader; sympy's parts, by the exports; Hydra's plugins, by its plugin scan), the compiled
+    evaluators loaded from torch's extension cache, Gymnasium's environments registered."""
+    import gymnasium.envs.classic_control  # noqa: F401
+    import pandas  # noqa: F401
+    import sympy.assumptions.wrapper  # noqa: F401
+    import sympy.combinatorics  # noqa: F401
+    import sympy.sets.setexpr  # noqa: F401
+    import sympy.tensor.tensor  # noqa: F401
+    import torch.utils.cpp_extension  # noqa: F401
+    from hydra.core.plugins import Plugins
+
+    from gp_torchrl import native
+
+    Plugins.instance()  # (imports every plugin: the launchers, sweepers, config sources)
+    native.load()
+
+
 def main() -> None:
     sys.path[0] = str(SCRIPTS)  # (not tests/)
     import hydra  # noqa: F401  (what the scripts import, imported once here)
@@ -66,6 +86,8 @@ def main() -> None:
     import tqdm  # noqa: F401
 
     import gp_torchrl.run.experiment  # noqa: F401
+
+    warm_up()
 
     replies = sys.stdout
     for line in sys.stdin:
