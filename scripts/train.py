@@ -16,6 +16,7 @@ from omegaconf import DictConfig
 from tqdm import tqdm
 
 from gp_torchrl.rl.envs import EnvWorkerError
+from gp_torchrl.run.config import check_group_choices
 from gp_torchrl.run.experiment import ConfigError, RunFolderBusy, run, validate
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
@@ -67,4 +68,9 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    try:
+        check_group_choices(sys.argv[1:], CONFIG_DIR)
+    except ConfigError as error:
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)
     main()

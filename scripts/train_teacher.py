@@ -23,6 +23,7 @@ from gp_torchrl.rl.teacher import (
     teacher_seed,
     train_teacher,
 )
+from gp_torchrl.run.config import check_group_choices
 from gp_torchrl.run.experiment import ConfigError, probe_env
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
@@ -55,4 +56,9 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    try:
+        check_group_choices(sys.argv[1:], CONFIG_DIR)
+    except ConfigError as error:
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)
     main()

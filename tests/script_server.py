@@ -3,17 +3,18 @@ paying the interpreter's start each time.
 
 A pytest worker starts this once (``conftest.run_script``). It imports what the scripts import
 (torch, tensordict, torchrl, Hydra, gp_torchrl: about 5 s of a 2-core machine's CPU per process)
-and what a run would do before its first step (:func:`warm_up`: about 2 s more), and then, for each request on stdin (one JSON line: ``script``, ``args``, ``cwd``, ``env``,
-``stdout``, ``stderr``), forks a child that runs ``script args`` as ``__main__`` in ``cwd`` with
-that environment, its stdout and stderr in those files, its stdin on ``/dev/null`` and
+and what a run would do before its first step (:func:`warm_up`: about 2 s more), and then, for
+each request on stdin (one JSON line: ``script``, ``args``, ``cwd``, ``env``, ``stdout``,
+``stderr``), forks a child that runs ``script args`` as ``__main__`` in ``cwd`` with that
+environment, its stdout and stderr in those files, its stdin on ``/dev/null`` and
 ``sys.path[0]`` the script's folder. Each run is its own process, forked from this pristine
 parent (nothing of one run reaches the next); its exit status is a real process's (``sys.exit``
-codes, 1 and a traceback on an uncaught exception, ``-N`` when signal N ended it). The replies on
-stdout are two JSON lines per request: ``{"pid": ...}`` when the child starts and
+codes, 1 and a traceback on an uncaught exception, ``-N`` when signal N ended it). The replies
+on stdout are two JSON lines per request: ``{"pid": ...}`` when the child starts and
 ``{"status": ...}`` when it has ended.
 
-``GP_TORCHRL_TEST_SUBPROCESS=1`` makes ``conftest.run_script`` start a fresh interpreter per run
-instead (``subprocess.run``).
+``GP_TORCHRL_TEST_SUBPROCESS=1`` makes ``conftest.ScriptProcess`` start a fresh interpreter per run
+instead (``subprocess.Popen``).
 """
 
 from __future__ import annotations

@@ -8,6 +8,7 @@ from __future__ import annotations
 import ast
 import builtins
 import json
+import re
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -20,7 +21,8 @@ from conftest import EVALUATE, GPDQN_RUN, ROOT, assert_one_line_error, run_scrip
 # which Hydra itself refuses before any code of train.py runs: its own multi-line message
 # naming the available options, exit status 1, no traceback
 BAD_TRAIN_INPUT = {
-    "unknown env name": (["env=nosuchenv"], ("hydra", "Could not find 'env/nosuchenv'")),
+    "unknown env name": (["env=nosuchenv"], "env=nosuchenv"),
+    "unknown algorithm in a sweep": (["-m", "algo=gpdqn,nosuchalgo"], "algo=nosuchalgo"),
     "unknown Gymnasium id": (["env.id=NoSuchEnv-v0"], "NoSuchEnv-v0"),
     "continuous actions": (["env.id=MountainCarContinuous-v0"], "Discrete"),
     "unknown algorithm": (["algo.name=foo"], "unknown algorithm 'foo'"),
@@ -62,13 +64,27 @@ def train_table(tmp_path_factory):
 def test_bad_input_to_train_fails_fast_in_one_line_and_leaves_no_run_folder(case, train_table):
     expected = BAD_TRAIN_INPUT[case][1]
     folder, done = train_table[case]
-    if isinstance(expected, tuple):  # refused by Hydra, before any code of ours
-        assert done.returncode != 0 and "Traceback" not in done.stderr, done.stderr[-3000:]
-        assert expected[1] in done.stderr, done.stderr[-3000:]
-    else:
-        assert_one_line_error(done, expected)
+    assert_one_line_error(done, expected)
     assert not (folder / "run").exists()
     assert list(folder.iterdir()) == []  # nothing else written either
+
+
+def test_a_config_group_choice_conf_does_not_have_is_one_line_naming_the_options():
+    from gp_torchrl.run.config import ConfigError, check_group_choices
+
+    conf = ROOT / "conf"
+    for fine in (["env=lunar", "algo=distill", "+teacher=ppo", "seed=3"],
+                 ["-m", "env=cartpole,mountaincar", "algo=treegp,lineargp"],
+                 ["teacher=null", "env.id=NoSuchEnv-v0", "evolution.mu=4"],
+                 ["hydra/launcher=submitit_local", "algo=choice(gpdqn,nope)"]):
+        check_group_choices(fine, conf)  # (a key, Hydra's groups, sweep functions: Hydra's)
+    for bad, message in ((["env=nope"], "env=nope: no such option (conf/env/ has cartpole, "
+                                        "lunar, mountaincar)"),
+                         (["-m", "algo=gpdqn,treegpp"], "algo=treegpp: no such option"),
+                         (["+teacher=pop"], "teacher=pop: no such option"),
+                         (["target=hardd"], "target=hardd")):
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            check_group_choices(bad, conf)
 
 
 GOOD_ENTRY = {"env": "CartPole-v1", "algo": "gpdqn",

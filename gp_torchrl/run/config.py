@@ -23,7 +23,10 @@ from __future__ import annotations
 
 import copy
 import math
+import re
+from collections.abc import Sequence
 from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
 from typing import Any, ClassVar
 
 __all__ = [
@@ -37,6 +40,7 @@ __all__ = [
     "Schema",
     "TargetSettings",
     "check_config",
+    "check_group_choices",
     "check_device",
     "from_node",
     "group",
@@ -792,6 +796,30 @@ def check_device(device: str) -> None:
     if parsed.index is not None and parsed.index >= torch.cuda.device_count():
         raise ConfigError(f"device={device}: this machine has {torch.cuda.device_count()} "
                           f"CUDA GPU(s)")
+
+
+_GROUP_OVERRIDE = re.compile(r"^[+~]{0,2}(?P<group>[A-Za-z_][\w/]*)=(?P<value>[\w.,-]*)$")
+
+
+def check_group_choices(overrides: Sequence[str], conf_dir: str | Path) -> None:
+    """The command line's config group choices (``env=lunar``, ``+teacher=ppo``, a sweep's
+    ``algo=treegp,lineargp``) name files that ``conf_dir`` has: ConfigError of one line for one
+    that does not (``env=nope``), before Hydra composes anything. Overrides of keys, of Hydra's
+    own groups (``hydra/launcher=...``) and sweep functions (``choice(...)``) are left to
+    Hydra."""
+    conf_dir = Path(conf_dir)
+    for override in overrides:
+        match = _GROUP_OVERRIDE.match(override)
+        if match is None or match["group"].split("/")[0] in ("hydra", "tuned"):
+            continue
+        folder = conf_dir / match["group"]
+        if not folder.is_dir():
+            continue  # a key, not a group
+        options = sorted(path.stem for path in folder.glob("*.yaml"))
+        for choice in match["value"].split(","):
+            if choice not in options and choice != "null":
+                raise ConfigError(f"{match['group']}={choice}: no such option (conf/"
+                                  f"{match['group']}/ has {', '.join(options)})")
 
 
 def check_config(cfg: Any) -> dict:
