@@ -313,6 +313,25 @@ def _episodes_in(batch) -> int:
     return int(batch["next", "done"].sum())
 
 
+def _drive(collector, env, run: TeacherRun, eval_every: int, checkpoint, learn) -> int:
+    """The trainers' loop: ``learn(batch, frames)`` on each collector batch (``frames``: the
+    training frames so far, this batch's included), ``checkpoint(frames)``
+    (a greedy measure) every ``eval_every`` batches until it says stop or the collector's
+    frames run out; the collector and env shut down either way. Returns training frames."""
+    frames = 0
+    try:
+        for i, batch in enumerate(collector):
+            frames += batch.numel()
+            run.episodes += _episodes_in(batch)
+            learn(batch, frames)
+            if (i + 1) % eval_every == 0 and checkpoint(frames):
+                break
+    finally:
+        collector.shutdown()
+        env.close()
+    return frames
+
+
 def _train_ppo(network: nn.Module, settings, run: TeacherRun, checkpoint) -> int:
     """PPO (``ClipPPOLoss``, ``GAE``): ``envs`` lanes, ``steps`` per lane per batch,
     ``epochs`` passes of minibatches of ``minibatch`` transitions; returns training frames."""
@@ -339,28 +358,21 @@ def _train_ppo(network: nn.Module, settings, run: TeacherRun, checkpoint) -> int
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(per_batch),
                                     sampler=SamplerWithoutReplacement(),
                                     batch_size=settings.minibatch)
-    frames = 0
-    try:
-        for i, batch in enumerate(collector):
-            frames += batch.numel()
-            run.episodes += _episodes_in(batch)
-            with torch.no_grad():
-                advantage(batch)
-            buffer.extend(batch.reshape(-1))
-            for _ in range(settings.epochs):
-                for _ in range(per_batch // settings.minibatch):
-                    parts = loss(buffer.sample())
-                    total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
-                    optim.zero_grad()
-                    total.backward()
-                    nn.utils.clip_grad_norm_(loss.parameters(), settings.grad_clip)
-                    optim.step()
-            if (i + 1) % settings.eval_every == 0 and checkpoint(frames):
-                break
-    finally:
-        collector.shutdown()
-        env.close()
-    return frames
+
+    def learn(batch, frames: int) -> None:
+        with torch.no_grad():
+            advantage(batch)
+        buffer.extend(batch.reshape(-1))
+        for _ in range(settings.epochs):
+            for _ in range(per_batch // settings.minibatch):
+                parts = loss(buffer.sample())
+                total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
+                optim.zero_grad()
+                total.backward()
+                nn.utils.clip_grad_norm_(loss.parameters(), settings.grad_clip)
+                optim.step()
+
+    return _drive(collector, env, run, settings.eval_every, checkpoint, learn)
 
 
 def run_inputs(network: nn.Module) -> int:
@@ -386,27 +398,19 @@ def _train_dqn(network: nn.Module, settings, run: TeacherRun, checkpoint) -> int
                                     batch_size=settings.batch_size)
     collector = Collector(env, policy, frames_per_batch=settings.envs * settings.steps,
                           total_frames=settings.max_frames, track_traj_ids=False)
-    frames = 0
-    try:
-        for i, batch in enumerate(collector):
-            frames += batch.numel()
-            run.episodes += _episodes_in(batch)
-            buffer.extend(batch.reshape(-1))
-            explore.step(batch.shape[-1])
-            if frames >= settings.learning_starts:
-                for _ in range(settings.updates):
-                    parts = loss(buffer.sample())
-                    optim.zero_grad()
-                    parts["loss"].backward()
-                    nn.utils.clip_grad_norm_(loss.parameters(), settings.grad_clip)
-                    optim.step()
-                    target.step()
-            if (i + 1) % settings.eval_every == 0 and checkpoint(frames):
-                break
-    finally:
-        collector.shutdown()
-        env.close()
-    return frames
+    def learn(batch, frames: int) -> None:
+        buffer.extend(batch.reshape(-1))
+        explore.step(batch.shape[-1])
+        if frames >= settings.learning_starts:
+            for _ in range(settings.updates):
+                parts = loss(buffer.sample())
+                optim.zero_grad()
+                parts["loss"].backward()
+                nn.utils.clip_grad_norm_(loss.parameters(), settings.grad_clip)
+                optim.step()
+                target.step()
+
+    return _drive(collector, env, run, settings.eval_every, checkpoint, learn)
 
 
 def teacher_seed(run_seed: int) -> int:
