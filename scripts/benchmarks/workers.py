@@ -124,6 +124,41 @@ def _raw(cfg, lanes: int, seed: int) -> tuple[Callable[[], int], object]:
     return step, vec
 
 
+def _raw_side_by_side(cfg, lanes: int, workers: int, seed: int,
+                      seconds: float) -> list[tuple[int, int, float]]:
+    """``workers`` raw SyncVectorEnvs (the lanes split as ``env.workers`` splits them), each
+    stepping random actions in its own forked process for ``seconds``, all at once: what this
+    machine gives W processes that only step, with no parent and no pipes (the ceiling of W
+    env workers here). Returns each process's (lanes, frames, seconds)."""
+    import multiprocessing as mp
+
+    context = mp.get_context("fork")
+    results, go = context.Queue(), context.Event()
+    size, extra = divmod(lanes, workers)
+
+    def work(n: int, worker_seed: int) -> None:
+        torch.set_num_threads(1)
+        step, vec = _raw(cfg, n, worker_seed)
+        go.wait()
+        results.put((n, *_raw_for(step, seconds)))
+        vec.close()
+
+    procs = [context.Process(target=work, args=(size + (w < extra), seed + w))
+             for w in range(min(workers, lanes))]
+    for proc in procs:
+        proc.start()
+    go.set()
+    done = sorted((results.get(timeout=seconds + 120) for _ in procs), reverse=True)
+    for proc in procs:
+        proc.join()
+    return done
+
+
+def _side_by_side_rate(done: list[tuple[int, int, float]]) -> float:
+    """frames/s of all the side-by-side processes together."""
+    return sum(frames for _, frames, _ in done) / max(elapsed for _, _, elapsed in done)
+
+
 def _timed(fn: Callable[[], int]) -> tuple[int, float]:
     t0 = time.perf_counter()
     frames = fn()
@@ -151,12 +186,17 @@ def _bench_case(name: str, args, workers: list[int]) -> tuple[list, list[str]]:
             raise RuntimeError(f"{name}: the W's stepped different frames: {frames}")
         rates: dict[int, list[float]] = {w: [] for w in workers}
         raw_rates: list[float] = []
+        side_rates: dict[int, list[float]] = {w: [] for w in workers}
         for _ in range(args.repeats):
             for w in workers:
                 f, seconds = _timed(runs[w])
                 rates[w].append(f / seconds)
-            raw_frames, raw_seconds = _raw_for(raw_step, max(0.2, seconds / len(workers)))
+            raw_seconds_asked = max(0.2, seconds / len(workers))
+            raw_frames, raw_seconds = _raw_for(raw_step, raw_seconds_asked)
             raw_rates.append(raw_frames / raw_seconds)
+            for w in workers:
+                side_rates[w].append(raw_rates[-1] if w == 1 else _side_by_side_rate(
+                    _raw_side_by_side(cfg, lanes, w, args.seed, raw_seconds_asked)))
         vec.close()
     finally:
         for ctx in ctxs:
@@ -166,12 +206,14 @@ def _bench_case(name: str, args, workers: list[int]) -> tuple[list, list[str]]:
     for w in workers:
         ratio = statistics.median(a / b for a, b in zip(rates[w], rates[base], strict=True))
         raw_ratio = statistics.median(a / b for a, b in zip(rates[w], raw_rates, strict=True))
+        ceiling = statistics.median(a / b for a, b in zip(side_rates[w], raw_rates, strict=True))
         target = ""
         if name == "gpdqn" and base == 1 and w == 2:
             target = f">= {TARGET_A:g}x: **{'PASS' if ratio >= TARGET_A else 'FAIL'}**"
         rows.append([name, cfg.env.id, f"W={w}", f"{statistics.median(rates[w]):,.0f}",
                      f"{statistics.median(raw_rates):,.0f}", f"{ratio:.2f}x",
-                     f"{raw_ratio:.2f}x", target])
+                     f"{raw_ratio:.2f}x", f"{statistics.median(side_rates[w]):,.0f}",
+                     f"{ceiling:.2f}x", target])
     notes = [note + f"; {frames[base]:,} frames per call, {lanes} raw lanes"]
     return rows, notes
 
@@ -208,6 +250,10 @@ def main(args) -> int:
           f"{', '.join(f'{x:.2f}' for x in load_after)}")
     for note in notes:
         print(f"- {note}")
+    print("- raw W processes: W raw SyncVectorEnvs of the same lanes split W ways, each in its own "
+          "process, side by side (no parent, no pipes): the most W env workers can give here; "
+          "its ratio is against the raw 1-process rate")
     print_table(["case", "env", "workers", "frames/s", "raw 1-process frames/s",
-                 f"vs W={workers[0]}", "vs raw", "target"], rows, markdown=True)
+                 f"vs W={workers[0]}", "vs raw", "raw W processes frames/s",
+                 "raw W vs raw 1", "target"], rows, markdown=True)
     return 0
