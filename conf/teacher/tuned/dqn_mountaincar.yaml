@@ -1,17 +1,18 @@
-# MountainCar: rl-baselines3-zoo's DQN (lr 4e-3, batch 128, buffer 10k, gamma 0.98, 8 updates per
-# 16 frames, target every 600 updates, epsilon to 0.07 over 20 % of 120k frames): about -101
-envs: 16
-steps: 1
+# MountainCar: rl-baselines3-zoo's DQN laid out as SB3 runs it (1 env, 8 updates per 16 steps; a
+# target copy every 600 env steps = 300 updates; lr 4e-3, batch 128, buffer 10k, gamma 0.98,
+# epsilon to 0.07 over 24k of 120k frames): seed 0 scored -101.9 on 100 episodes (docs/distill.md)
+envs: 1
+steps: 16
 updates: 8
 batch_size: 128
 buffer_size: 10000
 learning_starts: 1000
 lr: 0.004
 gamma: 0.98
-target_interval: 600
+target_interval: 300
 eps_end: 0.07
 eps_frames: 24000
-max_frames: 150000
+max_frames: 120000
 eval_every: 625            # every 10k frames
 eval_episodes: 10
 stop_return: -100
