@@ -76,7 +76,10 @@ def test_a_config_group_choice_conf_does_not_have_is_one_line_naming_the_options
     for fine in (["env=lunar", "algo=distill", "+teacher=ppo", "seed=3"],
                  ["-m", "env=cartpole,mountaincar", "algo=treegp,lineargp"],
                  ["teacher=null", "env.id=NoSuchEnv-v0", "evolution.mu=4"],
-                 ["hydra/launcher=submitit_local", "algo=choice(gpdqn,nope)"]):
+                 ["hydra/launcher=submitit_local", "algo=choice(gpdqn,nope)"],
+                 ["--config-dir", "/my/conf", "env=myenv"],  # (their folders may have more)
+                 ["--config-dir=/my/conf", "env=myenv"], ["-cd", "/my/conf", "env=myenv"],
+                 ["hydra.searchpath=[file:///my/conf]", "env=myenv"]):
         check_group_choices(fine, conf)  # (a key, Hydra's groups, sweep functions: Hydra's)
     for bad, message in ((["env=nope"], "env=nope: no such option (conf/env/ has cartpole, "
                                         "lunar, mountaincar)"),

@@ -798,6 +798,8 @@ def check_device(device: str) -> None:
                           f"CUDA GPU(s)")
 
 
+_OTHER_CONFIG_FOLDERS = ("--config-dir", "-cd", "--config-path", "-cp", "hydra.searchpath",
+                         "+hydra.searchpath", "++hydra.searchpath")
 _GROUP_OVERRIDE = re.compile(r"^[+~]{0,2}(?P<group>[A-Za-z_][\w/]*)=(?P<value>[\w.,-]*)$")
 
 
@@ -806,7 +808,11 @@ def check_group_choices(overrides: Sequence[str], conf_dir: str | Path) -> None:
     ``algo=treegp,lineargp``) name files that ``conf_dir`` has: ConfigError of one line for one
     that does not (``env=nope``), before Hydra composes anything. Overrides of keys, of Hydra's
     own groups (``hydra/launcher=...``) and sweep functions (``choice(...)``) are left to
-    Hydra."""
+    Hydra, and so is the whole line when it adds config folders of its own (``--config-dir``,
+    ``-cd``, ``--config-path``, ``-cp``, ``hydra.searchpath=...``): their groups may have more
+    options."""
+    if any(arg.split("=")[0] in _OTHER_CONFIG_FOLDERS for arg in overrides):
+        return
     conf_dir = Path(conf_dir)
     for override in overrides:
         match = _GROUP_OVERRIDE.match(override)
