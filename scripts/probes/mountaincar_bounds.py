@@ -5,15 +5,15 @@ positions (the env draws them from U(-0.6, -0.4), the velocity starts at 0), che
 gymnasium's own env first. On them:
 
 * the optimum: value iteration on a 901 x 701 grid of (position, velocity), its greedy policy
-  simulated from the starts (a lower bound of what any policy of (x, v) can score);
+  simulated from the starts (what no policy of (x, v) beats, up to the grid's error);
 * the best found by a random search (local steps around the best so far, restarts) in a family
   of small formulas, for each family: the argmax of three linear Q-values in (x0, x1) (what
   ``init: linear`` students are), "push right when 100 v exceeds a function of x" with that
   function linear, a bump ``c0 + c1 / (1 + c2^2 (x - c3)^2)`` or a sine ``c0 + c1 sin(c2 x + c3)``;
 * a saved teacher's greedy policy (``--teacher <folder>``);
-* given formulas (``--q "x0; -3.186; 90.04*x1 - 0.4741"``: three Q-values in x0, x1, numpy).
+* a run's pick (``--best <run folder>/best.json``: its trees, as the run's actor reads them).
 
-    python scripts/probes/mountaincar_bounds.py [--starts 2000] [--iterations 3000] [--q ...]
+    python scripts/probes/mountaincar_bounds.py [--starts 2000] [--iterations 3000] [--best ...]
 
 A random search gives what it found, not the family's optimum; the seed is fixed.
 """
@@ -21,7 +21,6 @@ A random search gives what it found, not the family's optimum; the seed is fixed
 from __future__ import annotations
 
 import argparse
-import ast
 
 import gymnasium as gym
 import numpy as np
@@ -124,32 +123,27 @@ def random_search(n: int, make, starts, iterations: int, seed: int = 2):
     return best, best_p
 
 
-def q_policy(text: str):
-    """Three Q-values ``"q0; q1; q2"`` in x0, x1 (numbers, + - * / and sin only; parsed, not
-    evaluated as code)."""
-    ops = {ast.Add: np.add, ast.Sub: np.subtract, ast.Mult: np.multiply, ast.Div: np.divide}
+def entry_policy(path: str):
+    """The greedy policy of a saved ``best.json`` (or one ``pareto.json`` entry saved alone):
+    the run's own actor (:func:`~gp_torchrl.rl.policies.policy_from_entry`: parsed, never
+    evaluated), on float32 observations."""
+    import json
 
-    def build(node):
-        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
-            return lambda x, v: np.full_like(x, float(node.value))
-        if isinstance(node, ast.Name) and node.id in ("x0", "x1"):
-            return (lambda x, v: x) if node.id == "x0" else (lambda x, v: v)
-        if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
-            inner = build(node.operand)
-            return lambda x, v: -inner(x, v)
-        if isinstance(node, ast.BinOp) and type(node.op) in ops:
-            left, right, op = build(node.left), build(node.right), ops[type(node.op)]
-            return lambda x, v: op(left(x, v), right(x, v))
-        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
-                and node.func.id == "sin" and len(node.args) == 1):
-            inner = build(node.args[0])
-            return lambda x, v: np.sin(inner(x, v))
-        raise SystemExit(f"error: --q: unsupported expression {ast.dump(node)}")
+    import torch
+    from tensordict import TensorDict
 
-    qs = [build(ast.parse(part.strip(), mode="eval").body) for part in text.split(";")]
-    if len(qs) != 3:
-        raise SystemExit(f"error: --q needs 3 Q-values separated by ';', got {len(qs)}")
-    return lambda x, v: np.argmax(np.stack([q(x, v) for q in qs]), 0)
+    from gp_torchrl.rl.policies import policy_from_entry
+
+    with open(path, encoding="utf-8") as file:
+        actor = policy_from_entry(json.load(file), "MountainCar-v0")
+
+    def policy(x, v):
+        obs = torch.from_numpy(np.stack([x, v], axis=1).astype(np.float32))[None]
+        with torch.no_grad():
+            return actor(TensorDict({"observation": obs}, batch_size=obs.shape[:2]))[
+                "action"][0].numpy()
+
+    return policy
 
 
 def teacher_policy(folder: str):
@@ -172,7 +166,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--starts", type=int, default=2000, help="evenly spaced start positions")
     parser.add_argument("--iterations", type=int, default=3000, help="random search per family")
-    parser.add_argument("--q", action="append", default=[], help="three Q-values 'q0; q1; q2'")
+    parser.add_argument("--best", action="append", default=[],
+                        help="a saved best.json (a run's pick): its greedy policy")
     parser.add_argument("--teacher", action="append", default=[],
                         help="a saved teacher folder (teacher.json, teacher.pt): its greedy policy")
     parser.add_argument("--no-search", action="store_true", help="no random search")
@@ -186,8 +181,8 @@ def main(argv=None) -> int:
     optimum = optimal_policy()
     rows.append(("optimum (value iteration, 901 x 701 grid)",
                  -episode_lengths(optimum, starts).mean(), ""))
-    for text in args.q:
-        rows.append((f"Q = {text}", -episode_lengths(q_policy(text), starts).mean(), ""))
+    for path in args.best:
+        rows.append((f"pick {path}", -episode_lengths(entry_policy(path), starts).mean(), ""))
     for folder in args.teacher:
         rows.append((f"teacher {folder}", -episode_lengths(teacher_policy(folder), starts).mean(),
                      ""))
