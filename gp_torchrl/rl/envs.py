@@ -266,9 +266,9 @@ def make_lanes(
     ``lane_seeds(seed, K*N)[k * N + j]``; the same seed gives identical trajectories.
 
     ``workers`` (W, ``env.workers``): 1 (default) steps every lane in this process; W > 1 splits
-    the lanes into W contiguous shards, each stepped in its own worker process
-    (:class:`_ShardedLaneVectorEnv`): the same lanes, seeds and arrays, so the same results on
-    every W. Close the env (``env.close()``) to end the workers.
+    the lanes into W contiguous shards stepped side by side, W - 1 in worker processes and the
+    last in this one (:class:`_ShardedLaneVectorEnv`): the same lanes, seeds and arrays, so the
+    same results on every W. Close the env (``env.close()``) to end the workers.
 
     Raises ``ValueError`` (one line) for an unknown id, a non-discrete action space, a non-flat
     observation space or impossible sizes.
@@ -337,18 +337,51 @@ def _shard_bounds(n_lanes: int, workers: int) -> list[tuple[int, int]]:
     return bounds
 
 
+def _shard_env(factories, lo: int, hi: int, views) -> _LaneSyncVectorEnv:
+    """The lanes ``[lo, hi)`` as a :class:`_LaneSyncVectorEnv` whose observation array is the
+    shard's slice of the shared one (gymnasium writes observations in place, so the parent reads
+    every write as it reads an in-process vector env's own array)."""
+    vec = _LaneSyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED, copy=False)
+    vec._observations = views[0][lo:hi]
+    return vec
+
+
+def _serve(vec: _LaneSyncVectorEnv, command: str, args, views, lo: int, hi: int) -> None:
+    """One command on a shard's lanes ``[lo, hi)``, in a worker or in the parent's own shard:
+    rewards, terminations and truncations are copied into the shared arrays after each step."""
+    _, actions, rewards, terminations, truncations, mask = views
+    if command == "step":
+        if args[0] == "mask":
+            vec.step_mask = mask[lo:hi].copy()
+        elif args[0] == "all":
+            vec.step_mask = None
+        _, reward, terminated, truncated, _ = vec.step(actions[lo:hi])
+        rewards[lo:hi] = reward
+        terminations[lo:hi] = terminated
+        truncations[lo:hi] = truncated
+    elif command == "reset":
+        seed, masked = args
+        vec.step_mask = None
+        options = {"reset_mask": mask[lo:hi].copy()} if masked else None
+        vec.reset(seed=seed, options=options)
+        terminations[lo:hi] = vec._terminations
+        truncations[lo:hi] = vec._truncations
+    elif command == "seeds":
+        for lane, seed in zip(vec.envs, args[0], strict=True):
+            lane._pending_seed = seed
+    else:
+        raise ValueError(f"unknown lane command {command!r}")
+
+
 def _lane_worker(conn, inherited, factories, lo: int, hi: int, buffers, parent: int) -> None:
-    """One env worker: the lanes ``[lo, hi)`` as a :class:`_LaneSyncVectorEnv` whose observation
-    array is the shard's slice of the shared one (so the parent reads every write, as it reads
-    an in-process vector env's own array); rewards, terminations and truncations are copied
-    into the shared arrays after each step. Commands come over ``conn``."""
+    """One env worker: the shard ``[lo, hi)`` (:func:`_shard_env`), commands over ``conn``
+    (:func:`_serve`), an answer to each but ``seeds`` (the next command's answer follows it)."""
     for other in inherited:  # (the parent's ends of every pipe: only the parent holds them)
         other.close()
     torch.set_num_threads(1)
-    obs, actions, rewards, terminations, truncations, mask = _buffer_views(buffers)
+    views = _buffer_views(buffers)
     try:
-        vec = _LaneSyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED, copy=False)
-        vec._observations = obs[lo:hi]  # (gymnasium writes observations in place)
+        vec = _shard_env(factories, lo, hi, views)
     except Exception as error:  # noqa: BLE001 (reported to the parent, which raises)
         conn.send(("error", type(error).__name__, str(error)))
         return
@@ -362,34 +395,17 @@ def _lane_worker(conn, inherited, factories, lo: int, hi: int, buffers, parent: 
             command, *args = conn.recv()
         except EOFError:
             return
-        try:
-            if command == "step":
-                if args[0] == "mask":
-                    vec.step_mask = mask[lo:hi].copy()
-                elif args[0] == "all":
-                    vec.step_mask = None
-                _, reward, terminated, truncated, _ = vec.step(actions[lo:hi])
-                rewards[lo:hi] = reward
-                terminations[lo:hi] = terminated
-                truncations[lo:hi] = truncated
-            elif command == "reset":
-                seed, masked = args
-                vec.step_mask = None
-                options = {"reset_mask": mask[lo:hi].copy()} if masked else None
-                vec.reset(seed=seed, options=options)
-                terminations[lo:hi] = vec._terminations
-                truncations[lo:hi] = vec._truncations
-            elif command == "seeds":
-                for lane, seed in zip(vec.envs, args[0], strict=True):
-                    lane._pending_seed = seed
-                continue  # (no answer: the next command's answer follows it in order)
-            elif command == "close":
-                vec.close()
-                conn.send(("ok",))
-                return
+        if command == "close":
+            vec.close()
             conn.send(("ok",))
+            return
+        try:
+            _serve(vec, command, args, views, lo, hi)
         except Exception as error:  # noqa: BLE001 (reported to the parent, which raises)
             conn.send(("error", type(error).__name__, str(error)))
+            continue
+        if command != "seeds":
+            conn.send(("ok",))
 
 
 def _buffer_views(buffers):
@@ -398,15 +414,18 @@ def _buffer_views(buffers):
 
 
 class _ShardedLaneVectorEnv(gym.vector.VectorEnv):
-    """The lanes of a :class:`_LaneSyncVectorEnv` in W worker processes (``env.workers``).
+    """The lanes of a :class:`_LaneSyncVectorEnv` in W shards (``env.workers``): W - 1 worker
+    processes and this process.
 
     The L lanes are split into W contiguous shards (:func:`_shard_bounds`), each a
-    :class:`_LaneSyncVectorEnv` of the same seeded lane factories in its own process (forked,
-    ``torch.set_num_threads(1)``), so lane i is the same gymnasium env, seeded alike, on every
-    W, and every step, reset, pause mask and reseed gives the arrays an in-process one gives.
-    Actions, observations, rewards, terminations, truncations and the pause mask live in
-    shared memory; a command goes to every shard at once and the parent waits for all of them.
-    A shard whose lanes are all paused is not asked to step (its lanes show what a paused lane
+    :class:`_LaneSyncVectorEnv` of the same seeded lane factories; the first W - 1 each in its
+    own process (forked, ``torch.set_num_threads(1)``), the last (the smallest) in this one,
+    which steps it while the workers step theirs instead of waiting idle for them. So lane i is
+    the same gymnasium env, seeded alike, on every W, and every step, reset, pause mask and
+    reseed gives the arrays an in-process one gives. Actions, observations, rewards,
+    terminations, truncations and the pause mask live in shared memory; a command goes to
+    every worker at once, this process serves its own shard, then waits for the workers. A
+    shard whose lanes are all paused is not stepped (its lanes show what a paused lane
     shows). The same interface as :class:`_LaneSyncVectorEnv` (``step_mask``, ``copy``,
     ``num_envs``, masked resets), so the direct loops and torchrl's ``GymWrapper`` take it as
     they take that one. A worker that dies raises :class:`EnvWorkerError` (never a hang).
@@ -437,11 +456,13 @@ class _ShardedLaneVectorEnv(gym.vector.VectorEnv):
         self._buffers = [(context.RawArray("b", max(1, int(np.prod(shape)) *
                                                     np.dtype(dtype).itemsize)), dtype, shape)
                          for shape, dtype in specs]
+        self._views = _buffer_views(self._buffers)
         (self._observations, self._actions, self._rewards, self._terminations,
-         self._truncations, self._mask) = _buffer_views(self._buffers)
+         self._truncations, self._mask) = self._views
         self._conns, self._processes = [], []
+        self._local = None  # (the last shard, stepped in this process)
         try:
-            for lo, hi in self.bounds:
+            for lo, hi in self.bounds[:-1]:
                 mine, theirs = context.Pipe()
                 process = context.Process(
                     target=_lane_worker, daemon=True, name=f"gp_torchrl-lanes-{lo}-{hi}",
@@ -452,7 +473,10 @@ class _ShardedLaneVectorEnv(gym.vector.VectorEnv):
                 self._conns.append(mine)
                 self._processes.append(process)
                 self._mask_sent.append(False)
-            self._wait(range(len(self.bounds)))
+            lo, hi = self.bounds[-1]
+            self._local = _shard_env(factories[lo:hi], lo, hi, self._views)
+            self._mask_sent.append(False)
+            self._wait(range(len(self._conns)))
         except BaseException:
             self.close()
             raise
@@ -492,6 +516,26 @@ class _ShardedLaneVectorEnv(gym.vector.VectorEnv):
         except (BrokenPipeError, OSError):
             self._answer(w)  # (it died: raises)
 
+    def _run(self, messages: dict[int, tuple]) -> None:
+        """``messages[w]`` to shard ``w`` for each shard given: the workers' sent first, then
+        this process serves its own shard (the last) while they work, then waits for them (also
+        when its own shard raised, so that no answer is left in a pipe)."""
+        local = len(self._conns)
+        for w, message in messages.items():
+            if w != local:
+                self._send(w, *message)
+        failure = None
+        if local in messages:
+            lo, hi = self.bounds[local]
+            command, *args = messages[local]
+            try:
+                _serve(self._local, command, args, self._views, lo, hi)
+            except Exception as error:  # noqa: BLE001 (raised once the workers answered)
+                failure = error
+        self._wait([w for w in messages if w != local and messages[w][0] != "seeds"])
+        if failure is not None:
+            raise failure
+
     # (the vector env interface) --------------------------------------------------------------
     @property
     def step_mask(self) -> np.ndarray | None:
@@ -507,8 +551,7 @@ class _ShardedLaneVectorEnv(gym.vector.VectorEnv):
 
     def set_pending_seeds(self, seeds: list[int]) -> None:
         """The seeds of every lane's next reset (:func:`reseed`)."""
-        for w, (lo, hi) in enumerate(self.bounds):
-            self._send(w, "seeds", list(seeds[lo:hi]))
+        self._run({w: ("seeds", list(seeds[lo:hi])) for w, (lo, hi) in enumerate(self.bounds)})
 
     def reset(self, *, seed=None, options=None):
         if self.closed:
@@ -527,11 +570,9 @@ class _ShardedLaneVectorEnv(gym.vector.VectorEnv):
             if not reset_mask.any():
                 raise ValueError("reset_mask must contain at least one True value")
             self._mask[:] = reset_mask
-        shards = [w for w, (lo, hi) in enumerate(self.bounds)
-                  if reset_mask is None or reset_mask[lo:hi].any()]
-        for w in shards:
-            self._send(w, "reset", seeds[w], reset_mask is not None)
-        self._wait(shards)
+        self._run({w: ("reset", seeds[w], reset_mask is not None)
+                   for w, (lo, hi) in enumerate(self.bounds)
+                   if reset_mask is None or reset_mask[lo:hi].any()})
         if self._step_mask is not None:  # (the shared mask held the reset mask: send it again)
             self.step_mask = self._step_mask
         observations = self._observations
@@ -542,7 +583,7 @@ class _ShardedLaneVectorEnv(gym.vector.VectorEnv):
             raise RuntimeError("step on a closed vector env")
         self._actions[:] = actions
         mask = self._step_mask
-        shards = []
+        messages = {}
         for w, (lo, hi) in enumerate(self.bounds):
             if mask is not None and not self._shard_active[w]:
                 self._rewards[lo:hi] = 0.0  # (what a paused lane returns)
@@ -551,9 +592,8 @@ class _ShardedLaneVectorEnv(gym.vector.VectorEnv):
                 continue
             how = "keep" if self._mask_sent[w] else ("all" if mask is None else "mask")
             self._mask_sent[w] = True
-            self._send(w, "step", how)
-            shards.append(w)
-        self._wait(shards)
+            messages[w] = ("step", how)
+        self._run(messages)
         arrays = (self._observations, self._rewards, self._terminations, self._truncations)
         if self.copy:
             arrays = tuple(array.copy() for array in arrays)
@@ -576,6 +616,8 @@ class _ShardedLaneVectorEnv(gym.vector.VectorEnv):
                 process.terminate()
                 process.join(1.0)
             conn.close()
+        if self._local is not None:
+            self._local.close()
 
     def worker_pids(self) -> list[int]:
         return [process.pid for process in self._processes]

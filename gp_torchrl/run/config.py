@@ -225,8 +225,9 @@ class EnvConfig(Schema):
                   "observation)", "str")
     max_episode_steps: int | None = key(500, "steps after which an episode is truncated", "int",
                                         low=1, null=True)
-    workers: int = key(1, "env worker processes stepping the lanes of every call in W "
-                       "contiguous shards (1: in-process); every W gives the same outputs", "int",
+    workers: int = key(1, "the lanes of every call in W contiguous shards stepped side by side: "
+                       "W - 1 worker processes and the run's own (1: in-process); every W gives "
+                       "the same outputs", "int",
                        low=1, high=1024)
 
 

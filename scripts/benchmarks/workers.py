@@ -1,4 +1,4 @@
-"""``python scripts/bench.py workers``: env lanes in W worker processes (``env.workers``) vs one.
+"""``python scripts/bench.py workers``: env lanes in W shards (``env.workers``) vs one process.
 
 Two cases, each on the project's Hydra config with its tuned file:
 
@@ -242,9 +242,10 @@ def main(args) -> int:
         rows += case_rows
         notes += case_notes
     load_after = os.getloadavg()
-    print(f"env workers: frames/s of the same work on W = {', '.join(map(str, workers))} worker "
-          f"processes (W=1: in-process), {args.repeats} interleaved repeats (medians), beside a "
-          f"raw single-process gymnasium SyncVectorEnv of the same lanes (random actions)")
+    print(f"env workers: frames/s of the same work on W = {', '.join(map(str, workers))} shards "
+          f"(W - 1 worker processes and the main's own; W=1: in-process), {args.repeats} "
+          f"interleaved repeats (medians), beside a raw single-process gymnasium SyncVectorEnv "
+          f"of the same lanes (random actions)")
     print(f"- machine: {os.cpu_count()} CPUs; load average (1, 5, 15 min) before "
           f"{', '.join(f'{x:.2f}' for x in load_before)}, after "
           f"{', '.join(f'{x:.2f}' for x in load_after)}")
