@@ -9,7 +9,8 @@ gymnasium's own env first. On them:
 * the best found by a random search (local steps around the best so far, restarts) in a family
   of small formulas, for each family: the argmax of three linear Q-values in (x0, x1) (what
   ``init: linear`` students are), "push right when 100 v exceeds a function of x" with that
-  function linear, a bump ``c0 + c1 / (1 + c2^2 (x - c3)^2)`` or a sine ``c0 + c1 sin(c2 x + c3)``;
+  function linear, a bump ``c0 + c1 / (1 + c2^2 (x - c3)^2)``, a sine ``c0 + c1 sin(c2 x + c3)``,
+  a sine at gravity's frequency ``c0 + c1 sin(3 x + c2)``, a parabola or a hyperbola;
 * a saved teacher's greedy policy (``--teacher <folder>``);
 * a run's pick (``--best <run folder>/best.json``: its trees, as the run's actor reads them).
 
@@ -102,6 +103,14 @@ FAMILIES = {  # name: (number of constants, policy of the constants)
         100 * v > p[0] + p[1] / (1 + (10 * p[2]) ** 2 * (x - p[3]) ** 2), 2, 0)),
     "100 v > c0 + c1 sin(5 c3 x + c2)": (4, lambda p: lambda x, v: np.where(
         100 * v > p[0] + p[1] * np.sin(5 * p[3] * x + p[2]), 2, 0)),
+    # smooth thresholds of 3 constants: gravity's own sine (its force is -0.0025 cos 3x), a
+    # parabola, a hyperbola
+    "100 v > c0 + c1 sin(3 x + c2)": (3, lambda p: lambda x, v: np.where(
+        100 * v > p[0] + p[1] * np.sin(3 * x + p[2]), 2, 0)),
+    "100 v > c0 + c1 x + 10 c2 x^2": (3, lambda p: lambda x, v: np.where(
+        100 * v > p[0] + p[1] * x + 10 * p[2] * x * x, 2, 0)),
+    "100 v > c0 + c1 / (x - c2)": (3, lambda p: lambda x, v: np.where(
+        100 * v > p[0] + p[1] / (x - p[2]), 2, 0)),
 }
 
 
