@@ -278,3 +278,40 @@ def test_a_dead_worker_raises_env_worker_error_not_a_hang():
             env.rand_step(env.reset())
     finally:
         env.close()
+
+
+def test_w_shards_are_w_minus_1_workers_and_the_parents_own():
+    """W = 3 steps 7 lanes in 3 shards: two worker processes (lanes 0-2, 3-4) and the parent
+    (lanes 5-6); an error in the parent's own shard (a done lane stepped without a reset) is
+    raised once the workers have answered, so the next commands still get their own answers
+    and the arrays stay those of the in-process vector env."""
+    import numpy as np
+
+    envs = [make_lanes("CartPole-v1", 7, 1, seed=3, max_episode_steps=5, workers=w)
+            for w in (1, 3)]
+    vecs = [env.base_env._env for env in envs]
+    try:
+        assert len(vecs[1].worker_pids()) == 2
+        assert vecs[1].bounds == [(0, 3), (3, 5), (5, 7)]
+        for vec in vecs:
+            vec.reset(seed=[10 + i for i in range(7)])
+        mask = np.zeros(7, dtype=bool)
+        mask[[1, 6]] = True  # a worker's lane and one of the parent's
+        for vec in vecs:
+            vec.step_mask = mask
+        for _ in range(5):  # the 5-step time limit: both lanes end
+            steps = [vec.step(np.ones(7, dtype=np.int64)) for vec in vecs]
+        assert steps[0][3][[1, 6]].all()
+        for vec in vecs:
+            with pytest.raises(AssertionError, match="done lane"):
+                vec.step(np.ones(7, dtype=np.int64))
+        for vec in vecs:
+            vec.step_mask = None
+        resets = [vec.reset(seed=[20 + i for i in range(7)])[0] for vec in vecs]
+        steps = [vec.step(np.zeros(7, dtype=np.int64)) for vec in vecs]
+        assert np.array_equal(resets[0], resets[1])
+        for ours, theirs in zip(steps[0][:4], steps[1][:4], strict=True):
+            assert np.array_equal(ours, theirs)
+    finally:
+        for env in envs:
+            env.close()
