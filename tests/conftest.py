@@ -101,7 +101,10 @@ class ScriptServer:
                    "env": dict(os.environ if env is None else env),
                    "stdout": str(out), "stderr": str(err)}
         self.process.stdin.write((json.dumps(request) + "\n").encode())
-        return self._reply(60)["pid"]
+        reply = self._reply(300)  # (a fork on a loaded machine can wait: a hang guard, not a check)
+        if reply is None:
+            raise RuntimeError("tests/script_server.py did not start the script in 300 s")
+        return reply["pid"]
 
     def status(self, timeout: float | None) -> int | None:
         """The exit status of the run started last, None if it has not ended in ``timeout``."""
