@@ -1,6 +1,15 @@
 seed: 2
 device: cpu
 final_eval_episodes: 100
+final_validation:
+  candidates: 5
+  episodes: 100
+  pool: fittest
+  tolerance: 0.0
+  min_return: null
+final_prune:
+  episodes: 0
+  max_steps: 20
 threads: 1
 progress: false
 logger: csv
@@ -8,18 +17,36 @@ resume: true
 evolution:
   mu: 50
   lambda_: 50
-  generations: 60
+  generations: 100000
   max_episodes: null
+  max_frames: 25000000
   cxpb: 0.1
   mutpb: 0.9
   height_limit: 17
+  complexity_limit: null
+  distinct_objectives: false
   init_min_depth: 1
   init_max_depth: 4
 env:
   name: lunar
   id: LunarLander-v3
   max_episode_steps: 1000
+  workers: 1
 algo:
+  constant_search:
+    top: 0
+    steps: 1
+    episodes: 50
+    mutants: 1
+    rate: 0.7
+    log_sigma: 0.5
+    sigma: 0.1
+    mutation_rate: 0.0
+    insert_rate: 0.0
+    shrink_rate: 0.0
+    ties: accept
+    max_complexity: null
+    insert_grid: 0
   name: treegp
   primitives: small
   constant_range:
@@ -40,8 +67,3 @@ algo:
       - 10
     - - 40
       - 20
-buffer:
-  mode: none
-target:
-  mode: hard
-  interval: 200

@@ -112,6 +112,7 @@ hydra:
     hydra:
     - hydra.sweep.dir=results
     - hydra.sweep.subdir=${env.name}_${algo.name}/seed${seed}
+    - hydra/launcher=basic
     - hydra.mode=MULTIRUN
     task:
     - env=lunar
@@ -122,8 +123,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: ''
-    id: '1'
-    num: 1
+    id: '0'
+    num: 0
     config_name: config
     env_set: {}
     env_copy: []
@@ -137,27 +138,31 @@ hydra:
         - seed
         - progress
         - resume
+        - env.workers
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /work/fair
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/main/conf
+    - path: /work/fair/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/results/lunar_treegp/seed2
+    output_dir: /work/fair/results/lunar_treegp/seed2
     choices:
-      target: hard
       algo: treegp
+      constant_search@algo.constant_search: default
+      teacher: null
       env: lunar
+      teacher/tuned@teacher: None_lunar
       tuned: lunar_treegp
-      buffer: lunar
+      target: treegp
+      buffer: treegp_lunar
       hydra/env: default
       hydra/callbacks: null
       hydra/job_logging: default
