@@ -1,0 +1,4 @@
+- env=lunar
+- algo=lineargp
+- seed=2
+- progress=False
