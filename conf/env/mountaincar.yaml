@@ -1,4 +1,4 @@
 name: mountaincar
 id: MountainCar-v0
 max_episode_steps: 200
-workers: 1             # the lanes of every call in W shards: W - 1 worker processes + this one (1: in-process)
+workers: 1             # W shards of the lanes: W - 1 worker processes + this one (1: in-process)
