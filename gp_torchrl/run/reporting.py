@@ -307,7 +307,7 @@ def plot_learning_curves(
     cumulative ``x`` (``episodes`` or ``frames``: env steps, a distill run's teacher's first;
     step-aligned, see :func:`aggregate_curves`) and the spread band."""
     colors = _colors(list(groups))
-    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=110)
+    fig, ax = plt.subplots(figsize=(9.5, 4.2), dpi=110)
     for algo, runs in sorted(groups.items()):
         curves = [(r.stats.get(x, []), r.stats.get("best_return", [])) for r in runs]
         curves = [(x, y) for x, y in curves if len(x)]
@@ -337,7 +337,8 @@ def plot_learning_curves(
     ax.set_ylabel("best return in the population")
     ax.set_title(f"{env_id}: learning curves ({BAND_LABEL[band]})", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    # outside the axes: with four algorithms an inside legend hides curves
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -348,7 +349,7 @@ def plot_pareto(groups: dict[str, Sequence[Run]], env_id: str, path: Path) -> Pa
     """One env's figure: return_mean against complexity of every pareto.json entry of every run,
     colored by algorithm (a faint line joins each run's front); best.json points as stars."""
     colors = _colors(list(groups))
-    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=110)
+    fig, ax = plt.subplots(figsize=(9.5, 4.2), dpi=110)
     for algo, runs in sorted(groups.items()):
         color = colors[algo]
         first = True
@@ -376,7 +377,8 @@ def plot_pareto(groups: dict[str, Sequence[Run]], env_id: str, path: Path) -> Pa
     ax.set_ylabel("mean return")
     ax.set_title(f"{env_id}: final Pareto fronts, one line per seed", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    # outside the axes: with four algorithms an inside legend hides curves
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
