@@ -15,9 +15,9 @@ progress: false
 logger: csv
 resume: true
 evolution:
-  mu: 40
-  lambda_: 40
-  generations: 30
+  mu: 80
+  lambda_: 80
+  generations: 60
   max_episodes: null
   max_frames: null
   cxpb: 0.3
@@ -64,10 +64,10 @@ algo:
   constant_mutation_rate: 0.2
   constant_sigma: 0.1
   constant_relative: true
-  init: linear
+  init: halfandhalf
   linear_terms:
   - 1
-  - 2
+  - 4
   term_mutation_rate: 0.3
   prescreen: 5
   prescreen_states: 4096

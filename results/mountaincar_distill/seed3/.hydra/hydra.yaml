@@ -125,8 +125,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: teacher.path=results/mountaincar_distill/teacher,teacher=file
-    id: '3'
-    num: 3
+    id: '0'
+    num: 0
     config_name: config
     env_set: {}
     env_copy: []
@@ -144,18 +144,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/fair
+    cwd: /work/mc
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/fair/conf
+    - path: /work/mc/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/fair/results/mountaincar_distill/seed3
+    output_dir: /work/mc/results/mountaincar_distill/seed3
     choices:
       algo: distill
       constant_search@algo.constant_search: default
