@@ -1,13 +1,14 @@
 # @package _global_
 # MountainCar, distilled from a DQN teacher (run with teacher=dqn: PPO rarely finds the goal of
-# this sparse task): 80 + 80 for 60 generations from random trees of every primitive, term
+# this sparse task): 80 + 80 for 120 generations from random trees of every primitive, term
 # mutations, 5 offspring fitted per one assessed, states weighted by the teacher's Q gap, every
-# individual within complexity 20; the pick validated and pruned on paired episodes. (40 + 40 for
-# 30 generations from linear trees: -107.1 over 5 seeds; 80 + 80 for 60: -105.75; docs/distill.md)
+# individual within complexity 20; the pick the best of 20 candidates on 300 paired episodes,
+# then pruned. 5 seeds: -105.3 (40 + 40 for 30 generations from linear trees, the best of 10 on
+# 100: -107.1; docs/distill.md)
 evolution:
   mu: 80
   lambda_: 80
-  generations: 60
+  generations: 120
   height_limit: 5
   complexity_limit: 20
 algo:
@@ -19,8 +20,8 @@ algo:
     weight: gap
   term_mutation_rate: 0.3
 final_validation:
-  candidates: 10
-  episodes: 100
+  candidates: 20
+  episodes: 300
 final_prune:
   episodes: 30
   max_steps: 10

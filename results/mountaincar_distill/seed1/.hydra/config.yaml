@@ -2,8 +2,8 @@ seed: 1
 device: cpu
 final_eval_episodes: 100
 final_validation:
-  candidates: 10
-  episodes: 100
+  candidates: 20
+  episodes: 300
   pool: fittest
   tolerance: 0.0
   min_return: null
@@ -17,7 +17,7 @@ resume: true
 evolution:
   mu: 80
   lambda_: 80
-  generations: 60
+  generations: 120
   max_episodes: null
   max_frames: null
   cxpb: 0.3
