@@ -299,6 +299,11 @@ def _colors(algos: Sequence[str]) -> dict[str, Any]:
 BAND_LABEL = {"std": "mean ± 1 std over seeds", "minmax": "mean, band: min–max over seeds"}
 
 
+def _legend_outside(ax) -> None:
+    """The legend right of the axes: with four algorithms one inside them hides curves."""
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+
+
 def plot_learning_curves(
     groups: dict[str, Sequence[Run]], env_id: str, path: Path, band: str = "std",
     x: str = "episodes",
@@ -337,8 +342,7 @@ def plot_learning_curves(
     ax.set_ylabel("best return in the population")
     ax.set_title(f"{env_id}: learning curves ({BAND_LABEL[band]})", fontsize=10)
     ax.grid(alpha=0.3)
-    # outside the axes: with four algorithms an inside legend hides curves
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    _legend_outside(ax)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -377,8 +381,7 @@ def plot_pareto(groups: dict[str, Sequence[Run]], env_id: str, path: Path) -> Pa
     ax.set_ylabel("mean return")
     ax.set_title(f"{env_id}: final Pareto fronts, one line per seed", fontsize=10)
     ax.grid(alpha=0.3)
-    # outside the axes: with four algorithms an inside legend hides curves
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    _legend_outside(ax)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
