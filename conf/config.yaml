@@ -21,6 +21,20 @@ final_validation:          # before that, best.json's pick checked on fresh epis
   pool: fittest            #   (or: the others from the first Pareto front, pool: front)
   tolerance: 0.0           #   (or: the least complex within this of the highest mean,
   min_return: null         #   or reaching this where it is lower)
+final_search:              # first, the candidates' constants searched (off at top 0):
+  top: 0                   #   this many of the fittest get `steps` paired steps of the constant
+  steps: 20                #   search (algo.constant_search's keys; docs/algorithms.md)
+  episodes: 50
+  mutants: 1
+  rate: 0.7
+  log_sigma: 0.5
+  sigma: 0.1
+  mutation_rate: 0.0
+  insert_rate: 0.0
+  shrink_rate: 0.0
+  ties: accept
+  max_complexity: null
+  insert_grid: 0
 final_prune:               # then best.json's pick made smaller (off at episodes 0): each
   episodes: 0              #   step it and every variant one edit smaller run this many paired
   max_steps: 20            #   episodes; the least complex variant at least as good replaces it

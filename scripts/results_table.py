@@ -3,8 +3,8 @@
 `python scripts/results_table.py results/` finds every run folder below the given ones (a folder
 with best.json and stats.csv), groups them by (env, algo) and prints a Markdown table: mean +- std
 over seeds of best.json's re-measured return and its complexity, episodes and frames used
-(stats.csv's last row, plus best.json's final validation and pruning where they ran: its
-`validated` and `pruned` records) and wall time.
+(stats.csv's last row, plus best.json's final search, validation and pruning where they ran:
+its `searched`, `validated` and `pruned` records) and wall time.
 """
 
 from __future__ import annotations

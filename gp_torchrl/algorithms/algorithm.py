@@ -28,6 +28,7 @@ from gp_torchrl.genome import Genome
 from gp_torchrl.rl.actors import make_policy_actor
 from gp_torchrl.rl.assessment import Assessment, assess
 from gp_torchrl.rl.envs import make_lanes, reseed
+from gp_torchrl.run.config import ConstantSearchSettings
 
 __all__ = ["DIVERGED_RETURN", "Algorithm", "RunContext", "SEED_CALLS"]
 
@@ -134,13 +135,14 @@ class Algorithm:
         """The individual ``best.json`` recommends: the highest fitness, then the simplest."""
         return max(population, key=lambda ind: (ind.fitness.values[0], -ind.fitness.values[1]))
 
-    def perturbed(self, ind):
-        """For the constant search (``algo.constant_search``): a new individual, what was
-        assessed of ``ind`` with its constants changed (or, with probability ``mutation_rate``,
-        changed by the genome's mutation, or else, with probability ``insert_rate``, by its
-        ``insert_term``, or else, with probability ``shrink_rate``, by its ``shrink``), or None
-        when that cannot change it."""
-        return self._perturb(self.genome.assessed_copy(ind), self.constant_search.settings)
+    def perturbed(self, ind, settings: ConstantSearchSettings | None = None):
+        """For the constant search (``algo.constant_search``, or ``settings``): a new
+        individual, what was assessed of ``ind`` with its constants changed (or, with
+        probability ``mutation_rate``, changed by the genome's mutation, or else, with
+        probability ``insert_rate``, by its ``insert_term``, or else, with probability
+        ``shrink_rate``, by its ``shrink``), or None when that cannot change it."""
+        return self._perturb(self.genome.assessed_copy(ind),
+                             settings or self.constant_search.settings)
 
     def _perturb(self, mutant, search):
         """``mutant`` (a fresh copy) changed in place for :meth:`perturbed`, or None."""
@@ -205,6 +207,31 @@ class Algorithm:
         rank = min((i for i in range(len(candidates)) if means[i] >= bar),
                    key=lambda i: (candidates[i].fitness.values[1], -means[i], i))
         return candidates[rank], rank, means[rank], means
+
+    # --- the final search (``final_search``) ---
+    def search_final(self, candidates: Sequence, settings: ConstantSearchSettings) -> tuple:
+        """The constant search once more, on ``candidates`` only (``final_search``, after
+        evolution): the ``settings.top`` fittest of them get ``settings.steps`` paired steps of
+        :class:`ConstantSearch` (fresh common start states each step; ``mutation_rate``,
+        ``insert_rate``, ``shrink_rate`` and ``max_complexity`` as in
+        ``algo.constant_search``). Returns the candidates with each kept mutant in its
+        parent's place (its returns: those of the steps since it was kept; the others are the
+        candidates themselves, untouched: the population is not changed) and the number of
+        places that changed."""
+        def mean_fitness(ind):
+            ind.fitness.values = (float(np.mean(ind.returns)), float(self.genome.complexity(ind)))
+
+        copies = []
+        for ind in candidates:  # the search extends a parent's returns: it runs on copies
+            copy = self.genome.assessed_copy(ind)
+            copy.returns, copy.fitness.values = list(ind.returns), ind.fitness.values
+            copies.append(copy)
+        pool = list(copies)
+        ConstantSearch(settings, lambda ind: self.perturbed(ind, settings),
+                       self._assess_paired).run(pool, mean_fitness)
+        changed = [new is not copy for copy, new in zip(copies, pool, strict=True)]
+        return [new if change else ind for ind, new, change in
+                zip(candidates, pool, changed, strict=True)], sum(changed)
 
     # --- the final pruning (``final_prune``) ---
     def smaller_variants(self, ind) -> list:

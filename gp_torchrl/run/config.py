@@ -34,6 +34,7 @@ __all__ = [
     "ConfigError",
     "ConstantSearchSettings",
     "DQNSettings",
+    "FinalSearchConfig",
     "ReevaluationSettings",
     "ReplaySettings",
     "RunConfig",
@@ -324,14 +325,24 @@ class ConstantSearchSettings(Schema):
 
     def check(self) -> None:
         if self.insert_grid == 1:
-            raise ConfigError("algo.constant_search.insert_grid must be 0 (off) or an integer "
-                              ">= 2, got 1")
+            raise ConfigError(f"{self.section}.insert_grid must be 0 (off) or an integer >= 2, "
+                              "got 1")
 
     def episodes_at_most(self, pool: int) -> int:
         """Episodes of one generation's search over a pool of ``pool`` individuals, at most
         (fewer when fewer of the fittest have constants)."""
         per_mutant = max(1, self.insert_grid)  # an insertion stands for its whole grid
         return (1 + self.mutants * per_mutant) * min(self.top, pool) * self.episodes * self.steps
+
+
+@dataclass
+class FinalSearchConfig(ConstantSearchSettings):
+    """``final_search``: the constant search once more, after evolution, on the final
+    candidates only (off at ``top: 0``)."""
+
+    section: ClassVar[str] = "final_search"
+    top: int = key(0, "final candidates searched, the fittest first (0: off)", "int", low=0)
+    steps: int = key(20, "paired steps for each of them", "int", low=1)
 
 
 @dataclass
@@ -778,6 +789,8 @@ class RunConfig(Schema):
                                                  null=True)
     final_validation: FinalValidationConfig | None = group(
         FinalValidationConfig, "best.json's pick validated", null=True)
+    final_search: FinalSearchConfig | None = group(
+        FinalSearchConfig, "the final candidates' constants searched", null=True)
 
 
 def check_device(device: str) -> None:

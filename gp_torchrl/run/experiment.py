@@ -47,7 +47,9 @@ from gp_torchrl.run.config import (
     ALGORITHM_SCHEMAS,
     ConfigError,
     ConstantSearchSettings,
+    FinalSearchConfig,
     check_config,
+    from_node,
 )
 from gp_torchrl.trees.export import atomic_write_bytes, save_individuals
 
@@ -213,7 +215,7 @@ def make_logger(cfg: DictConfig, out_dir: Path):
 # only redoes its final outputs (e.g. another final pick or more final episodes)
 _NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo.final_pick",
                     "algo.final_pick_share", "algo.final_pick_min_episodes", "final_prune",
-                    "final_validation",
+                    "final_validation", "final_search",
                     "env.workers")  # (every W gives the same lanes: a run resumes on any W)
 
 
@@ -402,9 +404,10 @@ def _log_row(generation: int, population: list, totals: dict, wall_s: float) -> 
 def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_dir: Path):
     """``pareto.json`` (the non-dominated set, each individual once) and ``best.json`` (the
     recommended individual, checked against the next fittest with ``final_validation`` if on,
-    pruned with ``final_prune`` if on, re-measured on ``final_eval_episodes`` fresh episodes; the
-    episodes, frames and time of a validation and of a pruning are in their ``validated`` and
-    ``pruned`` records, not in ``stats.csv``)."""
+    their constants searched first with ``final_search`` if on, pruned with ``final_prune`` if
+    on, re-measured on ``final_eval_episodes`` fresh episodes; the episodes, frames and time of
+    a search, a validation and a pruning are in their ``searched``, ``validated`` and ``pruned``
+    records, not in ``stats.csv``)."""
     front = tools.sortNondominated(population, len(population), first_front_only=True)[0]
     front = sorted(front, key=lambda ind: (-ind.fitness.values[0], ind.fitness.values[1]))
     unique = {}
@@ -413,12 +416,30 @@ def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_
             unique.setdefault(algorithm.key(ind), ind)
     save_individuals(out_dir / "pareto.json", [algorithm.entry(ind) for ind in unique.values()])
     best = algorithm.recommend(population)
-    validated = None
+    validated = searched = None
     validation = cfg.get("final_validation")
-    if validation is not None and validation.candidates > 1:
-        before, start = dict(algorithm.ctx.totals), time.perf_counter()
+    validating = validation is not None and validation.candidates > 1
+    candidates = [best]
+    if validating:
         candidates = algorithm.final_candidates(population, best, validation.candidates,
                                                 validation.pool)
+    search = cfg.get("final_search")
+    if search is not None and search.top > 0:
+        before, start = dict(algorithm.ctx.totals), time.perf_counter()
+        complexities = [int(algorithm.genome.complexity(ind)) for ind in candidates]
+        candidates, changed = algorithm.search_final(
+            candidates, from_node(FinalSearchConfig, search, "final_search"))
+        best = candidates[0]
+        searched = {
+            "searched": min(search.top, len(candidates)), "changed": changed,
+            "complexities_before": complexities,
+            "complexities": [int(algorithm.genome.complexity(ind)) for ind in candidates],
+            "episodes": algorithm.ctx.totals["episodes"] - before["episodes"],
+            "frames": algorithm.ctx.totals["frames"] - before["frames"],
+            "wall_s": round(time.perf_counter() - start, 3),
+        }
+    if validating:
+        before, start = dict(algorithm.ctx.totals), time.perf_counter()
         rank, mean, means = 0, None, []  # a pick alone is not run
         if len(candidates) > 1:
             best, rank, mean, means = algorithm.validate(candidates, validation.episodes,
@@ -432,6 +453,8 @@ def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_
             "wall_s": round(time.perf_counter() - start, 3),
         }
     extra = {"fitness_return_mean": best.fitness.values[0]}
+    if searched is not None:
+        extra["searched"] = searched
     if validated is not None:
         extra["validated"] = validated
     prune = cfg.get("final_prune")

@@ -180,11 +180,12 @@ class Run:
 
     @property
     def totals(self) -> dict[str, float]:
-        """The last stats.csv row with best.json's final validation and pruning added (their
-        ``validated`` and ``pruned`` records' episodes, frames and wall_s: spent after that
-        row), and a distill run's teacher's wall_s (its frames are in stats.csv already)."""
+        """The last stats.csv row with best.json's final search, validation and pruning added
+        (their ``searched``, ``validated`` and ``pruned`` records' episodes, frames and wall_s:
+        spent after that row), and a distill run's teacher's wall_s (its frames are in
+        stats.csv already)."""
         totals = self.last
-        for record in ("validated", "pruned"):
+        for record in ("searched", "validated", "pruned"):
             after = (self.best or {}).get(record) or {}
             for key in ("episodes", "frames", "wall_s"):
                 if key in totals and _finite(after.get(key)):
