@@ -7,6 +7,20 @@ final_validation:
   pool: fittest
   tolerance: 0.0
   min_return: null
+final_search:
+  top: 5
+  steps: 30
+  episodes: 50
+  mutants: 8
+  rate: 0.7
+  log_sigma: 0.5
+  sigma: 0.1
+  mutation_rate: 0.3
+  insert_rate: 0.1
+  shrink_rate: 0.1
+  ties: accept
+  max_complexity: 20
+  insert_grid: 0
 final_prune:
   episodes: 30
   max_steps: 10

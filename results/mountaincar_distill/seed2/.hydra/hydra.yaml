@@ -125,8 +125,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: teacher.path=results/mountaincar_distill/teacher,teacher=file
-    id: '0'
-    num: 0
+    id: '1'
+    num: 1
     config_name: config
     env_set: {}
     env_copy: []
@@ -144,18 +144,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/mc
+    cwd: /work/wt
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/mc/conf
+    - path: /work/wt/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/mc/results/mountaincar_distill/seed2
+    output_dir: /work/wt/results/mountaincar_distill/seed2
     choices:
       algo: distill
       constant_search@algo.constant_search: default
