@@ -74,6 +74,24 @@ def test_program_variants_drop_one_effective_instruction():
     assert algorithm.smaller_variants(at_min) == []
 
 
+def test_program_variants_that_revive_an_overwritten_instruction_are_left_out():
+    """Dropping ``r3 = x1 - c0`` makes the ``r3 = x0 / x1`` it overwrote effective again: that
+    program is shorter but more complex (div counts 2), so it is no smaller variant."""
+    algorithm = algorithm_for(["algo=lineargp", "env=mountaincar"], 2, 3)
+    spec = algorithm.spec
+    first, x0 = spec.constant_offset, spec.input_offset
+    program = Program([
+        Instruction("div", 3, x0, x0 + 1),      # r3 = x0 / x1, overwritten: an intron
+        Instruction("sub", 3, x0 + 1, first),   # r3 = x1 - c0
+        Instruction("add", 0, 3, first + 1),    # r0 = r3 + c1
+    ], spec)
+    revived = Program([program[0], program[2]], spec)
+    assert algorithm.genome.complexity(revived) == 3 > algorithm.genome.complexity(program) == 2
+    variants = algorithm.smaller_variants(program)
+    assert [list(v) for v in variants] == [[program[0], program[1]]]  # r0 no longer written
+    assert all(algorithm.genome.complexity(v) < 2 for v in variants)
+
+
 # --- the greedy step ------------------------------------------------------------------------------
 def scripted_returns(algorithm, score, log):
     """``_assess_paired`` on ``score(trees as strings)``: that return on every episode."""

@@ -98,14 +98,17 @@ class ProgramGenome:
         return delete_effective(mutant)
 
     def smaller_variants(self, ind) -> list:
-        """Every program one effective instruction shorter (none at ``min_length``), each
-        distinct one once."""
+        """Every program one effective instruction shorter and less complex (none at
+        ``min_length``), each distinct one once. Dropping an instruction can make an
+        overwritten one effective again (``r = a; r = b``: without the second, the first
+        counts), so a shorter program is not always a simpler one: those are left out."""
         if len(ind) <= ind.spec.min_length:
             return []
-        variants = {}
+        variants, mine = {}, self.complexity(ind)
         for i in effective_instructions(ind):
             variant = Program([ins for j, ins in enumerate(ind) if j != i], ind.spec)
-            variants.setdefault(self.key(variant), variant)
+            if self.complexity(variant) < mine:
+                variants.setdefault(self.key(variant), variant)
         variants.pop(self.key(ind), None)
         return list(variants.values())
 
