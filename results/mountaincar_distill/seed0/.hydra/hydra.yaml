@@ -125,8 +125,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: teacher.path=results/mountaincar_distill/teacher,teacher=file
-    id: '0'
-    num: 0
+    id: '2'
+    num: 2
     config_name: config
     env_set: {}
     env_copy: []

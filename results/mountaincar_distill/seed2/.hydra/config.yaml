@@ -31,7 +31,7 @@ resume: true
 evolution:
   mu: 80
   lambda_: 80
-  generations: 120
+  generations: 240
   max_episodes: null
   max_frames: null
   cxpb: 0.3

@@ -125,8 +125,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: teacher.path=results/mountaincar_distill/teacher,teacher=file
-    id: '1'
-    num: 1
+    id: '0'
+    num: 0
     config_name: config
     env_set: {}
     env_copy: []
