@@ -54,19 +54,6 @@ BAD_VALUES: dict[str, tuple] = {
     "final_validation.pool": (1, "pareto"),
     "final_validation.tolerance": ("5", -1.0),
     "final_validation.min_return": ("200", None),
-    "final_search.top": (1.5, -1),
-    "final_search.steps": ("1", 0),
-    "final_search.episodes": (5.0, 0),
-    "final_search.mutants": (True, 0),
-    "final_search.rate": ("0.7", 1.5),
-    "final_search.log_sigma": ([0.5], -0.1),
-    "final_search.sigma": ("x", -1.0),
-    "final_search.mutation_rate": (None, 1.1),
-    "final_search.insert_rate": ("0", -0.5),
-    "final_search.shrink_rate": ([], 2.0),
-    "final_search.ties": (1, "never"),
-    "final_search.max_complexity": (2.5, 0),
-    "final_search.insert_grid": (True, 1),
     "final_prune.episodes": (0.5, -1),
     "final_prune.max_steps": ("20", 0),
     "threads": (1.0, 0),
@@ -199,6 +186,9 @@ BAD_VALUES: dict[str, tuple] = {
     "teacher.eps_frames": ("1", 0),
     "teacher.path": (5, "/no/such/teacher"),
 }
+# final_search has algo.constant_search's keys (one schema): the same bad values
+BAD_VALUES.update({f"final_search.{k.rsplit('.', 1)[1]}": v for k, v in BAD_VALUES.items()
+                   if k.startswith("algo.constant_search.")})
 NEEDLES = {("algo.operators", "out of range"): "nosuch",  # (the op set is checked whole)
            ("teacher.kind", "wrong type"): "needs a teacher",  # (the kind picks the schema)
            ("teacher.kind", "out of range"): "needs a teacher"}

@@ -109,8 +109,7 @@ class ProgramGenome:
             variant = Program([ins for j, ins in enumerate(ind) if j != i], ind.spec)
             if self.complexity(variant) < mine:
                 variants.setdefault(self.key(variant), variant)
-        variants.pop(self.key(ind), None)
-        return list(variants.values())
+        return list(variants.values())  # (never ind itself: that is not less complex)
 
     # --- files ---
     def to_entry(self, ind, *, env: str, algo: str, **fields) -> dict:
