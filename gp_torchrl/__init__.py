@@ -15,6 +15,7 @@ from gp_torchrl.rl.actors import (
 from gp_torchrl.rl.assessment import Assessment, EpisodeTracker, assess
 from gp_torchrl.rl.envs import lane_seeds, make_lanes
 from gp_torchrl.rl.policies import policy_from_entry
+from gp_torchrl.run.files import save_individuals
 from gp_torchrl.trees.export import (
     TreeParseError,
     formula_strings,
@@ -22,7 +23,6 @@ from gp_torchrl.trees.export import (
     individual_to_dict,
     load_individuals,
     parse_tree,
-    save_individuals,
     to_string,
     to_sympy,
 )

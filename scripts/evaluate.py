@@ -40,7 +40,7 @@ from tensordict import TensorDict  # noqa: E402
 from gp_torchrl.rl.assessment import assess  # noqa: E402
 from gp_torchrl.rl.envs import lane_seeds, make_lanes  # noqa: E402
 from gp_torchrl.rl.policies import policy_from_entry  # noqa: E402
-from gp_torchrl.trees.export import output_problem  # noqa: E402
+from gp_torchrl.run.files import output_problem  # noqa: E402
 
 ENV_CONF_DIR = Path(__file__).resolve().parent.parent / "conf" / "env"
 DEFAULT_SEED = 12345

@@ -39,7 +39,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
-from gp_torchrl.algorithms.algorithm import SEED_CALLS  # noqa: E402
+from gp_torchrl.rl.env_config import SEED_CALLS  # noqa: E402
 
 
 class InputError(Exception):

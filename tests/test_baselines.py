@@ -266,7 +266,8 @@ def test_linear_gp_tournament_keeps_the_best_and_never_aliases_survivors():
     from omegaconf import OmegaConf
 
     from gp_torchrl.algorithms.algorithm import RunContext
-    from gp_torchrl.linear import LinearGP, Program
+    from gp_torchrl.algorithms.lineargp import LinearGP
+    from gp_torchrl.linear import Program
 
     cfg = OmegaConf.load(ROOT / "conf" / "algo" / "lineargp.yaml")
     cfg.merge_with({"env": {"id": "CartPole-v1", "max_episode_steps": 50}, "seed": 0,

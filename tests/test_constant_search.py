@@ -614,7 +614,7 @@ def test_a_run_with_the_search_counts_its_episodes_and_replays_exactly(algo, tmp
 def test_a_checkpoint_from_before_the_search_existed_resumes_only_with_it_off():
     from omegaconf import OmegaConf
 
-    from gp_torchrl.run.experiment import _run_config
+    from gp_torchrl.run.checkpoint import run_config as _run_config
 
     cfg = compose_cfg(TREEGP_RUN)
     assert cfg.algo.constant_search.top == 0
@@ -635,7 +635,7 @@ def test_a_search_from_before_a_later_key_resumes_only_with_its_old_behaviour(ke
     accept and no complexity limit, and only under them."""
     from omegaconf import OmegaConf
 
-    from gp_torchrl.run.experiment import _run_config
+    from gp_torchrl.run.checkpoint import run_config as _run_config
 
     for top in (0, 8):
         cfg = compose_cfg([*TREEGP_RUN, f"algo.constant_search.top={top}"])
@@ -650,7 +650,7 @@ def test_a_search_from_before_a_later_key_resumes_only_with_its_old_behaviour(ke
 def test_a_linear_gp_search_from_before_insert_grid_resumes_only_without_the_grid():
     from omegaconf import OmegaConf
 
-    from gp_torchrl.run.experiment import _run_config
+    from gp_torchrl.run.checkpoint import run_config as _run_config
 
     cfg = compose_cfg([*RUNS["lineargp"], "algo.constant_search.top=8"])
     assert cfg.algo.constant_search.insert_grid == 0

@@ -14,6 +14,7 @@ from deap import gp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gp_torchrl.run.files import save_individuals
 from gp_torchrl.trees.export import (
     MAX_DEPTH,
     MAX_NODES,
@@ -24,7 +25,6 @@ from gp_torchrl.trees.export import (
     individual_to_dict,
     load_individuals,
     parse_tree,
-    save_individuals,
     to_string,
     to_sympy,
 )

@@ -11,7 +11,7 @@ from conftest import RUNS, stats_rows, train
 from test_final_validation import with_fitness
 from test_prune import algorithm_for, individual, scripted_returns
 
-from gp_torchrl.run.config import FinalSearchConfig
+from gp_torchrl.run.final import FinalSearchConfig
 from gp_torchrl.trees.export import to_string
 
 

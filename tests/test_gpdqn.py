@@ -11,7 +11,7 @@ from tensordict import TensorDict
 from torchrl.objectives import DQNLoss
 
 from gp_torchrl import Forest, make_pset, make_q_actor, parse_tree
-from gp_torchrl.algorithms.gpdqn import (
+from gp_torchrl.algorithms.dqn_training import (
     DQNSettings,
     ReplaySettings,
     TargetSettings,
@@ -469,7 +469,7 @@ def test_several_steps_per_batch_train_exactly_their_episodes(mode, train_freq, 
 
 
 def test_no_buffer_with_train_freq_trains_on_every_counted_transition_once(monkeypatch):
-    from gp_torchrl.algorithms import gpdqn
+    from gp_torchrl.algorithms import dqn_training as gpdqn
 
     sampled = []
     original = gpdqn._Replay.sample
@@ -494,7 +494,7 @@ def test_train_freq_must_be_a_positive_integer():
 def test_lane_pool_gives_free_lanes_to_the_individuals_with_the_most_episodes_to_start():
     import numpy as np
 
-    from gp_torchrl.algorithms.gpdqn import _LanePool
+    from gp_torchrl.algorithms.dqn_training import _LanePool
     from gp_torchrl.rl.assessment import LaneAccounts
 
     accounts = LaneAccounts(3, 3, np.array([5, 2, 3]), idle=True)
@@ -534,7 +534,7 @@ def test_lane_pool_gives_free_lanes_to_the_individuals_with_the_most_episodes_to
 
 @pytest.mark.parametrize("mode", ["none", "individual", "shared"])
 def test_lane_pool_trains_exactly_its_episodes_with_at_most_n_lanes_each(mode, monkeypatch):
-    from gp_torchrl.algorithms import gpdqn
+    from gp_torchrl.algorithms import dqn_training as gpdqn
     from gp_torchrl.rl import envs
 
     simulated, most = [], []

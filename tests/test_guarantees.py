@@ -34,10 +34,11 @@ from conftest import (
 from omegaconf import OmegaConf
 from test_reliability import stats_without_wall
 
+from gp_torchrl.algorithms import ALGORITHMS
 from gp_torchrl.run.checkpoint import content_hash
-from gp_torchrl.run.config import ALGORITHM_SCHEMAS, ConfigError, markdown_table, schema_rows
-from gp_torchrl.run.experiment import LOCK_NAME, run, validate
-from gp_torchrl.trees.export import save_individuals
+from gp_torchrl.run.config import ConfigError
+from gp_torchrl.run.experiment import LOCK_NAME, config_rows, config_table, run, validate
+from gp_torchrl.run.files import save_individuals
 
 NAN = float("nan")
 
@@ -200,12 +201,12 @@ def _plain(name: str) -> str:
 
 
 KINDS: dict[str, set] = {}
-for _name, _meta in schema_rows().items():
+for _name, _meta in config_rows().items():
     KINDS.setdefault(_plain(_name), set()).add(_meta["kind"])
 
 # the configs the table is tried on: every algo (CartPole), GP-DQN also with every buffer and
 # the soft target; the completeness test walks every algo x env
-ALGOS = tuple(ALGORITHM_SCHEMAS)  # every registered algorithm
+ALGOS = tuple(ALGORITHMS)  # every registered algorithm
 ENVS = tuple(p.stem for p in sorted((ROOT / "conf" / "env").glob("*.yaml")))
 BASES = {**{algo: [f"algo={algo}"] for algo in ALGOS},
          "gpdqn_soft": ["algo=gpdqn", "target=soft", "buffer=individual"],
@@ -310,12 +311,12 @@ def test_the_config_table_is_complete_for_every_algo_and_env():
                 seen |= set(_walk(OmegaConf.to_container(cfg, resolve=True)))
     missing = sorted(seen - set(BAD_VALUES))
     assert not missing, f"config keys without a row in BAD_VALUES: {missing}"
-    schema_keys = {_plain(name) for name in schema_rows()}
+    schema_keys = {_plain(name) for name in config_rows()}
     assert not sorted(schema_keys - set(BAD_VALUES)), sorted(schema_keys - set(BAD_VALUES))
 
 
 def test_the_configuration_doc_lists_every_key():
-    assert markdown_table() in (ROOT / "docs" / "configuration.md").read_text()
+    assert config_table() in (ROOT / "docs" / "configuration.md").read_text()
 
 
 def test_a_device_is_checked_against_the_machine(composed):

@@ -32,7 +32,8 @@ from conftest import (
 from omegaconf import OmegaConf
 
 from gp_torchrl import make_pset, parse_tree
-from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN, SEED_CALLS, RunContext
+from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN, RunContext
+from gp_torchrl.rl.env_config import SEED_CALLS
 from gp_torchrl.rl.envs import LANE_SEED_STRIDE, lane_seeds, make_lanes, reseed
 from gp_torchrl.trees.evolution import Individual
 from gp_torchrl.trees.export import to_string
@@ -423,7 +424,7 @@ BENIGN = {
 
 
 def train_batch(middle: list[str], buffer: str):
-    from gp_torchrl.algorithms.gpdqn import (
+    from gp_torchrl.algorithms.dqn_training import (
         DQNSettings,
         ReplaySettings,
         TargetSettings,
@@ -463,7 +464,7 @@ def test_a_diverging_individual_is_marked_and_leaves_the_others_untouched(buffer
 
 @pytest.mark.slow
 def test_a_run_with_a_diverging_individual_completes_and_leaves_it_out(tmp_path, monkeypatch):
-    from gp_torchrl.algorithms import gpdqn
+    from gp_torchrl.algorithms import algorithm as gpdqn  # (TreeLoop draws the trees)
     from gp_torchrl.run.experiment import run
 
     real_init = gpdqn.init_population
@@ -542,7 +543,7 @@ def test_soak_300_generations_without_memory_growth(tmp_path):
 def test_a_checkpoint_from_before_a_config_key_existed_resumes_only_under_its_old_value():
     """``algo.dqn.train_freq`` came after runs were made: a checkpoint config without it is the
     same run as train_freq 1 (what the code computed before), and another run for any other."""
-    from gp_torchrl.run.experiment import _run_config
+    from gp_torchrl.run.checkpoint import run_config as _run_config
 
     cfg = compose_cfg([*GPDQN_RUN, "algo.dqn.train_freq=1"])  # (the tuned CartPole uses 8)
     old = OmegaConf.to_container(cfg, resolve=True)

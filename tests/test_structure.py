@@ -112,3 +112,167 @@ def test_the_check_finds_each_kind_of_private_use(tmp_path, monkeypatch):
         "gp_torchrl.rl.envs._LaneAccounts",
     ]
     assert [line for line, _what in private_uses(module)] == [1, 3, 4, 5, 7, 9, 10]
+
+
+# --- layers: who may import whom ----------------------------------------------------------------
+# the order of the layers, lowest first: a module imports only its own layer or those below
+LAYERS = (
+    ("gp_torchrl.genome", "gp_torchrl.native", "gp_torchrl.trees", "gp_torchrl.linear"),
+    ("gp_torchrl.rl",),
+    ("gp_torchrl.algorithms",),
+    ("gp_torchrl.run",),
+    ("gp_torchrl",),  # the package's own __init__: the public API, above everything
+)
+# the exceptions, each a leaf (it imports nothing of gp_torchrl, so it cannot close a circle),
+# importable from every layer:
+LEAVES = {
+    # the schema engine (key, Schema, check_config): every layer's settings are made with it
+    "gp_torchrl.run.config",
+    # the run folder's writers (atomic files, strict JSON): the teacher (rl/) and distill's
+    # dataset (algorithms/) write into the run folder as run/ does
+    "gp_torchrl.run.files",
+}
+# the upward imports that stay, each with its reason (at most two)
+UPWARD = {
+    # random_forest(env) builds a population for a TorchRL env: it reads the env's action spec
+    # with the actors' spec helpers (the drop-in's factory; trees/ has no other TorchRL part)
+    "gp_torchrl.trees.population -> gp_torchrl.rl.actors",
+}
+
+
+def _layer(module: str) -> int:
+    best, index = -1, -1
+    for i, prefixes in enumerate(LAYERS):
+        for prefix in prefixes:
+            if (module == prefix or module.startswith(prefix + ".")) and len(prefix) > best:
+                best, index = len(prefix), i
+    return index
+
+
+def _resolve(name: str, modules: set[str]) -> str | None:
+    """The gp_torchrl module an import names (``from a.b import c``: ``a.b.c`` when that is a
+    module, else ``a.b``)."""
+    while name and name not in modules:
+        name = name.rpartition(".")[0]
+    return name or None
+
+
+def import_graph(root: Path = ROOT) -> dict[str, set[str]]:
+    """{module: the gp_torchrl modules it imports}, every import (module level or in a function)
+    of ``gp_torchrl/``; ``from X import name`` imports ``X.name`` when that is a module."""
+    paths = sorted((root / "gp_torchrl").rglob("*.py"))
+    modules = {_module_name_in(p, root) for p in paths}
+    graph: dict[str, set[str]] = {}
+    for path in paths:
+        own = _module_name_in(path, root)
+        edges = graph.setdefault(own, set())
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            names = []
+            if isinstance(node, ast.ImportFrom):
+                base = _absolute_in(node, path, root) or ""
+                names = [f"{base}.{alias.name}" for alias in node.names] + [base]
+            elif isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            for name in names:
+                if name == "gp_torchrl" or name.startswith("gp_torchrl."):
+                    target = _resolve(name, modules)
+                    if target and target != own:
+                        edges.add(target)
+    return graph
+
+
+def _module_name_in(path: Path, root: Path) -> str:
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _absolute_in(node: ast.ImportFrom, path: Path, root: Path) -> str | None:
+    if not node.level:
+        return node.module
+    package = _module_name_in(path, root).split(".")
+    if path.name != "__init__.py":
+        package.pop()
+    base = package[: len(package) - node.level + 1]
+    return ".".join([*base, node.module] if node.module else base)
+
+
+def _packages_of(module: str) -> set[str]:
+    """A package's ``__init__`` runs before any of its modules: ``a.b.c`` needs ``a.b``, ``a``."""
+    parts = module.split(".")
+    return {".".join(parts[:i]) for i in range(1, len(parts))}
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The import circles of ``graph`` (strongly connected components of more than one module),
+    a package's ``__init__`` not counted as imported by its own modules."""
+    index, low, stack, on_stack, found = {}, {}, [], set(), []
+    counter = [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph.get(v, ()):
+            if w in _packages_of(v):
+                continue
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def upward_imports(graph: dict[str, set[str]]) -> list[str]:
+    """``a -> b`` for each import of a module ``b`` of a higher layer than ``a``'s (the leaves
+    aside)."""
+    return sorted(edge for a, targets in graph.items() for b in targets
+                  if b not in LEAVES and b not in _packages_of(a) and _layer(b) > _layer(a)
+                  and (edge := f"{a} -> {b}"))
+
+
+def test_no_import_circle_in_the_package():
+    found = circles(import_graph())
+    assert not found, "import circles: " + "; ".join(" <-> ".join(c) for c in found)
+
+
+def test_modules_import_only_downward_or_a_leaf():
+    graph = import_graph()
+    assert all(_layer(m) >= 0 for m in graph), [m for m in graph if _layer(m) < 0]
+    assert len(UPWARD) <= 2
+    assert set(upward_imports(graph)) == UPWARD, upward_imports(graph)
+    for leaf in LEAVES:  # a leaf stays one
+        assert not graph[leaf], f"{leaf} imports {sorted(graph[leaf])}"
+
+
+def test_the_layer_checks_find_a_circle_and_an_upward_import(tmp_path):
+    # the checks themselves, on a package written for them
+    package = tmp_path / "gp_torchrl"
+    for sub in ("trees", "rl", "run"):
+        (package / sub).mkdir(parents=True)
+        (package / sub / "__init__.py").write_text("")
+    (package / "__init__.py").write_text("")
+    (package / "trees" / "a.py").write_text("from gp_torchrl.rl.b import x\n")
+    (package / "rl" / "b.py").write_text("def f():\n    from gp_torchrl.trees import a\n")
+    (package / "run" / "config.py").write_text("import json\n")
+    (package / "rl" / "c.py").write_text("from gp_torchrl.run.config import Schema\n")
+    graph = import_graph(tmp_path)
+    assert circles(graph) == [["gp_torchrl.rl.b", "gp_torchrl.trees.a"]]
+    assert upward_imports(graph) == ["gp_torchrl.trees.a -> gp_torchrl.rl.b"]  # (c: a leaf)

@@ -20,7 +20,7 @@ import torch
 from conftest import run_script, start_train
 
 from gp_torchrl import Forest, make_pset
-from gp_torchrl.algorithms.gpdqn import (
+from gp_torchrl.algorithms.dqn_training import (
     DQNSettings,
     ReplaySettings,
     TargetSettings,

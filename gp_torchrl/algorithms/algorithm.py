@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 import random
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -23,17 +25,97 @@ from deap import tools
 from omegaconf import DictConfig
 from torchrl.envs import EnvBase
 
-from gp_torchrl.algorithms.constant_search import ConstantSearch, constant_search_settings
+from gp_torchrl.algorithms.constant_search import (
+    ConstantSearch,
+    ConstantSearchSettings,
+    constant_search_settings,
+)
 from gp_torchrl.genome import Genome
 from gp_torchrl.rl.actors import make_policy_actor
 from gp_torchrl.rl.assessment import Assessment, assess
+from gp_torchrl.rl.env_config import SEED_CALLS
 from gp_torchrl.rl.envs import make_lanes, reseed
-from gp_torchrl.run.config import ConstantSearchSettings
+from gp_torchrl.run.config import ConfigError, Schema, group, key
+from gp_torchrl.trees.evolution import (
+    init_population,
+    make_toolbox,
+    select_nsga2,
+    within_complexity,
+)
+from gp_torchrl.trees.primitives import make_pset, resolve_names
+from gp_torchrl.trees.trees import TreeGenome
 
-__all__ = ["DIVERGED_RETURN", "Algorithm", "RunContext", "SEED_CALLS"]
+__all__ = ["DIVERGED_RETURN", "Algorithm", "EvolutionConfig", "RunContext", "TreeAlgoSettings",
+           "TreeLoop", "set_fitness"]
 
 DIVERGED_RETURN = -1e9  # fitness of a diverged / non-finite individual (finite, for NSGA-II)
-SEED_CALLS = 10_000_000  # env calls per run seed: training call c uses 2 * seed * SEED_CALLS + c
+
+
+# --- settings ---------------------------------------------------------------------------------
+@dataclass
+class EvolutionConfig(Schema):
+    """``evolution``: the population loop shared by every algorithm."""
+
+    section: ClassVar[str] = "evolution"
+    mu: int = key(20, "population size", "int", low=1)
+    lambda_: int = key(20, "offspring per generation", "int", low=1)
+    generations: int = key(10, "generations after the initial population", "int", low=0)
+    max_episodes: int | None = key(None, "episode budget: stop before a generation would exceed "
+                                   "it", "int", low=1, null=True)
+    max_frames: int | None = key(None, "frame budget: no generation starts once frames reach "
+                                 "it", "int", low=1, null=True)
+    cxpb: float = key(0.3, "varOr crossover probability", "float", low=0, high=1)
+    mutpb: float = key(0.6, "varOr mutation probability", "float", low=0, high=1)
+    height_limit: int = key(8, "staticLimit on every tree's height (trees)", "int", low=1)
+    complexity_limit: int | None = key(None, "staticLimit on an individual's complexity (trees; "
+                                       "null: none)", "int", low=1, null=True)
+    distinct_objectives: bool = key(False, "NSGA-II takes copies of one (return, complexity) "
+                                    "only after every distinct one", "bool")
+    init_min_depth: int = key(1, "genHalfAndHalf least depth of the initial trees", "int",
+                              low=0)
+    init_max_depth: int = key(3, "genHalfAndHalf greatest depth of the initial trees", "int",
+                              low=0)
+
+    def check(self) -> None:
+        if self.cxpb + self.mutpb > 1:
+            raise ConfigError(f"evolution.cxpb + mutpb must be at most 1, got {self.cxpb} + "
+                              f"{self.mutpb}")
+        if self.cxpb > 0 and self.mu < 2:
+            raise ConfigError("crossover needs at least 2 parents: set evolution.mu >= 2 or "
+                              "cxpb=0")
+        if self.init_max_depth < self.init_min_depth:
+            raise ConfigError("evolution.init_max_depth must be >= init_min_depth")
+
+
+@dataclass
+class TreeAlgoSettings(Schema):
+    """The ``algo`` keys of every tree algorithm (gpdqn, treegp, distill)."""
+
+    section: ClassVar[str] = "algo"
+    top_groups: ClassVar[dict] = {}
+    name: str = key("treegp", "the algorithm (conf/algo/<name>.yaml)", "str")
+    primitives: Any = key("small", "a primitive set's name or a list of primitives", "names")
+    constant_range: list = key([-1.0, 1.0], "initial constants ~ U(low, high)", "floats",
+                               length=2)
+    constant_mutation_rate: float = key(0.2, "share of mutations that perturb constants",
+                                        "float", low=0, high=1)
+    constant_sigma: float = key(0.1, "Gaussian constant mutation's sigma", "float", low=0)
+    constant_search: ConstantSearchSettings = group(ConstantSearchSettings, "the memetic "
+                                                    "search on the constants")
+
+    def check(self) -> None:
+        low, high = self.constant_range
+        if not low < high:
+            raise ConfigError(f"algo.constant_range must be [low, high] with low < high, got "
+                              f"{list(self.constant_range)}")
+        try:
+            resolve_names(self.primitives if isinstance(self.primitives, str)
+                          else list(self.primitives))
+        except ValueError as error:
+            raise ConfigError(f"algo.primitives: {error}") from None
+        if self.constant_search.insert_grid:
+            raise ConfigError("algo.constant_search.insert_grid is Linear GP's (its inserted "
+                              "constant registers); trees have none: set it to 0")
 
 
 class RunContext:
@@ -98,11 +180,14 @@ class RunContext:
 
 
 class Algorithm:
-    """One algorithm of a run. Subclasses set ``name`` and ``self.genome`` (the
-    :class:`~gp_torchrl.genome.Genome` of their individuals) and implement
-    :meth:`initial_population` and :meth:`next_generation`."""
+    """One algorithm of a run. Subclasses set ``name``, ``schema`` (the dataclass of their
+    ``algo`` node, whose ``top_groups`` name the top-level groups only they read) and
+    ``self.genome`` (the :class:`~gp_torchrl.genome.Genome` of their individuals), implement
+    :meth:`initial_population` and :meth:`next_generation`, and are listed once in
+    ``gp_torchrl.algorithms.ALGORITHMS`` (docs/design.md: adding an algorithm)."""
 
     name = ""
+    schema: ClassVar[type[Schema]]
     genome: Genome
     # the keys of the genome's checkpoint form (its ``state_keys``, ``state_required``), on the
     # class: ``experiment`` checks a checkpoint before it builds the algorithm
@@ -115,6 +200,11 @@ class Algorithm:
             constant_search_settings(cfg.algo.get("constant_search")), self.perturbed,
             self._assess_paired,
         )
+
+    @classmethod
+    def check_run(cls, values: dict) -> None:
+        """The checks across config nodes (``values``: {top-level name: its checked settings},
+        ``run.config.check_config``'s) that no one node can make: ConfigError of one line."""
 
     # --- evolution ---
     @classmethod
@@ -324,3 +414,118 @@ class Algorithm:
     def check_loaded(self, ind) -> None:
         """ValueError when a loaded individual does not fit this run."""
         self.genome.check_loaded(ind)
+
+
+def set_fitness(ind, diverged: bool) -> None:
+    """(mean return, complexity); a diverged individual (or a non-finite mean) is marked worst."""
+    mean = float(np.mean(ind.returns))
+    if diverged or not math.isfinite(mean):
+        mean = DIVERGED_RETURN  # marked worst; the run goes on
+    ind.fitness.values = (mean, float(ind.complexity))
+
+
+class TreeLoop(Algorithm):
+    """GP-DQN's (mu + lambda) loop of Q-trees (one float tree per action), shared by its
+    siblings (GP-DQN, distill): each new individual's constants are trained by the sibling's
+    :meth:`_train_and_assess` and it is assessed greedily (``algo.eval_episodes``); survivors
+    may be re-assessed (``algo.reassess_episodes``); NSGA-II keeps ``mu`` of mu + lambda."""
+
+    state_keys, state_required = TreeGenome.state_keys, TreeGenome.state_required
+    observer = None  # an ``observe`` callback of every assessment (distill: the states visited)
+
+    def __init__(self, cfg: DictConfig, ctx: RunContext):
+        super().__init__(cfg, ctx)
+        self.setup_trees(cfg, ctx)
+
+    def setup_trees(self, cfg: DictConfig, ctx: RunContext) -> None:
+        """The primitive set (one float tree per action), the DEAP toolbox and the genome."""
+        algo, evo = cfg.algo, cfg.evolution
+        self.primitives = list(resolve_names(algo.primitives))
+        self.pset = make_pset(
+            ctx.n_inputs, self.primitives, constant_range=tuple(algo.constant_range)
+        )
+        self.toolbox = make_toolbox(
+            self.pset,
+            height_limit=evo.height_limit,
+            complexity_limit=evo.get("complexity_limit"),
+            constant_mutation_rate=algo.constant_mutation_rate,
+            constant_sigma=algo.constant_sigma,
+            constant_relative=algo.constant_relative,
+            term_rate=algo.get("term_mutation_rate") or 0.0,
+        )
+        self.genome = TreeGenome(self.pset, self.toolbox, primitives=self.primitives,
+                                 n_trees=ctx.n_actions, height_limit=evo.height_limit)
+
+    def _train_and_assess(self, individuals: list) -> None:
+        """Train the constants of ``individuals`` and set their returns and fitness."""
+        raise NotImplementedError
+
+    def _reassess(self, survivors: list) -> None:
+        """``reassess_episodes`` more greedy episodes for each survivor (not trained), added to
+        its returns: the fitness of an individual that stays is measured on ever more episodes,
+        so one lucky assessment does not keep it in the population for good."""
+        episodes = self.cfg.algo.get("reassess_episodes") or 0
+        if not survivors or episodes <= 0:
+            return
+        k, lanes = len(survivors), self.cfg.algo.lanes_per_individual
+        assessment = self.ctx.assess(self.policy(survivors), k, lanes, episodes,
+                                     observe=self.observer)
+        for ind, returns in zip(survivors, assessment.returns.tolist(), strict=True):
+            diverged = ind.fitness.values[0] == DIVERGED_RETURN
+            ind.returns = ind.returns + [float(r) for r in returns]
+            set_fitness(ind, diverged)
+
+    def recommend(self, population: list):
+        """The highest fitness, then the simplest; with ``reassess_episodes``, among those
+        re-assessed at least once (if any): a newcomer's few episodes may be lucky ones."""
+        algo = self.cfg.algo
+        extra = algo.get("reassess_episodes") or 0
+        if extra > 0:
+            measured = [ind for ind in population if len(ind.returns) >= algo.eval_episodes + extra]
+            population = measured or population
+        return super().recommend(population)
+
+    def initial_trees(self, n: int) -> list:
+        """``n`` new individuals of ramped half-and-half trees (``evolution.init_*_depth``),
+        within ``evolution.complexity_limit``."""
+        return within_complexity(self.draw_trees, n, self.cfg.evolution.get("complexity_limit"))
+
+    def draw_trees(self, n: int) -> list:
+        evo = self.cfg.evolution
+        return init_population(self.pset, n, self.ctx.n_actions, min_depth=evo.init_min_depth,
+                               max_depth=evo.init_max_depth)
+
+    def initial_population(self) -> list:
+        population = self.initial_trees(self.cfg.evolution.mu)
+        self._train_and_assess(population)
+        self._search_constants(population)
+        return population
+
+    def next_generation(self, population: list, generation: int) -> list:
+        evo = self.cfg.evolution
+        offspring = self.make_offspring(population, evo.lambda_)
+        if self.cfg.algo.train_survivors:
+            self._train_and_assess(offspring + population)
+        else:
+            self._train_and_assess(offspring)
+            self._reassess(population)
+        pool = population + offspring
+        self._search_constants(pool)
+        return self.select(pool, evo.mu)
+
+    def make_offspring(self, population: list, n: int) -> list:
+        """``n`` new individuals by ``varOr`` (``evolution.cxpb``, ``mutpb``)."""
+        evo = self.cfg.evolution
+        return self.genome.vary(population, n, evo.cxpb, evo.mutpb)
+
+    def select(self, pool: list, k: int) -> list:
+        """``k`` survivors of ``pool`` by NSGA-II (``evolution.distinct_objectives``)."""
+        return select_nsga2(pool, k, distinct=self.cfg.evolution.get("distinct_objectives",
+                                                                     False))
+
+    def _search_constants(self, pool: list) -> None:
+        """The constant search (``algo.constant_search``) on the greedy policies of ``pool``,
+        after training: a kept mutant is a new individual of the searched constants (not
+        diverged); a parent that stays keeps its mark."""
+        self.constant_search.run(pool, lambda ind: set_fitness(
+            ind, ind.fitness.valid and ind.fitness.values[0] == DIVERGED_RETURN))

@@ -12,12 +12,56 @@ It is an addition to the published algorithms, not part of them.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
-from gp_torchrl.run.config import ConstantSearchSettings, from_node
+from gp_torchrl.run.config import ConfigError, Schema, from_node, key
 
 __all__ = ["ConstantSearch", "ConstantSearchSettings", "constant_search_settings"]
+
+
+@dataclass
+class ConstantSearchSettings(Schema):
+    """``algo.constant_search``: the memetic search on the constants (off at ``top: 0``)."""
+
+    section: ClassVar[str] = "algo.constant_search"
+    top: int = key(0, "individuals searched per generation: the fittest with constants", "int",
+                   low=0)
+    steps: int = key(1, "(1+1) steps per generation for each of them", "int", low=1)
+    episodes: int = key(50, "paired episodes per step, for the parent and each mutant", "int",
+                        low=1)
+    mutants: int = key(1, "mutants per place and step: the best is compared with the parent",
+                       "int", low=1)
+    rate: float = key(0.7, "probability that a constant changes in a step (one at least does)",
+                      "float", low=0, high=1)
+    log_sigma: float = key(0.5, "a change is c * exp(N(0, log_sigma)) or, as often, ...",
+                           "float", low=0)
+    sigma: float = key(0.1, "... c + N(0, sigma * (|c| + 0.1))", "float", low=0)
+    mutation_rate: float = key(0.0, "share of mutants made by the algorithm's mutation",
+                               "float", low=0, high=1)
+    insert_rate: float = key(0.0, "of the others, share made by inserting a constant term",
+                             "float", low=0, high=1)
+    shrink_rate: float = key(0.0, "of the others, share made by shrinking", "float", low=0,
+                             high=1)
+    ties: str = key("accept", "a tie: accept, or only from a mutant not more complex (simpler)",
+                    "str", choices=("accept", "simpler"))
+    max_complexity: int | None = key(None, "no mutant grows past this complexity (or its "
+                                     "parent's)", "int", low=1, null=True)
+    insert_grid: int = key(0, "Linear GP: >= 2, an inserted constant takes this many grid "
+                           "values at once (0: off)", "int", low=0)
+
+    def check(self) -> None:
+        if self.insert_grid == 1:
+            raise ConfigError(f"{self.section}.insert_grid must be 0 (off) or an integer >= 2, "
+                              "got 1")
+
+    def episodes_at_most(self, pool: int) -> int:
+        """Episodes of one generation's search over a pool of ``pool`` individuals, at most
+        (fewer when fewer of the fittest have constants)."""
+        per_mutant = max(1, self.insert_grid)  # an insertion stands for its whole grid
+        return (1 + self.mutants * per_mutant) * min(self.top, pool) * self.episodes * self.steps
 
 
 def constant_search_settings(node) -> ConstantSearchSettings:

@@ -31,7 +31,9 @@ import copy
 import hashlib
 import io
 import random
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -40,10 +42,10 @@ from omegaconf import DictConfig
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN, Algorithm, RunContext
+from gp_torchrl.algorithms.algorithm import RunContext, TreeAlgoSettings, TreeLoop, set_fitness
 from gp_torchrl.algorithms.constant_search import constant_search_settings
-from gp_torchrl.algorithms.gpdqn import GPDQN, set_fitness
 from gp_torchrl.rl.actors import make_policy_actor
+from gp_torchrl.rl.env_config import probe_env
 from gp_torchrl.rl.teacher import (
     Teacher,
     TeacherError,
@@ -53,13 +55,110 @@ from gp_torchrl.rl.teacher import (
     teacher_seed,
     train_teacher,
 )
-from gp_torchrl.run.config import FIT_LOSSES, FIT_WEIGHTS, DaggerSettings, FitSettings, from_node
-from gp_torchrl.trees.evolution import linear_population
-from gp_torchrl.trees.export import atomic_write_bytes
+from gp_torchrl.run.config import (  # (the teachers' nodes move to rl/teacher.py)
+    ConfigError,
+    DQNTeacherConfig,
+    FileTeacherConfig,
+    PPOTeacherConfig,
+    Schema,
+    from_node,
+    group,
+    key,
+)
+from gp_torchrl.run.files import atomic_write_bytes
+from gp_torchrl.trees.evolution import linear_height, linear_population
 from gp_torchrl.trees.forest import Forest
+from gp_torchrl.trees.primitives import resolve_names
 
-__all__ = ["DAggerDataset", "Distill", "FitSettings", "StateRecorder", "fit_constants",
-           "imitation_loss"]
+__all__ = ["DAggerDataset", "DaggerSettings", "Distill", "DistillConfig", "FitSettings",
+           "StateRecorder", "fit_constants", "imitation_loss"]
+
+
+# --- settings -------------------------------------------------------------------------------------
+FIT_LOSSES = ("ce", "kl", "advantage")
+
+
+DISTILL_INITS = ("halfandhalf", "linear")
+
+
+FIT_WEIGHTS = ("none", "gap")
+
+
+@dataclass
+class FitSettings(Schema):
+    """``algo.fit`` (distill): how constants are fitted to the teacher."""
+
+    section: ClassVar[str] = "algo.fit"
+    loss: str = key("ce", "ce (teacher's greedy action), kl (its softmax), advantage "
+                    "(regression)", "str", choices=FIT_LOSSES)
+    weight: str = key("none", "none, or gap: states weighted by the teacher's max - min output",
+                      "str", choices=FIT_WEIGHTS)
+    temperature: float = key(1.0, "kl: the teacher's outputs / temperature before the softmax",
+                             "float", low=0, low_open=True)
+    steps: int = key(100, "Adam steps per fit", "int", low=0)
+    batch_size: int = key(512, "states per step (one batch shared by all individuals)", "int",
+                          low=1)
+    lr: float = key(0.05, "Adam learning rate", "float", low=0, low_open=True)
+    grad_clip: float = key(10.0, "per-individual gradient-norm clipping", "float", low=0,
+                           low_open=True)
+
+
+@dataclass
+class DaggerSettings(Schema):
+    """``algo.dagger`` (distill): the DAgger dataset."""
+
+    section: ClassVar[str] = "algo.dagger"
+    teacher_episodes: int = key(20, "greedy teacher episodes that start the dataset", "int",
+                                low=0)
+    capacity: int = key(200_000, "states kept (the oldest overwritten first)", "int", low=1)
+    states_per_generation: int = key(20_000, "at most this many visited states join per "
+                                     "generation", "int", low=1)
+
+
+@dataclass
+class DistillConfig(TreeAlgoSettings):
+    """``algo`` of distillation (conf/algo/distill.yaml); its teacher: ``teacher``, one schema
+    per ``teacher.kind``."""
+
+    top_groups: ClassVar[dict] = {"teacher": {"ppo": PPOTeacherConfig, "dqn": DQNTeacherConfig,
+                                              "file": FileTeacherConfig}}
+    name: str = key("distill", "the algorithm (conf/algo/<name>.yaml)", "str")
+    primitives: Any = key("gpdqn", "a primitive set's name or a list of primitives", "names")
+    eval_episodes: int = key(10, "greedy episodes that measure a new individual", "int", low=1)
+    reassess_episodes: int | None = key(5, "more greedy episodes per survivor each generation",
+                                        "int", low=0, null=True)
+    lanes_per_individual: int = key(4, "env lanes each individual runs in parallel", "int",
+                                    low=1)
+    train_survivors: bool = key(False, "survivors fitted and assessed afresh every generation",
+                                "bool")
+    lamarckian: bool = key(True, "fitted constants written back into the trees", "bool")
+    constant_relative: bool = key(True, "constant mutation c + N(0, sigma |c|), else "
+                                  "c + N(0, sigma)", "bool")
+    init: str = key("halfandhalf", "initial trees: halfandhalf (evolution.init_*_depth) or "
+                    "linear (sums of c * x_i + c)", "str", choices=DISTILL_INITS)
+    linear_terms: list = key([1, 4], "init linear: least and most inputs per tree", "ints",
+                             low=0, length=2)
+    term_mutation_rate: float = key(0.0, "share of the other mutations that add, drop or "
+                                    "change a linear term", "float", low=0, high=1)
+    prescreen: int = key(1, "individuals fitted per one assessed: those agreeing most with "
+                         "the teacher are assessed (1: off)", "int", low=1)
+    prescreen_states: int = key(4096, "dataset states the prescreen's agreement is measured on",
+                                "int", low=1)
+    fit: FitSettings = group(FitSettings, "the fit to the teacher")
+    dagger: DaggerSettings = group(DaggerSettings, "the DAgger dataset")
+
+    def check(self) -> None:
+        super().check()
+        if self.prescreen > 1 and not self.lamarckian:
+            raise ConfigError("algo.prescreen > 1 keeps the prescreen's fit in the trees: it "
+                              "needs algo.lamarckian=true")
+        least, most = self.linear_terms
+        if least > most:
+            raise ConfigError(f"algo.linear_terms must be [least, most] with least <= most, "
+                              f"got {list(self.linear_terms)}")
+        if self.init == "linear" and not {"add", "mul"} <= set(resolve_names(
+                self.primitives if isinstance(self.primitives, str) else list(self.primitives))):
+            raise ConfigError("algo.init=linear needs the primitives add and mul")
 
 
 # --- the dataset ----------------------------------------------------------------------------------
@@ -225,14 +324,14 @@ def obtain_teacher(cfg: DictConfig, ctx: RunContext, out_dir: Path | None) -> Te
     return teacher
 
 
-class Distill(GPDQN):
+class Distill(TreeLoop):
     """GP-DQN's loop with DQN training replaced by fitting to a teacher (module docstring)."""
 
     name = "distill"
+    schema = DistillConfig
 
     def __init__(self, cfg: DictConfig, ctx: RunContext):
-        Algorithm.__init__(self, cfg, ctx)
-        self.setup_trees(cfg, ctx)
+        super().__init__(cfg, ctx)
         self.fit = from_node(FitSettings, cfg.algo.fit)
         self.dagger = from_node(DaggerSettings, cfg.algo.dagger)
         self.teacher = obtain_teacher(cfg, ctx, ctx.out_dir)
@@ -241,6 +340,37 @@ class Distill(GPDQN):
         torch.manual_seed(cfg.seed)
         self.dataset = DAggerDataset(self.teacher, self.dagger.capacity)
         self.visited = StateRecorder()
+
+    @classmethod
+    def check_run(cls, values: dict) -> None:
+        algo, evo = values["algo"], values["evolution"]
+        if algo.init == "linear":
+            height = linear_height(algo.linear_terms[1])
+            if height > evo.height_limit:
+                raise ConfigError(f"algo.linear_terms: trees of {algo.linear_terms[1]} inputs "
+                                  f"are {height} high, over evolution.height_limit="
+                                  f"{evo.height_limit}")
+        teacher = values["teacher"]
+        if teacher.kind != "file" and algo.init != "linear":
+            return
+        try:
+            n_inputs, n_actions = probe_env(values["env"].id)
+        except ConfigError:
+            return  # (the env's own error comes next)
+        if algo.init == "linear" and algo.linear_terms[1] > n_inputs:
+            raise ConfigError(f"algo.linear_terms: at most {n_inputs} inputs in "
+                              f"{values['env'].id}, got {list(algo.linear_terms)}")
+        if teacher.kind != "file":
+            return
+        try:
+            load_teacher(teacher.path, env_id=values["env"].id, n_inputs=n_inputs,
+                         n_actions=n_actions)
+        except TeacherError as error:
+            raise ConfigError(f"teacher.path: {error}") from None
+
+    @property
+    def observer(self):  # the states the students visit join the dataset
+        return self.visited
 
     # --- one generation ---
     def _train_and_assess(self, individuals: list) -> None:
@@ -261,18 +391,6 @@ class Distill(GPDQN):
             ind.phenotype = None if algo.lamarckian else phenotype
             ind.returns = [float(r) for r in returns]
             set_fitness(ind, bad)
-
-    def _reassess(self, survivors: list) -> None:
-        episodes = self.cfg.algo.get("reassess_episodes") or 0
-        if not survivors or episodes <= 0:
-            return
-        k, lanes = len(survivors), self.cfg.algo.lanes_per_individual
-        assessment = self.ctx.assess(self.policy(survivors), k, lanes, episodes,
-                                     observe=self.visited)
-        for ind, returns in zip(survivors, assessment.returns.tolist(), strict=True):
-            diverged = ind.fitness.values[0] == DIVERGED_RETURN
-            ind.returns = ind.returns + [float(r) for r in returns]
-            set_fitness(ind, diverged)
 
     def _grow_dataset(self) -> None:
         """The generation's visited states (at most ``states_per_generation``, drawn at random)

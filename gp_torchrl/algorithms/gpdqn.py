@@ -10,574 +10,84 @@ lanes steps them all (individual k owns lanes ``[k, :]``), and one ``DQNLoss`` c
 ``reduction="none"`` gives the ``[K, B]`` losses, summed over individuals after a mean over each
 individual's own samples, so every individual's gradient has its own scale.
 
-The order of this file is the order of the algorithm: settings, replay, one generation's
-training (:func:`train_population`), then the evolutionary loop (:class:`GPDQN`, one generation
-at a time, driven by ``gp_torchrl.run.experiment.run``).
+The order of this file is the order of the algorithm: its settings, then the evolutionary loop
+(:class:`GPDQN`, one generation at a time, driven by ``gp_torchrl.run.experiment.run``); one
+generation's batched DQN training is ``gp_torchrl.algorithms.dqn_training``.
 """
 
 from __future__ import annotations
 
-import copy
-import math
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
-import numpy as np
-import torch
 from omegaconf import DictConfig
-from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictSequential
-from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import EnvBase, TransformedEnv
-from torchrl.modules import EGreedyModule
-from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
-from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN, Algorithm, RunContext
+from gp_torchrl.algorithms.algorithm import (
+    RunContext,
+    TreeAlgoSettings,
+    TreeLoop,
+    set_fitness,
+)
 from gp_torchrl.algorithms.constant_search import constant_search_settings
-from gp_torchrl.rl.actors import make_policy_actor, make_q_actor
-from gp_torchrl.rl.assessment import EpisodeTracker, LaneAccounts, TrackEpisodes, episode_quota
-from gp_torchrl.rl.envs import lane_vector_env
-from gp_torchrl.run.config import DQNSettings, ReplaySettings, TargetSettings, from_node
-from gp_torchrl.trees.evolution import (
-    init_population,
-    make_toolbox,
-    select_nsga2,
-    within_complexity,
+from gp_torchrl.algorithms.dqn_training import (
+    DQNSettings,
+    ReplaySettings,
+    TargetSettings,
+    dqn_settings,
+    train_population,
 )
+from gp_torchrl.rl.actors import make_policy_actor
+from gp_torchrl.run.config import ConfigError, group, key
 from gp_torchrl.trees.forest import Forest
-from gp_torchrl.trees.primitives import make_pset, resolve_names
-from gp_torchrl.trees.trees import TreeGenome
 
-__all__ = [
-    "GPDQN",
-    "DQNSettings",
-    "ReplaySettings",
-    "TargetSettings",
-    "TrainResult",
-    "dqn_settings",
-    "set_fitness",
-    "train_population",
-]
-
-_TRANSITION_KEYS = (
-    "observation",
-    "action",
-    ("next", "observation"),
-    ("next", "reward"),
-    ("next", "done"),
-    ("next", "terminated"),
-)
+__all__ = ["GPDQN", "GPDQNConfig"]
 
 
-# Collector options: no trajectory ids (unused here: they cost a few ops per step) and the
-# batch returned in place (no copy per batch; the loop is done with a batch before the next)
-_COLLECTOR_OPTIONS = {"track_traj_ids": False, "return_same_td": True}
-
-
+# --- settings -------------------------------------------------------------------------------------
 @dataclass
-class TrainResult:
-    """What one generation's DQN training used and produced."""
+class GPDQNConfig(TreeAlgoSettings):
+    """``algo`` of GP-DQN (conf/algo/gpdqn.yaml)."""
 
-    frames: int  # env steps on counted lanes
-    episodes: int  # completed training episodes, all individuals together
-    updates: int  # gradient updates
-    diverged: torch.Tensor  # [K] bool: NaN/inf loss or constants; stopped training
-    returns: torch.Tensor  # [K, train_episodes] training episode returns (epsilon-greedy)
-    trained: list  # the K trained individuals: the inputs themselves (Lamarckian) or copies
+    top_groups: ClassVar[dict] = {"buffer": ReplaySettings, "target": TargetSettings}
+    name: str = key("gpdqn", "the algorithm (conf/algo/<name>.yaml)", "str")
+    primitives: Any = key("gpdqn", "a primitive set's name or a list of primitives", "names")
+    train_episodes: int = key(10, "M: DQN episodes per new individual", "int", low=1)
+    eval_episodes: int = key(5, "E: greedy episodes that measure fitness", "int", low=1)
+    lanes_per_individual: int = key(4, "N: env lanes each individual runs in parallel", "int",
+                                    low=1)
+    lane_pool: int | None = key(None, "L: lanes shared by all individuals in training (CPU); "
+                                "null: N bound to each", "int", low=1, null=True)
+    train_survivors: bool = key(False, "also keep training the survivors each generation",
+                                "bool")
+    reassess_episodes: int | None = key(None, "more greedy episodes per survivor each "
+                                        "generation", "int", low=0, null=True)
+    lamarckian: bool = key(True, "write trained constants back into the trees", "bool")
+    constant_relative: bool = key(True, "constant mutation c + N(0, sigma |c|), else "
+                                  "c + N(0, sigma)", "bool")
+    dqn: DQNSettings = group(DQNSettings, "the DQN hyperparameters")
 
-
-# --- replay ---------------------------------------------------------------------------------------
-class _Replay:
-    """The three buffer modes behind one interface: ``add`` a collector batch (``[K, N, T]``,
-    T env steps, time last), ``sample`` a [K, B] batch.
-
-    * none: the batch is the T steps just collected (``[K, N * T]``), weights = counted lanes.
-    * individual: storage of steps ``[K, N]`` (individual k's slice holds only its own lanes);
-      a sample of S steps gives individual k the ``[S * N]`` transitions of its own lanes,
-      weighted by whether they counted. Individuals never mix.
-    * shared: storage of single transitions from every individual's counted lanes; every
-      individual draws its own ``batch_size`` transitions from all of them.
-
-    Steps enter the storages in time order (step by step), so the oldest are overwritten first.
-    """
-
-    def __init__(self, settings: ReplaySettings, n_individuals: int, lanes: int, batch_size: int):
-        self.mode = settings.mode
-        self.k, self.n = n_individuals, lanes
-        self.batch_size = batch_size
-        self.warmup = settings.warmup
-        self.last: TensorDictBase | None = None
-        if self.mode == "none":
-            self.buffer = None
-        elif self.mode == "individual":
-            steps = max(1, settings.capacity // lanes)
-            self.steps_per_sample = max(1, math.ceil(batch_size / lanes))
-            self.buffer = TensorDictReplayBuffer(
-                storage=LazyTensorStorage(steps), batch_size=self.steps_per_sample
-            )
-        elif self.mode == "shared":
-            self.buffer = TensorDictReplayBuffer(
-                storage=LazyTensorStorage(settings.capacity),
-                batch_size=n_individuals * batch_size,
-            )
-        else:
-            raise ValueError(f"unknown buffer mode {self.mode!r}: use none, individual or shared")
-
-    def add(self, batch: TensorDictBase, counted: torch.Tensor) -> None:
-        """``batch``: ``[K, N, T]`` transitions (T env steps, time last, as a collector batch)
-        or one step ``[K, N]``; ``counted``: bool of the same shape."""
-        batch = batch.select(*_TRANSITION_KEYS)
-        if batch.batch_dims == 3 and batch.shape[-1] == 1:  # (indexing beats a reshape)
-            batch, counted = batch[..., 0], counted[..., 0]
-        if batch.batch_dims == 2:
-            self.add_step(batch, counted)
-            return
-        batch["weight"] = counted.to(torch.float32)
-        if self.mode == "none":
-            self.last = batch.reshape(self.k, -1)
-        elif self.mode == "individual":
-            self.buffer.extend(batch.permute(2, 0, 1))  # [T, K, N]: step by step
-        elif counted.any():
-            self.buffer.extend(batch.permute(2, 0, 1)[counted.permute(2, 0, 1)])
-
-    def add_step(self, step: TensorDictBase, counted: torch.Tensor) -> None:
-        """One step ``[K, N]`` holding exactly the transition keys (the direct loop's, or
-        :meth:`add`'s after its key selection)."""
-        step["weight"] = counted.to(torch.float32)
-        if self.mode == "none":
-            self.last = step
-        elif self.mode == "individual":
-            self.buffer.add(step)
-        elif counted.any():
-            self.buffer.extend(step[counted])
-
-    def ready(self) -> bool:
-        if self.mode == "none":
-            return self.last is not None
-        stored = len(self.buffer) * (self.n if self.mode == "individual" else 1)
-        return stored >= self.warmup
-
-    def sample(self) -> TensorDictBase:
-        """A ``[K, B]`` batch with a ``"weight"`` entry (0 for transitions that do not count)."""
-        if self.mode == "none":
-            return self.last
-        batch = self.buffer.sample()
-        if self.mode == "individual":  # [S, K, N] -> [K, S * N]
-            return batch.permute(1, 0, 2).reshape(self.k, -1)
-        return batch.reshape(self.k, self.batch_size)
+    def check(self) -> None:
+        super().check()
+        if self.reassess_episodes and self.train_survivors:
+            raise ConfigError("algo.reassess_episodes needs train_survivors=false (trained "
+                              "survivors are assessed afresh every generation)")
 
 
-# --- one generation's training --------------------------------------------------------------------
-def _target_updater(loss: DQNLoss, target: TargetSettings):
-    if target.mode == "soft":
-        return SoftUpdate(loss, tau=target.tau)
-    if target.mode == "hard":
-        # torchrl's HardUpdate copies when its counter reaches the interval, then restarts at 0:
-        # once every interval + 1 calls.
-        return HardUpdate(loss, value_network_update_interval=target.interval - 1)
-    raise ValueError(f"unknown target mode {target.mode!r}: use hard or soft")
-
-
-class _ActiveLanes(torch.nn.Module):
-    """``[K, N, n]`` observations -> the tracker's ``[K, N]`` mask of lanes still counting."""
-
-    def __init__(self, tracker: EpisodeTracker):
-        super().__init__()
-        self.tracker = tracker
-
-    def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        return self.tracker.active.clone()
-
-
-def _epsilon(dqn: DQNSettings, completed: torch.Tensor, train_episodes: int) -> torch.Tensor:
-    """``[K]`` epsilon: linear from eps_start to eps_end over the first ``eps_decay *
-    train_episodes`` completed episodes of each individual, then eps_end."""
-    span = max(dqn.eps_decay * train_episodes, 1e-9)
-    progress = (completed.to(torch.float32) / span).clamp(max=1.0)
-    return dqn.eps_start + (dqn.eps_end - dqn.eps_start) * progress
-
-
-def _clip_per_individual(grad: torch.Tensor, max_norm: float) -> None:
-    """Scale each row (individual) of ``grad [K, C]`` to norm at most ``max_norm``, in place."""
-    norms = grad.norm(dim=1, keepdim=True)
-    grad.mul_((max_norm / (norms + 1e-6)).clamp(max=1.0))
-
-
-def train_population(
-    individuals,
-    pset,
-    env: EnvBase,
-    *,
-    train_episodes: int,
-    dqn: DQNSettings,
-    replay: ReplaySettings,
-    target: TargetSettings,
-    device: str | torch.device = "cpu",
-    lamarckian: bool = True,
-    direct: bool = True,
-    lanes_per_individual: int | None = None,
-) -> TrainResult:
-    """Train K individuals with DQN for exactly ``train_episodes`` episodes each.
-
-    ``env`` has batch size ``[K, N]`` (``gp_torchrl.rl.envs.make_lanes``). The trained constants
-    are written back into the trees (``Forest.write_back``): into ``individuals`` themselves
-    when ``lamarckian`` (offspring inherit them), else into copies (``TrainResult.trained``), so
-    the genotypes keep their constants. Bootstrapping stops on termination, not on truncation
-    (torchrl's TD(0) estimator reads ``("next", "terminated")``).
-
-    The collector gathers ``dqn.train_freq`` env steps of all lanes per batch, then
-    ``dqn.updates_per_step`` gradient updates follow. The episode tracker is updated inside the
-    rollout after every step (a :class:`~gp_torchrl.rl.assessment.TrackEpisodes` transform on a
-    copy of ``env``'s transforms; ``env`` itself is not changed), so lanes pause the step after
-    their individual has its episodes and epsilon follows the completed episodes step by step.
-
-    ``direct`` (default): on a CPU :func:`~gp_torchrl.rl.envs.make_lanes` env, the steps are
-    gathered by stepping its gymnasium vector env directly (:func:`_collect_direct`) instead of
-    through the ``Collector``: the policy is the Forest's compiled evaluator on the numpy
-    observations, exploration draws what ``EGreedyModule`` draws, and the episode accounting
-    runs in numpy. The updates and results are the collector's bit for bit (a test holds them
-    equal; only transitions of weight 0 can differ, see :func:`_collect_direct`); the per-step
-    machinery of torchrl's env and collector is what it saves.
-    Any other env, or ``direct=False``, takes the collector.
-
-    ``lanes_per_individual`` (N, optional; the direct loop only): the env's lanes, whatever its
-    batch size, form a pool shared by the K individuals, each running at most N of them at a
-    time (:class:`_LanePool`): a lane whose individual has started all its episodes goes to one
-    that has not. Without it, the env is ``[K, N]`` and individual k owns lanes ``[k, :]``.
-    """
-    if not (isinstance(dqn.train_freq, int) and dqn.train_freq >= 1):
-        raise ValueError(f"algo.dqn.train_freq must be an integer >= 1, got {dqn.train_freq!r}")
-    if lanes_per_individual is None:
-        k, n = env.batch_size
-        if k != len(individuals):
-            raise ValueError(f"an env of batch size [K, N] = {list(env.batch_size)} for "
-                             f"{len(individuals)} individuals")
-    else:
-        k, n = len(individuals), lanes_per_individual
-        if n < 1:
-            raise ValueError(f"lanes_per_individual must be >= 1, got {n}")
-    steps_per_batch = dqn.train_freq
-    if not lamarckian:
-        individuals = [copy.deepcopy(list(ind)) for ind in individuals]
-    forest = Forest(individuals, pset, device=device)
-    actor = make_q_actor(forest, action_space="categorical")
-    # epsilon per individual, [K, 1] (EGreedyModule's draws are rand([K, N]) < eps): each its own
-    # schedule, driven by its own completed episodes (see _epsilon), not by env steps
-    eps = torch.full((k, 1), dqn.eps_start, device=device)
-    loss_module = DQNLoss(
-        actor,
-        delay_value=True,
-        loss_function=dqn.loss,
-        reduction="none",
-        action_space="categorical",
-    )
-    loss_module.make_value_estimator(gamma=dqn.gamma)
-    updater = _target_updater(loss_module, target)
-    optimizer = torch.optim.Adam([forest.constants], lr=dqn.lr)
-    buffer = _Replay(replay, k, n, dqn.batch_size)
-    diverged = torch.zeros(k, dtype=torch.bool, device=device)
-    updates = 0
-
-    def update(learning: torch.Tensor) -> None:
-        """One gradient step for the ``learning`` individuals ([K] bool: those still running
-        their episodes this step and not diverged); the others' constants do not move (Adam's
-        momentum would otherwise keep moving them after their last episode)."""
-        nonlocal updates
-        batch = buffer.sample()
-        weight = batch["weight"] * (learning & ~diverged)[:, None]
-        per_sample = loss_module(batch)["loss"]  # [K, B]
-        per_individual = (per_sample * weight).sum(1) / weight.sum(1).clamp(min=1.0)
-        bad = ~torch.isfinite(per_individual)
-        if bad.any():  # the deadly triad: mark, stop training, keep the others going
-            diverged.logical_or_(bad)
-            per_individual = torch.where(bad, 0.0, per_individual)
-        forest.constants.grad = None  # (zero_grad(set_to_none): backward writes it afresh)
-        per_individual.sum().backward()
-        grad = forest.constants.grad
-        grad.masked_fill_(diverged[:, None] | ~torch.isfinite(grad), 0.0)
-        _clip_per_individual(grad, dqn.grad_clip)
-        frozen = ~learning | diverged
-        kept = forest.constants.detach()[frozen] if frozen.any() else None  # (a copy)
-        optimizer.step()
-        if kept is not None:
-            with torch.no_grad():
-                forest.constants[frozen] = kept
-        updater.step()
-        updates += 1
-
-    def learn(data: TensorDictBase, counted: torch.Tensor) -> None:
-        """One batch ``[K, N, T]`` of T env steps (or one step ``[K, N]`` of the direct loop,
-        exactly the transition keys): into the buffer, then the updates."""
-        if data.batch_dims == 2:
-            buffer.add_step(data, counted)
-        else:
-            buffer.add(data, counted)
-        if buffer.ready():
-            # an individual with all its episodes (before this batch) is done
-            learning = counted.flatten(1).any(dim=1)
-            for _ in range(dqn.updates_per_step):
-                update(learning)
-
-    def result(frames: int, episodes: int, returns: torch.Tensor) -> TrainResult:
-        with torch.no_grad():
-            diverged.logical_or_(~torch.isfinite(forest.constants).all(dim=1))
-        forest.write_back()
-        return TrainResult(frames=frames, episodes=episodes, updates=updates,
-                           diverged=diverged.cpu(), returns=returns.cpu(),
-                           trained=forest.individuals)
-
-    vec = lane_vector_env(env) if direct and torch.device(device).type == "cpu" else None
-    on_cpu = env.device is None or env.device.type == "cpu"
-    greedy = forest.numpy_forward(n) if vec is not None and on_cpu else None
-    if greedy is not None:
-        pooled = lanes_per_individual is not None
-        accounts = LaneAccounts(k, n, episode_quota(train_episodes, k), idle=pooled)
-
-        def follow_completed() -> None:  # after a step where episodes ended
-            eps.copy_(_epsilon(dqn, torch.from_numpy(accounts.completed), train_episodes)[:, None])
-
-        _collect_direct(vec, greedy, eps, accounts, follow_completed, learn,
-                        k, n, steps_per_batch,
-                        _LanePool(accounts, vec.num_envs) if pooled else None)
-        returns = torch.from_numpy(accounts.returns)
-        return result(accounts.frames, int(accounts.completed.sum()), returns)
-
-    if lanes_per_individual is not None:
-        raise ValueError("a lane pool (lanes_per_individual) needs the direct loop: a CPU "
-                         "make_lanes env, a CPU Forest with its compiled evaluator")
-    explore = EGreedyModule(
-        env.full_action_spec["action"], eps_init=dqn.eps_start, eps_end=dqn.eps_end
-    )
-    explore.eps = eps
-    tracker = EpisodeTracker(k, n, train_episodes, device=device)
-    seen_changes = [tracker.changes]
-
-    def follow_epsilon(tracker: EpisodeTracker) -> None:
-        """After every env step: each individual's epsilon from its completed episodes (they
-        only change when an episode ends)."""
-        if tracker.changes != seen_changes[0]:
-            seen_changes[0] = tracker.changes
-            eps.copy_(_epsilon(dqn, tracker.completed, train_episodes)[:, None])
-
-    tracking = TrackEpisodes(tracker, on_update=follow_epsilon)
-    # (auto-unwrapped: a new env on the same base env with env's transforms then tracking)
-    tracked_env = TransformedEnv(env, tracking, auto_unwrap=True)
-    # lanes whose individual has all its episodes are paused (not simulated): "_step" = active
-    pause_done_lanes = TensorDictModule(
-        _ActiveLanes(tracker), in_keys=["observation"], out_keys=["_step"]
-    )
-    policy = TensorDictSequential(actor, explore, pause_done_lanes)
-    # train_freq env steps of all K x N lanes per collector batch: the episode quotas are
-    # checked after every step (tracking), so each individual trains on exactly its episodes.
-    collector = Collector(  # (a CUDA population: the collector moves steps to its device)
-        tracked_env, policy, frames_per_batch=steps_per_batch * k * n, total_frames=-1,
-        auto_register_policy_transforms=False, env_device=env.device,
-        policy_device=device, storing_device=device, **_COLLECTOR_OPTIONS,
-    )
-    try:
-        for data in collector:  # [K, N, T]
-            learn(data, tracking.take(steps_per_batch))  # counted: [K, N, T]
-            if tracker.finished:
-                break
-    finally:
-        collector.shutdown(close_env=False)  # (the env is the caller's: its workers live on)
-    return result(int(tracker.frames), tracker.episodes, tracker.returns)
-
-
-class _LanePool:
-    """``L`` env lanes shared by K individuals of N slots each (``algo.lane_pool``).
-
-    A lane runs one episode of one individual at a time, in one of the individual's N slots
-    (the ``[K, N]`` layout the Forest, the buffers and the loss see). When a lane's episode
-    ends, it goes on with its individual while that one has episodes to start (as bound lanes
-    do); otherwise it is free, and free lanes go to the individuals with the most episodes
-    still to start that have a free slot (the r-th new lane of an individual counts as having
-    r fewer to start; ties: the lower index). So no lane idles while an individual waits for
-    its episodes, and a generation is not held to the pace of its longest-running individual
-    on N fixed lanes. Each individual still trains on exactly its episodes, in start order.
-    """
-
-    def __init__(self, accounts: LaneAccounts, n_lanes: int):
-        self.accounts = accounts
-        self.k, self.n = accounts.active.shape
-        self.lane_slot = np.full(n_lanes, -1, dtype=np.int64)  # flat slot k * N + j, -1 free
-        self.slot_lane = np.full(self.k * self.n, -1, dtype=np.int64)
-
-    def assign(self, free: np.ndarray) -> np.ndarray:
-        """Give the free lanes ``free`` (ascending) to the individuals as the rule says; returns
-        the lanes that start an episode (to be reset). Vectorised: one sort, no loop."""
-        acc, k, n = self.accounts, self.k, self.n
-        occupied = (self.slot_lane >= 0).reshape(k, n)
-        to_start = acc.quota - acc.started
-        room = np.minimum(to_start, n - occupied.sum(1))
-        total = int(room.sum())
-        take = min(len(free), total)
-        if take == 0:
-            return free[:0]
-        who = np.repeat(np.arange(k), room)  # one entry per lane an individual could take
-        rank = np.arange(total) - np.repeat(np.cumsum(room) - room, room)
-        chosen = who[np.lexsort((who, rank - to_start[who]))[:take]]
-        counts = np.bincount(chosen, minlength=k)
-        rows, cols = np.nonzero(~occupied)  # free slots, by individual then slot
-        first = np.searchsorted(rows, np.arange(k))
-        use = np.arange(len(rows)) - first[rows] < counts[rows]
-        rows, cols = rows[use], cols[use]
-        lanes = free[:take]
-        acc.start(rows, cols)
-        self.lane_slot[lanes] = rows * n + cols
-        self.slot_lane[rows * n + cols] = lanes
-        return lanes
-
-    def release(self, lanes: np.ndarray) -> None:
-        self.slot_lane[self.lane_slot[lanes]] = -1
-        self.lane_slot[lanes] = -1
-
-
-# held equal to torchrl's Collector (direct=False) by tests/test_gpdqn.py::
-# test_direct_steps_train_as_the_collector_does_bit_for_bit
-def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_episode_end,
-                    learn, k: int, n: int, steps_per_batch: int,
-                    pool: _LanePool | None = None) -> None:
-    """:func:`train_population`'s steps without the collector: what its rollout does, on the
-    vector env itself.
-
-    Per step: the greedy actions of the compiled evaluator ``greedy`` (``[K*N, n]`` numpy ->
-    ``[K, N, A]``) on the current observations; epsilon-greedy with ``EGreedyModule``'s draws in
-    its order (``torch.rand([K, N]) < eps``, then the random actions ``torch.randint``), so the
-    torch random stream is the collector's; the step with the paused lanes masked; the numpy
-    accounting (:class:`~gp_torchrl.rl.assessment.LaneAccounts`); the transition as a ``[K, N]``
-    tensordict of the keys and dtypes the collector gives; a reset of the lanes whose counted
-    episode ended and that start another (torchrl resets every lane whose episode ended, and
-    all lanes at the start: the lanes it resets and this loop does not are never stepped again
-    in the call, so only their weight-0 transitions differ). Every ``steps_per_batch`` steps,
-    ``learn`` gets the ``[K, N, T]`` batch (one step: ``[K, N]``) and its counted mask. Once
-    every individual has its episodes, the last batch is filled with steps of all lanes paused
-    (as the collector's is) and learned.
-
-    With a ``pool`` (:class:`_LanePool`) the vector env's lanes are not bound to slots: each
-    step gathers the lanes' observations into their slots and the slots' actions back to the
-    lanes; a slot without a lane keeps its last observation and does not count. Only the lanes
-    that start an episode are reset.
-    """
-    n_actions = int(vec.single_action_space.n)
-    copy, vec.copy = vec.copy, False  # every array is copied or read before the next step
-    steps: list[TensorDictBase] = []
-    counted_steps: list[np.ndarray] = []
-    try:
-        if pool is None:
-            starting = accounts.active.reshape(-1)
-        else:
-            starting = np.zeros(vec.num_envs, dtype=bool)
-            starting[pool.assign(np.arange(vec.num_envs))] = True
-        # only the lanes that start an episode are reset (a Lunar Lander reset costs about
-        # 0.8 ms); the others, not run in this call, show zeros
-        obs, _ = vec.reset() if starting.all() else vec.reset(options={"reset_mask": starting})
-        obs[~starting] = 0.0
-        if pool is None:
-            # the collector's setup runs the policy once on the first observations (a probe of
-            # its outputs), drawing one exploration pair: drawn here too, for its stream
-            torch.rand(k, n), torch.randint(0, n_actions, (k, n))
-        else:
-            slot_obs = np.zeros((k * n, obs.shape[-1]), dtype=np.float32)
-        while accounts.n_active or steps:
-            if pool is None:
-                observation = np.array(obs, dtype=np.float32)
-            else:
-                running = pool.lane_slot >= 0
-                slots = pool.lane_slot[running]
-                slot_obs[slots] = obs[running]
-                observation = slot_obs.copy()
-            action = torch.from_numpy(greedy(observation).argmax(axis=-1))
-            explore = torch.rand(k, n) < eps  # EGreedyModule: rand < eps, then spec.rand()
-            action = torch.where(explore, torch.randint(0, n_actions, (k, n)), action)
-            counted = accounts.active
-            if pool is None:
-                vec.step_mask = counted.reshape(-1)
-                obs, reward, terminated, truncated, _ = vec.step(action.numpy().reshape(-1))
-                reward = reward.astype(np.float32).reshape(k, n)
-                terminated = terminated.reshape(k, n).copy()
-                done = terminated | truncated.reshape(k, n)
-                next_obs = np.array(obs, dtype=np.float32)
-            else:
-                vec.step_mask = running
-                lane_action = np.zeros(len(running), dtype=np.int64)
-                lane_action[running] = action.numpy().reshape(-1)[slots]
-                obs, lane_reward, lane_term, lane_trunc, _ = vec.step(lane_action)
-                reward = np.zeros(k * n, dtype=np.float32)
-                reward[slots] = lane_reward[running]
-                terminated = np.zeros(k * n, dtype=bool)
-                terminated[slots] = lane_term[running]
-                done = terminated.copy()
-                done[slots] |= lane_trunc[running]
-                reward, terminated, done = (a.reshape(k, n) for a in (reward, terminated, done))
-                next_obs = slot_obs.copy()
-                next_obs[slots] = obs[running]
-            ended = done & counted
-            restart = accounts.update(reward, done)
-            steps.append(TensorDict({
-                "observation": torch.from_numpy(observation.reshape(k, n, -1)),
-                "action": action,
-                "next": TensorDict({
-                    "observation": torch.from_numpy(next_obs.reshape(k, n, -1)),
-                    "reward": torch.from_numpy(reward[..., None]),
-                    "done": torch.from_numpy(done[..., None]),
-                    "terminated": torch.from_numpy(terminated[..., None]),
-                }, batch_size=[k, n]),
-            }, batch_size=[k, n]))
-            counted_steps.append(counted)
-            if ended.any():
-                on_episode_end()
-                if pool is None:  # the lanes that go on (one ending its last episode waits)
-                    reset = restart.reshape(-1)
-                else:  # lanes that go on in their slot, and freed lanes given to others
-                    reset = np.zeros(vec.num_envs, dtype=bool)
-                    reset[pool.slot_lane[restart.reshape(-1)]] = True
-                    freed = np.sort(pool.slot_lane[(ended & ~restart).reshape(-1)])
-                    pool.release(freed)
-                    reset[pool.assign(freed)] = True
-                vec.step_mask = None
-                if reset.any():
-                    obs, _ = vec.reset(options={"reset_mask": reset})
-            if steps_per_batch == 1:  # (the step as it is: no time dimension to stack)
-                learn(steps.pop(), torch.from_numpy(counted_steps.pop()))
-            elif len(steps) == steps_per_batch:
-                learn(torch.stack(steps, -1), torch.from_numpy(np.stack(counted_steps, axis=-1)))
-                steps, counted_steps = [], []
-    finally:
-        vec.step_mask, vec.copy = None, copy
-
-
-# --- the evolutionary loop (driven by gp_torchrl.run.experiment.run) ------------------------------
-class GPDQN(Algorithm):
+class GPDQN(TreeLoop):
     """Algorithm 3: mu + lambda Q-individuals, each new one trained for ``train_episodes`` DQN
     episodes then assessed greedily for ``eval_episodes``; NSGA-II on (mean return, complexity)."""
 
     name = "gpdqn"
-    state_keys, state_required = TreeGenome.state_keys, TreeGenome.state_required
+    schema = GPDQNConfig
 
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         super().__init__(cfg, ctx)
-        self.setup_trees(cfg, ctx)
         self.dqn, self.replay, self.target = dqn_settings(cfg)
 
-    def setup_trees(self, cfg: DictConfig, ctx: RunContext) -> None:
-        """The primitive set (one float tree per action), the DEAP toolbox and the genome."""
-        algo, evo = cfg.algo, cfg.evolution
-        self.primitives = list(resolve_names(algo.primitives))
-        self.pset = make_pset(
-            ctx.n_inputs, self.primitives, constant_range=tuple(algo.constant_range)
-        )
-        self.toolbox = make_toolbox(
-            self.pset,
-            height_limit=evo.height_limit,
-            complexity_limit=evo.get("complexity_limit"),
-            constant_mutation_rate=algo.constant_mutation_rate,
-            constant_sigma=algo.constant_sigma,
-            constant_relative=algo.constant_relative,
-            term_rate=algo.get("term_mutation_rate") or 0.0,
-        )
-        self.genome = TreeGenome(self.pset, self.toolbox, primitives=self.primitives,
-                                 n_trees=ctx.n_actions, height_limit=evo.height_limit)
+    @classmethod
+    def check_run(cls, values: dict) -> None:
+        if values["algo"].lane_pool is not None and values["device"] != "cpu":
+            raise ConfigError("algo.lane_pool runs on the CPU only (device=cpu)")
 
     def _train_and_assess(self, individuals: list) -> None:
         if not individuals:
@@ -604,20 +114,6 @@ class GPDQN(Algorithm):
             ind.returns = [float(r) for r in returns]
             set_fitness(ind, diverged)
 
-    def _reassess(self, survivors: list) -> None:
-        """``reassess_episodes`` more greedy episodes for each survivor (not trained), added to
-        its returns: the fitness of an individual that stays is measured on ever more episodes,
-        so one lucky assessment does not keep it in the population for good."""
-        episodes = self.cfg.algo.get("reassess_episodes") or 0
-        if not survivors or episodes <= 0:
-            return
-        k, lanes = len(survivors), self.cfg.algo.lanes_per_individual
-        assessment = self.ctx.assess(self.policy(survivors), k, lanes, episodes)
-        for ind, returns in zip(survivors, assessment.returns.tolist(), strict=True):
-            diverged = ind.fitness.values[0] == DIVERGED_RETURN
-            ind.returns = ind.returns + [float(r) for r in returns]
-            set_fitness(ind, diverged)
-
     @classmethod
     def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:
         algo, evo = cfg.algo, cfg.evolution
@@ -631,74 +127,3 @@ class GPDQN(Algorithm):
         return (evo.lambda_ * per_individual + evo.mu * (algo.get("reassess_episodes") or 0)
                 + search_at_most)
 
-    def recommend(self, population: list):
-        """The highest fitness, then the simplest; with ``reassess_episodes``, among those
-        re-assessed at least once (if any): a newcomer's few episodes may be lucky ones."""
-        algo = self.cfg.algo
-        extra = algo.get("reassess_episodes") or 0
-        if extra > 0:
-            measured = [ind for ind in population if len(ind.returns) >= algo.eval_episodes + extra]
-            population = measured or population
-        return super().recommend(population)
-
-    def initial_trees(self, n: int) -> list:
-        """``n`` new individuals of ramped half-and-half trees (``evolution.init_*_depth``),
-        within ``evolution.complexity_limit``."""
-        return within_complexity(self.draw_trees, n, self.cfg.evolution.get("complexity_limit"))
-
-    def draw_trees(self, n: int) -> list:
-        evo = self.cfg.evolution
-        return init_population(self.pset, n, self.ctx.n_actions, min_depth=evo.init_min_depth,
-                               max_depth=evo.init_max_depth)
-
-    def initial_population(self) -> list:
-        population = self.initial_trees(self.cfg.evolution.mu)
-        self._train_and_assess(population)
-        self._search_constants(population)
-        return population
-
-    def next_generation(self, population: list, generation: int) -> list:
-        evo = self.cfg.evolution
-        offspring = self.make_offspring(population, evo.lambda_)
-        if self.cfg.algo.train_survivors:
-            self._train_and_assess(offspring + population)
-        else:
-            self._train_and_assess(offspring)
-            self._reassess(population)
-        pool = population + offspring
-        self._search_constants(pool)
-        return self.select(pool, evo.mu)
-
-    def make_offspring(self, population: list, n: int) -> list:
-        """``n`` new individuals by ``varOr`` (``evolution.cxpb``, ``mutpb``)."""
-        evo = self.cfg.evolution
-        return self.genome.vary(population, n, evo.cxpb, evo.mutpb)
-
-    def select(self, pool: list, k: int) -> list:
-        """``k`` survivors of ``pool`` by NSGA-II (``evolution.distinct_objectives``)."""
-        return select_nsga2(pool, k, distinct=self.cfg.evolution.get("distinct_objectives",
-                                                                     False))
-
-    def _search_constants(self, pool: list) -> None:
-        """The constant search (``algo.constant_search``) on the greedy policies of ``pool``,
-        after training: a kept mutant is a new individual of the searched constants (not
-        diverged); a parent that stays keeps its mark."""
-        self.constant_search.run(pool, lambda ind: set_fitness(
-            ind, ind.fitness.valid and ind.fitness.values[0] == DIVERGED_RETURN))
-
-
-def set_fitness(ind, diverged: bool) -> None:
-    """(mean return, complexity); a diverged individual (or a non-finite mean) is marked worst."""
-    mean = float(np.mean(ind.returns))
-    if diverged or not math.isfinite(mean):
-        mean = DIVERGED_RETURN  # marked worst; the run goes on
-    ind.fitness.values = (mean, float(ind.complexity))
-
-
-def dqn_settings(cfg: DictConfig) -> tuple[DQNSettings, ReplaySettings, TargetSettings]:
-    """The DQN, replay and target settings of a config (checked: ``config.ConfigError``)."""
-    return (
-        from_node(DQNSettings, cfg.algo.dqn),
-        from_node(ReplaySettings, cfg.buffer),
-        from_node(TargetSettings, cfg.target),
-    )

@@ -24,14 +24,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from gp_torchrl.algorithms.algorithm import Algorithm
 from gp_torchrl.algorithms.constant_search import constant_search_settings
-from gp_torchrl.run.config import ReevaluationSettings, from_node
+from gp_torchrl.run.config import Schema, from_node, group, key
 
 __all__ = [
+    "BaselineSettings",
     "ReevaluatedAlgorithm",
     "Reevaluation",
     "ReevaluationSettings",
@@ -64,6 +67,34 @@ def simulation_budget(generation: int, initial: int, schedule: Sequence[Sequence
         if generation > threshold:
             budget = value
     return budget
+
+
+@dataclass
+class ReevaluationSettings(Schema):
+    """``algo.reevaluation`` (Tree GP, Linear GP): the re-assessment rounds of the fittest."""
+
+    section: ClassVar[str] = "algo.reevaluation"
+    simulation_budget: int = key(5, "rounds per generation at the start", "int", low=0)
+    parallel_update: int = key(16, "individuals re-assessed per round", "int", low=1)
+    exploration_c: float = key(0.0, "c of the UCB bonus (0 in all of Videau's configs)",
+                               "float", low=0)
+    budget_schedule: list = key([], "[[g, v], ...]: generation > g -> budget v", "pairs")
+
+    def budget(self, generation: int) -> int:
+        return simulation_budget(generation, self.simulation_budget, self.budget_schedule)
+
+
+@dataclass
+class BaselineSettings(Schema):
+    """The keys of the two baselines (Videau et al. 2022)."""
+
+    final_pick: str = key("videau", "best.json: videau (least complex among the most "
+                          "re-assessed) or best", "str", choices=("videau", "best"))
+    final_pick_share: float = key(0.8, "videau: this share of the most episodes at least",
+                                  "float", low=0, low_open=True, high=1)
+    final_pick_min_episodes: int = key(10, "best: among those with this many episodes",
+                                       "int", low=1)
+    reevaluation: ReevaluationSettings = group(ReevaluationSettings, "re-assessment rounds")
 
 
 def reevaluation_settings(node) -> ReevaluationSettings:

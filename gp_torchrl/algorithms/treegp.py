@@ -20,10 +20,13 @@ highest mean return among those with at least ``final_pick_min_episodes`` episod
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from omegaconf import DictConfig
 
-from gp_torchrl.algorithms.algorithm import RunContext
-from gp_torchrl.algorithms.reevaluation import ReevaluatedAlgorithm
+from gp_torchrl.algorithms.algorithm import RunContext, TreeAlgoSettings
+from gp_torchrl.algorithms.reevaluation import BaselineSettings, ReevaluatedAlgorithm
+from gp_torchrl.run.config import key
 from gp_torchrl.trees.evolution import (
     init_population,
     make_toolbox,
@@ -33,11 +36,22 @@ from gp_torchrl.trees.evolution import (
 from gp_torchrl.trees.primitives import make_pset, resolve_names
 from gp_torchrl.trees.trees import TreeGenome
 
-__all__ = ["TreeGP"]
+__all__ = ["TreeGP", "TreeGPConfig"]
+
+
+@dataclass
+class TreeGPConfig(BaselineSettings, TreeAlgoSettings):
+    """``algo`` of Tree GP (conf/algo/treegp.yaml)."""
+
+    constant_range: list = key([-20.0, 20.0], "initial constants ~ U(low, high)", "floats",
+                               length=2)
+    node_replacement_rate: float = key(0.4, "node replacement share, else subtree mutation",
+                                       "float", low=0, high=1)
 
 
 class TreeGP(ReevaluatedAlgorithm):
     name = "treegp"
+    schema = TreeGPConfig
     state_keys, state_required = TreeGenome.state_keys, TreeGenome.state_required
 
     def __init__(self, cfg: DictConfig, ctx: RunContext):

@@ -85,12 +85,12 @@ Where each concern lives: :mod:`~gp_torchrl.linear.program` (instructions, regis
 code), :mod:`~gp_torchrl.linear.mutation` (random programs, mutation, the constant search's
 edits), :mod:`~gp_torchrl.linear.reference` (the numpy reference interpreter),
 :mod:`~gp_torchrl.linear.batch` (the torch :class:`ProgramBatch` and its C++ twin),
-:mod:`~gp_torchrl.linear.export` (listing, sympy, JSON), :mod:`~gp_torchrl.linear.algorithm`
-(the :class:`LinearGP` algorithm), :mod:`~gp_torchrl.linear.genome` (:class:`ProgramGenome`,
-the programs behind :class:`gp_torchrl.genome.Genome`).
+:mod:`~gp_torchrl.linear.export` (listing, sympy, JSON), :mod:`~gp_torchrl.linear.genome`
+(:class:`ProgramGenome`, the programs behind :class:`gp_torchrl.genome.Genome`). The algorithm,
+:class:`~gp_torchrl.algorithms.lineargp.LinearGP`, lives with the others in
+:mod:`gp_torchrl.algorithms.lineargp`.
 """
 
-from gp_torchrl.linear.algorithm import LinearGP
 from gp_torchrl.linear.batch import NATIVE_LGP_OPS, ProgramBatch
 from gp_torchrl.linear.export import (
     MAX_FORMULA_NODES,
@@ -143,7 +143,6 @@ __all__ = [
     "REGISTER_LIMIT",
     "VIDEAU_CONSTANTS",
     "Instruction",
-    "LinearGP",
     "LinearGPSpec",
     "OpSpec",
     "Program",

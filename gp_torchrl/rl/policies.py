@@ -175,7 +175,7 @@ def policy_from_entry(
     Raises ValueError (one line) for an unknown or unsuitable env, a malformed entry, an unknown
     token or primitive, or an entry whose inputs or outputs do not fit the env.
     """
-    from gp_torchrl.run.experiment import probe_env  # (experiment imports much; only needed here)
+    from gp_torchrl.rl.env_config import probe_env
 
     _check_entry(entry)
     n_inputs, n_actions = probe_env(env_id)

@@ -47,7 +47,7 @@ from torchrl.objectives.value import GAE
 from gp_torchrl.rl.actors import make_policy_actor
 from gp_torchrl.rl.assessment import assess
 from gp_torchrl.rl.envs import make_lanes, reseed
-from gp_torchrl.trees.export import atomic_write_bytes
+from gp_torchrl.run.files import atomic_write_bytes
 
 __all__ = [
     "TEACHER_FILES",
@@ -416,6 +416,6 @@ def _train_dqn(network: nn.Module, settings, run: TeacherRun, checkpoint) -> int
 def teacher_seed(run_seed: int) -> int:
     """The base env seed of the teacher of run ``run_seed``: disjoint from the run's training,
     assessment and final calls (:class:`~gp_torchrl.algorithms.algorithm.RunContext`)."""
-    from gp_torchrl.algorithms.algorithm import SEED_CALLS
+    from gp_torchrl.rl.env_config import SEED_CALLS
 
     return (2 * run_seed + 1) * SEED_CALLS + SEED_CALLS // 2

@@ -12,19 +12,28 @@ read with the same checks, without the hash.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import hashlib
 import json
 import math
 import random
+from pathlib import Path
 from typing import Any
 
 import torch
+from omegaconf import DictConfig, OmegaConf
 
-from gp_torchrl.algorithms.algorithm import SEED_CALLS
-from gp_torchrl.trees.export import finite_or_null
+from gp_torchrl.algorithms import ALGORITHMS
+from gp_torchrl.algorithms.algorithm import Algorithm
+from gp_torchrl.algorithms.constant_search import ConstantSearchSettings
+from gp_torchrl.rl.env_config import SEED_CALLS
+from gp_torchrl.run.config import ConfigError
+from gp_torchrl.run.files import finite_or_null
 
-__all__ = ["CHECKPOINT_VERSION", "CheckpointError", "check_fields", "content_hash", "dumps",
-           "parse", "verify_hash"]
+__all__ = ["CHECKPOINT_VERSION", "CheckpointError", "accept_checkpoint", "check_fields",
+           "content_hash", "dumps", "parse", "random_states", "read_checkpoint", "run_config",
+           "set_random_states", "verify_hash"]
 
 CHECKPOINT_VERSION = 2
 VERSIONS = (1, 2)  # 1: before the content hash
@@ -225,3 +234,173 @@ def check_fields(data: dict, *, mu: int, state_keys: tuple[str, ...],
     _list(data["population"], "population", mu)
     for i, state in enumerate(data["population"]):
         _individual(state, f"population[{i}]", state_keys, state_required)
+
+
+# --- compatibility: which checkpoint belongs to which config -------------------------------------
+# keys that do not change what the generations compute: a finished run resumed with other values
+# only redoes its final outputs (e.g. another final pick or more final episodes)
+_NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo.final_pick",
+                    "algo.final_pick_share", "algo.final_pick_min_episodes", "final_prune",
+                    "final_validation", "final_search",
+                    "env.workers")  # (every W gives the same lanes: a run resumes on any W)
+
+
+# the constant search's keys added after the search itself
+_SEARCH_KEYS_ADDED_LATER = ("insert_rate", "shrink_rate", "mutants", "ties", "max_complexity",
+                            "insert_grid")
+
+
+# keys added to the config after runs were made, each with the value under which the code
+# computes what it computed before the key existed: a checkpoint written before the key (so
+# without it) resumes under that value, and only under that value
+_ADDED_LATER = {
+    "algo.dqn.train_freq": 1,
+    "evolution.distinct_objectives": False,
+    # (before the whole search: the searches of older checkpoints lack these six)
+    "algo.constant_search.insert_rate": 0.0,
+    "algo.constant_search.shrink_rate": 0.0,
+    "algo.constant_search.mutants": 1,
+    "algo.constant_search.ties": "accept",
+    "algo.constant_search.max_complexity": None,
+    "algo.constant_search.insert_grid": 0,
+    "algo.constant_search": {key: value for key, value in  # top 0: off
+                             dataclasses.asdict(ConstantSearchSettings()).items()
+                             if key not in _SEARCH_KEYS_ADDED_LATER},
+}
+
+
+# the budgets: a run may resume under other values of these when they would have let it reach
+# the checkpoint's generation (e.g. a finished run extended by more generations or frames): the
+# generations it runs then are those of an uninterrupted run of the new budget
+_BUDGETS = ("evolution.generations", "evolution.max_episodes", "evolution.max_frames")
+
+
+def _without_nulls(node):
+    """``node`` without its None-valued keys (an optional key added to the config later, left at
+    None, does not make an older checkpoint another config's)."""
+    if isinstance(node, dict):
+        return {k: _without_nulls(v) for k, v in node.items() if v is not None}
+    return node
+
+
+def run_config(cfg: DictConfig | dict, *, budgets: bool = True) -> dict:
+    """The part of a config that decides what the generations compute (without the budgets
+    unless ``budgets``)."""
+    config = copy.deepcopy(cfg) if isinstance(cfg, dict) else OmegaConf.to_container(
+        cfg, resolve=True)
+    for key in _NOT_GENERATIONS + (() if budgets else _BUDGETS):
+        node, last = _parent(config, key)
+        node.pop(last, None)
+    algo = ALGORITHMS.get(config.get("algo", {}).get("name"))
+    schema = None if algo is None else algo.schema
+    for cls in ALGORITHMS.values():  # groups of other algorithms only (checkpoints of the
+        for name in cls.schema.top_groups:  # baselines held buffer and target)
+            if schema is not None and name not in schema.top_groups:
+                config.pop(name, None)
+    for key, neutral in _ADDED_LATER.items():
+        node, last = _parent(config, key)
+        if last in node and node[last] == neutral:
+            del node[last]
+    return _without_nulls(config)
+
+
+def _parent(config: dict, key: str) -> tuple[dict, str]:
+    """The dict that holds dotted ``key`` in ``config`` (an empty one where a part is missing),
+    and the key's last part."""
+    *path, last = key.split(".")
+    node = config
+    for part in path:
+        node = node.get(part, {})
+    return node, last
+
+
+def random_states() -> dict:
+    # (nothing here draws from numpy's global generator: gymnasium lanes have their own)
+    version, state, gauss = random.getstate()
+    return {"python": [version, list(state), gauss], "torch": torch.get_rng_state().tolist()}
+
+
+def set_random_states(states: dict) -> None:
+    version, state, gauss = states["python"]
+    random.setstate((version, tuple(state), gauss))
+    torch.set_rng_state(torch.tensor(states["torch"], dtype=torch.uint8))
+
+
+def read_checkpoint(path: Path, cfg: DictConfig) -> dict | None:
+    """The checkpoint in ``path``, its fields checked (gp_torchrl/run/checkpoint.py) and its run
+    that of ``cfg`` within its budgets; None when there is none; else a ConfigError."""
+    if not path.exists():
+        return None
+    algorithm = ALGORITHMS[cfg.algo.name]
+    try:
+        checkpoint = parse(path.read_text(encoding="utf-8"))
+        check_fields(checkpoint, mu=cfg.evolution.mu, state_keys=algorithm.state_keys,
+                     state_required=algorithm.state_required)
+    except (CheckpointError, UnicodeDecodeError) as error:
+        raise ConfigError(
+            f"{path} is not a readable checkpoint ({error}); remove it or set resume=false"
+        ) from None
+    try:
+        same = run_config(checkpoint["config"], budgets=False) == run_config(cfg,
+                                                                               budgets=False)
+    except (AttributeError, TypeError, KeyError):  # (a config field of another shape)
+        same = False
+    if not same:
+        raise ConfigError(
+            f"{path.parent} holds a run of another config; use another run folder "
+            f"(hydra.run.dir=...) or resume=false to overwrite it"
+        )
+    past = past_budget(checkpoint, cfg)
+    if past:
+        raise ConfigError(
+            f"{path.parent} holds a run past this config's budget ({past}); use another run "
+            f"folder (hydra.run.dir=...) or resume=false to overwrite it"
+        )
+    return checkpoint
+
+
+def accept_checkpoint(path: Path, checkpoint: dict, algorithm: Algorithm) -> list:
+    """The population of a checkpoint :func:`read_checkpoint` read, parsed and fitted to
+    ``algorithm``'s run, the algorithm's own state taken back, the content hash verified: all
+    before anything of the run folder is touched (else a ConfigError)."""
+    population = []
+    for i, state in enumerate(checkpoint["population"]):
+        try:  # parsed with the project's own parsers, never evaluated
+            ind = algorithm.load(state)
+            algorithm.check_loaded(ind)
+        except (ValueError, KeyError, TypeError, IndexError) as error:
+            raise ConfigError(
+                f"{path} holds an unreadable population (population[{i}]: {error}); remove it "
+                f"or set resume=false"
+            ) from None
+        population.append(ind)
+    if checkpoint.get("algorithm") is not None:
+        try:
+            algorithm.restore_state(checkpoint["algorithm"], path.parent)
+        except (ValueError, KeyError, TypeError, OSError) as error:
+            raise ConfigError(f"{path} holds an unreadable algorithm state ({error}); remove "
+                              f"it or set resume=false") from None
+    try:
+        verify_hash(checkpoint)
+    except CheckpointError as error:
+        raise ConfigError(f"{path} is not a readable checkpoint ({error}); remove it or set "
+                          f"resume=false") from None
+    return population
+
+
+def past_budget(checkpoint: dict, cfg: DictConfig) -> str | None:
+    """Why ``cfg``'s budgets would not have let a run start the checkpoint's generation (None
+    when they would). Frames are checked on the totals before that generation (in checkpoints
+    since ``max_frames``; else on the totals after it, which is stricter)."""
+    evo, generation = cfg.evolution, checkpoint["generation"]
+    totals = checkpoint["totals"]
+    before = checkpoint.get("totals_before", totals)
+    if generation > evo.generations:
+        return f"generation {generation} > evolution.generations={evo.generations}"
+    max_episodes, max_frames = evo.get("max_episodes"), evo.get("max_frames")
+    if max_episodes is not None and totals["episodes"] > max_episodes:
+        return f"{totals['episodes']} episodes > evolution.max_episodes={max_episodes}"
+    if max_frames is not None and before["frames"] >= max_frames:
+        return (f"{before['frames']} frames before generation {generation} >= "
+                f"evolution.max_frames={max_frames}")
+    return None

@@ -15,45 +15,52 @@ and a call counter before every call, so the resumed run ends exactly as an unin
 from __future__ import annotations
 
 import contextlib
-import copy
 import csv
-import dataclasses
 import fcntl
 import os
 import random
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
-from deap import tools
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torchrl.record.loggers import get_logger
 
-from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN, Algorithm, RunContext
-from gp_torchrl.algorithms.distill import Distill
-from gp_torchrl.algorithms.gpdqn import GPDQN
-from gp_torchrl.algorithms.treegp import TreeGP
-from gp_torchrl.linear import LinearGP
-from gp_torchrl.rl.assessment import assess
-from gp_torchrl.rl.envs import make_lanes, reseed
+from gp_torchrl.algorithms import ALGORITHMS
+from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN, EvolutionConfig, RunContext
+from gp_torchrl.rl.env_config import EnvConfig, probe_env
 from gp_torchrl.rl.teacher import TeacherError
-from gp_torchrl.run.checkpoint import CHECKPOINT_VERSION, CheckpointError, check_fields, verify_hash
-from gp_torchrl.run.checkpoint import dumps as dump_checkpoint
-from gp_torchrl.run.checkpoint import parse as parse_checkpoint
-from gp_torchrl.run.config import (
-    ALGORITHM_SCHEMAS,
-    ConfigError,
-    ConstantSearchSettings,
-    FinalSearchConfig,
-    check_config,
-    from_node,
+from gp_torchrl.run.checkpoint import (
+    CHECKPOINT_VERSION,
+    accept_checkpoint,
+    random_states,
+    read_checkpoint,
+    run_config,
+    set_random_states,
 )
-from gp_torchrl.trees.export import atomic_write_bytes, save_individuals
+from gp_torchrl.run.checkpoint import dumps as dump_checkpoint
+from gp_torchrl.run.config import (
+    SEED_LIMIT,
+    ConfigError,
+    Schema,
+    all_rows,
+    check_config,
+    group,
+    key,
+    markdown_table,
+)
+from gp_torchrl.run.files import atomic_write_bytes
+from gp_torchrl.run.final import (
+    FinalPruneConfig,
+    FinalSearchConfig,
+    FinalValidationConfig,
+    final_outputs,
+)
 
-__all__ = ["ConfigError", "STATS_COLUMNS", "run"]
+__all__ = ["ConfigError", "RunConfig", "STATS_COLUMNS", "run", "validate"]
 
 STATS_COLUMNS = (
     "generation",
@@ -68,38 +75,50 @@ STATS_COLUMNS = (
 )
 
 
+# --- the top level of the config -------------------------------------------------------------
+@dataclass
+class RunConfig(Schema):
+    """The top level (conf/config.yaml). ``algo`` is checked against the schema of the algorithm
+    it names (``gp_torchrl.algorithms.ALGORITHMS``), and the top-level groups that schema names
+    in ``top_groups`` (e.g. buffer, target)."""
+
+    seed: int = key(0, "seed of random, torch and the env lanes", "int", low=0,
+                    high=SEED_LIMIT, high_open=True)
+    device: str = key("cpu", "torch device of the trees: cpu, cuda or cuda:N (a GPU that this "
+                      "machine has)", "str")
+    final_eval_episodes: int = key(100, "best.json re-measured on this many fresh episodes",
+                                   "int", low=0)
+    threads: int = key(1, "torch.set_num_threads", "int", low=1)
+    progress: bool = key(True, "a progress bar per run", "bool")
+    logger: str | None = key("csv", "torchrl logger: csv, tensorboard, wandb or '' (none)",
+                             "str", choices=("csv", "tensorboard", "wandb", ""), null=True)
+    resume: bool = key(True, "go on from checkpoint.json of the same config", "bool")
+    env: EnvConfig = group(EnvConfig, "the environment (conf/env/)")
+    evolution: EvolutionConfig = group(EvolutionConfig, "the population loop")
+    final_prune: FinalPruneConfig | None = group(FinalPruneConfig, "best.json's pick pruned",
+                                                 null=True)
+    final_validation: FinalValidationConfig | None = group(
+        FinalValidationConfig, "best.json's pick validated", null=True)
+    final_search: FinalSearchConfig | None = group(
+        FinalSearchConfig, "the final candidates' constants searched", null=True)
+
+
+def config_rows() -> dict[str, dict]:
+    """Every key of the run config, with every algorithm's (``run.config.all_rows``)."""
+    return all_rows(RunConfig, ALGORITHMS)
+
+
+def config_table() -> str:
+    """docs/configuration.md's table of every key (a test keeps the doc current)."""
+    return markdown_table(config_rows())
+
+
 # --- validation ---------------------------------------------------------------------------------
-def probe_env(env_id: str) -> tuple[int, int]:
-    """(observation features, discrete actions) of a Gymnasium id, or a ConfigError.
-
-    Every algorithm here picks among discrete actions (GP-DQN: argmax of the Q-trees; the
-    baselines: a bool tree or argmax), so a continuous action space is refused."""
-    try:
-        env = gym.make(env_id)
-    except Exception as error:  # gymnasium raises several kinds for unknown ids
-        raise ConfigError(f"unknown environment {env_id!r}: {error}".splitlines()[0]) from None
-    try:
-        obs, act = env.observation_space, env.action_space
-        if not isinstance(act, gym.spaces.Discrete):
-            raise ConfigError(
-                f"{env_id} has a {type(act).__name__} action space; gp_torchrl needs a Discrete "
-                f"one"
-            )
-        if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
-            raise ConfigError(f"{env_id} has the observation space {obs}; a flat Box is needed")
-        return int(obs.shape[0]), int(act.n)
-    finally:
-        env.close()
-
-
 def validate(cfg: DictConfig) -> None:
     """Check the whole config against the schema (gp_torchrl/run/config.py: every key's type and
     bounds, unknown keys, the device), the episode budget and the env, before any work
     (ConfigError, one line)."""
-    check_config(cfg)
-    if set(ALGORITHMS) != set(ALGORITHM_SCHEMAS):  # (an algorithm registered in one only)
-        raise ConfigError(f"algorithms {sorted(ALGORITHMS)} and their config schemas "
-                          f"{sorted(ALGORITHM_SCHEMAS)} differ")
+    check_config(cfg, RunConfig, ALGORITHMS)
     _check_episode_budget(cfg)
     try:
         probe_env(cfg.env.id)
@@ -210,179 +229,7 @@ def make_logger(cfg: DictConfig, out_dir: Path):
     return get_logger(cfg.logger, logger_name=str(out_dir), experiment_name="logs")
 
 
-# --- checkpoint -----------------------------------------------------------------------------------
-# keys that do not change what the generations compute: a finished run resumed with other values
-# only redoes its final outputs (e.g. another final pick or more final episodes)
-_NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo.final_pick",
-                    "algo.final_pick_share", "algo.final_pick_min_episodes", "final_prune",
-                    "final_validation", "final_search",
-                    "env.workers")  # (every W gives the same lanes: a run resumes on any W)
-
-
-# the constant search's keys added after the search itself
-_SEARCH_KEYS_ADDED_LATER = ("insert_rate", "shrink_rate", "mutants", "ties", "max_complexity",
-                            "insert_grid")
-
-
-# keys added to the config after runs were made, each with the value under which the code
-# computes what it computed before the key existed: a checkpoint written before the key (so
-# without it) resumes under that value, and only under that value
-_ADDED_LATER = {
-    "algo.dqn.train_freq": 1,
-    "evolution.distinct_objectives": False,
-    # (before the whole search: the searches of older checkpoints lack these six)
-    "algo.constant_search.insert_rate": 0.0,
-    "algo.constant_search.shrink_rate": 0.0,
-    "algo.constant_search.mutants": 1,
-    "algo.constant_search.ties": "accept",
-    "algo.constant_search.max_complexity": None,
-    "algo.constant_search.insert_grid": 0,
-    "algo.constant_search": {key: value for key, value in  # top 0: off
-                             dataclasses.asdict(ConstantSearchSettings()).items()
-                             if key not in _SEARCH_KEYS_ADDED_LATER},
-}
-
-
-# the budgets: a run may resume under other values of these when they would have let it reach
-# the checkpoint's generation (e.g. a finished run extended by more generations or frames): the
-# generations it runs then are those of an uninterrupted run of the new budget
-_BUDGETS = ("evolution.generations", "evolution.max_episodes", "evolution.max_frames")
-
-
-def _without_nulls(node):
-    """``node`` without its None-valued keys (an optional key added to the config later, left at
-    None, does not make an older checkpoint another config's)."""
-    if isinstance(node, dict):
-        return {k: _without_nulls(v) for k, v in node.items() if v is not None}
-    return node
-
-
-def _run_config(cfg: DictConfig | dict, *, budgets: bool = True) -> dict:
-    """The part of a config that decides what the generations compute (without the budgets
-    unless ``budgets``)."""
-    config = copy.deepcopy(cfg) if isinstance(cfg, dict) else OmegaConf.to_container(
-        cfg, resolve=True)
-    for key in _NOT_GENERATIONS + (() if budgets else _BUDGETS):
-        node, last = _parent(config, key)
-        node.pop(last, None)
-    schema = ALGORITHM_SCHEMAS.get(config.get("algo", {}).get("name"))
-    for schema_ in ALGORITHM_SCHEMAS.values():  # groups of other algorithms only (checkpoints
-        for name in schema_.top_groups:          # of the baselines held buffer and target)
-            if schema is not None and name not in schema.top_groups:
-                config.pop(name, None)
-    for key, neutral in _ADDED_LATER.items():
-        node, last = _parent(config, key)
-        if last in node and node[last] == neutral:
-            del node[last]
-    return _without_nulls(config)
-
-
-def _parent(config: dict, key: str) -> tuple[dict, str]:
-    """The dict that holds dotted ``key`` in ``config`` (an empty one where a part is missing),
-    and the key's last part."""
-    *path, last = key.split(".")
-    node = config
-    for part in path:
-        node = node.get(part, {})
-    return node, last
-
-
-def _random_states() -> dict:
-    # (nothing here draws from numpy's global generator: gymnasium lanes have their own)
-    version, state, gauss = random.getstate()
-    return {"python": [version, list(state), gauss], "torch": torch.get_rng_state().tolist()}
-
-
-def _set_random_states(states: dict) -> None:
-    version, state, gauss = states["python"]
-    random.setstate((version, tuple(state), gauss))
-    torch.set_rng_state(torch.tensor(states["torch"], dtype=torch.uint8))
-
-
-def _read_checkpoint(path: Path, cfg: DictConfig) -> dict | None:
-    """The checkpoint in ``path``, its fields checked (gp_torchrl/run/checkpoint.py) and its run
-    that of ``cfg`` within its budgets; None when there is none; else a ConfigError."""
-    if not path.exists():
-        return None
-    algorithm = ALGORITHMS[cfg.algo.name]
-    try:
-        checkpoint = parse_checkpoint(path.read_text(encoding="utf-8"))
-        check_fields(checkpoint, mu=cfg.evolution.mu, state_keys=algorithm.state_keys,
-                     state_required=algorithm.state_required)
-    except (CheckpointError, UnicodeDecodeError) as error:
-        raise ConfigError(
-            f"{path} is not a readable checkpoint ({error}); remove it or set resume=false"
-        ) from None
-    try:
-        same = _run_config(checkpoint["config"], budgets=False) == _run_config(cfg,
-                                                                               budgets=False)
-    except (AttributeError, TypeError, KeyError):  # (a config field of another shape)
-        same = False
-    if not same:
-        raise ConfigError(
-            f"{path.parent} holds a run of another config; use another run folder "
-            f"(hydra.run.dir=...) or resume=false to overwrite it"
-        )
-    past = _past_budget(checkpoint, cfg)
-    if past:
-        raise ConfigError(
-            f"{path.parent} holds a run past this config's budget ({past}); use another run "
-            f"folder (hydra.run.dir=...) or resume=false to overwrite it"
-        )
-    return checkpoint
-
-
-def _accept_checkpoint(path: Path, checkpoint: dict, algorithm: Algorithm) -> list:
-    """The population of a checkpoint :func:`_read_checkpoint` read, parsed and fitted to
-    ``algorithm``'s run, the algorithm's own state taken back, the content hash verified: all
-    before anything of the run folder is touched (else a ConfigError)."""
-    population = []
-    for i, state in enumerate(checkpoint["population"]):
-        try:  # parsed with the project's own parsers, never evaluated
-            ind = algorithm.load(state)
-            algorithm.check_loaded(ind)
-        except (ValueError, KeyError, TypeError, IndexError) as error:
-            raise ConfigError(
-                f"{path} holds an unreadable population (population[{i}]: {error}); remove it "
-                f"or set resume=false"
-            ) from None
-        population.append(ind)
-    if checkpoint.get("algorithm") is not None:
-        try:
-            algorithm.restore_state(checkpoint["algorithm"], path.parent)
-        except (ValueError, KeyError, TypeError, OSError) as error:
-            raise ConfigError(f"{path} holds an unreadable algorithm state ({error}); remove "
-                              f"it or set resume=false") from None
-    try:
-        verify_hash(checkpoint)
-    except CheckpointError as error:
-        raise ConfigError(f"{path} is not a readable checkpoint ({error}); remove it or set "
-                          f"resume=false") from None
-    return population
-
-
-def _past_budget(checkpoint: dict, cfg: DictConfig) -> str | None:
-    """Why ``cfg``'s budgets would not have let a run start the checkpoint's generation (None
-    when they would). Frames are checked on the totals before that generation (in checkpoints
-    since ``max_frames``; else on the totals after it, which is stricter)."""
-    evo, generation = cfg.evolution, checkpoint["generation"]
-    totals = checkpoint["totals"]
-    before = checkpoint.get("totals_before", totals)
-    if generation > evo.generations:
-        return f"generation {generation} > evolution.generations={evo.generations}"
-    max_episodes, max_frames = evo.get("max_episodes"), evo.get("max_frames")
-    if max_episodes is not None and totals["episodes"] > max_episodes:
-        return f"{totals['episodes']} episodes > evolution.max_episodes={max_episodes}"
-    if max_frames is not None and before["frames"] >= max_frames:
-        return (f"{before['frames']} frames before generation {generation} >= "
-                f"evolution.max_frames={max_frames}")
-    return None
-
-
 # --- the run --------------------------------------------------------------------------------------
-ALGORITHMS: dict[str, type[Algorithm]] = {"gpdqn": GPDQN, "treegp": TreeGP, "lineargp": LinearGP,
-                                          "distill": Distill}
-
 
 def _log_row(generation: int, population: list, totals: dict, wall_s: float) -> dict:
     best = max(population, key=lambda ind: (ind.fitness.values[0], -ind.fitness.values[1]))
@@ -399,91 +246,6 @@ def _log_row(generation: int, population: list, totals: dict, wall_s: float) -> 
         "diverged": totals["diverged"],
         "wall_s": round(wall_s, 3),
     }
-
-
-def _final_outputs(cfg: DictConfig, algorithm: Algorithm, population: list, out_dir: Path):
-    """``pareto.json`` (the non-dominated set, each individual once) and ``best.json`` (the
-    recommended individual, checked against the next fittest with ``final_validation`` if on,
-    their constants searched first with ``final_search`` if on, pruned with ``final_prune`` if
-    on, re-measured on ``final_eval_episodes`` fresh episodes; the episodes, frames and time of
-    a search, a validation and a pruning are in their ``searched``, ``validated`` and ``pruned``
-    records, not in ``stats.csv``)."""
-    front = tools.sortNondominated(population, len(population), first_front_only=True)[0]
-    front = sorted(front, key=lambda ind: (-ind.fitness.values[0], ind.fitness.values[1]))
-    unique = {}
-    for ind in front:  # copies of one individual (reproduction) are listed once
-        if ind.fitness.values[0] > DIVERGED_RETURN:
-            unique.setdefault(algorithm.key(ind), ind)
-    save_individuals(out_dir / "pareto.json", [algorithm.entry(ind) for ind in unique.values()])
-    best = algorithm.recommend(population)
-    validated = searched = None
-    validation = cfg.get("final_validation")
-    validating = validation is not None and validation.candidates > 1
-    candidates = [best]
-    if validating:
-        candidates = algorithm.final_candidates(population, best, validation.candidates,
-                                                validation.pool)
-    search = cfg.get("final_search")
-    if search is not None and search.top > 0:
-        before, start = dict(algorithm.ctx.totals), time.perf_counter()
-        complexities = [int(algorithm.genome.complexity(ind)) for ind in candidates]
-        candidates, changed = algorithm.search_final(
-            candidates, from_node(FinalSearchConfig, search, "final_search"))
-        best = candidates[0]
-        searched = {
-            "searched": min(search.top, len(candidates)), "changed": changed,
-            "complexities_before": complexities,
-            "complexities": [int(algorithm.genome.complexity(ind)) for ind in candidates],
-            "episodes": algorithm.ctx.totals["episodes"] - before["episodes"],
-            "frames": algorithm.ctx.totals["frames"] - before["frames"],
-            "wall_s": round(time.perf_counter() - start, 3),
-        }
-    if validating:
-        before, start = dict(algorithm.ctx.totals), time.perf_counter()
-        rank, mean, means = 0, None, []  # a pick alone is not run
-        if len(candidates) > 1:
-            best, rank, mean, means = algorithm.validate(candidates, validation.episodes,
-                                                         validation.tolerance,
-                                                         validation.min_return)
-        validated = {
-            "candidates": len(candidates), "rank": rank, "return_mean": mean,
-            "means": means, "complexities": [int(ind.fitness.values[1]) for ind in candidates],
-            "episodes": algorithm.ctx.totals["episodes"] - before["episodes"],
-            "frames": algorithm.ctx.totals["frames"] - before["frames"],
-            "wall_s": round(time.perf_counter() - start, 3),
-        }
-    extra = {"fitness_return_mean": best.fitness.values[0]}
-    if searched is not None:
-        extra["searched"] = searched
-    if validated is not None:
-        extra["validated"] = validated
-    prune = cfg.get("final_prune")
-    if prune is not None and prune.episodes > 0:
-        before, start = dict(algorithm.ctx.totals), time.perf_counter()
-        complexity = best.complexity
-        best, steps = algorithm.prune(best, prune.episodes, prune.max_steps)
-        extra["pruned"] = {
-            "from_complexity": int(complexity), "steps": steps,
-            "episodes": algorithm.ctx.totals["episodes"] - before["episodes"],
-            "frames": algorithm.ctx.totals["frames"] - before["frames"],
-            "wall_s": round(time.perf_counter() - start, 3),
-        }
-    entry = algorithm.entry(best, **extra)
-    if cfg.final_eval_episodes > 0:
-        lanes = min(cfg.final_eval_episodes, 50)
-        env = make_lanes(cfg.env.id, 1, lanes, seed=0, max_episode_steps=cfg.env.max_episode_steps)
-        reseed(env, algorithm.ctx.final_seed())  # seeds disjoint from every training call
-        recorder = algorithm.final_recorder()
-        result = assess(env, algorithm.policy([best]), cfg.final_eval_episodes, observe=recorder)
-        env.close()
-        returns = result.returns[0].tolist()
-        entry.update(return_mean=float(np.mean(returns)), return_std=float(np.std(returns)),
-                     episodes=len(returns))
-        entry.update(algorithm.final_report(best, recorder))
-    else:
-        entry.update(algorithm.final_report(best, None))
-    save_individuals(out_dir / "best.json", entry)
-    return entry
 
 
 def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) -> dict:
@@ -503,12 +265,12 @@ def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None) -> dict:
     torch.manual_seed(cfg.seed)
 
     ctx = RunContext(cfg, *probe_env(cfg.env.id), out_dir=out_dir)
-    checkpoint = _read_checkpoint(checkpoint_path, cfg) if cfg.get("resume", True) else None
+    checkpoint = read_checkpoint(checkpoint_path, cfg) if cfg.get("resume", True) else None
     try:  # (distill: its teacher, loaded from the run folder or trained and saved there)
         algorithm = ALGORITHMS[cfg.algo.name](cfg, ctx)
     except TeacherError as error:  # (a teacher below its target, or unreadable)
         raise ConfigError(str(error)) from None
-    loaded = None if checkpoint is None else _accept_checkpoint(checkpoint_path, checkpoint,
+    loaded = None if checkpoint is None else accept_checkpoint(checkpoint_path, checkpoint,
                                                                 algorithm)
     # the checkpoint is accepted (or there is none): from here on the run folder is written
     if loaded is None:
@@ -519,7 +281,7 @@ def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None) -> dict:
         first, wall_before = checkpoint["generation"] + 1, checkpoint["wall_s"]
         stats = StatsWriter(out_dir / "stats.csv", keep_until=checkpoint["generation"])
         ctx.totals.update(checkpoint["totals"])
-        _set_random_states(checkpoint["random"])
+        set_random_states(checkpoint["random"])
     logger = make_logger(cfg, out_dir)
     start = time.perf_counter()
     row = None
@@ -540,17 +302,17 @@ def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None) -> dict:
         row = _log_row(generation, population, ctx.totals, wall_s)
         stats.write(row)
         if logger is not None:  # torchrl logger, namespaced, x-axis: cumulative episodes
-            for key in ("best_return", "mean_return", "best_complexity", "frames", "diverged"):
-                logger.log_scalar(f"train/{key}", float(row[key]), step=row["episodes"])
+            for name in ("best_return", "mean_return", "best_complexity", "frames", "diverged"):
+                logger.log_scalar(f"train/{name}", float(row[name]), step=row["episodes"])
             logger.log_scalar("time/wall_s", row["wall_s"], step=row["episodes"])
         checkpoint = {
             "version": CHECKPOINT_VERSION,
-            "config": _run_config(cfg),
+            "config": run_config(cfg),
             "generation": generation,
             "wall_s": wall_s,
             "totals": dict(ctx.totals),
             "totals_before": totals_before,
-            "random": _random_states(),
+            "random": random_states(),
             "population": [algorithm.save(ind) for ind in population],
         }
         state = algorithm.checkpoint_state(out_dir, generation)
@@ -559,6 +321,6 @@ def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None) -> dict:
         _atomic_write_text(checkpoint_path, dump_checkpoint(checkpoint))
         if progress is not None:
             progress(row)
-    best = _final_outputs(cfg, algorithm, population, out_dir)
+    best = final_outputs(cfg, algorithm, population, out_dir)
     ctx.close()
     return {"stats": row, "best": best}

@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from sympy.printing.latex import LatexPrinter  # noqa: E402
 
-from gp_torchrl.trees.export import output_problem  # noqa: E402
+from gp_torchrl.run.files import output_problem  # noqa: E402
 
 __all__ = [
     "BANDS",
@@ -395,7 +395,7 @@ def _finite(value: Any) -> bool:
 
 @functools.cache
 def _probe_env(env_id: str) -> tuple[int, int]:
-    from gp_torchrl.run.experiment import probe_env
+    from gp_torchrl.rl.env_config import probe_env
 
     return probe_env(env_id)
 

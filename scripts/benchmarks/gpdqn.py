@@ -99,7 +99,7 @@ def _gpdqn_case(name: str, args) -> GpdqnCase:
     import gymnasium as gym
     from hydra import compose, initialize_config_dir
 
-    from gp_torchrl.algorithms.gpdqn import dqn_settings
+    from gp_torchrl.algorithms.dqn_training import dqn_settings
     from gp_torchrl.trees.evolution import init_population
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
@@ -149,7 +149,7 @@ def _gpdqn_train(case: GpdqnCase, seed: int):
     """
     import copy
 
-    from gp_torchrl.algorithms.gpdqn import train_population
+    from gp_torchrl.algorithms.dqn_training import train_population
     from gp_torchrl.rl.envs import make_lanes
 
     shape = (1, case.pool) if case.pool else (case.k, case.n)

@@ -52,7 +52,7 @@ def _context(cfg, workers: int):
     from omegaconf import OmegaConf
 
     from gp_torchrl.algorithms.algorithm import RunContext
-    from gp_torchrl.run.experiment import probe_env
+    from gp_torchrl.rl.env_config import probe_env
 
     cfg = OmegaConf.merge(cfg, {"env": {"workers": workers}})
     return cfg, RunContext(cfg, *probe_env(cfg.env.id))
