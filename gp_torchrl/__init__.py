@@ -16,6 +16,7 @@ from gp_torchrl.rl.assessment import Assessment, EpisodeTracker, assess
 from gp_torchrl.rl.envs import lane_seeds, make_lanes
 from gp_torchrl.rl.policies import policy_from_entry
 from gp_torchrl.run.files import save_individuals
+from gp_torchrl.run.hydra_conf import register as _register_configs
 from gp_torchrl.trees.export import (
     TreeParseError,
     formula_strings,
@@ -72,3 +73,5 @@ __all__ = [
 ]
 
 __version__ = "0.1.0"
+
+_register_configs()  # the schema's defaults, the base of conf/'s YAML files (run/hydra_conf.py)

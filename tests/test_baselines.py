@@ -6,7 +6,7 @@ import math
 import random
 
 import pytest
-from conftest import EVALUATE, ROOT, run_script, train
+from conftest import EVALUATE, run_script, train
 
 from gp_torchrl.algorithms.reevaluation import (
     Reevaluation,
@@ -165,15 +165,14 @@ def test_settings_reject_impossible_values():
 # --- Tree GP through the Forest -------------------------------------------------------------------
 def test_tree_gp_bool_policy_tree_drives_cartpole():
     """The classic `3*theta + theta_dot > 0` CartPole policy, as a Tree GP individual."""
-    from omegaconf import OmegaConf
+
+    from conftest import compose_cfg
 
     from gp_torchrl.algorithms.algorithm import RunContext
     from gp_torchrl.algorithms.treegp import TreeGP
     from gp_torchrl.trees.export import parse_tree
 
-    cfg = OmegaConf.load(ROOT / "conf" / "algo" / "treegp.yaml")
-    cfg.merge_with({"env": {"id": "CartPole-v1", "max_episode_steps": 500}, "seed": 0,
-                    "device": "cpu"})
+    cfg = compose_cfg(["algo=treegp", "env=cartpole"])
     ctx = RunContext(cfg, n_inputs=4, n_actions=2)
     algo = TreeGP(cfg, ctx)
     good = Individual([parse_tree("gt(add(mul(x2, 3.0), x3), 0.0)", algo.pset)])
@@ -263,15 +262,14 @@ def test_linear_gp_end_to_end_counts_episodes_and_its_best_json_replays(tmp_path
 
 
 def test_linear_gp_tournament_keeps_the_best_and_never_aliases_survivors():
-    from omegaconf import OmegaConf
+
+    from conftest import compose_cfg
 
     from gp_torchrl.algorithms.algorithm import RunContext
     from gp_torchrl.algorithms.lineargp import LinearGP
     from gp_torchrl.linear import Program
 
-    cfg = OmegaConf.load(ROOT / "conf" / "algo" / "lineargp.yaml")
-    cfg.merge_with({"env": {"id": "CartPole-v1", "max_episode_steps": 50}, "seed": 0,
-                    "device": "cpu"})
+    cfg = compose_cfg(["algo=lineargp", "env=cartpole", "env.max_episode_steps=50"])
     cfg.algo.tournament_size = 4  # a tournament over the whole pool: always its best
     algo = LinearGP(cfg, RunContext(cfg, n_inputs=4, n_actions=2))
     pool = []

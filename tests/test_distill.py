@@ -344,11 +344,12 @@ def test_states_of_a_paused_lane_are_not_recorded():
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["dqn", "ppo"])
 def test_each_teacher_kind_trains_on_torchrl_and_saves_loadably(kind, tmp_path):
+    from conftest import compose_cfg
     from omegaconf import OmegaConf
 
     from gp_torchrl.rl.teacher import train_teacher
 
-    settings = OmegaConf.load(ROOT / "conf" / "teacher" / f"{kind}.yaml")
+    settings = compose_cfg(["algo=distill", f"teacher={kind}", "env=cartpole"]).teacher
     small = {"max_frames": 600, "eval_every": 100 if kind == "dqn" else 1, "eval_episodes": 2,
              "final_episodes": 3, "envs": 4, "steps": 1 if kind == "dqn" else 50}
     if kind == "dqn":

@@ -1,4 +1,5 @@
 # one replay buffer per individual (transitions never mix individuals)
+defaults:
+  - /schema/buffer/default@_here_
+  - _self_
 mode: individual
-capacity: 20000     # transitions per individual
-warmup: 256         # transitions an individual collects before its first update

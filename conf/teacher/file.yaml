@@ -1,4 +1,4 @@
-# a teacher saved by an earlier run: its folder (or its teacher.json)
-kind: file
-path: ???
-target_return: null       # refuse a teacher whose recorded return is below this
+# a teacher saved by an earlier run: teacher.path=<its folder (or its teacher.json)>
+defaults:
+  - /schema/teacher/file@_here_
+  - _self_

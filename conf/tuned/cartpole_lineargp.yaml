@@ -8,6 +8,5 @@ algo:
   init_min_length: 5     # Videau's 2..5 programs shrank to one instruction (~210) under deletion
   init_max_length: 15
   reevaluation:
-    simulation_budget: 5
     budget_schedule: [[10, 10], [20, 20]]
   final_pick: best       # Videau's least-complex pick chose an early x3 > x0 at 128 (seed 0)

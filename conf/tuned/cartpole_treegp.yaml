@@ -6,6 +6,5 @@ evolution:
   generations: 40
 algo:
   reevaluation:
-    simulation_budget: 5
     budget_schedule: [[10, 10], [20, 20]]
   final_pick: best       # Videau's least-complex pick chose an early x3 > x0 at 128 (seed 0)

@@ -10,14 +10,11 @@ evolution:
   height_limit: 5
   complexity_limit: 60
 algo:
-  eval_episodes: 10
-  reassess_episodes: 5
   init: linear
   linear_terms: [0, 4]
   term_mutation_rate: 0.5
   prescreen: 5      # 200 offspring fitted a generation, the 40 agreeing most with the teacher run
 final_validation:  # the pick and 5 more of the Pareto front on 100 paired episodes (~180k frames,
   candidates: 6    # counted); the least complex whose mean solves the task (200, Gymnasium's
-  episodes: 100    # "solved") is the pick: the simplest formula that still lands
-  pool: front
+  pool: front      # "solved") is the pick: the simplest formula that still lands
   min_return: 200.0

@@ -10,9 +10,7 @@ algo:
   init_min_length: 5     # Videau's 2..5 programs shrank to one instruction under deletion
   init_max_length: 15
   reevaluation:
-    simulation_budget: 5
     budget_schedule: [[20, 10], [40, 20]]
   final_pick: best       # Videau's least-complex pick chose an early x3 > x0 at 128 (CartPole)
 final_validation:        # the pick and the next 4 fittest on 100 paired episodes, as distill
   candidates: 5
-  episodes: 100

@@ -9,9 +9,7 @@ evolution:
 algo:
   constant_range: [-2.0, 2.0]  # observations are O(1)
   reevaluation:
-    simulation_budget: 5
     budget_schedule: [[20, 10], [40, 20]]
   final_pick: best             # see conf/tuned/cartpole_treegp.yaml
 final_validation:              # the pick and the next 4 fittest on 100 paired episodes, as distill
   candidates: 5
-  episodes: 100

@@ -13,9 +13,6 @@ evolution:
   height_limit: 5
   complexity_limit: 20
 algo:
-  eval_episodes: 10
-  reassess_episodes: 5
-  init: halfandhalf
   prescreen: 5
   fit:
     weight: gap
@@ -27,7 +24,6 @@ final_search:
   top: 5
   steps: 30
   mutants: 8
-  episodes: 50
   mutation_rate: 0.3
   insert_rate: 0.1
   shrink_rate: 0.1

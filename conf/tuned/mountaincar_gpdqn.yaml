@@ -8,7 +8,6 @@ algo:
   constant_search:           # the 4 fittest get 4 paired (1+4) steps on 50 common start states
     top: 4
     steps: 4
-    episodes: 50
     mutants: 4
     mutation_rate: 0.5       # half of the mutants by the mutation
     insert_rate: 0.3         # of the others 30 % insert a constant term

@@ -9,7 +9,6 @@ algo:
   init_min_length: 5     # Videau's 2..5 programs shrank to one instruction under deletion
   init_max_length: 15
   reevaluation:
-    simulation_budget: 5
     budget_schedule: [[10, 10], [25, 20], [40, 40]]
   final_pick: best       # Videau's least-complex pick chose an early x3 > x0 at 128 (CartPole)
   constant_search:       # without it every seed stopped at "push with the velocity" (-117..-136)
@@ -21,4 +20,3 @@ algo:
     insert_grid: 96      # the position threshold needs c within ~0.05: 96 values over 1..10
 final_validation:        # the pick and the 9 next fittest on 100 paired fresh episodes
   candidates: 10
-  episodes: 100

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -19,25 +20,43 @@ import gymnasium as gym
 
 from gp_torchrl.run.config import ConfigError, Schema, key
 
-__all__ = ["SEED_CALLS", "EnvConfig", "probe_env"]
+__all__ = ["SEED_CALLS", "EnvConfig", "env_folder", "probe_env"]
 
 SEED_CALLS = 10_000_000  # env calls per run seed: training call c uses 2 * seed * SEED_CALLS + c
 
 
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+
+
+def env_folder(name: str | None, env_id: str) -> str:
+    """The env's part of a run folder's name: ``env.name``, or (null) the id made a file name
+    (``my_package:MyEnv-v0`` -> ``my_package_MyEnv-v0``)."""
+    if name:
+        return name
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", env_id)[:64] or "env"
+
+
 @dataclass
 class EnvConfig(Schema):
-    """``env`` (conf/env/<name>.yaml)."""
+    """``env`` (conf/env/<name>.yaml; or any Gymnasium id alone: ``env.id=Pendulum-v1``)."""
 
     section: ClassVar[str] = "env"
-    name: str = key("cartpole", "the conf/env name (run folders, reports)", "str")
-    id: str = key("CartPole-v1", "Gymnasium id (a Discrete action space, a flat Box "
-                  "observation)", "str")
-    max_episode_steps: int | None = key(500, "steps after which an episode is truncated", "int",
-                                        low=1, null=True)
+    name: str | None = key(None, "the run folder's and the reports' name of the env (null: from "
+                           "the id); letters, digits, _ . - only", "str", null=True)
+    id: str = key("CartPole-v1", "Gymnasium id (`module:Id` imports module, which registers "
+                  "it): a flat Box observation, Discrete or bounded Box actions", "str")
+    max_episode_steps: int | None = key(None, "steps after which an episode is truncated (null: "
+                                        "the id's own limit)", "int", low=1, null=True)
     workers: int = key(1, "the lanes of every call in W contiguous shards stepped side by side: "
                        "W - 1 worker processes and the run's own (1: in-process); every W gives "
-                       "the same outputs", "int",
-                       low=1, high=1024)
+                       "the same outputs", "int", low=1, high=1024)
+
+    def check(self) -> None:
+        if self.name is not None and not _NAME.fullmatch(self.name):
+            raise ConfigError(f"env.name must be 1 to 64 letters, digits, '_', '.' or '-' (a "
+                              f"folder name inside outputs/), got {self.name!r}")
+        if not self.id.strip():
+            raise ConfigError("env.id must name a Gymnasium environment, got ''")
 
 
 def probe_env(env_id: str) -> tuple[int, int]:

@@ -237,7 +237,7 @@ def load_run(folder: str | Path) -> Run:
     folder = Path(folder)
     cfg = OmegaConf.load(folder / ".hydra" / "config.yaml")
     env_id = str(OmegaConf.select(cfg, "env.id", default="?"))
-    env_name = str(OmegaConf.select(cfg, "env.name", default=env_id))
+    env_name = str(OmegaConf.select(cfg, "env.name", default=None) or env_id)
     algo = str(OmegaConf.select(cfg, "algo.name", default="?"))
     seed = OmegaConf.select(cfg, "seed", default=None)
     overrides_file = folder / ".hydra" / "overrides.yaml"

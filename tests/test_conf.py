@@ -1,0 +1,124 @@
+"""conf/'s YAML files hold only what differs from the schema: every key a schema key, no value a
+restated default (the default lives once, in the schema; run/hydra_conf.py makes it the base of
+every file).
+
+The files of a group (``conf/<group>/<option>.yaml``) are checked against their node's schema
+defaults; the tuned files (``conf/tuned/<env>_<algo>.yaml``, ``conf/teacher/tuned/``) against
+the config composed without them (a tuned value equal to what the run has anyway says
+nothing).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from conftest import compose_cfg
+from omegaconf import OmegaConf
+
+import gp_torchrl  # noqa: F401  (registers the schema's base configs)
+from gp_torchrl.algorithms import ALGORITHMS
+from gp_torchrl.run.config import defaults
+from gp_torchrl.run.experiment import RunConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "conf"
+MISSING = object()
+
+
+def _leaves(node, prefix=""):
+    if isinstance(node, dict) and (node or not prefix):
+        for k, v in node.items():
+            yield from _leaves(v, f"{prefix}{k}.")
+    else:
+        yield prefix[:-1], node
+
+
+def _get(node, dotted: str):
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return MISSING
+        node = node[part]
+    return node
+
+
+def _values(path: Path) -> tuple[dict, bool]:
+    """A YAML file's values (its defaults list and Hydra's own node aside), and whether it is
+    ``# @package _global_``."""
+    text = path.read_text()
+    node = OmegaConf.to_container(OmegaConf.load(path))
+    node = {k: v for k, v in (node or {}).items() if k not in ("defaults", "hydra")}
+    return node, "@package _global_" in text.splitlines()[0]
+
+
+def _base(path: Path) -> dict:
+    """The defaults a file of ``conf/`` overrides, as a top-level config."""
+    group = path.parent.relative_to(CONF).as_posix()
+    run = defaults(RunConfig)
+    if group == ".":
+        return run
+    if group == "algo":
+        return {**run, "algo": defaults(ALGORITHMS[path.stem].schema)}
+    if group == "env":
+        return run
+    for cls in ALGORITHMS.values():  # a top group of an algorithm (buffer, target, teacher)
+        schema = cls.schema.top_groups.get(group)
+        if schema is None:
+            continue
+        if isinstance(schema, dict):
+            kind = _values(path)[0].get("kind", path.stem)
+            schema = schema[kind]
+        return {group: defaults(schema)}
+    raise AssertionError(f"{path}: no schema for the group {group}")
+
+
+IDENTITY = ("algo.name", "env.id")  # what a file is (its env's id, its algorithm) is always said
+GROUP_FILES = sorted(p for p in CONF.rglob("*.yaml")
+                     if p.parent.name not in ("tuned", "launcher"))
+
+
+@pytest.mark.parametrize("path", GROUP_FILES, ids=lambda p: str(p.relative_to(CONF)))
+def test_every_yaml_value_is_a_schema_key_off_its_default(path):
+    node, global_ = _values(path)
+    group = path.parent.relative_to(CONF).as_posix()
+    if not global_ and group != ".":
+        node = {group: node}
+    base = _base(path)
+    restated, unknown = [], []
+    for dotted, value in _leaves(node):
+        default = _get(base, dotted)
+        if default is MISSING:
+            unknown.append(dotted)
+        elif value == default and dotted not in IDENTITY and not dotted.endswith(".kind"):
+            restated.append(f"{dotted}={value!r}")
+    assert not unknown, f"{path.name}: not schema keys: {unknown}"
+    assert not restated, f"{path.name}: restates the schema's defaults: {restated}"
+
+
+TUNED = sorted((CONF / "tuned").glob("*.yaml"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", TUNED, ids=lambda p: p.stem)
+def test_every_tuned_value_changes_the_config(path):
+    env, algo = path.stem.rsplit("_", 1)
+    with_tuned = OmegaConf.to_container(compose_cfg([f"env={env}", f"algo={algo}"]),
+                                        resolve=True)
+    without = OmegaConf.to_container(compose_cfg([f"env={env}", f"algo={algo}", "~tuned"]),
+                                     resolve=True)
+    node, _ = _values(path)
+    same = [dotted for dotted, value in _leaves(node)
+            if _get(without, dotted) == _get(with_tuned, dotted) == value]
+    unknown = [dotted for dotted, _ in _leaves(node) if _get(with_tuned, dotted) is MISSING]
+    assert not unknown, f"{path.name}: not config keys: {unknown}"
+    assert not same, f"{path.name}: values the config has without the file: {same}"
+
+
+def test_the_composed_config_has_every_schema_key_of_its_algorithm():
+    # the base configs make every key overridable without '+', and .hydra/ records them all
+    for name, cls in ALGORITHMS.items():
+        cfg = OmegaConf.to_container(compose_cfg([f"algo={name}"]), resolve=True)
+        for dotted, _ in _leaves(defaults(cls.schema), "algo."):
+            assert _get(cfg, dotted) is not MISSING, (name, dotted)
+        for dotted, _ in _leaves(defaults(RunConfig)):
+            assert _get(cfg, dotted) is not MISSING, (name, dotted)
