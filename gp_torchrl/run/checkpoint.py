@@ -263,6 +263,20 @@ _ADDED_LATER = {
     "algo.constant_search.ties": "accept",
     "algo.constant_search.max_complexity": None,
     "algo.constant_search.insert_grid": 0,
+    # (composed from the schema's defaults since conf/ holds only what differs: keys the YAML of
+    # some options left out before, at the values the code then used)
+    "buffer.capacity": 20000,
+    "buffer.warmup": 256,
+    "target.interval": 200,
+    "target.tau": 0.01,
+    "algo.mutation.exclusive": False,
+    "algo.mutation.modify_weights": [0.3, 0.3, 0.4],
+    # (distill's keys after its first runs: results/cartpole_distill predates them)
+    "algo.init": "halfandhalf",
+    "algo.linear_terms": [1, 4],
+    "algo.prescreen": 1,
+    "algo.prescreen_states": 4096,
+    "algo.term_mutation_rate": 0.0,
     "algo.constant_search": {key: value for key, value in  # top 0: off
                              dataclasses.asdict(ConstantSearchSettings()).items()
                              if key not in _SEARCH_KEYS_ADDED_LATER},
