@@ -141,7 +141,7 @@ def test_step_mask_pauses_lanes():
 @pytest.mark.parametrize(
     ("env_id", "match"),
     [
-        ("MountainCarContinuous-v0", r"MountainCarContinuous-v0 has the action space Box.*discr"),
+        ("Blackjack-v1", r"Blackjack-v1 has the observation space Tuple.*flat"),
         ("NoSuchEnv-v0", r"unknown Gymnasium environment 'NoSuchEnv-v0'"),
     ],
 )

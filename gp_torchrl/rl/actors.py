@@ -5,7 +5,11 @@
   a ``QValueActor`` usable with ``DQNLoss``, ``EGreedyModule``, ``SoftUpdate``/``HardUpdate`` and
   collectors. The action encoding (one-hot or index) comes from the env's action spec.
 * :func:`make_policy_actor`: a direct policy (Tree GP, Linear GP): argmax over the A outputs,
-  or, for a single bool tree, action 1 where the tree is true; one-hot where the spec is.
+  or, for a single bool tree, action 1 where the tree is true; one-hot where the spec is; for a
+  bounded Box action (continuous control, GPRL), the A outputs clipped to the bounds
+  (:class:`ClipAction`).
+* :func:`make_deterministic_actor`: the clipped outputs as a deterministic actor for a
+  ``Bounded`` action spec (the actor of torchrl's TD3/DDPG scripts).
 * :func:`make_logits_module` / :func:`make_probabilistic_actor`: tree outputs as the logits of a
   categorical policy, for ``ProbabilisticActor`` and PPO/A2C losses.
 
@@ -23,22 +27,26 @@ import numpy as np
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-from torchrl.data import Composite
+from torchrl.data import Bounded, Composite
 from torchrl.modules import ProbabilisticActor, QValueActor
 
 from gp_torchrl.trees.forest import Forest
 
 __all__ = [
     "ArgmaxAction",
+    "ClipAction",
     "IndividualInputs",
     "OneHotAction",
     "action_count",
     "action_encoding",
+    "is_box_spec",
     "leaf_action_spec",
+    "make_deterministic_actor",
     "make_logits_module",
     "make_policy_actor",
     "make_probabilistic_actor",
     "make_q_actor",
+    "spec_bounds",
 ]
 
 _ENCODINGS = ("one_hot", "categorical")
@@ -55,22 +63,47 @@ def leaf_action_spec(env=None, spec=None, action_key="action"):
     return spec
 
 
+def is_box_spec(spec) -> bool:
+    """True for a continuous ``Bounded`` action spec (a bounded Box: continuous control)."""
+    return isinstance(spec, Bounded) and spec.dtype.is_floating_point
+
+
 def action_encoding(spec) -> str:
-    """``"one_hot"`` or ``"categorical"``: how an action spec encodes a discrete action."""
+    """``"one_hot"`` or ``"categorical"``: how an action spec encodes a discrete action;
+    ``"box"`` for a continuous ``Bounded`` spec (float actions, one per dimension)."""
     from torchrl.data import Categorical, OneHot
 
     if isinstance(spec, OneHot):
         return "one_hot"
     if isinstance(spec, Categorical):
         return "categorical"
+    if is_box_spec(spec):
+        return "box"
     raise ValueError(
-        f"a discrete action spec (OneHot or Categorical) is needed, got {type(spec).__name__}"
+        f"a discrete action spec (OneHot or Categorical) or a continuous Bounded one is needed, "
+        f"got {type(spec).__name__}"
     )
 
 
 def action_count(spec) -> int:
-    """The number of discrete actions of an action spec (its ``space.n``)."""
+    """The number of discrete actions of an action spec (its ``space.n``), or, for a
+    continuous ``Bounded`` spec, its number of action dimensions (its last dim)."""
+    if is_box_spec(spec):
+        return int(spec.shape[-1]) if len(spec.shape) else 1
     return int(spec.space.n)
+
+
+def spec_bounds(spec) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``(low, high)`` of a continuous ``Bounded`` action spec, one float per action dimension
+    (a batched spec, e.g. ``[K, N, A]`` lanes, must have the same bounds on every lane)."""
+    if not is_box_spec(spec):
+        raise ValueError(f"a continuous Bounded action spec is needed, got {type(spec).__name__}")
+    n = action_count(spec)
+    low, high = (bound.detach().reshape(-1, n).cpu().double() for bound in
+                 (spec.space.low, spec.space.high))
+    if not (bool((low == low[:1]).all()) and bool((high == high[:1]).all())):
+        raise ValueError("the action spec's bounds differ between its batch entries")
+    return tuple(low[0].tolist()), tuple(high[0].tolist())
 
 
 def _encoding(env, spec, action_space, action_key, *, required: bool) -> tuple[str, object]:
@@ -88,6 +121,11 @@ def _encoding(env, spec, action_space, action_key, *, required: bool) -> tuple[s
             action_space = "categorical"
         return action_space, None
     encoding = action_encoding(spec)
+    if encoding == "box":
+        raise ValueError(
+            "this actor picks among discrete actions, the action spec is a continuous Bounded "
+            "one (a Box): use make_policy_actor or make_deterministic_actor"
+        )
     if action_space is not None and action_space != encoding:
         raise ValueError(f"action_space={action_space!r} but the action spec is {encoding}")
     return encoding, spec
@@ -215,6 +253,72 @@ class OneHotAction(nn.Module):
         return nn.functional.one_hot(self.argmax(outputs), self.n_actions)
 
 
+class ClipAction(nn.Module):
+    """``[..., A]`` outputs -> ``[..., A]`` actions clipped to ``[low, high]`` (one bound per
+    action dimension): GPRL's continuous actions (Videau et al. 2022), the Box analogue of
+    :class:`ArgmaxAction`.
+
+    Huge and infinite outputs give the nearest bound; NaN gives ``high`` (``fmax(fmin(x, high),
+    low)``: every action is within the bounds). Actions are in the bounds' dtype (float32, as a
+    Box action spec's). ``low``/``high`` are buffers (they move with the module);
+    :meth:`numpy` is the same clip on numpy arrays, for the direct assessment loop.
+    """
+
+    def __init__(self, low: Sequence[float], high: Sequence[float]):
+        super().__init__()
+        from gp_torchrl.rl.spaces import action_bounds
+
+        low, high = action_bounds((low, high))
+        self.bounds = (low, high)  # exact (float64) values
+        self.register_buffer("low", torch.tensor(low, dtype=torch.float32))
+        self.register_buffer("high", torch.tensor(high, dtype=torch.float32))
+        self._low_np, self._high_np = self.low.numpy().copy(), self.high.numpy().copy()
+
+    @property
+    def n_actions(self) -> int:
+        """The number of action dimensions."""
+        return len(self.bounds[0])
+
+    def extra_repr(self) -> str:
+        return f"low={list(self.bounds[0])}, high={list(self.bounds[1])}"
+
+    def forward(self, outputs: torch.Tensor) -> torch.Tensor:
+        return torch.fmax(torch.fmin(outputs, self.high), self.low).to(self.low.dtype)
+
+    def numpy(self, outputs: np.ndarray) -> np.ndarray:
+        """:meth:`forward` on a numpy array (the same actions, bit for bit)."""
+        clipped = np.fmax(np.fmin(outputs, self._high_np), self._low_np)
+        return clipped.astype(self._low_np.dtype, copy=False)
+
+
+def _box_bounds(env, spec, action_low, action_high, action_key):
+    """``(low, high)`` of a Box policy (from ``action_low``/``action_high`` or a continuous
+    ``Bounded`` action spec; both: they must agree), or None for a discrete one."""
+    leaf = leaf_action_spec(env, spec, action_key)
+    from_spec = spec_bounds(leaf) if is_box_spec(leaf) else None
+    if (action_low is None) != (action_high is None):
+        raise ValueError("pass both action_low and action_high, or neither")
+    if action_low is None:
+        return from_spec
+    from gp_torchrl.rl.spaces import action_bounds
+
+    given = action_bounds((action_low, action_high))
+    if leaf is not None and from_spec is None:
+        raise ValueError(f"action bounds were given but the action spec is "
+                         f"{type(leaf).__name__}, not a continuous Bounded one")
+    if from_spec is not None and from_spec != given:
+        raise ValueError(f"action bounds {list(given[0])}, {list(given[1])} but the action "
+                         f"spec has {list(from_spec[0])}, {list(from_spec[1])}")
+    return given
+
+
+def _check_box_outputs(module, n_actions: int) -> None:
+    outputs = getattr(module, "n_outputs", None)
+    if outputs is not None and outputs != n_actions:
+        raise ValueError(f"the module has {outputs} outputs, the Box action space "
+                         f"{n_actions} dimensions (one output per dimension)")
+
+
 def make_policy_actor(
     forest: Forest | nn.Module,
     *,
@@ -224,6 +328,8 @@ def make_policy_actor(
     in_key: str = "observation",
     out_key: str = "action",
     output_key: str = "policy_output",
+    action_low: Sequence[float] | None = None,
+    action_high: Sequence[float] | None = None,
 ) -> TensorDictSequential:
     """A direct-policy actor: ``in_key`` -> ``output_key`` (a Forest, or any population module
     mapping ``[K, *batch, n]`` to ``[K, *batch, A]`` such as Linear GP's ``ProgramBatch``) ->
@@ -232,20 +338,61 @@ def make_policy_actor(
 
     For A == 1 the single output is read as a bool (action 1 where true), as Videau's Tree GP
     does for two actions.
+
+    Box actions (continuous control): where the action spec is a continuous ``Bounded`` one, or
+    ``action_low`` and ``action_high`` (one bound per dimension) are given, ``out_key`` is the
+    A outputs clipped to the bounds (:class:`ClipAction`), ``[K, *batch, A]`` float32.
     """
-    encoding, action_spec = _encoding(env, spec, action_space, out_key, required=False)
-    _check_env(forest, env, in_key)
-    _check_outputs(forest, action_spec, n_outputs_of_bool_tree=True)
-    if encoding == "one_hot":
-        n_actions = action_count(action_spec) if action_spec is not None else max(
-            2, forest.n_outputs)
-        choose = OneHotAction(n_actions)
+    bounds = _box_bounds(env, spec, action_low, action_high, out_key)
+    if bounds is not None:
+        if action_space is not None:
+            raise ValueError(f"action_space={action_space!r} is for discrete actions, the "
+                             f"actions here are a Box")
+        _check_env(forest, env, in_key)
+        _check_box_outputs(forest, len(bounds[0]))
+        choose = ClipAction(*bounds)
     else:
-        choose = ArgmaxAction()
+        encoding, action_spec = _encoding(env, spec, action_space, out_key, required=False)
+        _check_env(forest, env, in_key)
+        _check_outputs(forest, action_spec, n_outputs_of_bool_tree=True)
+        if encoding == "one_hot":
+            n_actions = action_count(action_spec) if action_spec is not None else max(
+                2, forest.n_outputs)
+            choose = OneHotAction(n_actions)
+        else:
+            choose = ArgmaxAction()
     return TensorDictSequential(
         TensorDictModule(_reader(forest), in_keys=[in_key], out_keys=[output_key]),
         TensorDictModule(choose, in_keys=[output_key], out_keys=[out_key]),
     )
+
+
+def make_deterministic_actor(
+    forest: Forest | nn.Module,
+    env=None,
+    spec=None,
+    in_keys: str | Sequence = ("observation",),
+    *,
+    action_key: str = "action",
+) -> TensorDictModule:
+    """A deterministic actor for a continuous ``Bounded`` action spec (``env``'s, or ``spec``:
+    the leaf spec or a ``Composite`` holding ``action_key``): ``in_keys`` -> ``action_key``, the
+    module's A outputs clipped to the spec's bounds (:class:`ClipAction`), one module, usable
+    as the actor of torchrl's TD3/DDPG scripts (``TD3Loss(actor_network=...)``, with
+    ``AdditiveGaussianModule`` for exploration). A ``Forest(..., single=True)`` maps ``[*batch,
+    n] -> [*batch, A]``; a population Forest ``[K, *batch, n] -> [K, *batch, A]``. Gradients
+    reach the constants where an output is inside the bounds (a clip's gradient is 0 outside).
+    """
+    leaf = leaf_action_spec(env, spec, action_key)
+    if not is_box_spec(leaf):
+        raise ValueError(f"make_deterministic_actor needs a continuous Bounded action spec, got "
+                         f"{type(leaf).__name__ if leaf is not None else 'none'}")
+    in_keys = _keys(in_keys)
+    low, high = spec_bounds(leaf)
+    _check_env(forest, env, in_keys[0])
+    _check_box_outputs(forest, len(low))
+    return TensorDictModule(nn.Sequential(_reader(forest), ClipAction(low, high)),
+                            in_keys=in_keys, out_keys=[action_key])
 
 
 def make_logits_module(

@@ -58,6 +58,8 @@ from gymnasium.vector.utils import concatenate
 from tensordict import TensorDictBase
 from torchrl.envs import BatchSizeTransform, EnvBase, GymWrapper, TransformedEnv
 
+from gp_torchrl.rl.spaces import EnvSpaces, probe_spaces
+
 __all__ = [
     "LANE_SEED_STRIDE",
     "EnvWorkerError",
@@ -223,27 +225,11 @@ class _LaneBatchSize(BatchSizeTransform):
         return self._lane_batch_size
 
 
-def _check_spaces(env_id: str, max_episode_steps: int | None) -> None:
-    """One-line ``ValueError``: unknown id, non-discrete action space, non-flat observations."""
-    try:
-        probe = gym.make(env_id, max_episode_steps=max_episode_steps)
-    except gym.error.Error as err:
-        message = " ".join(str(err).split())  # one line
-        raise ValueError(f"unknown Gymnasium environment {env_id!r}: {message}") from None
-    action_space, obs_space = probe.action_space, probe.observation_space
-    probe.close()
-    if not isinstance(action_space, gym.spaces.Discrete):
-        raise ValueError(
-            f"{env_id} has the action space {action_space}: only discrete (Discrete) action spaces "
-            f"are supported"
-        )
-    if int(action_space.start) != 0:
-        raise ValueError(f"{env_id}: Discrete action space must start at 0, got {action_space}")
-    if not (isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1):
-        raise ValueError(
-            f"{env_id} has the observation space {obs_space}: only flat Box observations are "
-            f"supported"
-        )
+def _check_spaces(env_id: str, max_episode_steps: int | None) -> EnvSpaces:
+    """:func:`~gp_torchrl.rl.spaces.probe_spaces` (the one place that decides): a one-line
+    ``SpaceError`` (a ``ValueError``) for an unknown id, an action space other than Discrete or
+    a bounded flat Box, a non-flat observation space."""
+    return probe_spaces(env_id, max_episode_steps=max_episode_steps)
 
 
 def make_lanes(
@@ -261,16 +247,20 @@ def make_lanes(
     A ``GymWrapper`` around a gymnasium ``SyncVectorEnv`` of K*N ``gymnasium.make(env_id,
     max_episode_steps=...)`` envs in autoreset mode ``DISABLED`` (see the module docstring),
     reshaped by a ``BatchSizeTransform``. Keys: ``"observation"`` ``[K, N, n]`` float32,
-    ``"action"`` ``[K, N]`` int64 (categorical), ``("next", "reward")`` ``[K, N, 1]``,
-    ``"done"``/``"terminated"``/``"truncated"`` ``[K, N, 1]`` bool. Lane ``(k, j)`` is seeded with
-    ``lane_seeds(seed, K*N)[k * N + j]``; the same seed gives identical trajectories.
+    ``"action"`` ``[K, N]`` int64 (categorical) for a Discrete action space, ``[K, N, A]``
+    float32 for a bounded flat Box of A dimensions (continuous control: the policy clips its
+    actions to the bounds, :class:`~gp_torchrl.rl.actors.ClipAction`), ``("next", "reward")``
+    ``[K, N, 1]``, ``"done"``/``"terminated"``/``"truncated"`` ``[K, N, 1]`` bool. Lane
+    ``(k, j)`` is seeded with ``lane_seeds(seed, K*N)[k * N + j]``; the same seed gives
+    identical trajectories.
 
     ``workers`` (W, ``env.workers``): 1 (default) steps every lane in this process; W > 1 splits
     the lanes into W contiguous shards stepped side by side, W - 1 in worker processes and the
     last in this one (:class:`_ShardedLaneVectorEnv`): the same lanes, seeds and arrays, so the
     same results on every W. Close the env (``env.close()``) to end the workers.
 
-    Raises ``ValueError`` (one line) for an unknown id, a non-discrete action space, a non-flat
+    Raises ``ValueError`` (one line; :class:`~gp_torchrl.rl.spaces.SpaceError` for the env) for
+    an unknown id, an action space other than Discrete or a bounded flat Box, a non-flat
     observation space or impossible sizes.
     """
     if n_individuals < 1 or lanes_per_individual < 1:
@@ -451,7 +441,10 @@ class _ShardedLaneVectorEnv(gym.vector.VectorEnv):
         self.bounds = _shard_bounds(self.num_envs, workers)
         context = mp.get_context("fork")  # (no re-import: the lane factories are inherited)
         space, n = self.single_observation_space, self.num_envs
-        specs = [((n, *space.shape), space.dtype), ((n,), np.int64), ((n,), np.float64),
+        action = self.single_action_space  # (Discrete: int64 indices; Box: [n, A] floats)
+        action_item = ((n,), np.int64) if isinstance(action, gym.spaces.Discrete) else (
+            (n, *action.shape), action.dtype)
+        specs = [((n, *space.shape), space.dtype), action_item, ((n,), np.float64),
                  ((n,), np.bool_), ((n,), np.bool_), ((n,), np.bool_)]
         self._buffers = [(context.RawArray("b", max(1, int(np.prod(shape)) *
                                                     np.dtype(dtype).itemsize)), dtype, shape)

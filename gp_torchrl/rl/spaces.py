@@ -1,0 +1,170 @@
+"""What an env's spaces are, decided in one place: flat observations, and a discrete or a
+bounded flat Box action space.
+
+* :func:`probe_spaces`: ``gym.make`` an id once and describe its spaces as :class:`EnvSpaces`,
+  or refuse it with a one-line :class:`SpaceError` naming the id.
+* :func:`check_spaces`: the same refusals for spaces already at hand (an env, or
+  ``(observation_space, action_space)``).
+* :func:`action_bounds`: validate the ``"action_bounds"`` of a saved entry
+  (``[[low, ...], [high, ...]]``: finite numbers, ``low < high``, one pair per output).
+
+Box actions (continuous control) follow GPRL (Videau et al. 2022): a policy gives one value per
+action dimension, clipped to the bounds (:class:`gp_torchrl.rl.actors.ClipAction`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+__all__ = ["EnvSpaces", "SpaceError", "action_bounds", "check_spaces", "probe_spaces"]
+
+KINDS = ("discrete", "box")
+
+
+class SpaceError(ValueError):
+    """An env whose spaces gp_torchrl cannot use (or an unknown id); the message is one line."""
+
+
+@dataclass(frozen=True)
+class EnvSpaces:
+    """An env's spaces as gp_torchrl uses them.
+
+    Attributes:
+        n_inputs: observation features (a flat Box observation).
+        kind: ``"discrete"`` (a ``Discrete`` action space starting at 0) or ``"box"`` (a bounded
+            1-D ``Box``).
+        n_actions: the number of discrete actions, or the number of action dimensions.
+        low, high: the Box's bounds (one float per dimension); None for discrete.
+    """
+
+    n_inputs: int
+    kind: str
+    n_actions: int
+    low: tuple[float, ...] | None = None
+    high: tuple[float, ...] | None = None
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        if (self.kind == "box") != (self.low is not None and self.high is not None):
+            raise ValueError("low and high are given for a box action space, and only then")
+
+    @property
+    def continuous(self) -> bool:
+        """True for a Box action space."""
+        return self.kind == "box"
+
+    @property
+    def bounds(self) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+        """``(low, high)`` for a Box, None for discrete."""
+        return None if self.low is None else (self.low, self.high)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def check_spaces(env_id: str, observation_space: gym.Space, action_space: gym.Space) -> EnvSpaces:
+    """:class:`EnvSpaces` of these spaces, or :class:`SpaceError` (one line, naming
+    ``env_id``): a non-flat observation space (Dict, Tuple, an image: anything but a 1-D Box),
+    a Discrete action space not starting at 0, a Box action space that is not 1-D or not
+    bounded (an infinite low or high), any other action space (MultiDiscrete, ...)."""
+    obs, act = observation_space, action_space
+    if not (isinstance(obs, gym.spaces.Box) and len(obs.shape) == 1):
+        raise SpaceError(_one_line(
+            f"{env_id} has the observation space {obs}: only flat (1-D) Box observations are "
+            f"supported"))
+    n_inputs = int(obs.shape[0])
+    if isinstance(act, gym.spaces.Discrete):
+        if int(act.start) != 0:
+            raise SpaceError(f"{env_id}: Discrete action space must start at 0, got {act}")
+        return EnvSpaces(n_inputs, "discrete", int(act.n))
+    if isinstance(act, gym.spaces.Box):
+        if len(act.shape) != 1 or act.shape[0] < 1:
+            raise SpaceError(_one_line(
+                f"{env_id} has the action space {act}: a Box action space must be flat (1-D)"))
+        low, high = np.asarray(act.low, np.float64), np.asarray(act.high, np.float64)
+        if not (np.isfinite(low).all() and np.isfinite(high).all()):
+            raise SpaceError(_one_line(
+                f"{env_id} has the action space {act}: a Box action space must be bounded "
+                f"(finite low and high)"))
+        if not (low < high).all():
+            raise SpaceError(_one_line(
+                f"{env_id} has the action space {act}: every low must be below its high"))
+        return EnvSpaces(n_inputs, "box", int(act.shape[0]), tuple(low.tolist()),
+                         tuple(high.tolist()))
+    raise SpaceError(_one_line(
+        f"{env_id} has the action space {act}: only Discrete and bounded flat Box action "
+        f"spaces are supported"))
+
+
+def probe_spaces(env_id: str, *, max_episode_steps: int | None = None) -> EnvSpaces:
+    """``gym.make(env_id)`` once (closed again) and :func:`check_spaces` on its spaces.
+
+    :class:`SpaceError` (one line) for an id gymnasium does not know (the first line of
+    gymnasium's error) or spaces gp_torchrl cannot use."""
+    try:
+        env = gym.make(env_id, max_episode_steps=max_episode_steps)
+    except Exception as error:  # noqa: BLE001 (gymnasium raises several kinds for unknown ids)
+        first = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        raise SpaceError(f"unknown Gymnasium environment {env_id!r}: {first}") from None
+    try:
+        return check_spaces(env_id, env.observation_space, env.action_space)
+    finally:
+        env.close()
+
+
+def _plain(value: Any) -> Any:
+    """An array's (numpy, torch) values as a plain list; anything else as is."""
+    if hasattr(value, "tolist") and not isinstance(value, (list, tuple)):
+        return value.tolist()
+    return value
+
+
+def _bound_list(value: Any, name: str, n_outputs: int | None) -> tuple[float, ...]:
+    value = _plain(value)
+    if not isinstance(value, Sequence) or isinstance(value, (str, bytes)):
+        raise ValueError(f"'action_bounds' {name} must be a list of numbers, got "
+                         f"{type(value).__name__}")
+    out = []
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+            raise ValueError(f"'action_bounds' {name} must hold numbers, got {v!r:.40}")
+        try:
+            f = float(v)
+        except OverflowError:
+            f = math.inf
+        if not math.isfinite(f):
+            raise ValueError(f"'action_bounds' {name} must be finite, got {v!r:.40}")
+        out.append(f)
+    if not out or (n_outputs is not None and len(out) != n_outputs):
+        expected = "at least one" if n_outputs is None else str(n_outputs)
+        raise ValueError(f"'action_bounds' {name} has {len(out)} values, {expected} expected "
+                         f"(one per output)")
+    return tuple(out)
+
+
+def action_bounds(value: Any, n_outputs: int | None = None) -> tuple[tuple[float, ...],
+                                                                     tuple[float, ...]]:
+    """``(low, high)`` float tuples of an ``"action_bounds"`` value ``[[low, ...], [high,
+    ...]]`` (or a ``(low, high)`` pair of sequences or arrays), checked strictly: two lists of
+    finite numbers (not bools) of equal length (``n_outputs``, when given), every low below
+    its high. ValueError (one line) otherwise."""
+    value = _plain(value)
+    if (not isinstance(value, Sequence) or isinstance(value, (str, bytes))
+            or len(value) != 2):
+        raise ValueError(f"'action_bounds' must be [[low, ...], [high, ...]], got "
+                         f"{_one_line(repr(value))[:60]}")
+    low = _bound_list(value[0], "low", n_outputs)
+    high = _bound_list(value[1], "high", len(low))
+    bad = [i for i, (lo, hi) in enumerate(zip(low, high, strict=True)) if not lo < hi]
+    if bad:
+        raise ValueError(f"'action_bounds': low must be below high, not at output {bad[0]} "
+                         f"({low[bad[0]]!r} >= {high[bad[0]]!r})")
+    return low, high
