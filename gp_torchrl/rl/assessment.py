@@ -252,11 +252,13 @@ def assess(
     """Run ``policy`` greedily on ``env`` until each individual has exactly its episodes.
 
     ``env``: batch size ``[K, N]`` (:func:`make_lanes`); it is fully reset first. ``policy``: reads
-    ``"observation"`` ``[K, N, n]``, writes ``"action"`` ``[K, N]``; run under ``torch.no_grad()``
-    and ``ExplorationType.DETERMINISTIC``. ``n_episodes``: an int, or a ``[K]`` tensor of per-
-    individual quotas (e.g. 0 for individuals that need no more episodes). N may be smaller or
-    larger than the quota (see :class:`EpisodeTracker`). ``max_steps`` (optional) guards against
-    envs without a time limit: ``RuntimeError`` if the quotas are not met within that many steps.
+    ``"observation"`` ``[K, N, n]``, writes ``"action"`` ``[K, N]`` (a Box action space: ``[K, N,
+    A]`` floats within the bounds, as :func:`~gp_torchrl.rl.actors.make_policy_actor` clips
+    them); run under ``torch.no_grad()`` and ``ExplorationType.DETERMINISTIC``. ``n_episodes``:
+    an int, or a ``[K]`` tensor of per-individual quotas (e.g. 0 for individuals that need no
+    more episodes). N may be smaller or larger than the quota (see :class:`EpisodeTracker`).
+    ``max_steps`` (optional) guards against envs without a time limit: ``RuntimeError`` if the
+    quotas are not met within that many steps.
 
     ``direct`` (default): on a :func:`make_lanes` env, step its gymnasium vector env directly
     instead of through torchrl's ``step_and_maybe_reset`` (whose per-call overhead dominates
@@ -415,16 +417,18 @@ def episode_quota(n_episodes: int | Tensor, k: int) -> np.ndarray:
 
 
 def _array_chain(policy, n: int):
-    """``[K*N, n]`` float32 numpy observations -> ``[K*N]`` numpy actions, for the policy
-    :func:`~gp_torchrl.rl.actors.make_policy_actor` builds around a module that binds a numpy
-    evaluator (:meth:`Forest.numpy_forward <gp_torchrl.trees.forest.Forest.numpy_forward>`): the
-    same actions as the actor's, without a tensor per call. None for any other policy."""
+    """``[K*N, n]`` float32 numpy observations -> ``[K*N]`` numpy actions (``[K*N, A]`` for a
+    Box policy), for the policy :func:`~gp_torchrl.rl.actors.make_policy_actor` builds around a
+    module that binds a numpy evaluator (:meth:`Forest.numpy_forward
+    <gp_torchrl.trees.forest.Forest.numpy_forward>`): the same actions as the actor's (argmax,
+    or :class:`~gp_torchrl.rl.actors.ClipAction`'s clip), without a tensor per call. None for
+    any other policy."""
     if _tensor_chain(policy) is None:
         return None
-    from gp_torchrl.rl.actors import ArgmaxAction
+    from gp_torchrl.rl.actors import ArgmaxAction, ClipAction
 
     modules = [module.module for module in policy.module]
-    if len(modules) != 2 or type(modules[1]) is not ArgmaxAction:
+    if len(modules) != 2 or type(modules[1]) not in (ArgmaxAction, ClipAction):
         return None
     outputs = modules[0]
     if not hasattr(outputs, "numpy_forward"):
@@ -432,6 +436,14 @@ def _array_chain(policy, n: int):
     forward = outputs.numpy_forward(n)
     if forward is None:
         return None
+    if type(modules[1]) is ClipAction:
+        clip = modules[1].numpy
+
+        def clip_chain(observation: np.ndarray) -> np.ndarray:
+            actions = forward(observation)
+            return clip(actions.reshape(-1, actions.shape[-1]))
+
+        return clip_chain
 
     def chain(observation: np.ndarray) -> np.ndarray:
         return ArgmaxAction.numpy(forward(observation)).reshape(-1)
@@ -457,6 +469,7 @@ def _assess_direct(vec: gym.vector.VectorEnv, policy, accounts: LaneAccounts, k:
     # (a CUDA policy: the CPU lanes' observations go to its device)
     tensor = next(iter([*policy.parameters(), *policy.buffers()]), None)
     policy_device = torch.device("cpu") if tensor is None else tensor.device
+    action_shape = (k * n, *vec.single_action_space.shape)  # ([K*N]; a Box: [K*N, A])
     copy, vec.copy = vec.copy, False  # each observation is read before the next step
     try:
         obs, _ = vec.reset()
@@ -469,11 +482,12 @@ def _assess_direct(vec: gym.vector.VectorEnv, policy, accounts: LaneAccounts, k:
                 actions = array_chain(obs.astype(np.float32, copy=False))
             elif chain is not None:
                 observation = torch.as_tensor(obs, dtype=torch.float32).reshape(k, n, -1)
-                actions = chain(observation.to(policy_device)).reshape(-1).cpu().numpy()
+                actions = chain(observation.to(policy_device)).reshape(action_shape)
+                actions = actions.cpu().numpy()
             else:
                 observation = torch.as_tensor(obs, dtype=torch.float32).reshape(k, n, -1)
                 td.set("observation", observation.to(policy_device))
-                actions = policy(td).get("action").reshape(-1).cpu().numpy()
+                actions = policy(td).get("action").reshape(action_shape).cpu().numpy()
             if vec.step_mask is None or accounts.active is not active:  # (set once per mask)
                 active = accounts.active
                 vec.step_mask = active.reshape(-1)
