@@ -7,6 +7,8 @@ differentiable torch module, the :class:`Forest`, whose numeric constants are tr
 from gp_torchrl.linear import Program, ProgramBatch, program_from_dict, program_to_dict
 from gp_torchrl.rl.actors import (
     ArgmaxAction,
+    ClipAction,
+    make_deterministic_actor,
     make_logits_module,
     make_policy_actor,
     make_probabilistic_actor,
@@ -15,6 +17,7 @@ from gp_torchrl.rl.actors import (
 from gp_torchrl.rl.assessment import Assessment, EpisodeTracker, assess
 from gp_torchrl.rl.envs import lane_seeds, make_lanes
 from gp_torchrl.rl.policies import policy_from_entry
+from gp_torchrl.rl.spaces import EnvSpaces, SpaceError, probe_spaces
 from gp_torchrl.trees.export import (
     TreeParseError,
     formula_strings,
@@ -40,10 +43,13 @@ __all__ = [
     "PRIMITIVE_SETS",
     "ArgmaxAction",
     "Assessment",
+    "ClipAction",
+    "EnvSpaces",
     "EpisodeTracker",
     "Forest",
     "Program",
     "ProgramBatch",
+    "SpaceError",
     "TreeParseError",
     "assess",
     "complexity",
@@ -53,6 +59,7 @@ __all__ = [
     "individual_to_dict",
     "lane_seeds",
     "load_individuals",
+    "make_deterministic_actor",
     "make_lanes",
     "make_logits_module",
     "make_policy_actor",
@@ -62,6 +69,7 @@ __all__ = [
     "parse_tree",
     "per_individual_loss",
     "policy_from_entry",
+    "probe_spaces",
     "program_from_dict",
     "program_to_dict",
     "random_forest",

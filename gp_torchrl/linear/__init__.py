@@ -38,6 +38,9 @@ path, there is no data-dependent control flow across rows.
 Actions: argmax over the ``A`` output registers (ties: lowest index). With ``spec.threshold``
 every output is read as ``r[i] > 0`` and given as 0.0 / 1.0, so a one-register two-action spec
 works with ``gp_torchrl.rl.actors.ArgmaxAction`` (action 1 where the output is non-zero).
+A continuous spec (``make_spec(..., continuous=True)``, a Box action space) has one raw output
+register per action dimension (never thresholded); the actor clips them to the bounds
+(``gp_torchrl.rl.actors.ClipAction``) and the program's JSON records ``"continuous": true``.
 
 Complexity: sum of the op complexities over the *effective* instructions (introns removed by
 the standard backward liveness analysis, Brameier & Banzhaf Algorithm 3.1).

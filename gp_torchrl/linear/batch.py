@@ -183,7 +183,10 @@ class ProgramBatch(nn.Module):
 
     Forward maps observations ``[K, *batch, n_inputs]`` (each program its own) or
     ``[B, n_inputs]`` (shared by all) to outputs ``[K, *batch, A]`` (``[K, B, A]``),
-    ``A = spec.n_outputs``; thresholded specs give 0.0 / 1.0.
+    ``A = spec.n_outputs``; thresholded specs give 0.0 / 1.0. A continuous spec (a Box policy)
+    gives its raw output registers, as any unthresholded one: the actor clips them
+    (:func:`gp_torchrl.rl.actors.make_policy_actor` with bounds, :class:`ClipAction
+    <gp_torchrl.rl.actors.ClipAction>`, also on the :meth:`numpy_forward` path).
     """
 
     def __init__(
@@ -205,12 +208,16 @@ class ProgramBatch(nn.Module):
                 raise ValueError(f"program {k} has layout {prog.spec.layout}, program 0 has "
                                  f"{self.programs[0].spec.layout} (n_inputs, n_outputs, "
                                  "n_calc, n_constants, threshold)")
+            if prog.spec.continuous != self.programs[0].spec.continuous:
+                raise ValueError(f"program {k} has continuous={prog.spec.continuous}, program 0 "
+                                 f"continuous={self.programs[0].spec.continuous}")
             any_op = dataclasses.replace(prog.spec, ops=tuple(OPS))  # any known op runs
             for i, ins in enumerate(prog):
                 check_instruction(ins, any_op, f"program {k} instruction {i}")
         spec = self.programs[0].spec
         self.n_inputs, self.n_outputs, self.n_calc = spec.n_inputs, spec.n_outputs, spec.n_calc
         self.n_registers, self.threshold = spec.n_registers, spec.threshold
+        self.continuous = spec.continuous  # (raw outputs either way; the actor clips a Box's)
         self.effective = [remove_introns(p) for p in self.programs]
         # exact values, so that a dtype move (e.g. float32 -> float64) loses nothing
         exact = np.array([p.spec.constants for p in self.programs], dtype=np.float64)

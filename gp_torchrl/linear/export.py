@@ -71,7 +71,9 @@ def to_listing(program: Program) -> str:
     outputs, the initial register file, then the body; a branch indents what it guards."""
     spec = program.spec
     outputs = ", ".join(f"r[{i}]" for i in range(spec.n_outputs))
-    if spec.threshold:
+    if spec.continuous:
+        head = f"// outputs: {outputs} (actions: clipped to the bounds)"
+    elif spec.threshold:
         head = f"// output: {outputs} > 0 (action 1 where true)"
     elif spec.n_outputs == 1:
         head = f"// output: {outputs}"
@@ -210,27 +212,47 @@ class ProgramParseError(ValueError):
     """A stored program entry that is not a valid Linear GP program."""
 
 
-_RESERVED = ("program", "listing", "complexity", "formula")
+_RESERVED = ("program", "listing", "complexity", "formula", "action_bounds")
 _SPEC_FIELDS = tuple(f.name for f in dataclasses.fields(LinearGPSpec))
+_OPTIONAL_FIELDS = ("continuous",)
+"""Spec fields written only where they differ from their default (a discrete program's JSON is
+the same as before they existed)."""
 
 
-def program_to_dict(program: Program, **fields) -> dict[str, Any]:
+def program_to_dict(program: Program, *, action_bounds=None, **fields) -> dict[str, Any]:
     """JSON-ready entry: ``{**fields, "program": {spec fields..., "instructions": [[op, dest,
     a, b], ...]}, "listing": str, "complexity": int, "formula": [str per output]}``.
 
     ``fields`` are e.g. ``env``, ``algo``, ``return_mean``; raises ValueError if one would
     overwrite a computed key or the program is not valid (it could not be loaded back).
+
+    A continuous program (``spec.continuous``, a Box policy) needs ``action_bounds`` (``(low,
+    high)``, one bound per output): the entry gets ``"action_bounds": [[low, ...], [high,
+    ...]]`` and each formula reads ``clip(<formula>, low, high)``; its ``"program"`` holds
+    ``"continuous": true``. A discrete program takes none (its entry is as it always was).
     """
+    from gp_torchrl.trees.export import bounds_field, clipped_formulas
+
     clash = sorted(set(fields) & set(_RESERVED))
     if clash:
         raise ValueError(f"fields {clash} are computed by program_to_dict")
     check_program(program)
+    spec = program.spec
+    if spec.continuous != (action_bounds is not None):
+        raise ValueError("a continuous program's entry needs action_bounds, a discrete one's "
+                         "takes none")
+    formulas = formula_strings(program)
+    extra: dict[str, Any] = {}
+    if action_bounds is not None:
+        extra["action_bounds"] = bounds_field(action_bounds, spec.n_outputs)
+        formulas = clipped_formulas(formulas, extra["action_bounds"])
     return {
         **fields,
+        **extra,
         "program": program_body(program),
         "listing": to_listing(program),
         "complexity": complexity(program),
-        "formula": formula_strings(program),
+        "formula": formulas,
     }
 
 
@@ -240,6 +262,8 @@ def program_body(program: Program) -> dict[str, Any]:
     body: dict[str, Any] = {}
     for name in _SPEC_FIELDS:
         value = getattr(spec, name)
+        if name in _OPTIONAL_FIELDS and value is False:
+            continue
         body[name] = list(value) if isinstance(value, tuple) else value
     body["instructions"] = [[ins.op, ins.dest, ins.a, ins.b] for ins in program]
     return body
@@ -265,7 +289,7 @@ def program_from_dict(entry: Mapping[str, Any]) -> Program:
     if not isinstance(body, Mapping):
         raise ProgramParseError(f"'program' must be a JSON object, got {type(body).__name__}")
     expected = set(_SPEC_FIELDS) | {"instructions"}
-    missing = sorted(expected - set(body))
+    missing = sorted(expected - set(_OPTIONAL_FIELDS) - set(body))
     unknown = sorted(str(k)[:40] for k in set(body) - expected)
     if missing:
         raise ProgramParseError(f"program: missing field(s) {missing}")
@@ -287,7 +311,7 @@ def program_from_dict(entry: Mapping[str, Any]) -> Program:
             raise _parse_error(f"program.ops[{i}]", f"unknown op {op!r:.60}; known ops: "
                                f"{sorted(OPS)}")
     try:
-        spec = LinearGPSpec(**{name: body[name] for name in _SPEC_FIELDS})
+        spec = LinearGPSpec(**{name: body[name] for name in _SPEC_FIELDS if name in body})
     except ValueError as err:
         raise _parse_error("program", str(err)) from None
     instructions = body["instructions"]

@@ -150,6 +150,9 @@ class LinearGPSpec:
         constants: values of the read-only constant registers, after the inputs.
         ops: instruction kinds that variation draws from (names of :data:`OPS`).
         threshold: outputs are ``r[i] > 0`` as 0.0 / 1.0 (one register for two actions).
+        continuous: the outputs are a Box action, one raw register per action dimension (the
+            actor clips them to the bounds, :class:`gp_torchrl.rl.actors.ClipAction`); never
+            with ``threshold``. Evaluation is the same; it tells a saved program's kind.
         min_length, max_length: bounds on the number of instructions (variation keeps them).
         p_const: probability that a drawn instruction reads a constant register (one operand).
         p_branch: probability that a drawn instruction is a branch (if ``ops`` has one).
@@ -168,6 +171,7 @@ class LinearGPSpec:
     max_length: int = 128
     p_const: float = 0.3
     p_branch: float = 0.3
+    continuous: bool = False
 
     def __post_init__(self):
         for name in ("n_inputs", "n_outputs", "n_calc", "min_length", "max_length"):
@@ -201,6 +205,10 @@ class LinearGPSpec:
         object.__setattr__(self, "ops", ops)
         if not isinstance(self.threshold, bool):
             raise ValueError(f"threshold must be a bool, got {self.threshold!r:.60}")
+        if not isinstance(self.continuous, bool):
+            raise ValueError(f"continuous must be a bool, got {self.continuous!r:.60}")
+        if self.continuous and self.threshold:
+            raise ValueError("a continuous spec has raw outputs: threshold must be False")
         if not 1 <= self.min_length <= self.max_length <= MAX_PROGRAM_LENGTH:
             raise ValueError(f"need 1 <= min_length <= max_length <= {MAX_PROGRAM_LENGTH}, got "
                              f"{self.min_length}, {self.max_length}")
@@ -255,8 +263,11 @@ def make_spec(
     max_length: int = 128,
     p_const: float = 0.3,
     p_branch: float = 0.3,
+    continuous: bool = False,
 ) -> LinearGPSpec:
-    """Videau's defaults for a discrete action space of ``n_actions``.
+    """Videau's defaults for a discrete action space of ``n_actions``, or, with
+    ``continuous=True``, for a Box action space of ``n_actions`` dimensions (>= 1): one raw
+    output register per dimension (never thresholded; the actor clips them to the bounds).
 
     ``n_actions`` output registers read by argmax, also for two actions (as Videau's
     ``experiments/linGP.py``: ``OUTPUT = action_space.n``); ``single_output=True`` (two actions
@@ -264,7 +275,14 @@ def make_spec(
     defaults to ``max(4, n_outputs)`` (Videau's ``regCalcSize`` = 4), ``constants`` to
     1.0 .. 10.0, ``ops`` to Videau's ``"small"`` set (or ``"extended"``, ``"all"``, or names).
     """
-    if not is_int(n_actions) or n_actions < 2:
+    if continuous:
+        if not is_int(n_actions) or n_actions < 1:
+            raise ValueError(f"n_actions must be an int >= 1 (the Box's action dimensions), "
+                             f"got {n_actions!r}")
+        if single_output:
+            raise ValueError("single_output (one thresholded register) is for two discrete "
+                             "actions, not for a continuous spec")
+    elif not is_int(n_actions) or n_actions < 2:
         raise ValueError(f"n_actions must be an int >= 2 (a discrete action space), got "
                          f"{n_actions!r}")
     if single_output and n_actions != 2:
@@ -285,6 +303,7 @@ def make_spec(
         max_length=max_length,
         p_const=p_const,
         p_branch=p_branch,
+        continuous=continuous,
     )
 
 

@@ -71,7 +71,8 @@ _NP_OPS = {
 def reference_outputs(program: Program, obs: np.ndarray, *, dtype=np.float64) -> np.ndarray:
     """Outputs ``[B, A]`` of ``program`` on observations ``obs [B, n_inputs]``, by a plain
     interpreter running every instruction in order (introns included), in ``dtype`` (float64
-    by default; float32 only to measure rounding in tests)."""
+    by default; float32 only to measure rounding in tests). A continuous spec's outputs are the
+    raw registers (the Box actor clips them to the action bounds)."""
     spec = program.spec
     obs = np.asarray(obs, dtype=dtype)
     if obs.ndim != 2 or obs.shape[1] != spec.n_inputs:

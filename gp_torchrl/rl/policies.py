@@ -8,6 +8,11 @@ before that field existed, the default set of its ``algo`` (:data:`DEFAULT_PRIMI
 
 The actor is the greedy policy: argmax over the outputs (the Q-values of GP-DQN, the policy outputs
 of Tree GP), or, for one bool tree on a two-action env, action 1 where the tree is true.
+
+A Box policy's entry (continuous control) carries ``"action_bounds": [[low, ...], [high, ...]]``
+(one bound per output; absent for discrete): its actor writes the outputs clipped to those bounds
+(:class:`gp_torchrl.rl.actors.ClipAction`); the env must have a bounded flat Box action space of
+as many dimensions, and a discrete entry needs a discrete env.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from deap import gp
 from tensordict.nn import TensorDictModuleBase
 
 from gp_torchrl.rl.actors import make_policy_actor
+from gp_torchrl.rl.spaces import EnvSpaces, action_bounds, probe_spaces
 from gp_torchrl.trees.export import individual_from_dict
 from gp_torchrl.trees.forest import Forest
 from gp_torchrl.trees.primitives import PRIMITIVE_SETS, PRIMITIVES, make_pset
@@ -87,20 +93,24 @@ def _tree_texts(entry: Mapping[str, Any]) -> list[str]:
     return texts
 
 
-def entry_pset(entry: Mapping[str, Any], n_inputs: int, n_actions: int) -> gp.PrimitiveSetTyped:
+def entry_pset(entry: Mapping[str, Any], n_inputs: int, n_actions: int, *,
+               continuous: bool = False) -> gp.PrimitiveSetTyped:
     """The primitive set the entry's trees are parsed in: ``make_pset(n_inputs, primitives)``,
-    with ``output_type=bool`` for one tree on a two-action env (a bool policy tree), else float.
+    with ``output_type=bool`` for one tree on a two-action env (a bool policy tree), else float
+    (always float for a Box action space, ``continuous``: one tree per dimension).
     """
     names = entry_primitives(entry)
-    single_bool = len(_tree_texts(entry)) == 1 and n_actions == 2
+    single_bool = not continuous and len(_tree_texts(entry)) == 1 and n_actions == 2
     return make_pset(n_inputs, names, output_type=bool if single_bool else float)
 
 
 def individual_from_entry(
-    entry: Mapping[str, Any], n_inputs: int, n_actions: int, *, env_id: str = "the env"
+    entry: Mapping[str, Any], n_inputs: int, n_actions: int, *, env_id: str = "the env",
+    continuous: bool = False,
 ) -> tuple[list[gp.PrimitiveTree], gp.PrimitiveSetTyped]:
     """``(individual, pset)`` of a tree entry for an env of ``n_inputs`` features and
-    ``n_actions`` actions.
+    ``n_actions`` actions (``continuous``: a Box of ``n_actions`` dimensions, one float tree
+    each).
 
     ValueError (one line, naming the entry's and the env's counts) if a tree reads an input the
     env does not have, or the number of trees fits neither ``n_actions`` outputs nor one bool tree
@@ -114,10 +124,11 @@ def individual_from_entry(
             f"the entry reads input x{highest} (at least {highest + 1} inputs) but {env_id} has "
             f"{n_inputs} observation features (x0..x{n_inputs - 1})"
         )
-    single_bool = len(texts) == 1 and n_actions == 2
+    single_bool = not continuous and len(texts) == 1 and n_actions == 2
     if not single_bool and len(texts) != n_actions:
+        what = "action dimensions" if continuous else "actions"
         raise ValueError(
-            f"the entry has {len(texts)} trees (outputs) but {env_id} has {n_actions} actions"
+            f"the entry has {len(texts)} trees (outputs) but {env_id} has {n_actions} {what}"
         )
     if single_bool and not any(PRIMITIVES[n].ret is bool for n in entry_primitives(entry)
                                if n in PRIMITIVES):
@@ -125,13 +136,13 @@ def individual_from_entry(
             f"the entry has 1 tree for {env_id}'s 2 actions (a bool policy tree), but its "
             f"primitives {list(entry_primitives(entry))} return no bool: one tree per action needed"
         )
-    pset = entry_pset(entry, n_inputs, n_actions)
+    pset = entry_pset(entry, n_inputs, n_actions, continuous=continuous)
     return individual_from_dict(entry, pset, n_outputs=len(texts)), pset
 
 
-def _lineargp_policy(entry, n_inputs: int, n_actions: int, env_id: str, device):
+def _lineargp_policy(entry, n_inputs: int, n_actions: int, env_id: str, device, bounds=None):
     """Linear GP entry (``program``) -> argmax actor (one thresholded register: action 1 where
-    it is true).
+    it is true), or, with ``bounds`` (a Box), the clipped outputs of a continuous program.
 
     NOT IN THE TESTS YET: gp_torchrl.linear was being written when this was (only a manual
     smoke check was run against it); the lead tests it. API used: ``program_from_dict(entry) ->
@@ -154,12 +165,44 @@ def _lineargp_policy(entry, n_inputs: int, n_actions: int, env_id: str, device):
             f"the Linear GP program reads {have_inputs} inputs but {env_id} has {n_inputs} "
             f"observation features"
         )
+    continuous = bool(getattr(spec, "continuous", False))
+    if continuous != (bounds is not None):
+        raise ValueError(
+            "the Linear GP program is continuous but the entry has no 'action_bounds'"
+            if continuous else
+            "the entry has 'action_bounds' but its Linear GP program is not continuous"
+        )
+    if bounds is not None:
+        if have_outputs != n_actions:
+            raise ValueError(f"the Linear GP program has {have_outputs} outputs but {env_id} "
+                             f"has {n_actions} action dimensions")
+        low, high = action_bounds(bounds, have_outputs)
+        return make_policy_actor(ProgramBatch([program], device=device), action_low=low,
+                                 action_high=high)
     if have_outputs != n_actions and not (have_outputs == 1 and n_actions == 2):
         raise ValueError(
             f"the Linear GP program has {have_outputs} outputs but {env_id} has {n_actions} "
             f"actions"
         )
     return make_policy_actor(ProgramBatch([program], device=device))
+
+
+def _entry_kind(entry: Mapping[str, Any], spaces: EnvSpaces, env_id: str):
+    """The entry's ``"action_bounds"`` value (None: a discrete entry), checked against the
+    env's kind of action space."""
+    if "action_bounds" not in entry:
+        if spaces.continuous:
+            raise ValueError(
+                f"the entry is a discrete policy (no 'action_bounds') but {env_id} has a Box "
+                f"action space of {spaces.n_actions} dimensions"
+            )
+        return None
+    if not spaces.continuous:
+        raise ValueError(
+            f"the entry is a Box policy ('action_bounds') but {env_id} has a Discrete action "
+            f"space of {spaces.n_actions} actions"
+        )
+    return entry["action_bounds"]
 
 
 def policy_from_entry(
@@ -169,17 +212,26 @@ def policy_from_entry(
 
     Reads ``"observation"`` ``[K, N, n]`` (K = 1: one individual; ``[1, N, n]`` as
     :func:`gp_torchrl.rl.envs.make_lanes` gives with one individual) and writes ``"action"``
-    ``[1, N]`` (plus the raw outputs under ``"policy_output"``). ``n`` and the number of actions
-    come from the env (:func:`gp_torchrl.run.experiment.probe_env`).
+    ``[1, N]`` (plus the raw outputs under ``"policy_output"``); for a Box policy's entry (one
+    with ``"action_bounds"``), ``"action"`` ``[1, N, A]``: the outputs clipped to the entry's
+    bounds. ``n``, the number of actions (or action dimensions) and the kind of action space
+    come from the env (:func:`gp_torchrl.rl.spaces.probe_spaces`).
 
     Raises ValueError (one line) for an unknown or unsuitable env, a malformed entry, an unknown
-    token or primitive, or an entry whose inputs or outputs do not fit the env.
+    token or primitive, bad ``"action_bounds"`` (not finite numbers, a low not below its high,
+    not one pair per output), or an entry whose inputs, outputs or kind of actions do not fit
+    the env.
     """
-    from gp_torchrl.run.experiment import probe_env  # (experiment imports much; only needed here)
-
     _check_entry(entry)
-    n_inputs, n_actions = probe_env(env_id)
+    spaces = probe_spaces(env_id)
+    n_inputs, n_actions = spaces.n_inputs, spaces.n_actions
+    bounds = _entry_kind(entry, spaces, env_id)
     if "trees" not in entry and "program" in entry:
-        return _lineargp_policy(entry, n_inputs, n_actions, env_id, device)
-    individual, pset = individual_from_entry(entry, n_inputs, n_actions, env_id=env_id)
-    return make_policy_actor(Forest([individual], pset, device=device))
+        return _lineargp_policy(entry, n_inputs, n_actions, env_id, device, bounds)
+    individual, pset = individual_from_entry(entry, n_inputs, n_actions, env_id=env_id,
+                                             continuous=bounds is not None)
+    forest = Forest([individual], pset, device=device)
+    if bounds is None:
+        return make_policy_actor(forest)
+    low, high = action_bounds(bounds, len(individual))
+    return make_policy_actor(forest, action_low=low, action_high=high)

@@ -29,6 +29,8 @@ __all__ = [
     "MAX_TEXT_LENGTH",
     "RoundedPrinter",
     "TreeParseError",
+    "bounds_field",
+    "clipped_formulas",
     "formula_strings",
     "individual_from_dict",
     "individual_to_dict",
@@ -406,7 +408,25 @@ def formula_strings(
 
 
 # --- JSON -----------------------------------------------------------------------------------------
-_RESERVED = ("trees", "complexity", "formula")
+_RESERVED = ("trees", "complexity", "formula", "action_bounds")
+
+
+def bounds_field(action_bounds, n_outputs: int) -> list[list[float]]:
+    """The ``"action_bounds"`` of a Box policy's entry, ``[[low, ...], [high, ...]]``, from
+    ``(low, high)`` (sequences or arrays, one bound per output), checked by
+    :func:`gp_torchrl.rl.spaces.action_bounds` (ValueError, one line)."""
+    from gp_torchrl.rl.spaces import action_bounds as check_bounds
+
+    low, high = check_bounds(action_bounds, n_outputs)
+    return [list(low), list(high)]
+
+
+def clipped_formulas(formulas: Sequence[str], bounds: Sequence[Sequence[float]]) -> list[str]:
+    """``clip(<formula>, low, high)`` per output (a Box policy's action: its output clipped to
+    the bounds), the bounds written exactly (``repr``)."""
+    low, high = bounds
+    return [f"clip({text}, {float(lo)!r}, {float(hi)!r})"
+            for text, lo, hi in zip(formulas, low, high, strict=True)]
 
 
 def _check_finite(trees: list[gp.PrimitiveTree]) -> None:
@@ -416,24 +436,36 @@ def _check_finite(trees: list[gp.PrimitiveTree]) -> None:
                 raise ValueError(f"tree {i} has a non-finite constant {float(node.value)!r}")
 
 
-def individual_to_dict(individual: Sequence[gp.PrimitiveTree], **fields) -> dict[str, Any]:
+def individual_to_dict(individual: Sequence[gp.PrimitiveTree], *, action_bounds=None,
+                       **fields) -> dict[str, Any]:
     """JSON-ready entry of an individual (docs/design.md schema).
 
     Returns ``{**fields, "trees": [prefix string per tree], "complexity": int,
     "formula": [formula string per tree]}``; ``fields`` are e.g. ``env``, ``algo``,
     ``return_mean``, ``return_std``, ``episodes``. Raises ValueError if a constant is not finite
     (the entry could not be loaded back) or a field would overwrite a computed key.
+
+    ``action_bounds`` (``(low, high)``, one bound per tree): a Box policy's entry (continuous
+    control): it gets ``"action_bounds": [[low, ...], [high, ...]]`` (after ``fields``) and
+    each formula reads ``clip(<formula>, low, high)``. Without it (discrete) the entry is as it
+    always was.
     """
     trees, _ = _split(individual)
     clash = sorted(set(fields) & set(_RESERVED))
     if clash:
         raise ValueError(f"fields {clash} are computed by individual_to_dict")
     _check_finite(trees)
+    formulas = formula_strings(trees)
+    extra: dict[str, Any] = {}
+    if action_bounds is not None:
+        extra["action_bounds"] = bounds_field(action_bounds, len(trees))
+        formulas = clipped_formulas(formulas, extra["action_bounds"])
     return {
         **fields,
+        **extra,
         "trees": to_string(trees),
         "complexity": complexity(trees),
-        "formula": formula_strings(trees),
+        "formula": formulas,
     }
 
 

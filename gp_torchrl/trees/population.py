@@ -14,7 +14,10 @@ then needs three reshapes, which this module names:
    mean per individual; ``.sum()`` of it backpropagates each individual on its own scale (the
    mean over all K would divide every gradient by K).
 
-:func:`random_forest` draws trees for an env's observation and action specs (no DEAP calls).
+:func:`random_forest` draws trees for an env's observation and action specs (no DEAP calls): one
+tree per discrete action, or one float tree per dimension of a continuous ``Bounded`` action
+(a Box: clip its outputs with :func:`gp_torchrl.rl.actors.make_deterministic_actor` or
+:func:`~gp_torchrl.rl.actors.make_policy_actor`; ``make_q_actor`` is for discrete actions only).
 """
 
 from __future__ import annotations
@@ -80,7 +83,8 @@ def random_forest(
     device: torch.device | str | None = None,
 ) -> Forest:
     """A Forest of random trees for ``env`` (or its ``observation_spec`` and ``action_spec``):
-    ``n_inputs`` from the observation's last dim, one tree per discrete action.
+    ``n_inputs`` from the observation's last dim, one tree per discrete action, or, for a
+    continuous ``Bounded`` action spec (a Box), one float tree per action dimension.
 
     ``n_individuals=None``: one individual, batch-first (``single=True``), a drop-in for an MLP;
     an int K: a population of K. Trees are DEAP's ramped half-and-half (depths ``min_depth`` to
