@@ -272,6 +272,8 @@ class ClipAction(nn.Module):
         self.bounds = (low, high)  # exact (float64) values
         self.register_buffer("low", torch.tensor(low, dtype=torch.float32))
         self.register_buffer("high", torch.tensor(high, dtype=torch.float32))
+        if not bool(torch.isfinite(torch.cat([self.low, self.high])).all()):
+            raise ValueError(f"action bounds beyond float32's range: {list(low)}, {list(high)}")
         self._low_np, self._high_np = self.low.numpy().copy(), self.high.numpy().copy()
 
     @property

@@ -140,9 +140,11 @@ def individual_from_entry(
     return individual_from_dict(entry, pset, n_outputs=len(texts)), pset
 
 
-def _lineargp_policy(entry, n_inputs: int, n_actions: int, env_id: str, device, bounds=None):
+def _lineargp_policy(entry, n_inputs: int, n_actions: int, env_id: str, device,
+                     box: bool = False):
     """Linear GP entry (``program``) -> argmax actor (one thresholded register: action 1 where
-    it is true), or, with ``bounds`` (a Box), the clipped outputs of a continuous program.
+    it is true), or, for a Box (``box``), the outputs of a continuous program clipped to the
+    entry's ``"action_bounds"``.
 
     NOT IN THE TESTS YET: gp_torchrl.linear was being written when this was (only a manual
     smoke check was run against it); the lead tests it. API used: ``program_from_dict(entry) ->
@@ -166,17 +168,17 @@ def _lineargp_policy(entry, n_inputs: int, n_actions: int, env_id: str, device, 
             f"observation features"
         )
     continuous = bool(getattr(spec, "continuous", False))
-    if continuous != (bounds is not None):
+    if continuous != box:
         raise ValueError(
             "the Linear GP program is continuous but the entry has no 'action_bounds'"
             if continuous else
             "the entry has 'action_bounds' but its Linear GP program is not continuous"
         )
-    if bounds is not None:
+    if box:
         if have_outputs != n_actions:
             raise ValueError(f"the Linear GP program has {have_outputs} outputs but {env_id} "
                              f"has {n_actions} action dimensions")
-        low, high = action_bounds(bounds, have_outputs)
+        low, high = action_bounds(entry["action_bounds"], have_outputs)
         return make_policy_actor(ProgramBatch([program], device=device), action_low=low,
                                  action_high=high)
     if have_outputs != n_actions and not (have_outputs == 1 and n_actions == 2):
@@ -187,22 +189,22 @@ def _lineargp_policy(entry, n_inputs: int, n_actions: int, env_id: str, device, 
     return make_policy_actor(ProgramBatch([program], device=device))
 
 
-def _entry_kind(entry: Mapping[str, Any], spaces: EnvSpaces, env_id: str):
-    """The entry's ``"action_bounds"`` value (None: a discrete entry), checked against the
-    env's kind of action space."""
+def _entry_kind(entry: Mapping[str, Any], spaces: EnvSpaces, env_id: str) -> bool:
+    """True for a Box policy's entry (one with ``"action_bounds"``, whatever its value), checked
+    against the env's kind of action space."""
     if "action_bounds" not in entry:
         if spaces.continuous:
             raise ValueError(
                 f"the entry is a discrete policy (no 'action_bounds') but {env_id} has a Box "
                 f"action space of {spaces.n_actions} dimensions"
             )
-        return None
+        return False
     if not spaces.continuous:
         raise ValueError(
             f"the entry is a Box policy ('action_bounds') but {env_id} has a Discrete action "
             f"space of {spaces.n_actions} actions"
         )
-    return entry["action_bounds"]
+    return True
 
 
 def policy_from_entry(
@@ -225,13 +227,13 @@ def policy_from_entry(
     _check_entry(entry)
     spaces = probe_spaces(env_id)
     n_inputs, n_actions = spaces.n_inputs, spaces.n_actions
-    bounds = _entry_kind(entry, spaces, env_id)
+    box = _entry_kind(entry, spaces, env_id)
     if "trees" not in entry and "program" in entry:
-        return _lineargp_policy(entry, n_inputs, n_actions, env_id, device, bounds)
+        return _lineargp_policy(entry, n_inputs, n_actions, env_id, device, box)
     individual, pset = individual_from_entry(entry, n_inputs, n_actions, env_id=env_id,
-                                             continuous=bounds is not None)
+                                             continuous=box)
     forest = Forest([individual], pset, device=device)
-    if bounds is None:
+    if not box:
         return make_policy_actor(forest)
-    low, high = action_bounds(bounds, len(individual))
+    low, high = action_bounds(entry["action_bounds"], len(individual))
     return make_policy_actor(forest, action_low=low, action_high=high)
