@@ -12,7 +12,7 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from gp_torchrl.rl.envs import EnvWorkerError
@@ -67,7 +67,24 @@ def main(cfg: DictConfig) -> None:
           f"{best['episodes']} episodes, complexity {best['complexity']}: {best['formula']}")
 
 
+def env_file_for(overrides: list[str], conf_dir: str | Path = CONFIG_DIR) -> list[str]:
+    """``overrides`` with the env group chosen for an ``env.id=X`` given without ``env=``: the
+    conf/env file of that id (its name and tuned settings), else ``env=gym`` (the schema's
+    defaults, the run folder named after the id): the defaults' CartPole and its tuned settings
+    are never applied to another id."""
+    if any(arg.lstrip("+~").startswith("env=") for arg in overrides):
+        return overrides
+    ids = [arg.split("=", 1)[1] for arg in overrides if arg.lstrip("+").startswith("env.id=")]
+    if len(ids) != 1 or "," in ids[0]:
+        return overrides
+    for path in sorted(Path(conf_dir, "env").glob("*.yaml")):
+        if OmegaConf.load(path).get("id") == ids[0]:
+            return [f"env={path.stem}", *overrides]
+    return ["env=gym", *overrides]
+
+
 if __name__ == "__main__":
+    sys.argv[1:] = env_file_for(sys.argv[1:])
     try:
         check_group_choices(sys.argv[1:], CONFIG_DIR)
     except ConfigError as error:

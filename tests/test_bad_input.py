@@ -81,8 +81,9 @@ def test_a_config_group_choice_conf_does_not_have_is_one_line_naming_the_options
                  ["--config-dir=/my/conf", "env=myenv"], ["-cd", "/my/conf", "env=myenv"],
                  ["hydra.searchpath=[file:///my/conf]", "env=myenv"]):
         check_group_choices(fine, conf)  # (a key, Hydra's groups, sweep functions: Hydra's)
-    for bad, message in ((["env=nope"], "env=nope: no such option (conf/env/ has cartpole, "
-                                        "lunar, mountaincar)"),
+    for bad, message in ((["env=nope"], "env=nope: no such option (conf/env/ has acrobot, "
+                                        "cartpole, gym, lunar, lunar_continuous, mountaincar, "
+                                        "mountaincar_continuous, pendulum)"),
                          (["-m", "algo=gpdqn,treegpp"], "algo=treegpp: no such option"),
                          (["+teacher=pop"], "teacher=pop: no such option"),
                          (["target=hardd"], "target=hardd")):

@@ -35,6 +35,7 @@ from omegaconf import OmegaConf
 from test_reliability import stats_without_wall
 
 from gp_torchrl.algorithms import ALGORITHMS
+from gp_torchrl.rl.env_config import probe
 from gp_torchrl.run.checkpoint import content_hash
 from gp_torchrl.run.config import ConfigError
 from gp_torchrl.run.experiment import LOCK_NAME, config_rows, config_table, run, validate
@@ -306,8 +307,9 @@ def test_the_config_table_is_complete_for_every_algo_and_env():
         for env in ENVS:
             for overrides, passes in OPTIONS.get(algo, [([], True)]):
                 cfg = compose_cfg([f"algo={algo}", f"env={env}", *overrides])
-                if passes:
-                    validate(cfg)  # (the configs themselves pass)
+                if passes and (ALGORITHMS[algo].box_actions
+                               or not probe(cfg.env.id).continuous):
+                    validate(cfg)  # (the configs themselves pass; Box envs: where taken)
                 seen |= set(_walk(OmegaConf.to_container(cfg, resolve=True)))
     missing = sorted(seen - set(BAD_VALUES))
     assert not missing, f"config keys without a row in BAD_VALUES: {missing}"

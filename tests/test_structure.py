@@ -117,7 +117,8 @@ def test_the_check_finds_each_kind_of_private_use(tmp_path, monkeypatch):
 # --- layers: who may import whom ----------------------------------------------------------------
 # the order of the layers, lowest first: a module imports only its own layer or those below
 LAYERS = (
-    ("gp_torchrl.genome", "gp_torchrl.native", "gp_torchrl.trees", "gp_torchrl.linear"),
+    ("gp_torchrl.genome", "gp_torchrl.bounds", "gp_torchrl.native", "gp_torchrl.trees",
+     "gp_torchrl.linear"),
     ("gp_torchrl.rl",),
     ("gp_torchrl.algorithms",),
     ("gp_torchrl.run",),

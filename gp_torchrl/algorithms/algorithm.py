@@ -35,6 +35,7 @@ from gp_torchrl.rl.actors import make_policy_actor
 from gp_torchrl.rl.assessment import Assessment, assess
 from gp_torchrl.rl.env_config import SEED_CALLS
 from gp_torchrl.rl.envs import make_lanes, reseed
+from gp_torchrl.rl.spaces import EnvSpaces
 from gp_torchrl.run.config import ConfigError, Schema, group, key
 from gp_torchrl.trees.evolution import (
     init_population,
@@ -121,8 +122,12 @@ class TreeAlgoSettings(Schema):
 class RunContext:
     """Env lanes, seeds and counters of one run (``cfg``: the run's config)."""
 
-    def __init__(self, cfg: DictConfig, n_inputs: int, n_actions: int, out_dir=None):
+    def __init__(self, cfg: DictConfig, n_inputs: int, n_actions: int, out_dir=None,
+                 spaces: EnvSpaces | None = None):
         self.cfg = cfg
+        # the env's action space (None: discrete, n_actions of them); Box: n_actions dimensions
+        # in [spaces.low, spaces.high], every policy's outputs clipped to them
+        self.spaces = spaces if spaces is not None and spaces.continuous else None
         self.out_dir = out_dir  # the run folder (None: no files, e.g. in tests)
         self.env_id = cfg.env.id
         self.max_episode_steps = cfg.env.max_episode_steps
@@ -188,6 +193,7 @@ class Algorithm:
 
     name = ""
     schema: ClassVar[type[Schema]]
+    box_actions: ClassVar[bool] = False  # whether it takes a (bounded, flat) Box action space
     genome: Genome
     # the keys of the genome's checkpoint form (its ``state_keys``, ``state_required``), on the
     # class: ``experiment`` checks a checkpoint before it builds the algorithm
@@ -365,8 +371,13 @@ class Algorithm:
 
     def policy(self, individuals: Sequence):
         """A greedy actor for ``individuals`` (reads ``"observation"`` ``[K, N, n]``): the
-        argmax of the genome's batched module."""
-        return make_policy_actor(self.genome.compile(individuals, device=self.ctx.device))
+        argmax of the genome's batched module, or (Box actions) its outputs clipped to the
+        bounds."""
+        module = self.genome.compile(individuals, device=self.ctx.device)
+        spaces = self.ctx.spaces
+        if spaces is None:
+            return make_policy_actor(module)
+        return make_policy_actor(module, action_low=spaces.low, action_high=spaces.high)
 
     # --- state beyond the population (e.g. a dataset), and best.json's extras ---
     def checkpoint_state(self, out_dir, generation: int) -> dict | None:
@@ -400,6 +411,7 @@ class Algorithm:
             return_mean=float(np.mean(returns)) if returns else math.nan,
             return_std=float(np.std(returns)) if returns else math.nan,
             episodes=len(returns),
+            **({} if self.ctx.spaces is None else {"action_bounds": self.ctx.spaces.bounds}),
             **extra,
         )
 

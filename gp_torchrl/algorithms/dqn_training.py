@@ -101,8 +101,8 @@ def dqn_settings(cfg: DictConfig) -> tuple[DQNSettings, ReplaySettings, TargetSe
     """The DQN, replay and target settings of a config (checked: ``config.ConfigError``)."""
     return (
         from_node(DQNSettings, cfg.algo.dqn),
-        from_node(ReplaySettings, cfg.buffer),
-        from_node(TargetSettings, cfg.target),
+        from_node(ReplaySettings, cfg.get("buffer") or {}),  # (absent: the defaults)
+        from_node(TargetSettings, cfg.get("target") or {}),
     )
 
 

@@ -76,6 +76,7 @@ class LinearGP(ReevaluatedAlgorithm):
 
     name = "lineargp"
     schema = LinearGPConfig
+    box_actions = True  # one output register per action dimension, clipped to the bounds
     state_keys, state_required = ProgramGenome.state_keys, ProgramGenome.state_required
 
     def __init__(self, cfg, ctx):
@@ -84,7 +85,7 @@ class LinearGP(ReevaluatedAlgorithm):
         self.spec = make_spec(
             ctx.n_inputs, ctx.n_actions, ops=_ops(algo.operators),
             n_calc=algo.calculation_registers, constants=tuple(algo.constants),
-            max_length=algo.max_length,
+            max_length=algo.max_length, continuous=ctx.spaces is not None,
         )
         self.toolbox = make_toolbox(
             self.spec, init_min_length=algo.init_min_length,

@@ -52,13 +52,16 @@ class TreeGPConfig(BaselineSettings, TreeAlgoSettings):
 class TreeGP(ReevaluatedAlgorithm):
     name = "treegp"
     schema = TreeGPConfig
+    box_actions = True
     state_keys, state_required = TreeGenome.state_keys, TreeGenome.state_required
 
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         super().__init__(cfg, ctx)
         algo, evo = cfg.algo, cfg.evolution
         self.primitives = list(resolve_names(algo.primitives))
-        self.bool_policy = ctx.n_actions == 2  # one bool tree: true = action 1
+        # one bool tree (true = action 1) for two actions; else one float tree per action (the
+        # argmax) or, for Box actions, per action dimension (clipped to the bounds, as GPRL)
+        self.bool_policy = ctx.n_actions == 2 and ctx.spaces is None
         self.n_trees = 1 if self.bool_policy else ctx.n_actions
         self.pset = make_pset(
             ctx.n_inputs, self.primitives, output_type=bool if self.bool_policy else float,

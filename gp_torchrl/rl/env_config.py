@@ -16,11 +16,10 @@ import re
 from dataclasses import dataclass
 from typing import ClassVar
 
-import gymnasium as gym
-
+from gp_torchrl.rl.spaces import EnvSpaces, SpaceError, probe_spaces
 from gp_torchrl.run.config import ConfigError, Schema, key
 
-__all__ = ["SEED_CALLS", "EnvConfig", "env_folder", "probe_env"]
+__all__ = ["SEED_CALLS", "EnvConfig", "env_folder", "probe", "probe_env"]
 
 SEED_CALLS = 10_000_000  # env calls per run seed: training call c uses 2 * seed * SEED_CALLS + c
 
@@ -59,24 +58,17 @@ class EnvConfig(Schema):
             raise ConfigError("env.id must name a Gymnasium environment, got ''")
 
 
-def probe_env(env_id: str) -> tuple[int, int]:
-    """(observation features, discrete actions) of a Gymnasium id, or a ConfigError.
+def probe(env_id: str) -> EnvSpaces:
+    """What the Gymnasium id ``env_id`` offers (``rl.spaces.probe_spaces``: flat Box
+    observations, Discrete or bounded flat Box actions), or a one-line ConfigError."""
+    try:
+        return probe_spaces(env_id)
+    except SpaceError as error:
+        raise ConfigError(str(error)) from None
 
-    Every algorithm here picks among discrete actions (GP-DQN: argmax of the Q-trees; the
-    baselines: a bool tree or argmax), so a continuous action space is refused."""
-    try:
-        env = gym.make(env_id)
-    except Exception as error:  # gymnasium raises several kinds for unknown ids
-        raise ConfigError(f"unknown environment {env_id!r}: {error}".splitlines()[0]) from None
-    try:
-        obs, act = env.observation_space, env.action_space
-        if not isinstance(act, gym.spaces.Discrete):
-            raise ConfigError(
-                f"{env_id} has a {type(act).__name__} action space; gp_torchrl needs a Discrete "
-                f"one"
-            )
-        if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
-            raise ConfigError(f"{env_id} has the observation space {obs}; a flat Box is needed")
-        return int(obs.shape[0]), int(act.n)
-    finally:
-        env.close()
+
+def probe_env(env_id: str) -> tuple[int, int]:
+    """(observation features, discrete actions or action dimensions) of a Gymnasium id, or a
+    one-line ConfigError (:func:`probe`)."""
+    spaces = probe(env_id)
+    return spaces.n_inputs, spaces.n_actions

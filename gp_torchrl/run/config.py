@@ -399,8 +399,8 @@ def check_config(cfg: Any, root: type[Schema], algorithms: Mapping[str, Any]) ->
                 raise ConfigError(f"algo={name} needs a {group_name}: {group_name}="
                                   f"{', '.join(first)} or {last} (got kind {kind!r})")
             group_schema = group_schema[kind]
-        elif node is None:
-            raise ConfigError(f"algo={name} needs the config group {group_name}")
+        elif node is None:  # (an env with no option file of this group: its defaults)
+            node = {}
         values[group_name] = from_node(group_schema, node, group_name)
     if "device" in values:
         check_device(values["device"])

@@ -31,7 +31,7 @@ from torchrl.record.loggers import get_logger
 
 from gp_torchrl.algorithms import ALGORITHMS
 from gp_torchrl.algorithms.algorithm import DIVERGED_RETURN, EvolutionConfig, RunContext
-from gp_torchrl.rl.env_config import EnvConfig, probe_env
+from gp_torchrl.rl.env_config import EnvConfig, probe
 from gp_torchrl.rl.teacher import TeacherError
 from gp_torchrl.run.checkpoint import (
     CHECKPOINT_VERSION,
@@ -121,9 +121,15 @@ def validate(cfg: DictConfig) -> None:
     check_config(cfg, RunConfig, ALGORITHMS)
     _check_episode_budget(cfg)
     try:
-        probe_env(cfg.env.id)
+        spaces = probe(cfg.env.id)
     except ConfigError as error:
         raise ConfigError(f"env.id: {error}") from None
+    algorithm = ALGORITHMS[cfg.algo.name]
+    if spaces.continuous and not algorithm.box_actions:
+        takes = ", ".join(name for name, cls in ALGORITHMS.items() if cls.box_actions)
+        raise ConfigError(f"env.id: {cfg.env.id} has a Box action space of {spaces.n_actions} "
+                          f"dimension(s); algo={cfg.algo.name} needs discrete actions (Box "
+                          f"actions: algo={takes})")
 
 
 def _check_episode_budget(cfg: DictConfig) -> None:
@@ -264,7 +270,8 @@ def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None) -> dict:
     random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
 
-    ctx = RunContext(cfg, *probe_env(cfg.env.id), out_dir=out_dir)
+    spaces = probe(cfg.env.id)
+    ctx = RunContext(cfg, spaces.n_inputs, spaces.n_actions, out_dir=out_dir, spaces=spaces)
     checkpoint = read_checkpoint(checkpoint_path, cfg) if cfg.get("resume", True) else None
     try:  # (distill: its teacher, loaded from the run folder or trained and saved there)
         algorithm = ALGORITHMS[cfg.algo.name](cfg, ctx)

@@ -1,0 +1,6 @@
+# @package _global_
+# Acrobot-v1, GP-DQN: the issue's budget (5M env frames a seed), more generations to spend it.
+# Not yet tuned on held-out seeds: a first setting.
+evolution:
+  generations: 200
+  max_frames: 5000000

@@ -1,0 +1,5 @@
+# @package _global_
+# mountaincar_continuous, treegp: the issue's budget (5M env frames a seed); GPRL's sizes and schedule otherwise
+# (conf/algo/treegp.yaml). Not yet tuned on held-out seeds: a first setting.
+evolution:
+  max_frames: 5000000
