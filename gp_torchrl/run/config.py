@@ -24,7 +24,7 @@ from __future__ import annotations
 import copy
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar
@@ -613,76 +613,24 @@ class DaggerSettings(Schema):
                                      "generation", "int", low=1)
 
 
-@dataclass
-class _TeacherBase(Schema):
-    section: ClassVar[str] = "teacher"
-    target_return: float | None = key(None, "a teacher below this return stops the run",
-                                      "float", null=True)
+class _TeacherGroups(Mapping):
+    """``{"teacher": {kind: schema}}``: the teacher schemas live beside the code that reads them
+    (:data:`gp_torchrl.rl.teacher.TEACHER_SCHEMAS`), imported when first asked for, so that this
+    module imports nothing of gp_torchrl when it loads."""
 
+    def _groups(self) -> dict:
+        from gp_torchrl.rl.teacher import TEACHER_SCHEMAS
 
-@dataclass
-class _TrainedTeacher(_TeacherBase):
-    hidden: list = key([64, 64], "the MLP's hidden widths", "ints", low=1)
-    activation: str = key("tanh", "tanh or relu", "str", choices=("tanh", "relu"))
-    envs: int = key(16, "collector lanes", "int", low=1)
-    steps: int = key(1024, "steps per lane per collector batch", "int", low=1)
-    lr: float = key(0.0003, "Adam learning rate", "float", low=0, low_open=True)
-    gamma: float = key(0.999, "discount", "float", low=0, high=1)
-    grad_clip: float = key(0.5, "gradient-norm clipping", "float", low=0, low_open=True)
-    max_frames: int = key(2_000_000, "training budget (frames)", "int", low=1)
-    eval_every: int = key(2, "collector batches between greedy measures", "int", low=1)
-    eval_episodes: int = key(20, "episodes of a greedy measure", "int", low=1)
-    stop_return: float | None = key(None, "stop once a greedy measure reaches this", "float",
-                                    null=True)
-    final_episodes: int = key(100, "episodes of the kept teacher's recorded return", "int",
-                              low=0)
+        return {"teacher": TEACHER_SCHEMAS}
 
+    def __getitem__(self, name: str):
+        return self._groups()[name]
 
-@dataclass
-class PPOTeacherConfig(_TrainedTeacher):
-    """``teacher=ppo`` (conf/teacher/ppo.yaml)."""
+    def __iter__(self):
+        return iter(("teacher",))
 
-    kind: str = key("ppo", "the teacher kind", "str", choices=("ppo",))
-    minibatch: int = key(64, "PPO minibatch", "int", low=1)
-    epochs: int = key(4, "PPO epochs per collector batch", "int", low=1)
-    gae_lambda: float = key(0.98, "GAE lambda", "float", low=0, high=1)
-    clip: float = key(0.2, "PPO clip", "float", low=0, low_open=True)
-    entropy: float = key(0.01, "entropy bonus coefficient", "float", low=0)
-    critic_coeff: float = key(0.5, "critic loss coefficient", "float", low=0)
-
-    def check(self) -> None:
-        if self.minibatch > self.envs * self.steps:
-            raise ConfigError("teacher.minibatch must be at most teacher.envs * teacher.steps")
-
-
-@dataclass
-class DQNTeacherConfig(_TrainedTeacher):
-    """``teacher=dqn`` (conf/teacher/dqn.yaml)."""
-
-    kind: str = key("dqn", "the teacher kind", "str", choices=("dqn",))
-    updates: int = key(1, "gradient updates per collector batch", "int", low=1)
-    batch_size: int = key(128, "transitions per update", "int", low=1)
-    buffer_size: int = key(50_000, "replay buffer transitions", "int", low=1)
-    learning_starts: int = key(1000, "frames before the first update", "int", low=0)
-    loss: str = key("smooth_l1", "DQNLoss loss_function: l2 or smooth_l1", "str",
-                    choices=("l2", "smooth_l1"))
-    target_interval: int = key(250, "HardUpdate: updates between target copies", "int", low=1)
-    eps_start: float = key(1.0, "epsilon-greedy start", "float", low=0, high=1)
-    eps_end: float = key(0.1, "epsilon-greedy end", "float", low=0, high=1)
-    eps_frames: int = key(12_000, "linear epsilon decay over this many frames", "int", low=1)
-
-
-@dataclass
-class FileTeacherConfig(_TeacherBase):
-    """``teacher=file teacher.path=...`` (conf/teacher/file.yaml): a saved teacher."""
-
-    kind: str = key("file", "the teacher kind", "str", choices=("file",))
-    path: str = key("???", "the folder (or teacher.json) of a saved teacher", "str")
-
-    def check(self) -> None:
-        if self.path in ("", "???"):
-            raise ConfigError("teacher.path must name a saved teacher (teacher=file "
-                              "teacher.path=RUN)")
+    def __len__(self) -> int:
+        return 1
 
 
 @register_algorithm("distill")
@@ -691,8 +639,7 @@ class DistillConfig(_TreeAlgo):
     """``algo`` of distillation (conf/algo/distill.yaml); its teacher: ``teacher``, one schema
     per ``teacher.kind``."""
 
-    top_groups: ClassVar[dict] = {"teacher": {"ppo": PPOTeacherConfig, "dqn": DQNTeacherConfig,
-                                              "file": FileTeacherConfig}}
+    top_groups: ClassVar[dict] = _TeacherGroups()
     name: str = key("distill", "the algorithm (conf/algo/<name>.yaml)", "str")
     primitives: Any = key("gpdqn", "a primitive set's name or a list of primitives", "names")
     eval_episodes: int = key(10, "greedy episodes that measure a new individual", "int", low=1)
