@@ -155,7 +155,7 @@ BAD_VALUES: dict[str, tuple] = {
     "algo.dagger.teacher_episodes": ("20", -1),
     "algo.dagger.capacity": (1.5, 0),
     "algo.dagger.states_per_generation": ("1", 0),
-    "teacher.kind": (1, "sac"),
+    "teacher.kind": (1, "a2c"),
     "teacher.target_return": ("200", None),
     "teacher.hidden": ("64", [64, 0]),
     "teacher.activation": (1, "gelu"),
@@ -184,6 +184,11 @@ BAD_VALUES: dict[str, tuple] = {
     "teacher.eps_start": ("1", 1.5),
     "teacher.eps_end": (None, -0.5),
     "teacher.eps_frames": ("1", 0),
+    "teacher.tau": ("0.005", 0),
+    "teacher.alpha_init": ("1", 0),
+    "teacher.ou_sigma": ("0", -1.0),
+    "teacher.ou_theta": ("0.15", 0),
+    "teacher.ou_frames": (1.5, 0),
     "teacher.path": (5, "/no/such/teacher"),
 }
 # final_search has algo.constant_search's keys (one schema): the same bad values
@@ -210,6 +215,7 @@ ENVS = tuple(p.stem for p in sorted((ROOT / "conf" / "env").glob("*.yaml")))
 BASES = {**{algo: [f"algo={algo}"] for algo in ALGOS},
          "gpdqn_soft": ["algo=gpdqn", "target=soft", "buffer=individual"],
          "distill_dqn": ["algo=distill", "teacher=dqn"],
+         "distill_sac": ["algo=distill", "teacher=sac"],
          "distill_file": ["algo=distill", "teacher=file", "teacher.path=/no/such/teacher"]}
 # the other options composed by the completeness test, per algorithm (and whether the config
 # passes as it is: teacher=file needs a saved teacher)

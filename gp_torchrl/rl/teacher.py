@@ -1,21 +1,32 @@
-"""Neural teachers for distillation (``algo=distill``): a DQN or PPO agent trained with TorchRL's
-own parts, saved as a state dict plus a JSON spec, loaded without unpickling code.
+"""Neural teachers for distillation (``algo=distill``): DQN, PPO or SAC agents trained with
+TorchRL's own parts, saved as a state dict plus a JSON spec, loaded without unpickling code.
 
 * ``teacher=dqn``: an MLP ``QValueActor`` with ``EGreedyModule`` exploration, a ``Collector``, a
   ``TensorDictReplayBuffer``, ``DQNLoss`` and ``HardUpdate``; the teacher's outputs are its
   Q-values.
-* ``teacher=ppo``: a ``ProbabilisticActor`` with a categorical head over an MLP's logits, a
-  ``ValueOperator`` critic, ``GAE`` and ``ClipPPOLoss``, on a ``Collector``; the outputs are the
-  logits.
+* ``teacher=ppo``: a ``ProbabilisticActor`` over an MLP, a ``ValueOperator`` critic, ``GAE`` and
+  ``ClipPPOLoss``, on a ``Collector``. On a Discrete action space a categorical head over the
+  MLP's logits (the outputs: the logits); on a Box one (as TorchRL's ppo_mujoco) a ``TanhNormal``
+  over the MLP's loc and a state-independent scale (``AddStateIndependentNormalScale``).
+* ``teacher=sac`` (Box only, as TorchRL's sota SAC): a ``TanhNormal`` actor
+  (``NormalParamExtractor`` over an MLP), twin Q critics (an MLP on ``[observation,
+  action]``), ``SACLoss``, ``SoftUpdate``, a ``TensorDictReplayBuffer`` and a ``Collector``
+  (uniform random actions first, optionally ``OrnsteinUhlenbeckProcessModule`` noise).
 * ``teacher=file``: a teacher saved by an earlier run (``teacher.path``: its folder or its
   ``teacher.json``).
+
+A Box teacher's outputs (``Teacher.outputs``, ``Teacher.action``, its greedy ``policy``) are its
+deterministic action: the tanh of the mean scaled to the action bounds, clipped (TanhNormal's
+deterministic sample). A SAC teacher also gives ``Teacher.q_value`` (the min of its twin critics).
 
 Training is measured greedily every ``eval_every`` collector batches on ``eval_episodes``
 episodes; the best weights are kept, and training stops once that measure reaches
 ``stop_return`` (or at ``max_frames``). The kept teacher is then measured on
 ``final_episodes`` fresh episodes (100 by default); a teacher below ``target_return`` stops the
 run with a :class:`TeacherError` rather than being distilled. Every env frame the teacher used
-(training, its measures) is recorded in its spec, so a distilled run counts them.
+(training, its measures) is recorded in its spec, so a distilled run counts them. With a
+``checkpoint_dir`` the training writes a checkpoint at every measure and a killed training
+resumes from it to the same teacher (``gp_torchrl.rl.teacher_train``).
 
 Files (in the run folder): ``teacher.pt`` (the network's state dict, ``torch.load(...,
 weights_only=True)``) and ``teacher.json`` (:class:`TeacherSpec`).
@@ -25,49 +36,55 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
-import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from omegaconf import DictConfig
+from tensordict.nn import (
+    AddStateIndependentNormalScale,
+    NormalParamExtractor,
+    TensorDictModule,
+    TensorDictSequential,
+)
 from torch import nn
-from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
-from torchrl.modules import MLP, EGreedyModule, ProbabilisticActor, QValueActor, ValueOperator
-from torchrl.objectives import ClipPPOLoss, DQNLoss, HardUpdate
-from torchrl.objectives.value import GAE
+from torchrl.modules import MLP
 
 from gp_torchrl.rl.actors import make_policy_actor
-from gp_torchrl.rl.assessment import assess
-from gp_torchrl.rl.envs import make_lanes, reseed
-from gp_torchrl.run.config import ConfigError, Schema, key
+from gp_torchrl.run.config import ConfigError, Schema, from_node, key
 from gp_torchrl.trees.export import atomic_write_bytes
 
 __all__ = [
     "TEACHER_FILES",
     "TEACHER_SCHEMAS",
+    "BoxActor",
     "DQNTeacherConfig",
+    "EnvSpaces",
     "FileTeacherConfig",
     "PPOTeacherConfig",
+    "SACTeacherConfig",
     "Teacher",
     "TeacherError",
+    "TeacherProgress",
     "TeacherSpec",
+    "env_spaces",
     "load_teacher",
     "save_teacher",
+    "teacher_settings",
     "train_teacher",
 ]
 
 TEACHER_VERSION = 1
 TEACHER_FILES = ("teacher.pt", "teacher.json")
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
+_BOX_FIELDS = ("box", "action_low", "action_high")  # (absent from a Discrete teacher's JSON)
+SAC_SCALE_LB = 0.1  # NormalParamExtractor's least scale (TorchRL's sota SAC)
+PPO_SCALE_LB = 1e-4  # AddStateIndependentNormalScale's
 
 
 class TeacherError(ValueError):
@@ -97,7 +114,7 @@ class _TrainedTeacher(_TeacherBase):
     stop_return: float | None = key(None, "stop once a greedy measure reaches this", "float",
                                     null=True)
     final_episodes: int = key(100, "episodes of the kept teacher's recorded return", "int",
-                              low=0)
+                              low=1)
 
 
 @dataclass
@@ -135,6 +152,29 @@ class DQNTeacherConfig(_TrainedTeacher):
 
 
 @dataclass
+class SACTeacherConfig(_TrainedTeacher):
+    """``teacher=sac`` (conf/teacher/sac.yaml): Box action spaces only."""
+
+    kind: str = key("sac", "the teacher kind", "str", choices=("sac",))
+    updates: int = key(1, "gradient updates per collector batch", "int", low=1)
+    batch_size: int = key(256, "transitions per update", "int", low=1)
+    buffer_size: int = key(100_000, "replay buffer transitions", "int", low=1)
+    learning_starts: int = key(1000, "frames of uniform random actions before the first update",
+                               "int", low=0)
+    loss: str = key("l2", "SACLoss loss_function: l2 or smooth_l1", "str",
+                    choices=("l2", "smooth_l1"))
+    tau: float = key(0.005, "SoftUpdate: target <- (1 - tau) target + tau critic", "float",
+                     low=0, high=1, low_open=True)
+    alpha_init: float = key(1.0, "initial entropy coefficient (learned, target entropy -A)",
+                            "float", low=0, low_open=True)
+    ou_sigma: float = key(0.0, "Ornstein-Uhlenbeck exploration noise added to the actor's "
+                          "samples (0: none)", "float", low=0)
+    ou_theta: float = key(0.15, "its mean reversion", "float", low=0, low_open=True)
+    ou_frames: int = key(10_000, "its scale annealed linearly to 0 over this many frames", "int",
+                         low=1)
+
+
+@dataclass
 class FileTeacherConfig(_TeacherBase):
     """``teacher=file teacher.path=...`` (conf/teacher/file.yaml): a saved teacher."""
 
@@ -147,17 +187,29 @@ class FileTeacherConfig(_TeacherBase):
                               "teacher.path=RUN)")
 
 
-TEACHER_SCHEMAS = {"ppo": PPOTeacherConfig, "dqn": DQNTeacherConfig, "file": FileTeacherConfig}
+TEACHER_SCHEMAS = {"ppo": PPOTeacherConfig, "dqn": DQNTeacherConfig, "sac": SACTeacherConfig,
+                   "file": FileTeacherConfig}
+TRAINED_KINDS = ("dqn", "ppo", "sac")
 
 
+def teacher_settings(node) -> _TrainedTeacher | FileTeacherConfig:
+    """The ``teacher`` node (a dict or an OmegaConf node) checked against the schema of its
+    ``kind`` (:class:`~gp_torchrl.run.config.ConfigError`, one line)."""
+    kind = node.get("kind") if hasattr(node, "get") else None
+    if kind not in TEACHER_SCHEMAS:
+        raise ConfigError(f"teacher.kind must be one of {sorted(TEACHER_SCHEMAS)}, got {kind!r}")
+    return from_node(TEACHER_SCHEMAS[kind], node, "teacher")
+
+
+# --- the spec and the networks --------------------------------------------------------------------
 @dataclass
 class TeacherSpec:
     """What ``teacher.json`` holds: enough to rebuild the network, and the teacher's record."""
 
-    kind: str  # "dqn" (outputs: Q-values) or "ppo" (outputs: logits)
+    kind: str  # "dqn" (outputs: Q-values), "ppo" (logits; Box: actions) or "sac" (Box: actions)
     env_id: str
     n_inputs: int
-    n_actions: int
+    n_actions: int  # Discrete: the actions; Box: the action's dimension
     hidden: list[int]
     activation: str
     frames: int = 0  # env frames of its training and measures, all counted
@@ -169,20 +221,69 @@ class TeacherSpec:
     config: dict = field(default_factory=dict)  # the teacher config it was trained with
     weights_sha256: str = ""
     version: int = TEACHER_VERSION
+    box: bool = False  # a Box action space (then its bounds, one per action dimension)
+    action_low: list[float] | None = None
+    action_high: list[float] | None = None
 
     @property
     def outputs(self) -> str:
-        return "q" if self.kind == "dqn" else "logits"
+        return "action" if self.box else "q" if self.kind == "dqn" else "logits"
+
+
+def make_mlp(n_in: int, n_out: int, hidden, activation: str) -> MLP:
+    return MLP(in_features=n_in, out_features=n_out, num_cells=list(hidden),
+               activation_class=_ACTIVATIONS[activation])
+
+
+class BoxActor(nn.Module):
+    """A Box teacher's networks. ``body``: an MLP from observations to the TanhNormal's loc (PPO,
+    with ``scale`` an ``AddStateIndependentNormalScale``) or to loc and scale parameters (SAC,
+    ``NormalParamExtractor``); SAC's ``critics``: two MLPs on ``[observation, action]``.
+    ``forward``: the deterministic action ``[*, A]``, the tanh of loc scaled to the bounds and
+    clipped (TanhNormal's ``deterministic_sample``)."""
+
+    def __init__(self, spec: TeacherSpec):
+        super().__init__()
+        a = spec.n_actions
+        self.n_actions = a
+        self.body = make_mlp(spec.n_inputs, a if spec.kind == "ppo" else 2 * a, spec.hidden,
+                             spec.activation)
+        self.scale = AddStateIndependentNormalScale(a, scale_lb=PPO_SCALE_LB) \
+            if spec.kind == "ppo" else NormalParamExtractor(scale_lb=SAC_SCALE_LB)
+        if spec.kind == "sac":
+            self.critics = nn.ModuleList(make_mlp(spec.n_inputs + a, 1, spec.hidden,
+                                                  spec.activation) for _ in range(2))
+        low = torch.tensor(spec.action_low, dtype=torch.float32)
+        high = torch.tensor(spec.action_high, dtype=torch.float32)
+        self.register_buffer("low", low, persistent=False)
+        self.register_buffer("high", high, persistent=False)
+
+    def distribution_params(self, observation: torch.Tensor):
+        """(loc, scale) of the TanhNormal (before its tanh and scaling)."""
+        return self.scale(self.body(observation))
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        loc = self.body(observation)[..., : self.n_actions]
+        mid, half = (self.high + self.low) / 2, (self.high - self.low) / 2
+        return torch.clamp(mid + half * torch.tanh(loc), self.low, self.high)
+
+    def q_value(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``[*]``: the min of the twin critics' Q(observation, action)."""
+        both = torch.cat([observation, action], dim=-1)
+        return torch.minimum(self.critics[0](both), self.critics[1](both))[..., 0]
 
 
 def make_network(spec: TeacherSpec) -> nn.Module:
-    """The teacher's MLP, ``[*batch, n_inputs] -> [*batch, n_actions]``."""
-    return MLP(in_features=spec.n_inputs, out_features=spec.n_actions, num_cells=list(spec.hidden),
-               activation_class=_ACTIVATIONS[spec.activation])
+    """The teacher's network: Discrete, an MLP ``[*batch, n_inputs] -> [*batch, n_actions]``;
+    Box, a :class:`BoxActor` (its forward: the deterministic action)."""
+    if spec.box:
+        return BoxActor(spec)
+    return make_mlp(spec.n_inputs, spec.n_actions, spec.hidden, spec.activation)
 
 
 class Teacher:
-    """A trained teacher: its network (``outputs(obs)``: Q-values or logits) and its spec."""
+    """A trained teacher: its network (``outputs(obs)``: Q-values, logits, or for a Box teacher
+    its deterministic actions) and its spec."""
 
     def __init__(self, network: nn.Module, spec: TeacherSpec):
         self.network, self.spec = network.eval(), spec
@@ -196,18 +297,45 @@ class Teacher:
             flat.new_zeros(0, self.spec.n_actions)
         return out.reshape(*observation.shape[:-1], self.spec.n_actions)
 
-    def policy(self) -> TensorDictSequential:
-        """A greedy actor (argmax of the outputs) reading ``"observation"`` ``[K, N, n]``."""
+    def action(self, observation: torch.Tensor) -> torch.Tensor:
+        """The greedy action: Box, ``[*batch, A]`` (within the bounds); Discrete, ``[*batch]``
+        (the argmax of the outputs, int64)."""
+        out = self.outputs(observation)
+        return out if self.spec.box else out.argmax(-1)
+
+    @torch.no_grad()
+    def q_value(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``[*batch]``: Q(observation, action). SAC: the min of its twin critics (``action``
+        ``[*batch, A]``); DQN: its Q-value of the action index ``[*batch]``."""
+        if self.spec.kind == "sac":
+            return self.network.q_value(observation, action.to(observation.dtype))
+        if self.spec.kind == "dqn":
+            return self.outputs(observation).gather(-1, action.long()[..., None])[..., 0]
+        raise TeacherError(f"a {self.spec.kind} teacher has no Q-values (sac or dqn have)")
+
+    def policy(self) -> TensorDictSequential | TensorDictModule:
+        """A greedy actor reading ``"observation"``: Discrete, the argmax of the outputs
+        (``[K, N, n]``, :func:`~gp_torchrl.rl.actors.make_policy_actor`); Box, the
+        deterministic action written to ``"action"``."""
+        if self.spec.box:
+            return TensorDictModule(self.network, in_keys=["observation"], out_keys=["action"])
         return make_policy_actor(self.network)
 
 
 # --- files ----------------------------------------------------------------------------------------
 def _state_bytes(network: nn.Module) -> bytes:
-    import io
-
     buffer = io.BytesIO()
     torch.save({k: v.detach().clone() for k, v in network.state_dict().items()}, buffer)
     return buffer.getvalue()
+
+
+def spec_json(spec: TeacherSpec) -> bytes:
+    """``teacher.json``'s bytes (a Discrete teacher's without the Box fields: as before them)."""
+    raw = dataclasses.asdict(spec)
+    if not spec.box:
+        for name in _BOX_FIELDS:
+            raw.pop(name)
+    return json.dumps(raw, indent=1, allow_nan=False).encode()
 
 
 def save_teacher(folder: str | Path, teacher: Teacher) -> None:
@@ -218,12 +346,55 @@ def save_teacher(folder: str | Path, teacher: Teacher) -> None:
     data = _state_bytes(teacher.network)
     teacher.spec.weights_sha256 = hashlib.sha256(data).hexdigest()
     atomic_write_bytes(folder / "teacher.pt", data)
-    atomic_write_bytes(folder / "teacher.json",
-                  json.dumps(dataclasses.asdict(teacher.spec), indent=1, allow_nan=False).encode())
+    atomic_write_bytes(folder / "teacher.json", spec_json(teacher.spec))
 
 
 def _teacher_json(path: Path) -> Path:
     return path / "teacher.json" if path.is_dir() else path
+
+
+def _is_int(value: Any, low: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _bounds_ok(spec: TeacherSpec) -> bool:
+    if not spec.box:
+        return spec.action_low is None and spec.action_high is None
+    low, high = spec.action_low, spec.action_high
+    return (isinstance(low, list) and isinstance(high, list)
+            and len(low) == len(high) == spec.n_actions
+            and all(_is_number(v) for v in [*low, *high])
+            and all(lo < hi for lo, hi in zip(low, high, strict=True)))
+
+
+def _spec_checks(spec: TeacherSpec) -> list[tuple[bool, str]]:
+    sizes = isinstance(spec.hidden, list) and all(
+        _is_int(v, 1) for v in [spec.n_inputs, spec.n_actions, *spec.hidden])
+    return [
+        (spec.version == TEACHER_VERSION, f"version {spec.version!r}, expected {TEACHER_VERSION}"),
+        (spec.kind in TRAINED_KINDS, f"kind {spec.kind!r} (dqn, ppo or sac)"),
+        (isinstance(spec.env_id, str), f"env_id {spec.env_id!r}"),
+        (isinstance(spec.activation, str) and spec.activation in _ACTIVATIONS,
+         f"activation {spec.activation!r}"),
+        (sizes, "sizes must be integers >= 1"),
+        (_is_int(spec.frames, 0), f"frames {spec.frames!r}"),
+        (_is_int(spec.episodes, 0), f"episodes {spec.episodes!r}"),
+        (_is_int(spec.final_episodes, 0), f"final_episodes {spec.final_episodes!r}"),
+        (_is_number(spec.wall_s), f"wall_s {spec.wall_s!r}"),
+        (all(v is None or _is_number(v) for v in (spec.return_mean, spec.return_std)),
+         "return_mean and return_std must be numbers or null"),
+        (isinstance(spec.config, dict), "config must be a JSON object"),
+        (isinstance(spec.weights_sha256, str), "weights_sha256 must be a string"),
+        (isinstance(spec.box, bool), f"box {spec.box!r} (true or false)"),
+        (spec.box or spec.kind != "sac", "a sac teacher needs a Box action space (box: true)"),
+        (not isinstance(spec.box, bool) or _bounds_ok(spec),
+         "action_low and action_high must be n_actions finite numbers, low < high, for a Box "
+         "teacher (null otherwise)"),
+    ]
 
 
 def _parse_spec(text: str, where: Path) -> TeacherSpec:
@@ -241,18 +412,7 @@ def _parse_spec(text: str, where: Path) -> TeacherSpec:
         raise TeacherError(f"{where} is not a teacher spec (unknown keys {unknown}, missing "
                            f"{missing})")
     spec = TeacherSpec(**raw)
-    checks = [
-        (spec.version == TEACHER_VERSION, f"version {spec.version!r}, expected {TEACHER_VERSION}"),
-        (spec.kind in ("dqn", "ppo"), f"kind {spec.kind!r} (dqn or ppo)"),
-        (spec.activation in _ACTIVATIONS, f"activation {spec.activation!r}"),
-        (all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in
-             [spec.n_inputs, spec.n_actions, *spec.hidden]) and isinstance(spec.hidden, list),
-         "sizes must be integers >= 1"),
-        (isinstance(spec.frames, int) and spec.frames >= 0, f"frames {spec.frames!r}"),
-        (isinstance(spec.episodes, int) and spec.episodes >= 0, f"episodes {spec.episodes!r}"),
-        (isinstance(spec.weights_sha256, str), "weights_sha256 must be a string"),
-    ]
-    for ok, why in checks:
+    for ok, why in _spec_checks(spec):
         if not ok:
             raise TeacherError(f"{where}: {why}")
     return spec
@@ -278,8 +438,6 @@ def load_teacher(path: str | Path, *, env_id: str | None = None, n_inputs: int |
     if spec.weights_sha256 and hashlib.sha256(data).hexdigest() != spec.weights_sha256:
         raise TeacherError(f"{weights_path} does not match {json_path.name} (sha256 differs: "
                            f"truncated or replaced)")
-    import io
-
     try:
         state = torch.load(io.BytesIO(data), weights_only=True)
     except Exception as error:  # torch raises several kinds for a bad file
@@ -294,81 +452,73 @@ def load_teacher(path: str | Path, *, env_id: str | None = None, n_inputs: int |
     return Teacher(network, spec)
 
 
-# --- measuring ------------------------------------------------------------------------------------
-class TeacherRun:
-    """Env seeds and frame counts of one teacher's training (its own seed space)."""
+# --- the env's spaces, training -------------------------------------------------------------------
+@dataclass(frozen=True)
+class EnvSpaces:
+    """An env's observation features and actions (Box: the action's dimension and bounds)."""
 
-    def __init__(self, env_id: str, max_episode_steps: int | None, seed: int):
-        self.env_id, self.max_episode_steps = env_id, max_episode_steps
-        self.seed, self.calls = seed, 0
-        self.frames = self.episodes = 0
-
-    def next_seed(self) -> int:
-        self.calls += 1
-        return self.seed + self.calls
-
-    def measure(self, network: nn.Module, episodes: int, *, observe=None) -> np.ndarray:
-        """Greedy returns of ``network`` on ``episodes`` fresh episodes (counted)."""
-        lanes = min(episodes, 50)
-        env = make_lanes(self.env_id, 1, lanes, seed=0, max_episode_steps=self.max_episode_steps)
-        reseed(env, self.next_seed())
-        was_training = network.training
-        network.eval()
-        try:
-            result = assess(env, make_policy_actor(network), episodes, observe=observe)
-        finally:
-            network.train(was_training)
-            env.close()
-        self.frames += result.frames
-        self.episodes += result.episodes
-        return result.returns[0].numpy()
+    n_inputs: int
+    n_actions: int
+    box: bool
+    low: tuple[float, ...] | None = None
+    high: tuple[float, ...] | None = None
 
 
-def _orthogonal(mlp: nn.Module, last_gain: float) -> None:
-    linears = [m for m in mlp.modules() if isinstance(m, nn.Linear)]
-    for i, layer in enumerate(linears):
-        nn.init.orthogonal_(layer.weight, gain=last_gain if i == len(linears) - 1 else math.sqrt(2))
-        nn.init.zeros_(layer.bias)
+def env_spaces(env_id: str) -> EnvSpaces:
+    """The spaces of a Gymnasium id: a flat Box observation and a Discrete (starting at 0) or a
+    flat, bounded Box action space; a :class:`~gp_torchrl.run.config.ConfigError` otherwise."""
+    import gymnasium as gym
+    import numpy as np
+
+    try:
+        env = gym.make(env_id)
+    except Exception as error:  # gymnasium raises several kinds for unknown ids
+        raise ConfigError(f"unknown environment {env_id!r}: {error}".splitlines()[0]) from None
+    try:
+        obs, act = env.observation_space, env.action_space
+        if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
+            raise ConfigError(f"{env_id} has the observation space {obs}; a flat Box is needed")
+        if isinstance(act, gym.spaces.Discrete) and int(act.start) == 0:
+            return EnvSpaces(int(obs.shape[0]), int(act.n), False)
+        if isinstance(act, gym.spaces.Box) and len(act.shape) == 1 and bool(
+                np.isfinite(act.low).all() and np.isfinite(act.high).all()):
+            return EnvSpaces(int(obs.shape[0]), int(act.shape[0]), True,
+                             tuple(float(v) for v in act.low), tuple(float(v) for v in act.high))
+        raise ConfigError(f"{env_id} has the action space {act}; a teacher needs a Discrete one "
+                          f"or a flat bounded Box")
+    finally:
+        env.close()
+
+
+@dataclass(frozen=True)
+class TeacherProgress:
+    """What a ``progress`` callback of :func:`train_teacher` gets after each greedy measure."""
+
+    frames: int  # training frames so far
+    max_frames: int
+    returns: tuple[float, ...]  # this measure's episode returns
+    last_return: float  # their mean
+    best_return: float  # the best mean so far (its weights are kept)
 
 
 def train_teacher(settings: DictConfig, env_id: str, max_episode_steps: int | None,
                   n_inputs: int, n_actions: int, seed: int,
-                  progress: Callable[[str], None] | None = None) -> Teacher:
-    """Train the teacher ``settings`` describes (``teacher`` config: kind dqn or ppo) on
-    ``env_id``, with env seeds derived from ``seed`` and torch's generator as it stands."""
-    config = OmegaConf.to_container(settings, resolve=True)
-    spec = TeacherSpec(kind=settings.kind, env_id=env_id, n_inputs=n_inputs, n_actions=n_actions,
-                       hidden=list(settings.hidden), activation=settings.activation,
-                       config=config)
-    network = make_network(spec)
-    run = TeacherRun(env_id, max_episode_steps, seed)
-    start = time.perf_counter()
-    best = {"return": -math.inf, "state": None}
+                  progress: Callable[[TeacherProgress], None] | bool | None = None, *,
+                  checkpoint_dir: str | Path | None = None) -> Teacher:
+    """Train the teacher ``settings`` describes (the ``teacher`` config: kind dqn, ppo or sac,
+    checked against its schema) on ``env_id`` (its action space, Discrete or Box, read from the
+    env; ``n_inputs`` and ``n_actions`` must fit it), with env seeds derived from ``seed`` and
+    torch's generator as it stands.
 
-    def checkpoint(frames: int) -> bool:
-        """Measure, keep the best weights; True once the measure reaches ``stop_return``."""
-        mean = float(np.mean(run.measure(network, settings.eval_episodes)))
-        if mean > best["return"]:
-            best.update(state={k: v.detach().clone() for k, v in network.state_dict().items()},
-                        **{"return": mean})
-        if progress is not None:
-            progress(f"teacher {settings.kind}: {frames:,} frames, greedy {mean:.1f} "
-                     f"(best {best['return']:.1f})")
-        return settings.stop_return is not None and mean >= settings.stop_return
+    ``progress``: a callable, called with a :class:`TeacherProgress` after each greedy measure;
+    True: a tqdm bar of the training frames (postfix: the last greedy return, the best).
+    ``checkpoint_dir``: a folder for a checkpoint written atomically at every measure; training
+    started again with the same folder resumes from it to the same teacher (a run killed at any
+    point included). The result does not depend on whether, or how often, it was resumed."""
+    from gp_torchrl.rl.teacher_train import train
 
-    trainer = {"dqn": _train_dqn, "ppo": _train_ppo}[settings.kind]
-    frames = trainer(network, settings, run, checkpoint)
-    if best["state"] is not None:
-        network.load_state_dict(best["state"])
-    returns = run.measure(network, settings.final_episodes) if settings.final_episodes else \
-        np.zeros(0)
-    spec.frames = int(frames + run.frames)
-    spec.episodes = int(run.episodes)  # (training episodes are counted by the trainers)
-    spec.wall_s = round(time.perf_counter() - start, 3)
-    if len(returns):
-        spec.return_mean, spec.return_std = float(np.mean(returns)), float(np.std(returns))
-        spec.final_episodes = len(returns)
-    return Teacher(network, spec)
+    return train(settings, env_id, max_episode_steps, n_inputs, n_actions, seed,
+                 progress=progress, checkpoint_dir=checkpoint_dir)
 
 
 def check_target(teacher: Teacher, target_return: float | None, where: str) -> None:
@@ -381,118 +531,6 @@ def check_target(teacher: Teacher, target_return: float | None, where: str) -> N
             f"the {spec.kind} teacher in {where} scored {spec.return_mean} on "
             f"{spec.final_episodes} fresh episodes, below teacher.target_return={target_return}: "
             f"not distilled (train longer: teacher.max_frames, or lower the target)")
-
-
-# --- the trainers (TorchRL parts) ---------------------------------------------------------------
-def _collector_env(settings, run: TeacherRun):
-    env = make_lanes(run.env_id, 1, settings.envs, seed=0,
-                     max_episode_steps=run.max_episode_steps)
-    reseed(env, run.next_seed())
-    return env
-
-
-def _episodes_in(batch) -> int:
-    return int(batch["next", "done"].sum())
-
-
-def _drive(collector, env, run: TeacherRun, eval_every: int, checkpoint, learn) -> int:
-    """The trainers' loop: ``learn(batch, frames)`` on each collector batch (``frames``: the
-    training frames so far, this batch's included), ``checkpoint(frames)``
-    (a greedy measure) every ``eval_every`` batches until it says stop or the collector's
-    frames run out; the collector and env shut down either way. Returns training frames."""
-    frames = 0
-    try:
-        for i, batch in enumerate(collector):
-            frames += batch.numel()
-            run.episodes += _episodes_in(batch)
-            learn(batch, frames)
-            if (i + 1) % eval_every == 0 and checkpoint(frames):
-                break
-    finally:
-        collector.shutdown()
-        env.close()
-    return frames
-
-
-def _train_ppo(network: nn.Module, settings, run: TeacherRun, checkpoint) -> int:
-    """PPO (``ClipPPOLoss``, ``GAE``): ``envs`` lanes, ``steps`` per lane per batch,
-    ``epochs`` passes of minibatches of ``minibatch`` transitions; returns training frames."""
-    env = _collector_env(settings, run)
-    _orthogonal(network, 0.01)
-    critic = MLP(in_features=run_inputs(network), out_features=1, num_cells=list(settings.hidden),
-                 activation_class=_ACTIVATIONS[settings.activation])
-    _orthogonal(critic, 1.0)
-    actor = ProbabilisticActor(
-        TensorDictModule(network, in_keys=["observation"], out_keys=["logits"]),
-        in_keys=["logits"], spec=env.action_spec,
-        distribution_class=torch.distributions.Categorical, return_log_prob=True,
-    )
-    value = ValueOperator(critic, in_keys=["observation"])
-    advantage = GAE(gamma=settings.gamma, lmbda=settings.gae_lambda, value_network=value,
-                    average_gae=False)
-    loss = ClipPPOLoss(actor, value, clip_epsilon=settings.clip, entropy_coeff=settings.entropy,
-                       critic_coeff=settings.critic_coeff, loss_critic_type="l2",
-                       normalize_advantage=True)
-    optim = torch.optim.Adam(loss.parameters(), lr=settings.lr, eps=1e-5)
-    per_batch = settings.envs * settings.steps
-    collector = Collector(env, actor, frames_per_batch=per_batch, total_frames=settings.max_frames,
-                          track_traj_ids=False)
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(per_batch),
-                                    sampler=SamplerWithoutReplacement(),
-                                    batch_size=settings.minibatch)
-
-    def learn(batch, frames: int) -> None:
-        with torch.no_grad():
-            advantage(batch)
-        buffer.extend(batch.reshape(-1))
-        for _ in range(settings.epochs):
-            for _ in range(per_batch // settings.minibatch):
-                parts = loss(buffer.sample())
-                total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
-                optim.zero_grad()
-                total.backward()
-                nn.utils.clip_grad_norm_(loss.parameters(), settings.grad_clip)
-                optim.step()
-
-    return _drive(collector, env, run, settings.eval_every, checkpoint, learn)
-
-
-def run_inputs(network: nn.Module) -> int:
-    return next(m for m in network.modules() if isinstance(m, nn.Linear)).in_features
-
-
-def _train_dqn(network: nn.Module, settings, run: TeacherRun, checkpoint) -> int:
-    """DQN (``QValueActor``, ``EGreedyModule``, ``DQNLoss``, ``HardUpdate``) with a replay
-    buffer; returns training frames."""
-    env = _collector_env(settings, run)
-    qnet = QValueActor(network, in_keys=["observation"], action_space="categorical")
-    greedy_frames = settings.eps_frames
-    explore = EGreedyModule(env.full_action_spec["action"], eps_init=settings.eps_start,
-                            eps_end=settings.eps_end,
-                            annealing_num_steps=max(1, greedy_frames // settings.envs))
-    policy = TensorDictSequential(qnet, explore)
-    loss = DQNLoss(qnet, action_space="categorical", delay_value=True,
-                   loss_function=settings.loss)
-    loss.make_value_estimator(gamma=settings.gamma)
-    target = HardUpdate(loss, value_network_update_interval=settings.target_interval)
-    optim = torch.optim.Adam(loss.parameters(), lr=settings.lr)
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(settings.buffer_size),
-                                    batch_size=settings.batch_size)
-    collector = Collector(env, policy, frames_per_batch=settings.envs * settings.steps,
-                          total_frames=settings.max_frames, track_traj_ids=False)
-    def learn(batch, frames: int) -> None:
-        buffer.extend(batch.reshape(-1))
-        explore.step(batch.shape[-1])
-        if frames >= settings.learning_starts:
-            for _ in range(settings.updates):
-                parts = loss(buffer.sample())
-                optim.zero_grad()
-                parts["loss"].backward()
-                nn.utils.clip_grad_norm_(loss.parameters(), settings.grad_clip)
-                optim.step()
-                target.step()
-
-    return _drive(collector, env, run, settings.eval_every, checkpoint, learn)
 
 
 def teacher_seed(run_seed: int) -> int:

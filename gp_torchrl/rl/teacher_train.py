@@ -1,0 +1,632 @@
+"""Training the teachers of :mod:`gp_torchrl.rl.teacher` with TorchRL's parts, in segments of
+``eval_every`` collector batches, with checkpoints that resume a killed training exactly.
+
+Each segment builds its collector env afresh, seeded from the teacher's own seed stream
+(:class:`TeacherRun`), runs ``eval_every`` collector batches on a new ``Collector``, then the
+greedy measure. So the state carried from one segment to the next is all in tensors: the
+networks, optimizers, losses (their target networks), exploration modules, the replay buffer,
+the target updater's counter, torch's generator, the counters and the best weights; and that is
+what a checkpoint holds (``teacher-checkpoint.json``, strict JSON with the sha256 of
+``teacher-checkpoint-<batches>.pt``, tensors only, loaded with ``weights_only=True``). A training
+resumed from the checkpoint of a segment runs the very segments an uninterrupted one runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from omegaconf import OmegaConf
+from tensordict.nn import InteractionType, TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.envs import GymWrapper, InitTracker, TransformedEnv
+from torchrl.modules import (
+    EGreedyModule,
+    OrnsteinUhlenbeckProcessModule,
+    ProbabilisticActor,
+    QValueActor,
+    TanhNormal,
+    ValueOperator,
+)
+from torchrl.objectives import ClipPPOLoss, DQNLoss, HardUpdate, SACLoss, SoftUpdate
+from torchrl.objectives.value import GAE
+
+from gp_torchrl.rl.actors import make_policy_actor
+from gp_torchrl.rl.assessment import assess
+from gp_torchrl.rl.envs import lane_seeds, make_lanes, reseed
+from gp_torchrl.rl.teacher import (
+    Teacher,
+    TeacherError,
+    TeacherProgress,
+    TeacherSpec,
+    env_spaces,
+    make_mlp,
+    make_network,
+    teacher_settings,
+)
+from gp_torchrl.trees.export import atomic_write_bytes
+
+CHECKPOINT_VERSION = 1
+CHECKPOINT_JSON = "teacher-checkpoint.json"
+MEASURE_LANES = 50
+
+
+# --- env lanes and measures -----------------------------------------------------------------------
+class _SeedFirstReset(gym.Wrapper):
+    """Uses ``seed`` for the first ``reset()`` that is called without one."""
+
+    def __init__(self, env: gym.Env, seed: int):
+        super().__init__(env)
+        self._pending_seed: int | None = seed
+
+    def reset(self, *, seed=None, options=None):
+        seed, self._pending_seed = (self._pending_seed if seed is None else seed), None
+        return self.env.reset(seed=seed, options=options)
+
+
+def _box_vector(env_id: str, seeds: list[int], max_episode_steps: int | None) -> SyncVectorEnv:
+    """A gymnasium ``SyncVectorEnv`` (autoreset ``DISABLED``) of one lane per seed."""
+    def lane(seed: int):
+        return lambda: _SeedFirstReset(gym.make(env_id, max_episode_steps=max_episode_steps),
+                                       seed)
+
+    return SyncVectorEnv([lane(s) for s in seeds], autoreset_mode=AutoresetMode.DISABLED)
+
+
+class TeacherRun:
+    """Env seeds and frame counts of one teacher's training (its own seed space)."""
+
+    def __init__(self, env_id: str, max_episode_steps: int | None, seed: int, box: bool = False):
+        self.env_id, self.max_episode_steps, self.box = env_id, max_episode_steps, box
+        self.seed, self.calls = seed, 0
+        self.frames = self.episodes = 0
+
+    def next_seed(self) -> int:
+        self.calls += 1
+        return self.seed + self.calls
+
+    def state(self) -> dict:
+        return {"calls": self.calls, "frames": self.frames, "episodes": self.episodes}
+
+    def load(self, state: dict) -> None:
+        self.calls, self.frames, self.episodes = state["calls"], state["frames"], state["episodes"]
+
+    def lanes(self, n: int, seed: int | None):
+        """The training env: ``n`` lanes seeded from ``seed`` (None: unseeded, for its specs).
+        Discrete: :func:`~gp_torchrl.rl.envs.make_lanes` (``[1, n]``); Box: a ``GymWrapper``
+        around a ``SyncVectorEnv`` (``[n]``)."""
+        if not self.box:
+            env = make_lanes(self.env_id, 1, n, seed=0, max_episode_steps=self.max_episode_steps)
+            if seed is not None:
+                reseed(env, seed)
+            return env
+        seeds = lane_seeds(0 if seed is None else seed, n)
+        return GymWrapper(_box_vector(self.env_id, seeds, self.max_episode_steps))
+
+    def measure(self, network: nn.Module, episodes: int, *, observe=None) -> np.ndarray:
+        """Greedy returns of ``network`` on ``episodes`` fresh episodes (counted)."""
+        was_training = network.training
+        network.eval()
+        try:
+            if self.box:
+                returns, frames = self._box_returns(network, episodes)
+            else:
+                returns, frames = self._discrete_returns(network, episodes, observe)
+        finally:
+            network.train(was_training)
+        self.frames += frames
+        self.episodes += len(returns)
+        return returns
+
+    def _discrete_returns(self, network, episodes: int, observe):
+        env = make_lanes(self.env_id, 1, min(episodes, MEASURE_LANES), seed=0,
+                         max_episode_steps=self.max_episode_steps)
+        reseed(env, self.next_seed())
+        try:
+            result = assess(env, make_policy_actor(network), episodes, observe=observe)
+        finally:
+            env.close()
+        return result.returns[0].numpy(), result.frames
+
+    @torch.no_grad()
+    def _box_returns(self, network, episodes: int):
+        """Box: rounds of at most 50 lanes of a gymnasium ``SyncVectorEnv``, one episode each
+        (lane ``i`` of the measure seeded ``lane_seeds(seed, episodes)[i]``), all lanes stepped
+        at once until the last is done; a lane's return counts its steps until it is done (then
+        it restarts, as autoreset ``DISABLED`` wants, and is no longer counted)."""
+        seeds = lane_seeds(self.next_seed(), episodes)
+        returns, frames = [], 0
+        for start in range(0, episodes, MEASURE_LANES):
+            vec = _box_vector(self.env_id, seeds[start:start + MEASURE_LANES],
+                              self.max_episode_steps)
+            try:
+                obs, _ = vec.reset()
+                total = np.zeros(vec.num_envs)
+                alive = np.ones(vec.num_envs, dtype=bool)
+                while alive.any():
+                    action = network(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+                    obs, reward, terminated, truncated, _ = vec.step(action)
+                    total += np.where(alive, reward, 0.0)
+                    frames += int(alive.sum())
+                    done = terminated | truncated
+                    alive &= ~done
+                    if done.any() and alive.any():  # (a done lane restarts, no longer counted)
+                        obs, _ = vec.reset(options={"reset_mask": done})
+            finally:
+                vec.close()
+            returns.append(total)
+        return np.concatenate(returns), frames
+
+
+def _orthogonal(mlp: nn.Module, last_gain: float) -> None:
+    linears = [m for m in mlp.modules() if isinstance(m, nn.Linear)]
+    for i, layer in enumerate(linears):
+        nn.init.orthogonal_(layer.weight, gain=last_gain if i == len(linears) - 1 else math.sqrt(2))
+        nn.init.zeros_(layer.bias)
+
+
+# --- the trainers (TorchRL parts) -----------------------------------------------------------------
+@dataclass
+class Parts:
+    """One kind's training: the collector ``policy`` and ``learn(batch, frames)`` on each
+    collector batch (``frames``: the training frames so far, this batch's included); what
+    carries over from one segment to the next (``modules``, ``optimizers``, ``buffer``,
+    ``counters``: name -> (object, attribute)); ``finish()`` brings ``network`` up to date (the
+    SAC critics' weights) before it is measured or saved."""
+
+    network: nn.Module
+    policy: nn.Module
+    learn: Callable
+    per_batch: int
+    modules: dict = field(default_factory=dict)
+    optimizers: dict = field(default_factory=dict)
+    buffer: TensorDictReplayBuffer | None = None
+    counters: dict = field(default_factory=dict)
+    random_frames: int = 0  # uniform random actions for the first frames (Collector's)
+    wrap_env: Callable | None = None
+    finish: Callable = lambda: None
+
+
+def _ppo_actor(network: nn.Module, spec, box: bool, low=None, high=None):
+    if not box:
+        return ProbabilisticActor(
+            TensorDictModule(network, in_keys=["observation"], out_keys=["logits"]),
+            in_keys=["logits"], spec=spec, distribution_class=torch.distributions.Categorical,
+            return_log_prob=True)
+    return ProbabilisticActor(
+        TensorDictModule(nn.Sequential(network.body, network.scale), in_keys=["observation"],
+                         out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"], spec=spec, distribution_class=TanhNormal,
+        distribution_kwargs={"low": low, "high": high},
+        default_interaction_type=InteractionType.RANDOM, return_log_prob=True)
+
+
+def _ppo(network: nn.Module, settings, run: TeacherRun) -> Parts:
+    """PPO (``ClipPPOLoss``, ``GAE``): ``envs`` lanes, ``steps`` per lane per batch,
+    ``epochs`` passes of minibatches of ``minibatch`` transitions (a new buffer per batch)."""
+    env = run.lanes(settings.envs, None)
+    spec = env.action_spec_unbatched if run.box else env.action_spec
+    env.close()
+    _orthogonal(network.body if run.box else network, 0.01)
+    n_inputs = next(m for m in network.modules() if isinstance(m, nn.Linear)).in_features
+    critic = make_mlp(n_inputs, 1, settings.hidden, settings.activation)
+    _orthogonal(critic, 1.0)
+    actor = _ppo_actor(network, spec, run.box, *((network.low, network.high) if run.box else ()))
+    value = ValueOperator(critic, in_keys=["observation"])
+    advantage = GAE(gamma=settings.gamma, lmbda=settings.gae_lambda, value_network=value,
+                    average_gae=False)
+    loss = ClipPPOLoss(actor, value, clip_epsilon=settings.clip, entropy_coeff=settings.entropy,
+                       critic_coeff=settings.critic_coeff, loss_critic_type="l2",
+                       normalize_advantage=True)
+    optim = torch.optim.Adam(loss.parameters(), lr=settings.lr, eps=1e-5)
+    per_batch = settings.envs * settings.steps
+
+    def learn(batch, frames: int) -> None:
+        with torch.no_grad():
+            advantage(batch)
+        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(per_batch),
+                                        sampler=SamplerWithoutReplacement(),
+                                        batch_size=settings.minibatch)
+        buffer.extend(batch.reshape(-1))
+        for _ in range(settings.epochs):
+            for _ in range(per_batch // settings.minibatch):
+                parts = loss(buffer.sample())
+                total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
+                optim.zero_grad()
+                total.backward()
+                nn.utils.clip_grad_norm_(loss.parameters(), settings.grad_clip)
+                optim.step()
+
+    return Parts(network, actor, learn, per_batch, modules={"loss": loss},
+                 optimizers={"adam": optim})
+
+
+def _dqn(network: nn.Module, settings, run: TeacherRun) -> Parts:
+    """DQN (``QValueActor``, ``EGreedyModule``, ``DQNLoss``, ``HardUpdate``) with a replay
+    buffer."""
+    if run.box:
+        raise TeacherError(f"teacher=dqn needs a Discrete action space; {run.env_id}'s is a "
+                           f"Box (teacher=sac or ppo)")
+    env = run.lanes(settings.envs, None)
+    action_spec = env.full_action_spec["action"]
+    env.close()
+    qnet = QValueActor(network, in_keys=["observation"], action_space="categorical")
+    explore = EGreedyModule(action_spec, eps_init=settings.eps_start, eps_end=settings.eps_end,
+                            annealing_num_steps=max(1, settings.eps_frames // settings.envs))
+    loss = DQNLoss(qnet, action_space="categorical", delay_value=True,
+                   loss_function=settings.loss)
+    loss.make_value_estimator(gamma=settings.gamma)
+    target = HardUpdate(loss, value_network_update_interval=settings.target_interval)
+    optim = torch.optim.Adam(loss.parameters(), lr=settings.lr)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(settings.buffer_size),
+                                    batch_size=settings.batch_size)
+
+    def learn(batch, frames: int) -> None:
+        buffer.extend(batch.reshape(-1))
+        explore.step(batch.shape[-1])
+        if frames >= settings.learning_starts:
+            for _ in range(settings.updates):
+                parts = loss(buffer.sample())
+                optim.zero_grad()
+                parts["loss"].backward()
+                nn.utils.clip_grad_norm_(loss.parameters(), settings.grad_clip)
+                optim.step()
+                target.step()
+
+    return Parts(network, TensorDictSequential(qnet, explore), learn,
+                 settings.envs * settings.steps, modules={"loss": loss, "explore": explore},
+                 optimizers={"adam": optim}, buffer=buffer,
+                 counters={"target": (target, "counter")})
+
+
+def _sac(network: nn.Module, settings, run: TeacherRun) -> Parts:
+    """SAC (TorchRL's sota-implementations/sac): ``SACLoss`` with a TanhNormal actor and twin Q
+    critics, ``SoftUpdate``, a replay buffer; uniform random actions for the first
+    ``learning_starts`` frames, then the actor's samples (plus OU noise when ``ou_sigma``)."""
+    if not run.box:
+        raise TeacherError(f"teacher=sac needs a Box action space; {run.env_id}'s is Discrete "
+                           f"(teacher=dqn or ppo)")
+    env = run.lanes(settings.envs, None)
+    spec = env.action_spec_unbatched
+    env.close()
+    actor = ProbabilisticActor(
+        TensorDictModule(nn.Sequential(network.body, network.scale), in_keys=["observation"],
+                         out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"], spec=spec, distribution_class=TanhNormal,
+        distribution_kwargs={"low": network.low, "high": network.high},
+        default_interaction_type=InteractionType.RANDOM, return_log_prob=False)
+    n_in = network.critics[0][0].in_features
+    qvalue = ValueOperator(make_mlp(n_in, 1, settings.hidden, settings.activation),
+                           in_keys=["observation", "action"])
+    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function=settings.loss,
+                   alpha_init=settings.alpha_init, action_spec=spec, delay_qvalue=True)
+    loss.make_value_estimator(gamma=settings.gamma)
+    target = SoftUpdate(loss, tau=settings.tau)
+    optim = torch.optim.Adam(loss.parameters(), lr=settings.lr)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(settings.buffer_size),
+                                    batch_size=settings.batch_size)
+    modules, policy, wrap = {"loss": loss}, actor, None
+    if settings.ou_sigma > 0:
+        noise = OrnsteinUhlenbeckProcessModule(
+            spec, eps_init=1.0, eps_end=0.0, annealing_num_steps=settings.ou_frames,
+            theta=settings.ou_theta, sigma=settings.ou_sigma)
+        modules["noise"], policy = noise, TensorDictSequential(actor, noise)
+
+        def wrap(env):
+            return TransformedEnv(env, InitTracker())
+
+    def learn(batch, frames: int) -> None:
+        buffer.extend(batch.reshape(-1))
+        if "noise" in modules:
+            modules["noise"].step(batch.numel())
+        if frames < settings.learning_starts:
+            return
+        for _ in range(settings.updates):
+            parts = loss(buffer.sample())
+            optim.zero_grad()
+            (parts["loss_actor"] + parts["loss_qvalue"] + parts["loss_alpha"]).backward()
+            nn.utils.clip_grad_norm_(loss.parameters(), settings.grad_clip)
+            optim.step()
+            target.step()
+
+    def finish() -> None:  # the trained twin critics into the teacher's network
+        params = loss.qvalue_network_params
+        for i, critic in enumerate(network.critics):
+            critic.load_state_dict({".".join(k[1:]): v[i].detach().clone()
+                                    for k, v in params.items(True, True)})
+
+    return Parts(network, policy, learn, settings.envs * settings.steps, modules=modules,
+                 optimizers={"adam": optim}, buffer=buffer, random_frames=settings.learning_starts,
+                 wrap_env=wrap, finish=finish)
+
+
+TRAINERS = {"ppo": _ppo, "dqn": _dqn, "sac": _sac}
+
+
+# --- checkpoints ----------------------------------------------------------------------------------
+@dataclass
+class _Record:
+    """A training's counters and its best measure (its weights: ``best_state``)."""
+
+    frames: int = 0  # training frames
+    batches: int = 0
+    stopped: bool = False
+    best_return: float = -math.inf
+    last_return: float | None = None
+    best_state: dict | None = None
+    wall_s: float = 0.0  # of the sessions before this one
+
+    def meta(self) -> dict:
+        return {"frames": self.frames, "batches": self.batches, "stopped": self.stopped,
+                "best_return": None if self.best_state is None else self.best_return,
+                "last_return": self.last_return, "wall_s": self.wall_s}
+
+
+def _buffer_state(buffer: TensorDictReplayBuffer) -> dict:
+    """The buffer's state dict, its rows not yet written zeroed (its storage is allocated
+    uninitialised at full capacity: those bytes would differ from run to run)."""
+    filled, capacity = len(buffer), buffer._storage.max_size
+
+    def zero_unwritten(node):
+        if isinstance(node, dict):
+            copy = type(node)((key, zero_unwritten(value)) for key, value in node.items())
+            if hasattr(node, "_metadata"):  # (a TensorDict's state dict keeps its shape there)
+                copy._metadata = node._metadata
+            return copy
+        if isinstance(node, torch.Tensor) and node.dim() > 0 and len(node) == capacity \
+                and filled < capacity:
+            node = node.clone()
+            node[filled:] = 0
+        return node
+
+    return zero_unwritten(buffer.state_dict())
+
+
+def _tensors(parts: Parts, rec: _Record) -> dict:
+    state = {"network": parts.network.state_dict(),
+             "modules": {name: m.state_dict() for name, m in parts.modules.items()},
+             "optimizers": {name: o.state_dict() for name, o in parts.optimizers.items()},
+             "rng": torch.get_rng_state()}
+    if parts.buffer is not None:
+        state["buffer"] = _buffer_state(parts.buffer)
+    if rec.best_state is not None:
+        state["best"] = rec.best_state
+    return state
+
+
+def _meta_ok(meta: dict, parts: Parts) -> bool:
+    def is_int(value):
+        return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+    def is_number(value):
+        return value is None or (isinstance(value, int | float) and not isinstance(value, bool)
+                                 and math.isfinite(value))
+
+    run, counters = meta.get("run"), meta.get("counters")
+    return (all(is_int(meta.get(k)) for k in ("frames", "batches"))
+            and isinstance(meta.get("stopped"), bool)
+            and all(is_number(meta.get(k)) for k in ("best_return", "last_return", "wall_s"))
+            and meta.get("wall_s") is not None
+            and isinstance(run, dict) and all(is_int(run.get(k)) for k in
+                                              ("calls", "frames", "episodes"))
+            and isinstance(counters, dict) and set(counters) == set(parts.counters)
+            and all(is_int(v) for v in counters.values()))
+
+
+class CheckpointStore:
+    """``teacher-checkpoint.json`` (strict JSON: what the training is, its counters, the name and
+    sha256 of its tensors) and ``teacher-checkpoint-<batches>.pt`` (``torch.save`` of tensors
+    and plain values, read with ``weights_only=True``) in ``folder``. The tensors are written
+    first, then the JSON, each atomically; the older tensors file goes last: a kill at any
+    moment leaves a whole checkpoint."""
+
+    def __init__(self, folder: str | Path, identity: dict):
+        self.folder = Path(folder)
+        self.identity = json.loads(json.dumps(identity))  # (as it reads back)
+
+    def load(self, parts: Parts) -> tuple[dict, dict] | None:
+        path = self.folder / CHECKPOINT_JSON
+        if not path.exists():
+            return None
+        try:
+            meta = json.loads(path.read_text())
+        except (ValueError, UnicodeDecodeError) as error:
+            raise TeacherError(f"{path} is not JSON ({str(error)[:100]}): delete it to start "
+                               f"the teacher afresh") from None
+        if not isinstance(meta, dict) or meta.get("version") != CHECKPOINT_VERSION:
+            raise TeacherError(f"{path} is not a teacher checkpoint of version "
+                               f"{CHECKPOINT_VERSION}")
+        if meta.get("identity") != self.identity:
+            raise TeacherError(f"{path} is the checkpoint of another teacher training (other "
+                               f"config, env or seed): use another folder or delete it")
+        name = meta.get("weights")
+        if not (isinstance(name, str) and name.startswith("teacher-checkpoint-")
+                and name.endswith(".pt") and "/" not in name and _meta_ok(meta, parts)):
+            raise TeacherError(f"{path} is not a teacher checkpoint (bad fields)")
+        weights = self.folder / name
+        data = weights.read_bytes() if weights.is_file() else b""
+        if hashlib.sha256(data).hexdigest() != meta.get("weights_sha256"):
+            raise TeacherError(f"{weights} does not match {CHECKPOINT_JSON} (missing, or sha256 "
+                               f"differs: truncated or replaced): delete the checkpoint")
+        try:
+            state = torch.load(io.BytesIO(data), weights_only=True)
+        except Exception as error:  # torch raises several kinds for a bad file
+            raise TeacherError(f"{weights} is not readable "
+                               f"({str(error).splitlines()[0][:200]})") from None
+        return meta, state
+
+    def save(self, parts: Parts, run: TeacherRun, rec: _Record) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        buffer = io.BytesIO()
+        torch.save(_tensors(parts, rec), buffer)
+        data = buffer.getvalue()
+        name = f"teacher-checkpoint-{rec.batches}.pt"
+        atomic_write_bytes(self.folder / name, data)
+        meta = {"version": CHECKPOINT_VERSION, "identity": self.identity, **rec.meta(),
+                "run": run.state(),
+                "counters": {k: int(getattr(obj, attr)) for k, (obj, attr) in
+                             parts.counters.items()},
+                "weights": name, "weights_sha256": hashlib.sha256(data).hexdigest()}
+        atomic_write_bytes(self.folder / CHECKPOINT_JSON,
+                           json.dumps(meta, indent=1, allow_nan=False).encode())
+        for old in self.folder.glob("teacher-checkpoint-*.pt"):
+            if old.name != name:
+                old.unlink()
+
+    def clear(self) -> None:
+        """Remove the checkpoint (its JSON first)."""
+        (self.folder / CHECKPOINT_JSON).unlink(missing_ok=True)
+        for old in self.folder.glob("teacher-checkpoint-*.pt"):
+            old.unlink()
+
+
+def _resume(parts: Parts, run: TeacherRun, rec: _Record, meta: dict, state: dict) -> None:
+    """Everything a checkpoint holds put back; torch's generator last (the modules are built)."""
+    try:
+        for name, module in parts.modules.items():
+            module.load_state_dict(state["modules"][name])
+        parts.network.load_state_dict(state["network"])
+        for name, optimizer in parts.optimizers.items():
+            optimizer.load_state_dict(state["optimizers"][name])
+        if parts.buffer is not None:
+            parts.buffer.load_state_dict(state["buffer"])
+        rec.best_state = state.get("best")
+        rng = state["rng"]
+    except (KeyError, RuntimeError, TypeError, ValueError) as error:
+        raise TeacherError(f"the teacher checkpoint does not fit this training "
+                           f"({str(error).splitlines()[0][:200]})") from None
+    run.load(meta["run"])
+    for name, (obj, attr) in parts.counters.items():
+        setattr(obj, attr, meta["counters"][name])
+    rec.frames, rec.batches, rec.stopped = meta["frames"], meta["batches"], meta["stopped"]
+    rec.last_return, rec.wall_s = meta["last_return"], meta["wall_s"]
+    rec.best_return = -math.inf if meta["best_return"] is None else meta["best_return"]
+    torch.set_rng_state(rng)
+
+
+# --- the loop -------------------------------------------------------------------------------------
+def _measure(parts: Parts, settings, run: TeacherRun, rec: _Record, report) -> None:
+    """A greedy measure: the best weights kept; ``stopped`` once it reaches ``stop_return``."""
+    parts.finish()
+    returns = run.measure(parts.network, settings.eval_episodes)
+    mean = float(np.mean(returns))
+    if mean > rec.best_return:
+        rec.best_return = mean
+        rec.best_state = {k: v.detach().clone() for k, v in parts.network.state_dict().items()}
+    rec.last_return = mean
+    rec.stopped = settings.stop_return is not None and mean >= settings.stop_return
+    report(tuple(float(r) for r in returns))
+
+
+def _segments(parts: Parts, settings, run: TeacherRun, rec: _Record,
+              store: CheckpointStore | None, report, bar) -> None:
+    """Segments of ``eval_every`` collector batches (a fresh env and ``Collector`` each, seeded
+    from ``run``), each followed by a measure and a checkpoint, until a measure says stop or
+    ``max_frames`` (rounded up to whole batches) are collected."""
+    n_batches = -(-settings.max_frames // parts.per_batch)
+    while not rec.stopped and rec.batches < n_batches:
+        size = min(settings.eval_every, n_batches - rec.batches)
+        env = run.lanes(settings.envs, run.next_seed())
+        if parts.wrap_env is not None:
+            env = parts.wrap_env(env)
+        collector = Collector(env, parts.policy, frames_per_batch=parts.per_batch,
+                              total_frames=size * parts.per_batch, track_traj_ids=False,
+                              init_random_frames=max(0, parts.random_frames - rec.frames),
+                              auto_register_policy_transforms=False)  # (wrap_env adds them)
+        try:
+            for batch in collector:
+                rec.frames += batch.numel()
+                run.episodes += int(batch["next", "done"].sum())
+                parts.learn(batch, rec.frames)
+                rec.batches += 1
+                if bar is not None:
+                    bar.update(batch.numel())
+        finally:
+            collector.shutdown()  # (and the env)
+        if rec.batches % settings.eval_every == 0:
+            _measure(parts, settings, run, rec, report)
+            if store is not None:
+                store.save(parts, run, rec)
+
+
+def _identity(config: dict, env_id: str, max_episode_steps, seed: int, spec: TeacherSpec):
+    return {"kind": spec.kind, "env_id": env_id, "max_episode_steps": max_episode_steps,
+            "seed": seed, "n_inputs": spec.n_inputs, "n_actions": spec.n_actions,
+            "config": config}
+
+
+def train(settings, env_id: str, max_episode_steps: int | None, n_inputs: int, n_actions: int,
+          seed: int, *, progress=None, checkpoint_dir: str | Path | None = None) -> Teacher:
+    """:func:`gp_torchrl.rl.teacher.train_teacher` (its docstring)."""
+    config = settings if isinstance(settings, dict) else OmegaConf.to_container(settings,
+                                                                              resolve=True)
+    values = teacher_settings(config)
+    if values.kind not in TRAINERS:
+        raise TeacherError(f"teacher={values.kind} is not trained (dqn, ppo or sac are)")
+    spaces = env_spaces(env_id)
+    if (spaces.n_inputs, spaces.n_actions) != (n_inputs, n_actions):
+        raise TeacherError(f"{env_id} has {spaces.n_inputs} inputs and {spaces.n_actions} "
+                           f"actions, not {n_inputs} and {n_actions}")
+    spec = TeacherSpec(kind=values.kind, env_id=env_id, n_inputs=n_inputs, n_actions=n_actions,
+                       hidden=list(values.hidden), activation=values.activation, config=config,
+                       box=spaces.box, action_low=list(spaces.low) if spaces.box else None,
+                       action_high=list(spaces.high) if spaces.box else None)
+    network = make_network(spec)
+    run = TeacherRun(env_id, max_episode_steps, seed, box=spaces.box)
+    parts = TRAINERS[values.kind](network, values, run)
+    rec, start = _Record(), time.perf_counter()
+    store = None if checkpoint_dir is None else CheckpointStore(
+        checkpoint_dir, _identity(config, env_id, max_episode_steps, seed, spec))
+    loaded = store.load(parts) if store is not None else None
+    if loaded is not None:
+        _resume(parts, run, rec, *loaded)
+    total = -(-values.max_frames // parts.per_batch) * parts.per_batch
+    bar = None
+    if progress is True:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, initial=rec.frames, unit="frame", unit_scale=True,
+                   desc=f"teacher {values.kind} {env_id}")
+
+    def report(returns: tuple) -> None:
+        if bar is not None:
+            bar.set_postfix(greedy=f"{rec.last_return:.1f}", best=f"{rec.best_return:.1f}")
+        elif callable(progress):
+            progress(TeacherProgress(rec.frames, total, returns, rec.last_return,
+                                     rec.best_return))
+
+    try:
+        _segments(parts, values, run, rec, store, report, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    parts.finish()
+    if rec.best_state is not None:
+        network.load_state_dict(rec.best_state)
+    returns = run.measure(network, values.final_episodes) if values.final_episodes else \
+        np.zeros(0)
+    spec.frames = int(rec.frames + run.frames)
+    spec.episodes = int(run.episodes)  # (training episodes, counted by the loop, and measures)
+    spec.wall_s = round(rec.wall_s + time.perf_counter() - start, 3)
+    if len(returns):
+        spec.return_mean, spec.return_std = float(np.mean(returns)), float(np.std(returns))
+        spec.final_episodes = len(returns)
+    return Teacher(network, spec)
+
+
+def clear_checkpoint(folder: str | Path) -> None:
+    """Remove a teacher checkpoint from ``folder`` (once its teacher is saved)."""
+    CheckpointStore(folder, {}).clear()
