@@ -347,7 +347,7 @@ def test_each_teacher_kind_trains_on_torchrl_and_saves_loadably(kind, tmp_path):
     from conftest import compose_cfg
     from omegaconf import OmegaConf
 
-    from gp_torchrl.rl.teacher import train_teacher
+    from gp_torchrl.rl.teacher_train import train_teacher
 
     settings = compose_cfg(["algo=distill", f"teacher={kind}", "env=cartpole"]).teacher
     small = {"max_frames": 600, "eval_every": 100 if kind == "dqn" else 1, "eval_episodes": 2,

@@ -47,24 +47,16 @@ from gp_torchrl.algorithms.constant_search import constant_search_settings
 from gp_torchrl.rl.actors import make_policy_actor
 from gp_torchrl.rl.env_config import probe_env
 from gp_torchrl.rl.teacher import (
+    TEACHER_SCHEMAS,
     Teacher,
     TeacherError,
     check_target,
     load_teacher,
     save_teacher,
     teacher_seed,
-    train_teacher,
 )
-from gp_torchrl.run.config import (  # (the teachers' nodes move to rl/teacher.py)
-    ConfigError,
-    DQNTeacherConfig,
-    FileTeacherConfig,
-    PPOTeacherConfig,
-    Schema,
-    from_node,
-    group,
-    key,
-)
+from gp_torchrl.rl.teacher_train import train_teacher
+from gp_torchrl.run.config import ConfigError, Schema, from_node, group, key
 from gp_torchrl.run.files import atomic_write_bytes
 from gp_torchrl.trees.evolution import linear_height, linear_population
 from gp_torchrl.trees.forest import Forest
@@ -120,8 +112,7 @@ class DistillConfig(TreeAlgoSettings):
     """``algo`` of distillation (conf/algo/distill.yaml); its teacher: ``teacher``, one schema
     per ``teacher.kind``."""
 
-    top_groups: ClassVar[dict] = {"teacher": {"ppo": PPOTeacherConfig, "dqn": DQNTeacherConfig,
-                                              "file": FileTeacherConfig}}
+    top_groups: ClassVar[dict] = {"teacher": TEACHER_SCHEMAS}  # one schema per teacher.kind
     name: str = key("distill", "the algorithm (conf/algo/<name>.yaml)", "str")
     primitives: Any = key("gpdqn", "a primitive set's name or a list of primitives", "names")
     eval_episodes: int = key(10, "greedy episodes that measure a new individual", "int", low=1)
