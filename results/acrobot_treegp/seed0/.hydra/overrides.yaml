@@ -1,0 +1,4 @@
+- env=acrobot
+- algo=treegp
+- seed=0
+- progress=False
