@@ -197,7 +197,8 @@ def test_atomic_write_keeps_the_old_file_when_the_write_dies_midway(tmp_path, mo
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["gpdqn", "treegp", "lineargp"])
 def test_checkpoint_is_plain_json_data(algo, reference):
-    from gp_torchrl.run.experiment import ALGORITHMS, probe_env
+    from gp_torchrl.rl.env_config import probe_env
+    from gp_torchrl.run.experiment import ALGORITHMS
 
     run_dir = reference(algo)
     raw = (run_dir / "checkpoint.json").read_bytes()
