@@ -55,7 +55,7 @@ from gp_torchrl.rl.teacher import (
     save_teacher,
     teacher_seed,
 )
-from gp_torchrl.rl.teacher_train import train_teacher
+from gp_torchrl.rl.teacher_train import buffer_state, train_teacher
 from gp_torchrl.run.config import ConfigError, Schema, from_node, group, key
 from gp_torchrl.run.files import atomic_write_bytes
 from gp_torchrl.trees.evolution import linear_height, linear_population
@@ -193,24 +193,9 @@ class DAggerDataset:
 
     # (checkpoint: the buffer's own state dict, tensors and ints only: weights_only loading)
     def to_bytes(self) -> bytes:
-        """The buffer's state dict, the rows not yet written zeroed (the storage is allocated
-        uninitialised at its full capacity: its bytes would differ from run to run)."""
-        filled, capacity = len(self.buffer), self.capacity
-
-        def zero_unwritten(node):
-            if isinstance(node, dict):
-                copy = type(node)((key, zero_unwritten(value)) for key, value in node.items())
-                if hasattr(node, "_metadata"):  # (a TensorDict's state dict keeps its shape there)
-                    copy._metadata = node._metadata
-                return copy
-            if isinstance(node, torch.Tensor) and node.dim() > 0 and len(node) == capacity \
-                    and filled < capacity:
-                node = node.clone()
-                node[filled:] = 0
-            return node
-
+        """:func:`~gp_torchrl.rl.teacher_train.buffer_state` of the dataset, saved."""
         data = io.BytesIO()
-        torch.save(zero_unwritten(self.buffer.state_dict()), data)
+        torch.save(buffer_state(self.buffer, self.capacity), data)
         return data.getvalue()
 
     def load_bytes(self, data: bytes) -> None:

@@ -250,6 +250,84 @@ def _clip_per_individual(grad: torch.Tensor, max_norm: float) -> None:
     grad.mul_((max_norm / (norms + 1e-6)).clamp(max=1.0))
 
 
+class DQNLearner:
+    """The DQN learner of a population: one Forest of the K individuals, ``DQNLoss``
+    (``reduction="none"``: ``[K, B]``), Adam on the ``[K, C]`` constants, the target updater,
+    the replay (:class:`_Replay`) and each individual's epsilon ``[K, 1]``. What drives it (the
+    TorchRL ``Collector``, or the direct loop) hands it batches through :meth:`learn`."""
+
+    def __init__(self, individuals, pset, k: int, n: int, *, dqn: DQNSettings,
+                 replay: ReplaySettings, target: TargetSettings,
+                 device: str | torch.device = "cpu"):
+        self.dqn, self.device = dqn, device
+        self.forest = Forest(individuals, pset, device=device)
+        self.actor = make_q_actor(self.forest, action_space="categorical")
+        # epsilon per individual, [K, 1] (EGreedyModule's draws are rand([K, N]) < eps): each
+        # its own schedule, driven by its own completed episodes (see _epsilon), not env steps
+        self.eps = torch.full((k, 1), dqn.eps_start, device=device)
+        self.loss = DQNLoss(self.actor, delay_value=True, loss_function=dqn.loss,
+                            reduction="none", action_space="categorical")
+        self.loss.make_value_estimator(gamma=dqn.gamma)
+        self.updater = _target_updater(self.loss, target)
+        self.optimizer = torch.optim.Adam([self.forest.constants], lr=dqn.lr)
+        self.buffer = _Replay(replay, k, n, dqn.batch_size)
+        self.diverged = torch.zeros(k, dtype=torch.bool, device=device)
+        self.updates = 0
+
+    def follow_episodes(self, completed: torch.Tensor, train_episodes: int) -> None:
+        """Each individual's epsilon from its ``[K]`` completed episodes."""
+        self.eps.copy_(_epsilon(self.dqn, completed, train_episodes)[:, None])
+
+    def learn(self, data: TensorDictBase, counted: torch.Tensor) -> None:
+        """One batch ``[K, N, T]`` of T env steps (or one step ``[K, N]`` of the direct loop,
+        exactly the transition keys): into the buffer, then ``updates_per_step`` updates."""
+        if data.batch_dims == 2:
+            self.buffer.add_step(data, counted)
+        else:
+            self.buffer.add(data, counted)
+        if self.buffer.ready():
+            # an individual with all its episodes (before this batch) is done
+            learning = counted.flatten(1).any(dim=1)
+            for _ in range(self.dqn.updates_per_step):
+                self.update(learning)
+
+    def update(self, learning: torch.Tensor) -> None:
+        """One gradient step for the ``learning`` individuals ([K] bool: those still running
+        their episodes this step and not diverged); the others' constants do not move (Adam's
+        momentum would otherwise keep moving them after their last episode)."""
+        constants, diverged = self.forest.constants, self.diverged
+        batch = self.buffer.sample()
+        weight = batch["weight"] * (learning & ~diverged)[:, None]
+        per_sample = self.loss(batch)["loss"]  # [K, B]
+        per_individual = (per_sample * weight).sum(1) / weight.sum(1).clamp(min=1.0)
+        bad = ~torch.isfinite(per_individual)
+        if bad.any():  # the deadly triad: mark, stop training, keep the others going
+            diverged.logical_or_(bad)
+            per_individual = torch.where(bad, 0.0, per_individual)
+        constants.grad = None  # (zero_grad(set_to_none): backward writes it afresh)
+        per_individual.sum().backward()
+        grad = constants.grad
+        grad.masked_fill_(diverged[:, None] | ~torch.isfinite(grad), 0.0)
+        _clip_per_individual(grad, self.dqn.grad_clip)
+        frozen = ~learning | diverged
+        kept = constants.detach()[frozen] if frozen.any() else None  # (a copy)
+        self.optimizer.step()
+        if kept is not None:
+            with torch.no_grad():
+                constants[frozen] = kept
+        self.updater.step()
+        self.updates += 1
+
+    def result(self, frames: int, episodes: int, returns: torch.Tensor) -> TrainResult:
+        """The constants written back into the trees; the generation's record."""
+        with torch.no_grad():
+            self.diverged.logical_or_(~torch.isfinite(self.forest.constants).all(dim=1))
+        self.forest.write_back()
+        return TrainResult(frames=frames, episodes=episodes, updates=self.updates,
+                           diverged=self.diverged.cpu(), returns=returns.cpu(),
+                           trained=self.forest.individuals)
+
+
 def train_population(
     individuals,
     pset,
@@ -303,99 +381,29 @@ def train_population(
         k, n = len(individuals), lanes_per_individual
         if n < 1:
             raise ValueError(f"lanes_per_individual must be >= 1, got {n}")
-    steps_per_batch = dqn.train_freq
     if not lamarckian:
         individuals = [copy.deepcopy(list(ind)) for ind in individuals]
-    forest = Forest(individuals, pset, device=device)
-    actor = make_q_actor(forest, action_space="categorical")
-    # epsilon per individual, [K, 1] (EGreedyModule's draws are rand([K, N]) < eps): each its own
-    # schedule, driven by its own completed episodes (see _epsilon), not by env steps
-    eps = torch.full((k, 1), dqn.eps_start, device=device)
-    loss_module = DQNLoss(
-        actor,
-        delay_value=True,
-        loss_function=dqn.loss,
-        reduction="none",
-        action_space="categorical",
-    )
-    loss_module.make_value_estimator(gamma=dqn.gamma)
-    updater = _target_updater(loss_module, target)
-    optimizer = torch.optim.Adam([forest.constants], lr=dqn.lr)
-    buffer = _Replay(replay, k, n, dqn.batch_size)
-    diverged = torch.zeros(k, dtype=torch.bool, device=device)
-    updates = 0
-
-    def update(learning: torch.Tensor) -> None:
-        """One gradient step for the ``learning`` individuals ([K] bool: those still running
-        their episodes this step and not diverged); the others' constants do not move (Adam's
-        momentum would otherwise keep moving them after their last episode)."""
-        nonlocal updates
-        batch = buffer.sample()
-        weight = batch["weight"] * (learning & ~diverged)[:, None]
-        per_sample = loss_module(batch)["loss"]  # [K, B]
-        per_individual = (per_sample * weight).sum(1) / weight.sum(1).clamp(min=1.0)
-        bad = ~torch.isfinite(per_individual)
-        if bad.any():  # the deadly triad: mark, stop training, keep the others going
-            diverged.logical_or_(bad)
-            per_individual = torch.where(bad, 0.0, per_individual)
-        forest.constants.grad = None  # (zero_grad(set_to_none): backward writes it afresh)
-        per_individual.sum().backward()
-        grad = forest.constants.grad
-        grad.masked_fill_(diverged[:, None] | ~torch.isfinite(grad), 0.0)
-        _clip_per_individual(grad, dqn.grad_clip)
-        frozen = ~learning | diverged
-        kept = forest.constants.detach()[frozen] if frozen.any() else None  # (a copy)
-        optimizer.step()
-        if kept is not None:
-            with torch.no_grad():
-                forest.constants[frozen] = kept
-        updater.step()
-        updates += 1
-
-    def learn(data: TensorDictBase, counted: torch.Tensor) -> None:
-        """One batch ``[K, N, T]`` of T env steps (or one step ``[K, N]`` of the direct loop,
-        exactly the transition keys): into the buffer, then the updates."""
-        if data.batch_dims == 2:
-            buffer.add_step(data, counted)
-        else:
-            buffer.add(data, counted)
-        if buffer.ready():
-            # an individual with all its episodes (before this batch) is done
-            learning = counted.flatten(1).any(dim=1)
-            for _ in range(dqn.updates_per_step):
-                update(learning)
-
-    def result(frames: int, episodes: int, returns: torch.Tensor) -> TrainResult:
-        with torch.no_grad():
-            diverged.logical_or_(~torch.isfinite(forest.constants).all(dim=1))
-        forest.write_back()
-        return TrainResult(frames=frames, episodes=episodes, updates=updates,
-                           diverged=diverged.cpu(), returns=returns.cpu(),
-                           trained=forest.individuals)
-
+    learner = DQNLearner(individuals, pset, k, n, dqn=dqn, replay=replay, target=target,
+                         device=device)
     vec = lane_vector_env(env) if direct and torch.device(device).type == "cpu" else None
     on_cpu = env.device is None or env.device.type == "cpu"
-    greedy = forest.numpy_forward(n) if vec is not None and on_cpu else None
-    if greedy is not None:
-        pooled = lanes_per_individual is not None
-        accounts = LaneAccounts(k, n, episode_quota(train_episodes, k), idle=pooled)
-
-        def follow_completed() -> None:  # after a step where episodes ended
-            eps.copy_(_epsilon(dqn, torch.from_numpy(accounts.completed), train_episodes)[:, None])
-
-        _collect_direct(vec, greedy, eps, accounts, follow_completed, learn,
-                        k, n, steps_per_batch,
-                        _LanePool(accounts, vec.num_envs) if pooled else None)
-        returns = torch.from_numpy(accounts.returns)
-        return result(accounts.frames, int(accounts.completed.sum()), returns)
-
+    if vec is not None and on_cpu:
+        return _train_direct(learner, vec, k, n, train_episodes, lanes_per_individual)
     if lanes_per_individual is not None:
         raise ValueError("a lane pool (lanes_per_individual) needs the direct loop: a CPU "
                          "make_lanes env, a CPU Forest with its compiled evaluator")
-    explore = EGreedyModule(
-        env.full_action_spec["action"], eps_init=dqn.eps_start, eps_end=dqn.eps_end
-    )
-    explore.eps = eps
+    return _train_with_collector(learner, env, k, n, train_episodes)
+
+
+def _train_with_collector(learner: DQNLearner, env: EnvBase, k: int, n: int,
+                          train_episodes: int) -> TrainResult:
+    """The reference driver, in the shape of TorchRL's ``dqn_cartpole.py``: the Q-actor, then
+    ``EGreedyModule``, in a ``TensorDictSequential``; a ``Collector`` of ``train_freq`` steps of
+    all K x N lanes per batch; every batch into the learner."""
+    dqn, device = learner.dqn, learner.device
+    explore = EGreedyModule(env.full_action_spec["action"], eps_init=dqn.eps_start,
+                            eps_end=dqn.eps_end)
+    explore.eps = learner.eps
     tracker = EpisodeTracker(k, n, train_episodes, device=device)
     seen_changes = [tracker.changes]
 
@@ -404,7 +412,7 @@ def train_population(
         only change when an episode ends)."""
         if tracker.changes != seen_changes[0]:
             seen_changes[0] = tracker.changes
-            eps.copy_(_epsilon(dqn, tracker.completed, train_episodes)[:, None])
+            learner.follow_episodes(tracker.completed, train_episodes)
 
     tracking = TrackEpisodes(tracker, on_update=follow_epsilon)
     # (auto-unwrapped: a new env on the same base env with env's transforms then tracking)
@@ -413,22 +421,36 @@ def train_population(
     pause_done_lanes = TensorDictModule(
         _ActiveLanes(tracker), in_keys=["observation"], out_keys=["_step"]
     )
-    policy = TensorDictSequential(actor, explore, pause_done_lanes)
-    # train_freq env steps of all K x N lanes per collector batch: the episode quotas are
-    # checked after every step (tracking), so each individual trains on exactly its episodes.
+    policy = TensorDictSequential(learner.actor, explore, pause_done_lanes)
+    # the episode quotas are checked after every step (tracking), so each individual trains on
+    # exactly its episodes
     collector = Collector(  # (a CUDA population: the collector moves steps to its device)
-        tracked_env, policy, frames_per_batch=steps_per_batch * k * n, total_frames=-1,
+        tracked_env, policy, frames_per_batch=dqn.train_freq * k * n, total_frames=-1,
         auto_register_policy_transforms=False, env_device=env.device,
         policy_device=device, storing_device=device, **_COLLECTOR_OPTIONS,
     )
     try:
         for data in collector:  # [K, N, T]
-            learn(data, tracking.take(steps_per_batch))  # counted: [K, N, T]
+            learner.learn(data, tracking.take(dqn.train_freq))  # counted: [K, N, T]
             if tracker.finished:
                 break
     finally:
         collector.shutdown(close_env=False)  # (the env is the caller's: its workers live on)
-    return result(int(tracker.frames), tracker.episodes, tracker.returns)
+    return learner.result(int(tracker.frames), tracker.episodes, tracker.returns)
+
+
+def _train_direct(learner: DQNLearner, vec, k: int, n: int, train_episodes: int,
+                  lanes_per_individual: int | None) -> TrainResult:
+    """The fast driver: :func:`_collect_direct` on the lanes' vector env, numpy accounting."""
+    pooled = lanes_per_individual is not None
+    accounts = LaneAccounts(k, n, episode_quota(train_episodes, k), idle=pooled)
+    lanes = _LanePool(accounts, vec.num_envs) if pooled else _BoundLanes(accounts)
+    _collect_direct(vec, learner.forest.numpy_forward(n), learner.eps, accounts,
+                    lambda: learner.follow_episodes(torch.from_numpy(accounts.completed),
+                                                    train_episodes),
+                    learner.learn, k, n, learner.dqn.train_freq, lanes)
+    return learner.result(accounts.frames, int(accounts.completed.sum()),
+                          torch.from_numpy(accounts.returns))
 
 
 class _LanePool:
@@ -479,12 +501,95 @@ class _LanePool:
         self.slot_lane[self.lane_slot[lanes]] = -1
         self.lane_slot[lanes] = -1
 
+    # --- the direct loop's steps (the same methods as _BoundLanes') ---
+    def start(self, vec) -> np.ndarray:
+        """Lanes given to the individuals, those reset; the first observations."""
+        starting = np.zeros(vec.num_envs, dtype=bool)
+        starting[self.assign(np.arange(vec.num_envs))] = True
+        obs = _reset(vec, starting)
+        self.slot_obs = np.zeros((self.k * self.n, obs.shape[-1]), dtype=np.float32)
+        return obs
+
+    def gather(self, obs: np.ndarray) -> np.ndarray:
+        """The lanes' observations into their slots; a slot without a lane keeps its last."""
+        self.running = self.lane_slot >= 0
+        self.slots = self.lane_slot[self.running]
+        self.slot_obs[self.slots] = obs[self.running]
+        return self.slot_obs.copy()
+
+    def step(self, vec, action: np.ndarray, counted: np.ndarray) -> tuple:
+        """The slots' ``[K, N]`` actions to their lanes, one step, back in the slots' layout."""
+        running, slots, shape = self.running, self.slots, (self.k, self.n)
+        vec.step_mask = running
+        lane_action = np.zeros(len(running), dtype=np.int64)
+        lane_action[running] = action.reshape(-1)[slots]
+        obs, lane_reward, lane_term, lane_trunc, _ = vec.step(lane_action)
+        reward = np.zeros(self.k * self.n, dtype=np.float32)
+        reward[slots] = lane_reward[running]
+        terminated = np.zeros(self.k * self.n, dtype=bool)
+        terminated[slots] = lane_term[running]
+        done = terminated.copy()
+        done[slots] |= lane_trunc[running]
+        next_obs = self.slot_obs.copy()
+        next_obs[slots] = obs[running]
+        return (obs, reward.reshape(shape), terminated.reshape(shape), done.reshape(shape),
+                next_obs)
+
+    def after_episodes(self, vec, ended: np.ndarray, restart: np.ndarray) -> np.ndarray:
+        """Lanes that go on in their slot, and freed lanes given to others: those to reset."""
+        reset = np.zeros(vec.num_envs, dtype=bool)
+        reset[self.slot_lane[restart.reshape(-1)]] = True
+        freed = np.sort(self.slot_lane[(ended & ~restart).reshape(-1)])
+        self.release(freed)
+        reset[self.assign(freed)] = True
+        return reset
+
+
+class _BoundLanes:
+    """The direct loop's lanes bound to slots: individual k owns lanes ``[k, :]`` (the methods
+    of :class:`_LanePool`, without a pool)."""
+
+    def __init__(self, accounts: LaneAccounts):
+        self.accounts = accounts
+        self.k, self.n = accounts.active.shape
+
+    def start(self, vec) -> np.ndarray:
+        obs = _reset(vec, self.accounts.active.reshape(-1))
+        # the collector's setup runs the policy once on the first observations (a probe of its
+        # outputs), drawing one exploration pair: drawn here too, for its stream
+        torch.rand(self.k, self.n), torch.randint(0, int(vec.single_action_space.n),
+                                                  (self.k, self.n))
+        return obs
+
+    def gather(self, obs: np.ndarray) -> np.ndarray:
+        return np.array(obs, dtype=np.float32)
+
+    def step(self, vec, action: np.ndarray, counted: np.ndarray) -> tuple:
+        shape = (self.k, self.n)
+        vec.step_mask = counted.reshape(-1)
+        obs, reward, terminated, truncated, _ = vec.step(action.reshape(-1))
+        terminated = terminated.reshape(shape).copy()
+        done = terminated | truncated.reshape(shape)
+        return (obs, reward.astype(np.float32).reshape(shape), terminated, done,
+                np.array(obs, dtype=np.float32))
+
+    def after_episodes(self, vec, ended: np.ndarray, restart: np.ndarray) -> np.ndarray:
+        return restart.reshape(-1)  # the lanes that go on (one ending its last episode waits)
+
+
+def _reset(vec, starting: np.ndarray) -> np.ndarray:
+    """Only the lanes that start an episode are reset (a Lunar Lander reset costs about
+    0.8 ms); the others, not run in this call, show zeros."""
+    obs, _ = vec.reset() if starting.all() else vec.reset(options={"reset_mask": starting})
+    obs[~starting] = 0.0
+    return obs
+
 
 # held equal to torchrl's Collector (direct=False) by tests/test_gpdqn.py::
 # test_direct_steps_train_as_the_collector_does_bit_for_bit
 def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_episode_end,
                     learn, k: int, n: int, steps_per_batch: int,
-                    pool: _LanePool | None = None) -> None:
+                    lanes: _BoundLanes | _LanePool) -> None:
     """:func:`train_population`'s steps without the collector: what its rollout does, on the
     vector env itself.
 
@@ -501,87 +606,33 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_e
     every individual has its episodes, the last batch is filled with steps of all lanes paused
     (as the collector's is) and learned.
 
-    With a ``pool`` (:class:`_LanePool`) the vector env's lanes are not bound to slots: each
-    step gathers the lanes' observations into their slots and the slots' actions back to the
-    lanes; a slot without a lane keeps its last observation and does not count. Only the lanes
-    that start an episode are reset.
+    ``lanes``: :class:`_BoundLanes` (lane ``[k, j]`` is individual k's slot j), or a
+    :class:`_LanePool` whose lanes are not bound to slots: each step gathers the lanes'
+    observations into their slots and the slots' actions back to the lanes; a slot without a
+    lane keeps its last observation and does not count. Only the lanes that start an episode
+    are reset.
     """
     n_actions = int(vec.single_action_space.n)
     copy, vec.copy = vec.copy, False  # every array is copied or read before the next step
     steps: list[TensorDictBase] = []
     counted_steps: list[np.ndarray] = []
     try:
-        if pool is None:
-            starting = accounts.active.reshape(-1)
-        else:
-            starting = np.zeros(vec.num_envs, dtype=bool)
-            starting[pool.assign(np.arange(vec.num_envs))] = True
-        # only the lanes that start an episode are reset (a Lunar Lander reset costs about
-        # 0.8 ms); the others, not run in this call, show zeros
-        obs, _ = vec.reset() if starting.all() else vec.reset(options={"reset_mask": starting})
-        obs[~starting] = 0.0
-        if pool is None:
-            # the collector's setup runs the policy once on the first observations (a probe of
-            # its outputs), drawing one exploration pair: drawn here too, for its stream
-            torch.rand(k, n), torch.randint(0, n_actions, (k, n))
-        else:
-            slot_obs = np.zeros((k * n, obs.shape[-1]), dtype=np.float32)
+        obs = lanes.start(vec)
         while accounts.n_active or steps:
-            if pool is None:
-                observation = np.array(obs, dtype=np.float32)
-            else:
-                running = pool.lane_slot >= 0
-                slots = pool.lane_slot[running]
-                slot_obs[slots] = obs[running]
-                observation = slot_obs.copy()
+            observation = lanes.gather(obs)
             action = torch.from_numpy(greedy(observation).argmax(axis=-1))
             explore = torch.rand(k, n) < eps  # EGreedyModule: rand < eps, then spec.rand()
             action = torch.where(explore, torch.randint(0, n_actions, (k, n)), action)
             counted = accounts.active
-            if pool is None:
-                vec.step_mask = counted.reshape(-1)
-                obs, reward, terminated, truncated, _ = vec.step(action.numpy().reshape(-1))
-                reward = reward.astype(np.float32).reshape(k, n)
-                terminated = terminated.reshape(k, n).copy()
-                done = terminated | truncated.reshape(k, n)
-                next_obs = np.array(obs, dtype=np.float32)
-            else:
-                vec.step_mask = running
-                lane_action = np.zeros(len(running), dtype=np.int64)
-                lane_action[running] = action.numpy().reshape(-1)[slots]
-                obs, lane_reward, lane_term, lane_trunc, _ = vec.step(lane_action)
-                reward = np.zeros(k * n, dtype=np.float32)
-                reward[slots] = lane_reward[running]
-                terminated = np.zeros(k * n, dtype=bool)
-                terminated[slots] = lane_term[running]
-                done = terminated.copy()
-                done[slots] |= lane_trunc[running]
-                reward, terminated, done = (a.reshape(k, n) for a in (reward, terminated, done))
-                next_obs = slot_obs.copy()
-                next_obs[slots] = obs[running]
+            obs, reward, terminated, done, next_obs = lanes.step(vec, action.numpy(), counted)
             ended = done & counted
             restart = accounts.update(reward, done)
-            steps.append(TensorDict({
-                "observation": torch.from_numpy(observation.reshape(k, n, -1)),
-                "action": action,
-                "next": TensorDict({
-                    "observation": torch.from_numpy(next_obs.reshape(k, n, -1)),
-                    "reward": torch.from_numpy(reward[..., None]),
-                    "done": torch.from_numpy(done[..., None]),
-                    "terminated": torch.from_numpy(terminated[..., None]),
-                }, batch_size=[k, n]),
-            }, batch_size=[k, n]))
+            steps.append(_transition(observation, action, next_obs, reward, done, terminated,
+                                     k, n))
             counted_steps.append(counted)
             if ended.any():
                 on_episode_end()
-                if pool is None:  # the lanes that go on (one ending its last episode waits)
-                    reset = restart.reshape(-1)
-                else:  # lanes that go on in their slot, and freed lanes given to others
-                    reset = np.zeros(vec.num_envs, dtype=bool)
-                    reset[pool.slot_lane[restart.reshape(-1)]] = True
-                    freed = np.sort(pool.slot_lane[(ended & ~restart).reshape(-1)])
-                    pool.release(freed)
-                    reset[pool.assign(freed)] = True
+                reset = lanes.after_episodes(vec, ended, restart)
                 vec.step_mask = None
                 if reset.any():
                     obs, _ = vec.reset(options={"reset_mask": reset})
@@ -592,6 +643,21 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_e
                 steps, counted_steps = [], []
     finally:
         vec.step_mask, vec.copy = None, copy
+
+
+def _transition(observation, action, next_obs, reward, done, terminated, k: int, n: int
+                ) -> TensorDictBase:
+    """One ``[K, N]`` step as the collector gives it (its keys and dtypes)."""
+    return TensorDict({
+        "observation": torch.from_numpy(observation.reshape(k, n, -1)),
+        "action": action,
+        "next": TensorDict({
+            "observation": torch.from_numpy(next_obs.reshape(k, n, -1)),
+            "reward": torch.from_numpy(reward[..., None]),
+            "done": torch.from_numpy(done[..., None]),
+            "terminated": torch.from_numpy(terminated[..., None]),
+        }, batch_size=[k, n]),
+    }, batch_size=[k, n])
 
 
 # --- the evolutionary loop (driven by gp_torchrl.run.experiment.run) ------------------------------

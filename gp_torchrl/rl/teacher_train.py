@@ -375,10 +375,11 @@ class _Record:
                 "last_return": self.last_return, "wall_s": self.wall_s}
 
 
-def _buffer_state(buffer: TensorDictReplayBuffer) -> dict:
-    """The buffer's state dict, its rows not yet written zeroed (its storage is allocated
-    uninitialised at full capacity: those bytes would differ from run to run)."""
-    filled, capacity = len(buffer), buffer._storage.max_size
+def buffer_state(buffer: TensorDictReplayBuffer, capacity: int) -> dict:
+    """A replay buffer's state dict (tensors and ints: ``weights_only`` loading), its rows not
+    yet written zeroed: its storage of ``capacity`` rows is allocated uninitialised, and those
+    bytes would differ from run to run (the teacher's checkpoint, distill's DAgger dataset)."""
+    filled = len(buffer)
 
     def zero_unwritten(node):
         if isinstance(node, dict):
@@ -401,7 +402,7 @@ def _tensors(parts: Parts, rec: _Record) -> dict:
              "optimizers": {name: o.state_dict() for name, o in parts.optimizers.items()},
              "rng": torch.get_rng_state()}
     if parts.buffer is not None:
-        state["buffer"] = _buffer_state(parts.buffer)
+        state["buffer"] = buffer_state(parts.buffer, parts.buffer._storage.max_size)
     if rec.best_state is not None:
         state["best"] = rec.best_state
     return state
