@@ -439,101 +439,98 @@ def check_individuals(individuals) -> int:
     return n_outputs
 
 
+_LISTS = ("key", "has_const", "child0", "child1", "child2", "const_src", "fixed_values",
+          "var_feature", "var_owner", "const_ids", "var_ids", "fixed_ids", "root_ids")
+
+
 def compile_trees(individuals, pset):
-    """Lay out all nodes of all trees; returns (program arrays, constants, constant positions)."""
+    """Lay out all nodes of all trees; returns (program arrays, constants, constant positions).
+
+    Per node: group key (leaf kind, or N_LEAF_KINDS + height * n_ops + op), has-constant flag,
+    children ids (-1 padded to 3), leaf payload (:func:`_lay_out_tree`)."""
     kinds = terminal_kinds(pset)
-    op_code = _OP_CODE
-    # Per node: group key (leaf kind, or N_LEAF_KINDS + height * n_ops + op), has-constant flag,
-    # children ids (-1 padded to 3), leaf payload.
-    key, has_const, child0, child1, child2 = [], [], [], [], []
-    const_src, fixed_values, var_feature, var_owner = [], [], [], []
-    const_ids, var_ids, fixed_ids = [], [], []
-    root_ids = []
+    lists: dict[str, list] = {name: [] for name in _LISTS}
     const_values: list[list[float]] = []
     const_positions: list[list[tuple[int, int]]] = []
-    n_ops = len(OPS)
     node_id = 0
     for k, individual in enumerate(individuals):
         values_k: list[float] = []
         positions_k: list[tuple[int, int]] = []
         for a, tree in enumerate(individual):
-            stack: list[tuple[int, int, bool]] = []  # (node id, height, has constant)
-            tree_consts: list[tuple[int, float, int]] = []  # (node id, value, position)
-            for pos in range(len(tree) - 1, -1, -1):
-                node = tree[pos]
-                arity = node.arity
-                if arity == 0:
-                    try:
-                        kind, payload = kinds[node.name]
-                    except KeyError:
-                        raise ValueError(
-                            f"individual {k}, tree {a}: terminal {node.name!r} is not in the "
-                            "primitive set (a number read by DEAP's PrimitiveTree.from_string "
-                            "is not a trainable constant: parse with gp_torchrl.parse_tree)"
-                        ) from None
-                    if kind == LEAF_CONST:
-                        tree_consts.append((node_id, float(node.value), pos))
-                    elif kind == LEAF_VAR:
-                        var_ids.append(node_id)
-                        var_feature.append(payload)
-                        var_owner.append(k)
-                    else:
-                        fixed_ids.append(node_id)
-                        fixed_values.append(payload)
-                    key.append(kind)
-                    is_const = kind == LEAF_CONST
-                    has_const.append(is_const)
-                    child0.append(-1)
-                    child1.append(-1)
-                    child2.append(-1)
-                    stack.append((node_id, 0, is_const))
-                else:
-                    code = op_code.get(node.name)
-                    if code is None:
-                        raise ValueError(
-                            f"individual {k}, tree {a}: primitive {node.name!r} has no Forest "
-                            f"kernel; known primitives: {list(OPS)}"
-                        )
-                    if len(stack) < arity:
-                        raise ValueError(f"individual {k}, tree {a} is not a valid prefix tree")
-                    kids = [stack.pop() for _ in range(arity)]
-                    height = 1 + max(h for _, h, _ in kids)
-                    below = any(c for _, _, c in kids)
-                    key.append(N_LEAF_KINDS + height * n_ops + code)
-                    has_const.append(below)
-                    child0.append(kids[0][0])
-                    child1.append(kids[1][0] if arity > 1 else -1)
-                    child2.append(kids[2][0] if arity > 2 else -1)
-                    stack.append((node_id, height, below))
-                node_id += 1
-            if len(stack) != 1:
-                raise ValueError(f"individual {k}, tree {a} is not a valid prefix tree")
-            root_ids.append(stack[0][0])
+            node_id, tree_consts = _lay_out_tree(tree, k, a, kinds, lists, node_id)
             for const_id, value, pos in reversed(tree_consts):  # number them in prefix order
-                const_ids.append(const_id)
-                const_src.append((k, len(values_k)))
+                lists["const_ids"].append(const_id)
+                lists["const_src"].append((k, len(values_k)))
                 values_k.append(value)
                 positions_k.append((a, pos))
         const_values.append(values_k)
         const_positions.append(positions_k)
+    ints = {name: np.asarray(lists[name], np.int64) for name in (
+        "key", "const_ids", "var_ids", "var_feature", "var_owner", "fixed_ids", "root_ids")}
     return dict(
-        key=np.asarray(key, dtype=np.int64),
-        has_const=np.asarray(has_const, dtype=bool),
-        children=np.stack(
-            [np.asarray(child0, np.int64), np.asarray(child1, np.int64),
-             np.asarray(child2, np.int64)], axis=1
-        ),
-        const_ids=np.asarray(const_ids, np.int64),
-        const_src=const_src,
-        var_ids=np.asarray(var_ids, np.int64),
-        var_feature=np.asarray(var_feature, np.int64),
-        var_owner=np.asarray(var_owner, np.int64),
-        fixed_ids=np.asarray(fixed_ids, np.int64),
-        fixed_values=np.asarray(fixed_values, np.float64),
-        root_ids=np.asarray(root_ids, np.int64),
+        **ints,
+        has_const=np.asarray(lists["has_const"], dtype=bool),
+        children=np.stack([np.asarray(lists[c], np.int64)
+                           for c in ("child0", "child1", "child2")], axis=1),
+        const_src=lists["const_src"],
+        fixed_values=np.asarray(lists["fixed_values"], np.float64),
         const_values=const_values,
         const_positions=const_positions,
     )
+
+
+def _lay_out_tree(tree, k: int, a: int, kinds: dict, lists: dict, node_id: int):
+    """Tree ``a`` of individual ``k`` appended to ``lists`` (its nodes from ``node_id`` on, in
+    reverse prefix order, children before parents): (the next node id, its constants as
+    (node id, value, position))."""
+    n_ops = len(OPS)
+    stack: list[tuple[int, int, bool]] = []  # (node id, height, has constant)
+    tree_consts: list[tuple[int, float, int]] = []  # (node id, value, position)
+    for pos in range(len(tree) - 1, -1, -1):
+        node = tree[pos]
+        arity = node.arity
+        if arity == 0:
+            try:
+                kind, payload = kinds[node.name]
+            except KeyError:
+                raise ValueError(
+                    f"individual {k}, tree {a}: terminal {node.name!r} is not in the "
+                    "primitive set (a number read by DEAP's PrimitiveTree.from_string "
+                    "is not a trainable constant: parse with gp_torchrl.parse_tree)"
+                ) from None
+            if kind == LEAF_CONST:
+                tree_consts.append((node_id, float(node.value), pos))
+            elif kind == LEAF_VAR:
+                lists["var_ids"].append(node_id)
+                lists["var_feature"].append(payload)
+                lists["var_owner"].append(k)
+            else:
+                lists["fixed_ids"].append(node_id)
+                lists["fixed_values"].append(payload)
+            kids, height, below, key = [], 0, kind == LEAF_CONST, kind
+        else:
+            code = _OP_CODE.get(node.name)
+            if code is None:
+                raise ValueError(
+                    f"individual {k}, tree {a}: primitive {node.name!r} has no Forest "
+                    f"kernel; known primitives: {list(OPS)}"
+                )
+            if len(stack) < arity:
+                raise ValueError(f"individual {k}, tree {a} is not a valid prefix tree")
+            kids = [stack.pop() for _ in range(arity)]
+            height = 1 + max(h for _, h, _ in kids)
+            below = any(c for _, _, c in kids)
+            key = N_LEAF_KINDS + height * n_ops + code
+        lists["key"].append(key)
+        lists["has_const"].append(below)
+        for i, child in enumerate(("child0", "child1", "child2")):
+            lists[child].append(kids[i][0] if i < len(kids) else -1)
+        stack.append((node_id, height, below))
+        node_id += 1
+    if len(stack) != 1:
+        raise ValueError(f"individual {k}, tree {a} is not a valid prefix tree")
+    lists["root_ids"].append(stack[0][0])
+    return node_id, tree_consts
 
 
 def layout(raw, n_individuals: int, n_inputs: int, c_max: int, dtype, device) -> ForestProgram:
