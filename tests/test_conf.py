@@ -114,6 +114,25 @@ def test_every_tuned_value_changes_the_config(path):
     assert not same, f"{path.name}: values the config has without the file: {same}"
 
 
+TEACHER_TUNED = sorted((CONF / "teacher" / "tuned").glob("*.yaml"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", TEACHER_TUNED, ids=lambda p: p.stem)
+def test_every_tuned_teacher_value_changes_the_teacher(path):
+    kind, env = path.stem.split("_", 1)
+    base = ["algo=distill", f"env={env}", f"teacher={kind}"]
+    with_tuned = OmegaConf.to_container(compose_cfg(base).teacher, resolve=True)
+    without = OmegaConf.to_container(compose_cfg([*base, "~teacher/tuned@teacher"]).teacher,
+                                     resolve=True)
+    node, _ = _values(path)
+    unknown = [dotted for dotted, _ in _leaves(node) if _get(with_tuned, dotted) is MISSING]
+    same = [dotted for dotted, value in _leaves(node)
+            if _get(without, dotted) == _get(with_tuned, dotted) == value]
+    assert not unknown, f"{path.name}: not teacher keys: {unknown}"
+    assert not same, f"{path.name}: values the teacher has without the file: {same}"
+
+
 def test_the_composed_config_has_every_schema_key_of_its_algorithm():
     # the base configs make every key overridable without '+', and .hydra/ records them all
     for name, cls in ALGORITHMS.items():

@@ -28,7 +28,9 @@ import torch
 from deap import gp
 from tensordict import TensorDictBase
 
-from gp_torchrl.rl.actors import action_count, leaf_action_spec
+# (the one upward import, listed in tests/test_structure.py: random_forest(env) reads a TorchRL
+# env's action spec with the actors' spec helpers)
+from gp_torchrl.rl.actors import action_count, leaf_action_spec  # noqa: I001
 from gp_torchrl.trees.forest import Forest
 from gp_torchrl.trees.primitives import make_pset
 

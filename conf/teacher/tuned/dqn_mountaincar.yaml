@@ -4,9 +4,7 @@
 envs: 1
 steps: 16
 updates: 8
-batch_size: 128
 buffer_size: 10000
-learning_starts: 1000
 lr: 0.004
 gamma: 0.98
 target_interval: 300

@@ -6,7 +6,6 @@ steps: 256
 minibatch: 1024
 epochs: 8
 lr: 0.0005
-max_frames: 2000000
 eval_every: 4
 stop_return: 250
 target_return: 200
