@@ -203,8 +203,12 @@ def render_episode(actor, env_id: str, max_steps: int | None, seed: int, path: P
             while not done and (video_steps is None or steps < video_steps):
                 observation = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
                 td = TensorDict({"observation": observation.reshape(1, 1, -1)}, batch_size=[1, 1])
-                action = int(actor(td)["action"].reshape(-1)[0])
-                obs, reward, terminated, truncated, _ = env.step(action)
+                action = actor(td)["action"].reshape(-1)  # (the actor's, clipped for Box)
+                if isinstance(env.action_space, gym.spaces.Box):
+                    obs, reward, terminated, truncated, _ = env.step(
+                        action.numpy().astype(env.action_space.dtype))
+                else:
+                    obs, reward, terminated, truncated, _ = env.step(int(action[0]))
                 total += float(reward)
                 done = bool(terminated or truncated)
                 steps += 1

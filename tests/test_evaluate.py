@@ -55,6 +55,25 @@ def test_evaluate_committed_best_and_write_a_gif(tmp_path):
     assert "21 frames rendered, its first 20 steps" in done.stdout
 
 
+@pytest.mark.slow
+def test_a_box_policy_is_measured_and_rendered_with_clipped_actions(tmp_path, monkeypatch):
+    # a committed MountainCarContinuous pick (Box(1) in [-1, 1]): its measure, and a GIF whose
+    # every action the env takes is within the bounds
+    best = ROOT / "results" / "mountaincar_continuous_treegp" / "seed0" / "best.json"
+    taken = []
+    real_step = evaluate.gym.Wrapper.step
+
+    def step(self, action):
+        taken.append(action)
+        return real_step(self, action)
+
+    monkeypatch.setattr(evaluate.gym.Wrapper, "step", step)
+    gif = tmp_path / "mcc.gif"
+    assert evaluate.main([str(best), "episodes=2", f"video={gif}", "video_steps=30"]) == 0
+    assert gif.stat().st_size > 0 and len(taken) >= 30  # (the measure's steps, then the video's)
+    assert all(a.shape == (1,) and -1.0 <= float(a[0]) <= 1.0 for a in taken)
+
+
 def test_a_bool_policy_tree_and_the_primitives_field(capsys, tmp_path):
     # Tree GP style: one bool tree for CartPole's two actions (push right when the pole falls
     # right), its primitive set given by the entry's "primitives" field

@@ -373,7 +373,11 @@ class Algorithm:
         """A greedy actor for ``individuals`` (reads ``"observation"`` ``[K, N, n]``): the
         argmax of the genome's batched module, or (Box actions) its outputs clipped to the
         bounds."""
-        module = self.genome.compile(individuals, device=self.ctx.device)
+        return self.actor(self.genome.compile(individuals, device=self.ctx.device))
+
+    def actor(self, module):
+        """The greedy actor of a batched module: its argmax, or (Box actions) its outputs
+        clipped to the bounds."""
         spaces = self.ctx.spaces
         if spaces is None:
             return make_policy_actor(module)

@@ -44,8 +44,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from gp_torchrl.algorithms.algorithm import RunContext, TreeAlgoSettings, TreeLoop, set_fitness
 from gp_torchrl.algorithms.constant_search import constant_search_settings
-from gp_torchrl.rl.actors import make_policy_actor
-from gp_torchrl.rl.env_config import probe_env
+from gp_torchrl.rl.env_config import probe, probe_env
 from gp_torchrl.rl.teacher import (
     TEACHER_SCHEMAS,
     Teacher,
@@ -81,8 +80,9 @@ class FitSettings(Schema):
     """``algo.fit`` (distill): how constants are fitted to the teacher."""
 
     section: ClassVar[str] = "algo.fit"
-    loss: str = key("ce", "ce (teacher's greedy action), kl (its softmax), advantage "
-                    "(regression)", "str", choices=FIT_LOSSES)
+    loss: str = key("ce", "ce (teacher's greedy action; Box actions: the squared error of the "
+                    "clipped action), kl (its softmax), advantage (regression)", "str",
+                    choices=FIT_LOSSES)
     weight: str = key("none", "none, or gap: states weighted by the teacher's max - min output",
                       "str", choices=FIT_WEIGHTS)
     temperature: float = key(1.0, "kl: the teacher's outputs / temperature before the softmax",
@@ -203,10 +203,18 @@ class DAggerDataset:
 
 
 # --- fitting --------------------------------------------------------------------------------------
-def imitation_loss(outputs: torch.Tensor, teacher: torch.Tensor, settings: FitSettings
-                   ) -> torch.Tensor:
+def imitation_loss(outputs: torch.Tensor, teacher: torch.Tensor, settings: FitSettings,
+                   bounds: tuple | None = None) -> torch.Tensor:
     """Per-state imitation loss ``[K, B]`` of student outputs ``[K, B, A]`` against teacher
-    outputs ``[B, A]`` (see :class:`FitSettings`), weighted when ``weight`` is ``gap``."""
+    outputs ``[B, A]`` (see :class:`FitSettings`), weighted when ``weight`` is ``gap``.
+
+    ``bounds`` (Box actions: ``(low, high)``): the teacher's outputs are its actions, and the
+    loss is the squared error of the student's clipped action, summed over the dimensions;
+    where the student's output is past a bound that the teacher's action sits on, the error
+    is 0, elsewhere its gradient is the unclipped output's (so an output past the bounds is
+    pulled back)."""
+    if bounds is not None:
+        return action_error(outputs, teacher, bounds)
     if settings.loss == "ce":
         per_state = F.cross_entropy(outputs.transpose(1, 2),
                                     teacher.argmax(-1).expand(outputs.shape[0], -1),
@@ -227,6 +235,19 @@ def imitation_loss(outputs: torch.Tensor, teacher: torch.Tensor, settings: FitSe
     return per_state
 
 
+def action_error(outputs: torch.Tensor, teacher: torch.Tensor, bounds: tuple) -> torch.Tensor:
+    """``[K, B]``: sum over the A dimensions of (clip(outputs) - teacher)^2, with the gradient
+    of (outputs - teacher) except where both are at (or past) the same bound (see
+    :func:`imitation_loss`)."""
+    low = torch.as_tensor(bounds[0], dtype=outputs.dtype, device=outputs.device)
+    high = torch.as_tensor(bounds[1], dtype=outputs.dtype, device=outputs.device)
+    tol = 1e-6 * (high - low)
+    agree = (((outputs >= high) & (teacher >= high - tol))
+             | ((outputs <= low) & (teacher <= low + tol)))
+    error = torch.where(agree, 0.0, outputs - teacher)
+    return error.pow(2).sum(-1)
+
+
 def _clip_rows(grad: torch.Tensor, n_constants: torch.Tensor, max_norm: float) -> None:
     """Scale each row of ``grad [K, C_max]`` (an individual) to norm at most ``max_norm``, in
     place. The norm runs over the row's own ``n_constants`` as a running sum in their order
@@ -241,7 +262,8 @@ def _clip_rows(grad: torch.Tensor, n_constants: torch.Tensor, max_norm: float) -
 
 # held equal to fitting each individual alone by tests/test_distill.py::
 # test_fitting_k_individuals_at_once_equals_fitting_each_alone
-def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings) -> torch.Tensor:
+def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings,
+                  bounds: tuple | None = None) -> torch.Tensor:
     """Fit the constants of every individual of ``forest`` to the teacher on ``dataset``:
     ``steps`` Adam steps on batches of ``batch_size`` states (the same batch for all), each
     individual's mean loss its own and its gradient clipped on its own. An individual whose
@@ -257,7 +279,7 @@ def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings)
     for _ in range(settings.steps):
         batch = dataset.sample(settings.batch_size)
         per_individual = imitation_loss(forest(batch["observation"], shared=True), batch["teacher"],
-                                        settings).mean(1)
+                                        settings, bounds).mean(1)
         bad = ~torch.isfinite(per_individual)
         if bad.any():
             diverged |= bad
@@ -305,12 +327,15 @@ class Distill(TreeLoop):
 
     name = "distill"
     schema = DistillConfig
+    box_actions = True  # with a Box teacher (ppo, sac): the student regresses its action
 
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         super().__init__(cfg, ctx)
         self.fit = from_node(FitSettings, cfg.algo.fit)
         self.dagger = from_node(DaggerSettings, cfg.algo.dagger)
         self.teacher = obtain_teacher(cfg, ctx, ctx.out_dir)
+        # Box actions: the teacher's outputs are its actions, the student's clipped to these
+        self.bounds = None if ctx.spaces is None else ctx.spaces.bounds
         # the streams from here on do not depend on whether the teacher was trained or loaded
         random.seed(cfg.seed)
         torch.manual_seed(cfg.seed)
@@ -320,6 +345,17 @@ class Distill(TreeLoop):
     @classmethod
     def check_run(cls, values: dict) -> None:
         algo, evo = values["algo"], values["evolution"]
+        try:
+            box = probe(values["env"].id).continuous
+        except ConfigError:
+            box = False  # (the env's own error comes next)
+        if box and (algo.fit.loss != "ce" or algo.fit.weight != "none"):
+            raise ConfigError(f"{values['env'].id} has Box actions: the student regresses the "
+                              f"teacher's action (algo.fit.loss=ce, weight=none), got loss="
+                              f"{algo.fit.loss}, weight={algo.fit.weight}")
+        if box and values["teacher"].kind == "dqn":
+            raise ConfigError(f"teacher=dqn needs discrete actions; {values['env'].id} has Box "
+                              f"actions: teacher=sac or ppo")
         if algo.init == "linear":
             height = linear_height(algo.linear_terms[1])
             if height > evo.height_limit:
@@ -356,11 +392,11 @@ class Distill(TreeLoop):
         trained = individuals if algo.lamarckian else [copy.deepcopy(list(ind))
                                                        for ind in individuals]
         forest = Forest(trained, self.pset, device=ctx.device)
-        diverged = fit_constants(forest, self.dataset, self.fit)
+        diverged = fit_constants(forest, self.dataset, self.fit, self.bounds)
         forest.write_back()
         ctx.count(0, 0, int(diverged.sum()))
         k, lanes = len(individuals), algo.lanes_per_individual
-        assessment = ctx.assess(make_policy_actor(Forest(trained, self.pset, device=ctx.device)),
+        assessment = ctx.assess(self.actor(Forest(trained, self.pset, device=ctx.device)),
                                 k, lanes, algo.eval_episodes, observe=self.visited)
         for ind, phenotype, returns, bad in zip(individuals, trained, assessment.returns.tolist(),
                                                 diverged.tolist(), strict=True):
@@ -395,12 +431,15 @@ class Distill(TreeLoop):
         if len(candidates) <= n:
             return candidates
         forest = Forest(candidates, self.pset, device=self.ctx.device)
-        diverged = fit_constants(forest, self.dataset, self.fit)
+        diverged = fit_constants(forest, self.dataset, self.fit, self.bounds)
         forest.write_back()
         states = self.dataset.sample(self.cfg.algo.prescreen_states)
         with torch.no_grad():
-            actions = forest(states["observation"], shared=True).argmax(-1)
-            agree = (actions == states["teacher"].argmax(-1)).double().mean(1)
+            outputs = forest(states["observation"], shared=True)
+            if self.bounds is None:
+                agree = (outputs.argmax(-1) == states["teacher"].argmax(-1)).double().mean(1)
+            else:  # (Box actions: the least error of the clipped action)
+                agree = -action_error(outputs, states["teacher"], self.bounds).double().mean(1)
         agree[diverged] = -1.0
         ranked = sorted(range(len(candidates)), key=lambda i: (-float(agree[i]), i))
         return [candidates[i] for i in sorted(ranked[:n])]
@@ -476,8 +515,14 @@ class Distill(TreeLoop):
         if len(states):
             obs = torch.as_tensor(states)
             with torch.no_grad():
-                student = Forest([best.assessed_trees], self.pset)(obs[None]).argmax(-1)[0]
-                teacher = self.teacher.outputs(obs).argmax(-1)
-            report["agreement"] = float((student == teacher).double().mean())
+                student = Forest([best.assessed_trees], self.pset)(obs[None])[0]
+                teacher = self.teacher.outputs(obs)
+            if self.bounds is None:
+                agreement = (student.argmax(-1) == teacher.argmax(-1)).double().mean()
+                report["agreement"] = float(agreement)
+            else:  # Box actions: how far the clipped actions are from the teacher's (RMS)
+                low, high = (torch.tensor(b, dtype=student.dtype) for b in self.bounds)
+                error = torch.minimum(torch.maximum(student, low), high) - teacher
+                report["action_rmse"] = float(error.double().pow(2).mean().sqrt())
             report["agreement_states"] = len(states)
         return report

@@ -36,7 +36,6 @@ from gp_torchrl.algorithms.dqn_training import (
     dqn_settings,
     train_population,
 )
-from gp_torchrl.rl.actors import make_policy_actor
 from gp_torchrl.run.config import ConfigError, group, key
 from gp_torchrl.trees.forest import Forest
 
@@ -105,7 +104,7 @@ class GPDQN(TreeLoop):
         # greedy: the argmax of the Q-values (make_policy_actor, which the direct assessment
         # loop calls as bare tensor ops; the same actions as the Q-actor's QValueModule)
         trained = Forest(result.trained, self.pset, device=ctx.device)
-        assessment = ctx.assess(make_policy_actor(trained), k, lanes, algo.eval_episodes)
+        assessment = ctx.assess(self.actor(trained), k, lanes, algo.eval_episodes)
         for ind, phenotype, returns, diverged in zip(
             individuals, result.trained, assessment.returns.tolist(), result.diverged.tolist(),
             strict=True,
