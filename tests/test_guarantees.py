@@ -313,9 +313,12 @@ def test_the_config_table_is_complete_for_every_algo_and_env():
         for env in ENVS:
             for overrides, passes in OPTIONS.get(algo, [([], True)]):
                 cfg = compose_cfg([f"algo={algo}", f"env={env}", *overrides])
-                if passes and (ALGORITHMS[algo].box_actions
-                               or not probe(cfg.env.id).continuous):
-                    validate(cfg)  # (the configs themselves pass; Box envs: where taken)
+                box = probe(cfg.env.id).continuous
+                if box and (not ALGORITHMS[algo].box_actions or "teacher=dqn" in overrides):
+                    with pytest.raises(ConfigError, match="discrete actions"):
+                        validate(cfg)  # (Box envs: refused where not taken, in one line)
+                elif passes:
+                    validate(cfg)  # (the configs themselves pass)
                 seen |= set(_walk(OmegaConf.to_container(cfg, resolve=True)))
     missing = sorted(seen - set(BAD_VALUES))
     assert not missing, f"config keys without a row in BAD_VALUES: {missing}"
