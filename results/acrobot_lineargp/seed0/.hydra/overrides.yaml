@@ -1,0 +1,4 @@
+- env=acrobot
+- algo=lineargp
+- seed=0
+- progress=False

@@ -1,0 +1,4 @@
+- env=acrobot
+- algo=lineargp
+- seed=1
+- progress=False

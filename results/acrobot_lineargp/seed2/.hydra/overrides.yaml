@@ -1,0 +1,4 @@
+- env=acrobot
+- algo=lineargp
+- seed=2
+- progress=False

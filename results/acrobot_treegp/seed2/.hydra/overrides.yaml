@@ -1,0 +1,4 @@
+- env=acrobot
+- algo=treegp
+- seed=2
+- progress=False

@@ -1,0 +1,4 @@
+- env=acrobot
+- algo=treegp
+- seed=3
+- progress=False

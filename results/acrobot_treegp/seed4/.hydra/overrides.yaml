@@ -1,0 +1,4 @@
+- env=acrobot
+- algo=treegp
+- seed=4
+- progress=False
