@@ -1,5 +1,6 @@
 """``python scripts/bench.py baselines``: Tree GP / Linear GP assessment frames/s against raw
-gymnasium ``SyncVectorEnv`` stepping on the same K lanes."""
+gymnasium ``SyncVectorEnv`` stepping on the same K lanes; Discrete envs and, with pendulum, Box
+actions (the policies' outputs clipped to the bounds)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import torch
 from benchmarks.timing import print_table
 
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
-BASELINE_ENVS = ("cartpole", "lunar")  # conf/env/<name>.yaml
+BASELINE_ENVS = ("cartpole", "lunar", "pendulum")  # conf/env/<name>.yaml (pendulum: Box actions)
 BASELINE_TARGET = 0.5  # assessment frames/s over raw SyncVectorEnv frames/s on the same K lanes
 
 
@@ -96,18 +97,18 @@ def _bench_baseline_env(name: str, args, min_time: float) -> tuple[list, list]:
 
     from gp_torchrl.algorithms.algorithm import RunContext
     from gp_torchrl.rl.assessment import assess
+    from gp_torchrl.rl.env_config import probe
     from gp_torchrl.rl.envs import make_lanes, reseed
     from gp_torchrl.run.experiment import ALGORITHMS
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         cfg = compose("config", overrides=[f"env={name}", f"algo={args.algo}"])
-    probe = gym.make(cfg.env.id)
-    n_inputs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
-    probe.close()
+    spaces = probe(cfg.env.id)  # (Discrete or Box actions)
     k = args.individuals or (8 if args.quick else cfg.evolution.lambda_)
     max_steps = min(cfg.env.max_episode_steps, 100) if args.quick else cfg.env.max_episode_steps
     random.seed(args.seed)
-    algorithm = ALGORITHMS[args.algo](cfg, RunContext(cfg, n_inputs, n_actions))
+    algorithm = ALGORITHMS[args.algo](cfg, RunContext(cfg, spaces.n_inputs, spaces.n_actions,
+                                                      spaces=spaces))
     env = make_lanes(cfg.env.id, k, 1, seed=0, max_episode_steps=max_steps)
     vec = gym.vector.SyncVectorEnv(
         [lambda: gym.make(cfg.env.id, max_episode_steps=max_steps) for _ in range(k)])
