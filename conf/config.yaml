@@ -16,9 +16,12 @@ defaults:
   - optional teacher/tuned@teacher: ${teacher}_${env}   # per-environment teacher settings
 
 hydra:
+  # no .hydra/ written by Hydra before scripts/train.py runs: train.py writes that record itself
+  # once the run folder is accepted (a refused command leaves a folder's record as it was)
+  output_subdir: null
   run:
     # one folder per command line, so that running the same command again resumes the run
-    dir: outputs/${env_folder:${env.name},${env.id}}_${algo.name}_seed${seed}/${hydra.job.override_dirname}
+    dir: outputs/${env_folder:${env.name},${env.id}}_${algo.name}_seed${seed}/${inside:${hydra.job.override_dirname}}
   sweep:
     dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${env_folder:${env.name},${env.id}}_${algo.name}_seed${seed}

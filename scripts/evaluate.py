@@ -48,6 +48,8 @@ MAX_LANES = 50
 SOLVED_FALLBACK = {"CartPole-v1": 475.0, "MountainCar-v0": -110.0, "LunarLander-v3": 200.0}
 """Solved thresholds used where the Gymnasium registry has no ``reward_threshold``."""
 KEYS = ("env", "episodes", "seed", "index", "video", "video_steps")
+MAX_FILE_BYTES = 64 << 20
+"""Largest entries file read (a 210 MB tree string is refused before it is parsed)."""
 
 
 class InputError(Exception):
@@ -124,6 +126,9 @@ def parse_args(argv: list[str]) -> Options:
 def load_entries(path: Path) -> list[dict]:
     """The entries of a best.json (one), pareto.json (a list) or ``{"individuals": [..]}``."""
     try:
+        if path.stat().st_size > MAX_FILE_BYTES:  # (refused before it is read or parsed)
+            raise InputError(f"{path}: larger than {MAX_FILE_BYTES >> 20} MiB, not a file of "
+                             f"entries")
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None

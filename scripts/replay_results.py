@@ -37,9 +37,10 @@ evaluate = _load_evaluate()
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
 
 from gp_torchrl.rl.env_config import SEED_CALLS  # noqa: E402
+from gp_torchrl.rl.spaces import SpaceError, resolve_env_id  # noqa: E402
+from gp_torchrl.run.reporting import run_record  # noqa: E402
 
 
 class InputError(Exception):
@@ -69,10 +70,17 @@ def recorded_run(best: Path) -> dict:
     if not config.is_file():
         raise InputError(f"{best}: no {config.relative_to(best.parent)} beside it (the run's "
                          f"seed and final_eval_episodes)")
-    cfg = OmegaConf.load(config)  # YAML data, parsed; interpolations were resolved by the run
-    return {"seed": (2 * int(cfg.seed) + 1) * SEED_CALLS, "env_id": str(cfg.env.id),
-            "max_episode_steps": cfg.env.max_episode_steps,
-            "episodes": int(cfg.final_eval_episodes)}
+    try:  # YAML data, checked (run/reporting.run_record); the id never imported
+        record = run_record(best.parent)
+        env_id = resolve_env_id(record["env_id"], from_file=True)
+    except (ValueError, SpaceError) as error:
+        raise InputError(f"{best}: {error}") from None
+    if record["final_eval_episodes"] < 1:
+        raise InputError(f"{best}: its run measured it on no final episodes "
+                         f"(final_eval_episodes: 0 in {config})")
+    return {"seed": (2 * record["seed"] + 1) * SEED_CALLS, "env_id": env_id,
+            "max_episode_steps": record["max_episode_steps"],
+            "episodes": record["final_eval_episodes"]}
 
 
 def replay(best: Path) -> tuple[bool, str]:

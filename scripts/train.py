@@ -16,13 +16,29 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from gp_torchrl.rl.envs import EnvWorkerError
-from gp_torchrl.run.config import check_group_choices
+from gp_torchrl.run.config import check_group_choices, check_override_grammar
 from gp_torchrl.run.experiment import ConfigError, RunFolderBusy, run, validate
+from gp_torchrl.run.files import atomic_write_bytes, os_fault
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 
 HYDRA_FILES = {".hydra", "train.log"}  # what Hydra puts in a run folder before main() runs
+# (conf/config.yaml sets hydra.output_subdir: null, so Hydra itself writes no .hydra/: main()
+# writes that record once the run folder is accepted, write_record; a refused command leaves a
+# folder's earlier record as it was)
+
+
+def write_record(cfg: DictConfig, out_dir: Path) -> None:
+    """``.hydra/config.yaml``, ``hydra.yaml`` and ``overrides.yaml`` (what Hydra's own
+    ``output_subdir`` would hold), each written atomically (run/files.py)."""
+    hydra_cfg = HydraConfig.get()
+    folder = out_dir / ".hydra"
+    folder.mkdir(exist_ok=True)
+    for name, node in (("config.yaml", cfg), ("hydra.yaml", {"hydra": hydra_cfg}),
+                       ("overrides.yaml", hydra_cfg.overrides.task)):
+        text = OmegaConf.to_yaml(node if OmegaConf.is_config(node) else OmegaConf.create(node))
+        atomic_write_bytes(folder / name, text.encode())
 
 
 def fail(message: str, out_dir: Path, fresh: bool) -> None:
@@ -30,6 +46,14 @@ def fail(message: str, out_dir: Path, fresh: bool) -> None:
     (nothing half-written), one that holds an earlier run is left as it is."""
     if fresh:
         shutil.rmtree(out_dir, ignore_errors=True)
+        cwd = Path.cwd().resolve()
+        for parent in out_dir.resolve().parents:  # (the empty folders Hydra made above it)
+            if parent == cwd or cwd not in parent.parents:
+                break
+            try:
+                parent.rmdir()
+            except OSError:  # not empty: an earlier run's
+                break
     print(f"error: {message}", file=sys.stderr)
     sys.exit(2)
 
@@ -54,13 +78,19 @@ def main(cfg: DictConfig) -> None:
             bar.update(1)
 
         try:
-            result = run(cfg, out_dir, progress)
+            result = run(cfg, out_dir, progress, accepted=lambda: write_record(cfg, out_dir))
         except ConfigError as error:  # e.g. a checkpoint of another config in the folder
             # (a folder another run holds is never removed, even if it looked fresh)
             fail(str(error), out_dir, fresh and not isinstance(error, RunFolderBusy))
         except EnvWorkerError as error:  # the run stops; its last checkpoint.json resumes it
             print(f"error: {error}; the run stopped: the same command resumes it from its last "
                   f"checkpoint", file=sys.stderr)
+            sys.exit(1)
+        except OSError as error:  # disk full, a read-only folder: every write is atomic
+            message = os_fault(error)
+            if message is None:
+                raise
+            print(f"error: {message}", file=sys.stderr)
             sys.exit(1)
     best = result["best"]
     print(f"best: return {best['return_mean']:.2f} +- {best['return_std']:.2f} over "
@@ -84,8 +114,9 @@ def env_file_for(overrides: list[str], conf_dir: str | Path = CONFIG_DIR) -> lis
 
 
 if __name__ == "__main__":
-    sys.argv[1:] = env_file_for(sys.argv[1:])
-    try:
+    try:  # before Hydra: its grammar's errors, and group choices conf/ lacks, in one line
+        check_override_grammar(sys.argv[1:])
+        sys.argv[1:] = env_file_for(sys.argv[1:])
         check_group_choices(sys.argv[1:], CONFIG_DIR)
     except ConfigError as error:
         print(f"error: {error}", file=sys.stderr)

@@ -35,8 +35,13 @@ from gp_torchrl.rl.teacher import (
     teacher_settings,
 )
 from gp_torchrl.rl.teacher_train import train_teacher
-from gp_torchrl.run.config import ConfigError, check_group_choices, from_node
-from gp_torchrl.run.files import output_problem
+from gp_torchrl.run.config import (
+    ConfigError,
+    check_group_choices,
+    check_override_grammar,
+    from_node,
+)
+from gp_torchrl.run.files import os_fault, output_problem
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
@@ -85,9 +90,15 @@ def main(cfg: DictConfig) -> None:
         teacher = train_teacher(cfg.teacher, cfg.env.id, cfg.env.max_episode_steps,
                                 spaces.n_inputs, spaces.n_actions, teacher_seed(cfg.seed),
                                 progress=progress, checkpoint_dir=out / "checkpoint")
+        save_teacher(out, teacher)
     except TeacherError as error:  # (a checkpoint of another training, or a damaged one)
         fail(error)
-    save_teacher(out, teacher)
+    except OSError as error:  # disk full, read-only: the checkpoint resumes the training
+        message = os_fault(error)
+        if message is None:
+            raise
+        print(f"error: {message.replace('run folder', 'out folder')}", file=sys.stderr)
+        sys.exit(1)
     shutil.rmtree(out / "checkpoint", ignore_errors=True)
     spec = teacher.spec
     print(f"teacher: {spec.return_mean:.2f} +- {spec.return_std:.2f} on {spec.final_episodes} "
@@ -99,7 +110,8 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    try:
+    try:  # before Hydra: its grammar's errors and group choices conf/ lacks, in one line
+        check_override_grammar(sys.argv[1:])
         check_group_choices(sys.argv[1:], CONFIG_DIR)
     except ConfigError as error:
         fail(error)

@@ -65,8 +65,9 @@ def warm_up() -> None:
     a run's way (pandas, by tensordict's first module call; setuptools, by torch's extension
     loader; sympy's parts, by the exports; Hydra's plugins, by its plugin scan), the compiled
     evaluators loaded from torch's extension cache, Gymnasium's environments registered."""
+    import contextlib
+
     import gymnasium.envs.classic_control  # noqa: F401
-    import pandas  # noqa: F401
     import sympy.assumptions.wrapper  # noqa: F401
     import sympy.combinatorics  # noqa: F401
     import sympy.sets.setexpr  # noqa: F401
@@ -76,6 +77,8 @@ def warm_up() -> None:
 
     from gp_torchrl import native
 
+    with contextlib.suppress(ImportError):  # (pandas comes with the bench extra only: the
+        import pandas  # noqa: F401         #  scripts run without it, and so do the tests)
     Plugins.instance()  # (imports every plugin: the launchers, sweepers, config sources)
     native.load()
 

@@ -43,6 +43,7 @@ from gp_torchrl.rl.teacher import (
     make_network,
     save_teacher,
 )
+from gp_torchrl.rl.teacher import content_hash as teacher_content_hash
 from gp_torchrl.trees.evolution import Individual, init_population
 from gp_torchrl.trees.forest import Forest
 
@@ -212,6 +213,7 @@ def test_teacher_files_round_trip_and_bad_ones_are_refused(tmp_path):
     save_teacher(broken, Teacher(make_network(other), other))
     raw = json.loads((broken / "teacher.json").read_text())
     raw["hidden"] = [8, 8]
+    raw["sha256"] = teacher_content_hash(raw)  # (re-hashed: the weights' fit refuses it)
     (broken / "teacher.json").write_text(json.dumps(raw))
     with pytest.raises(TeacherError, match="does not fit"):
         load_teacher(broken)

@@ -158,12 +158,10 @@ def test_atomic_write_keeps_the_old_file_when_the_write_dies_midway(tmp_path, mo
     def die(*args, **kwargs):
         raise Killed
 
-    real_open = Path.open
+    real_fdopen = os.fdopen
 
-    def open_dying_midway(self, *args, **kwargs):  # writes half of the text, then dies
-        f = real_open(self, *args, **kwargs)
-        if self.name != ".checkpoint.json.tmp":
-            return f
+    def open_dying_midway(fd, *args, **kwargs):  # writes half of the text, then dies
+        f = real_fdopen(fd, *args, **kwargs)  # (run/files.py writes the temporary file so)
 
         class HalfWriter:
             def __enter__(self):
@@ -179,7 +177,7 @@ def test_atomic_write_keeps_the_old_file_when_the_write_dies_midway(tmp_path, mo
 
         return HalfWriter()
 
-    for target, name, replacement in [(Path, "open", open_dying_midway),
+    for target, name, replacement in [(experiment.os, "fdopen", open_dying_midway),
                                       (experiment.os, "fsync", die),
                                       (experiment.os, "replace", die)]:
         with monkeypatch.context() as m:
@@ -313,6 +311,9 @@ def test_a_checkpoint_is_parsed_never_evaluated(reference, tmp_path):
     path = run_dir / "checkpoint.json"
     checkpoint = json.loads(path.read_text())
     checkpoint["population"][0]["trees"][0] = f"__import__('os').system('touch {marker}')"
+    from gp_torchrl.run.checkpoint import content_hash
+
+    checkpoint["sha256"] = content_hash(checkpoint)  # (re-hashed: the parser refuses it)
     path.write_text(json.dumps(checkpoint))
     before = result_bytes(run_dir)
     done = train(run_dir, GPDQN_RUN, ok=False, timeout=120)  # (the timeout: a hang guard)

@@ -237,6 +237,7 @@ def files(teacher: Teacher, folder: Path) -> tuple[bytes, dict]:
     save_teacher(folder, teacher)
     spec = json.loads((folder / "teacher.json").read_text())
     spec.pop("wall_s")
+    spec.pop("sha256")  # (its content hash covers wall_s)
     return (folder / "teacher.pt").read_bytes(), spec
 
 

@@ -57,7 +57,7 @@ from gp_torchrl.rl.teacher import (
 )
 from gp_torchrl.rl.teacher_train import train_teacher
 from gp_torchrl.run.config import ConfigError, Schema, from_node, group, key
-from gp_torchrl.run.files import atomic_write_bytes
+from gp_torchrl.run.files import atomic_write_bytes, folder_file
 from gp_torchrl.trees.evolution import linear_height, linear_population
 from gp_torchrl.trees.forest import Forest
 from gp_torchrl.trees.primitives import resolve_names
@@ -468,7 +468,7 @@ class Distill(TreeLoop):
         return {"dataset": name, "sha256": hashlib.sha256(data).hexdigest()}
 
     def restore_state(self, state: dict, out_dir: Path) -> None:
-        path = out_dir / str(state["dataset"])
+        path = folder_file(out_dir, state["dataset"])  # a plain name inside the folder
         if not path.is_file():
             raise ValueError(f"{path.name} is missing")
         data = path.read_bytes()

@@ -29,10 +29,14 @@ _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 
 def env_folder(name: str | None, env_id: str) -> str:
     """The env's part of a run folder's name: ``env.name``, or (null) the id made a file name
-    (``my_package:MyEnv-v0`` -> ``my_package_MyEnv-v0``)."""
-    if name:
+    (``my_package:MyEnv-v0`` -> ``my_package_MyEnv-v0``). Hydra names the run folder with it
+    before any check runs: a name ``EnvConfig.check`` refuses (``../../escaped``) is made a
+    file name too, so the folder Hydra makes stays inside ``outputs/`` (and is removed when the
+    config is refused)."""
+    if isinstance(name, str) and _NAME.fullmatch(name):
         return name
-    return re.sub(r"[^A-Za-z0-9_.-]", "_", env_id)[:64] or "env"
+    text = re.sub(r"[^A-Za-z0-9_.-]", "_", str(name or env_id))[:64].lstrip(".")
+    return text or "env"
 
 
 @dataclass
@@ -58,17 +62,19 @@ class EnvConfig(Schema):
             raise ConfigError("env.id must name a Gymnasium environment, got ''")
 
 
-def probe(env_id: str) -> EnvSpaces:
+def probe(env_id: str, *, from_file: bool = False) -> EnvSpaces:
     """What the Gymnasium id ``env_id`` offers (``rl.spaces.probe_spaces``: flat Box
-    observations, Discrete or bounded flat Box actions), or a one-line ConfigError."""
+    observations, Discrete or bounded flat Box actions), or a one-line ConfigError.
+    ``from_file``: an id read from a saved file (``rl.spaces.resolve_env_id``: registered
+    already, never imported)."""
     try:
-        return probe_spaces(env_id)
+        return probe_spaces(env_id, from_file=from_file)
     except SpaceError as error:
         raise ConfigError(str(error)) from None
 
 
-def probe_env(env_id: str) -> tuple[int, int]:
+def probe_env(env_id: str, *, from_file: bool = False) -> tuple[int, int]:
     """(observation features, discrete actions or action dimensions) of a Gymnasium id, or a
     one-line ConfigError (:func:`probe`)."""
-    spaces = probe(env_id)
+    spaces = probe(env_id, from_file=from_file)
     return spaces.n_inputs, spaces.n_actions

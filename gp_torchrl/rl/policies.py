@@ -26,7 +26,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from gp_torchrl.rl.actors import make_policy_actor
 from gp_torchrl.rl.spaces import EnvSpaces, action_bounds, probe_spaces
-from gp_torchrl.trees.export import individual_from_dict
+from gp_torchrl.trees.export import MAX_TEXT_LENGTH, individual_from_dict
 from gp_torchrl.trees.forest import Forest
 from gp_torchrl.trees.primitives import PRIMITIVE_SETS, PRIMITIVES, make_pset
 
@@ -82,6 +82,8 @@ def entry_primitives(entry: Mapping[str, Any]) -> tuple[str, ...]:
 
 def max_input_index(trees: Sequence[str]) -> int:
     """The largest ``i`` of an input variable ``x<i>`` in the tree texts (-1: none)."""
+    if any(len(text) > MAX_TEXT_LENGTH for text in trees):  # (no regex over a huge text)
+        raise ValueError(f"a tree text longer than {MAX_TEXT_LENGTH} characters")
     indices = [int(m.group(1)) for text in trees for m in _VARIABLE.finditer(text)]
     return max(indices, default=-1)
 
@@ -90,6 +92,9 @@ def _tree_texts(entry: Mapping[str, Any]) -> list[str]:
     texts = entry.get("trees")
     if not isinstance(texts, list) or not texts or not all(isinstance(t, str) for t in texts):
         raise ValueError("an entry needs 'trees': a non-empty list of strings")
+    for i, text in enumerate(texts):  # (before any regex or parser reads it)
+        if len(text) > MAX_TEXT_LENGTH:
+            raise ValueError(f"tree {i} has {len(text)} characters (at most {MAX_TEXT_LENGTH})")
     return texts
 
 
@@ -208,7 +213,7 @@ def _entry_kind(entry: Mapping[str, Any], spaces: EnvSpaces, env_id: str) -> boo
 
 
 def policy_from_entry(
-    entry: Mapping[str, Any], env_id: str, device="cpu"
+    entry: Mapping[str, Any], env_id: str, device="cpu", *, from_file: bool = True
 ) -> TensorDictModuleBase:
     """The greedy TorchRL actor of a saved entry, for the Gymnasium env ``env_id``.
 
@@ -217,7 +222,9 @@ def policy_from_entry(
     ``[1, N]`` (plus the raw outputs under ``"policy_output"``); for a Box policy's entry (one
     with ``"action_bounds"``), ``"action"`` ``[1, N, A]``: the outputs clipped to the entry's
     bounds. ``n``, the number of actions (or action dimensions) and the kind of action space
-    come from the env (:func:`gp_torchrl.rl.spaces.probe_spaces`).
+    come from the env (:func:`gp_torchrl.rl.spaces.probe_spaces`). ``from_file`` (the default:
+    an entry's env, or an id beside it in a saved file): the id must be registered already and
+    is never imported (:func:`gp_torchrl.rl.spaces.resolve_env_id`).
 
     Raises ValueError (one line) for an unknown or unsuitable env, a malformed entry, an unknown
     token or primitive, bad ``"action_bounds"`` (not finite numbers, a low not below its high,
@@ -225,7 +232,7 @@ def policy_from_entry(
     the env.
     """
     _check_entry(entry)
-    spaces = probe_spaces(env_id)
+    spaces = probe_spaces(env_id, from_file=from_file)
     n_inputs, n_actions = spaces.n_inputs, spaces.n_actions
     box = _entry_kind(entry, spaces, env_id)
     if "trees" not in entry and "program" in entry:

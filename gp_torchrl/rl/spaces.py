@@ -1,6 +1,11 @@
 """What an env's spaces are, decided in one place: flat observations, and a discrete or a
 bounded flat Box action space.
 
+* :func:`resolve_env_id`: the one safe env resolution. An id read from a saved file (a run's
+  ``.hydra/config.yaml``, an entry's ``env``, a teacher's spec) must already be in Gymnasium's
+  registry and never triggers an import: ``module:EnvId`` (Gymnasium's "import module, then
+  make EnvId") is refused in one line. An id from the user's own command line may still name
+  ``module:EnvId``, as Gymnasium intends.
 * :func:`probe_spaces`: ``gym.make`` an id once and describe its spaces as :class:`EnvSpaces`,
   or refuse it with a one-line :class:`SpaceError` naming the id.
 * :func:`check_spaces`: the same refusals for spaces already at hand (an env, or
@@ -21,7 +26,8 @@ import numpy as np
 
 from gp_torchrl.bounds import action_bounds, one_line
 
-__all__ = ["EnvSpaces", "SpaceError", "action_bounds", "check_spaces", "probe_spaces"]
+__all__ = ["EnvSpaces", "SpaceError", "action_bounds", "check_spaces", "probe_spaces",
+           "resolve_env_id"]
 
 KINDS = ("discrete", "box")
 
@@ -99,11 +105,36 @@ def check_spaces(env_id: str, observation_space: gym.Space, action_space: gym.Sp
         f"spaces are supported"))
 
 
-def probe_spaces(env_id: str, *, max_episode_steps: int | None = None) -> EnvSpaces:
-    """``gym.make(env_id)`` once (closed again) and :func:`check_spaces` on its spaces.
+def resolve_env_id(env_id: object, *, from_file: bool) -> str:
+    """``env_id`` once it is safe to hand to ``gym.make``, else :class:`SpaceError` (one line).
+
+    ``from_file``: the id was read from a saved file (anyone may have written it): it must be a
+    key of ``gymnasium.registry`` already, and ``module:EnvId`` is refused, since Gymnasium
+    would import ``module`` (running its code) to make it. Else (the user's own command line)
+    any non-empty id passes: ``module:EnvId`` imports the module that registers the env."""
+    if not isinstance(env_id, str) or not env_id.strip():
+        raise SpaceError(f"an env id must be a non-empty string, got {str(env_id)[:80]!r}")
+    if not from_file:
+        return env_id
+    shown = env_id if len(env_id) <= 80 else env_id[:77] + "..."
+    if ":" in env_id:
+        raise SpaceError(f"env id {shown!r} read from a saved file names a module to import "
+                         f"(module:EnvId): refused, an id from a file never imports code; it "
+                         f"must be a registered Gymnasium id")
+    if env_id not in gym.registry:
+        raise SpaceError(f"env id {shown!r} read from a saved file is not a registered "
+                         f"Gymnasium id (an id from a file is never imported)")
+    return env_id
+
+
+def probe_spaces(env_id: str, *, max_episode_steps: int | None = None,
+                 from_file: bool = False) -> EnvSpaces:
+    """``gym.make(env_id)`` once (closed again) and :func:`check_spaces` on its spaces, the id
+    first passed through :func:`resolve_env_id` (``from_file``: read from a saved file).
 
     :class:`SpaceError` (one line) for an id gymnasium does not know (the first line of
     gymnasium's error) or spaces gp_torchrl cannot use."""
+    resolve_env_id(env_id, from_file=from_file)
     try:
         env = gym.make(env_id, max_episode_steps=max_episode_steps)
     except Exception as error:  # noqa: BLE001 (gymnasium raises several kinds for unknown ids)

@@ -29,7 +29,13 @@ run with a :class:`TeacherError` rather than being distilled. Every env frame th
 resumes from it to the same teacher (``gp_torchrl.rl.teacher_train``).
 
 Files (in the run folder): ``teacher.pt`` (the network's state dict, ``torch.load(...,
-weights_only=True)``) and ``teacher.json`` (:class:`TeacherSpec`).
+weights_only=True)``) and ``teacher.json`` (:class:`TeacherSpec`), hashed like the checkpoint:
+``teacher.json`` (version 2) holds ``weights_sha256`` (the SHA-256 of ``teacher.pt``, 64 hex
+digits, never empty) and ``sha256``, the SHA-256 of the canonical JSON of its other fields
+(``return_mean``, ``frames``, ... count toward a run's totals: an edited one is refused). A
+version 1 ``teacher.json`` (before ``sha256``) is read only when it holds exactly the fields
+version 1 had (the committed teachers under ``results/``): one edited down from version 2 (a
+``sha256`` key or a Box field left) is refused.
 """
 
 from __future__ import annotations
@@ -55,7 +61,7 @@ from torchrl.modules import MLP
 
 from gp_torchrl.rl.actors import make_policy_actor
 from gp_torchrl.run.config import ConfigError, Schema, from_node, key
-from gp_torchrl.run.files import atomic_write_bytes
+from gp_torchrl.run.files import UnsafePath, atomic_write_bytes, read_bytes
 
 __all__ = [
     "TEACHER_FILES",
@@ -76,10 +82,18 @@ __all__ = [
     "teacher_settings",
 ]
 
-TEACHER_VERSION = 1
+TEACHER_VERSION = 2
+TEACHER_VERSIONS = (1, 2)  # 1: before teacher.json's own sha256
+HASH_KEY = "sha256"
+MAX_JSON_BYTES = 1 << 20  # a larger teacher.json is refused before it is read
+MAX_WEIGHTS_BYTES = 1 << 30
+MAX_DEPTH = 32  # deeper JSON nesting than a spec has is refused
 TEACHER_FILES = ("teacher.pt", "teacher.json")
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 _BOX_FIELDS = ("box", "action_low", "action_high")  # (absent from a Discrete teacher's JSON)
+_V1_FIELDS = frozenset({"kind", "env_id", "n_inputs", "n_actions", "hidden", "activation",
+                        "frames", "episodes", "wall_s", "return_mean", "return_std",
+                        "final_episodes", "config", "weights_sha256", "version"})
 SAC_SCALE_LB = 0.1  # NormalParamExtractor's least scale (TorchRL's sota SAC)
 PPO_SCALE_LB = 1e-4  # AddStateIndependentNormalScale's
 
@@ -326,22 +340,35 @@ def _state_bytes(network: nn.Module) -> bytes:
     return buffer.getvalue()
 
 
+def content_hash(raw: dict) -> str:
+    """SHA-256 of the canonical JSON (keys sorted, no spaces) of every field of a
+    ``teacher.json`` but its ``sha256``."""
+    fields = {k: v for k, v in raw.items() if k != HASH_KEY}
+    return hashlib.sha256(json.dumps(fields, sort_keys=True, separators=(",", ":"),
+                                     allow_nan=False, ensure_ascii=True).encode()).hexdigest()
+
+
 def spec_json(spec: TeacherSpec) -> bytes:
-    """``teacher.json``'s bytes (a Discrete teacher's without the Box fields: as before them)."""
+    """``teacher.json``'s bytes (a Discrete teacher's without the Box fields: as before them;
+    version 2 with its content hash, version 1 as it was written)."""
     raw = dataclasses.asdict(spec)
     if not spec.box:
         for name in _BOX_FIELDS:
             raw.pop(name)
+    if spec.version != 1:
+        raw[HASH_KEY] = content_hash(raw)
     return json.dumps(raw, indent=1, allow_nan=False).encode()
 
 
 def save_teacher(folder: str | Path, teacher: Teacher) -> None:
-    """``teacher.pt`` (state dict) then ``teacher.json`` (spec, with the weights' sha256) in
-    ``folder``, each written atomically (the JSON last: a folder with it holds both)."""
+    """``teacher.pt`` (state dict) then ``teacher.json`` (spec, with the weights' sha256 and
+    its own, version 2) in ``folder``, each written atomically (the JSON last: a folder with it
+    holds both)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     data = _state_bytes(teacher.network)
     teacher.spec.weights_sha256 = hashlib.sha256(data).hexdigest()
+    teacher.spec.version = TEACHER_VERSION
     atomic_write_bytes(folder / "teacher.pt", data)
     atomic_write_bytes(folder / "teacher.json", spec_json(teacher.spec))
 
@@ -368,12 +395,19 @@ def _bounds_ok(spec: TeacherSpec) -> bool:
             and all(lo < hi for lo, hi in zip(low, high, strict=True)))
 
 
+def _is_sha256(value: Any) -> bool:
+    return (isinstance(value, str) and len(value) == 64
+            and all(c in "0123456789abcdef" for c in value))
+
+
 def _spec_checks(spec: TeacherSpec) -> list[tuple[bool, str]]:
     sizes = isinstance(spec.hidden, list) and all(
         _is_int(v, 1) for v in [spec.n_inputs, spec.n_actions, *spec.hidden])
     return [
-        (spec.version == TEACHER_VERSION, f"version {spec.version!r}, expected {TEACHER_VERSION}"),
-        (spec.kind in TRAINED_KINDS, f"kind {spec.kind!r} (dqn, ppo or sac)"),
+        (_is_int(spec.version, 1) and spec.version in TEACHER_VERSIONS,
+         f"version {str(spec.version)[:20]!r}, expected one of {list(TEACHER_VERSIONS)}"),
+        (isinstance(spec.kind, str) and spec.kind in TRAINED_KINDS,
+         f"kind {str(spec.kind)[:20]!r} (dqn, ppo or sac)"),
         (isinstance(spec.env_id, str), f"env_id {spec.env_id!r}"),
         (isinstance(spec.activation, str) and spec.activation in _ACTIVATIONS,
          f"activation {spec.activation!r}"),
@@ -385,7 +419,8 @@ def _spec_checks(spec: TeacherSpec) -> list[tuple[bool, str]]:
         (all(v is None or _is_number(v) for v in (spec.return_mean, spec.return_std)),
          "return_mean and return_std must be numbers or null"),
         (isinstance(spec.config, dict), "config must be a JSON object"),
-        (isinstance(spec.weights_sha256, str), "weights_sha256 must be a string"),
+        (_is_sha256(spec.weights_sha256), "weights_sha256 must be the 64 hex digits of "
+         "teacher.pt's SHA-256 (empty: refused, the weights would go unchecked)"),
         (isinstance(spec.box, bool), f"box {spec.box!r} (true or false)"),
         (spec.box or spec.kind != "sac", "a sac teacher needs a Box action space (box: true)"),
         (not isinstance(spec.box, bool) or _bounds_ok(spec),
@@ -394,24 +429,61 @@ def _spec_checks(spec: TeacherSpec) -> list[tuple[bool, str]]:
     ]
 
 
-def _parse_spec(text: str, where: Path) -> TeacherSpec:
+def _depth(value: Any, limit: int) -> int:
+    """Nesting depth of ``value``, counted up to ``limit + 1`` at most (no recursion)."""
+    stack, deepest = [(value, 1)], 0
+    while stack:
+        node, depth = stack.pop()
+        if isinstance(node, dict | list):
+            deepest = max(deepest, depth)
+            if deepest > limit:
+                return deepest
+            stack.extend((v, depth + 1) for v in (node.values() if isinstance(node, dict)
+                                                  else node))
+    return deepest
+
+
+def _no_constant(token: str):
+    raise ValueError(f"holds {token}, which is not JSON")
+
+
+def _parse_spec(text: str | bytes, where: Path) -> TeacherSpec:
+    """A ``teacher.json``'s spec, every field checked, then its content hash (version 2; a
+    version 1 file: exactly version 1's fields); TeacherError (one line) for anything else."""
     try:
-        raw = json.loads(text)
+        if isinstance(text, bytes):
+            text = text.decode("utf-8")
+        raw = json.loads(text, parse_constant=_no_constant)
+    except UnicodeDecodeError:
+        raise TeacherError(f"{where} is not a teacher spec (not UTF-8 text)") from None
+    except RecursionError:
+        raise TeacherError(f"{where} is nested deeper than {MAX_DEPTH} levels") from None
     except ValueError as error:
-        raise TeacherError(f"{where} is not JSON ({error})") from None
+        raise TeacherError(f"{where} is not JSON ({' '.join(str(error).split())[:160]})"
+                           ) from None
     if not isinstance(raw, dict):
         raise TeacherError(f"{where} is not a teacher spec (a JSON object)")
+    if _depth(raw, MAX_DEPTH) > MAX_DEPTH:
+        raise TeacherError(f"{where} is nested deeper than {MAX_DEPTH} levels")
     names = {f.name: f for f in dataclasses.fields(TeacherSpec)}
-    unknown = sorted(set(raw) - set(names))
+    unknown = sorted(str(k)[:40] for k in set(raw) - set(names) - {HASH_KEY})
     missing = sorted(n for n, f in names.items() if n not in raw and
                      f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
     if unknown or missing:
         raise TeacherError(f"{where} is not a teacher spec (unknown keys {unknown}, missing "
                            f"{missing})")
-    spec = TeacherSpec(**raw)
+    spec = TeacherSpec(**{k: v for k, v in raw.items() if k != HASH_KEY})  # (the file's hash)
     for ok, why in _spec_checks(spec):
         if not ok:
             raise TeacherError(f"{where}: {why}")
+    if spec.version == 1:
+        if set(raw) != _V1_FIELDS:
+            extra, lacking = sorted(set(raw) - _V1_FIELDS), sorted(_V1_FIELDS - set(raw))
+            raise TeacherError(f"{where}: version 1 but not version 1's fields (extra {extra}, "
+                               f"missing {lacking}): a version 2 file edited to skip its hash?")
+    elif not (_is_sha256(raw.get(HASH_KEY)) and raw[HASH_KEY] == content_hash(raw)):
+        raise TeacherError(f"{where}: its content does not match its sha256 (the file was "
+                           f"changed or corrupted after it was written)")
     return spec
 
 
@@ -425,14 +497,20 @@ def load_teacher(path: str | Path, *, env_id: str | None = None, n_inputs: int |
     weights_path = json_path.with_name("teacher.pt")
     if not json_path.is_file() or not weights_path.is_file():
         raise TeacherError(f"no teacher at {path} (need teacher.json and teacher.pt)")
-    spec = _parse_spec(json_path.read_text(), json_path)
+    try:  # (never through a link: run/files.read_bytes)
+        spec = _parse_spec(read_bytes(json_path, limit=MAX_JSON_BYTES), json_path)
+        data = read_bytes(weights_path, limit=MAX_WEIGHTS_BYTES)
+    except UnsafePath as error:
+        raise TeacherError(str(error)) from None
+    except OSError as error:
+        raise TeacherError(f"{json_path.parent}: cannot read the teacher ({error.strerror})"
+                           ) from None
     for name, want, have in (("env", env_id, spec.env_id), ("inputs", n_inputs, spec.n_inputs),
                              ("actions", n_actions, spec.n_actions)):
         if want is not None and want != have:
             raise TeacherError(f"{json_path}: a teacher for {name} {have!r}, this run needs "
                                f"{want!r}")
-    data = weights_path.read_bytes()
-    if spec.weights_sha256 and hashlib.sha256(data).hexdigest() != spec.weights_sha256:
+    if hashlib.sha256(data).hexdigest() != spec.weights_sha256:
         raise TeacherError(f"{weights_path} does not match {json_path.name} (sha256 differs: "
                            f"truncated or replaced)")
     try:

@@ -29,7 +29,7 @@ from gp_torchrl.algorithms.algorithm import Algorithm
 from gp_torchrl.algorithms.constant_search import ConstantSearchSettings
 from gp_torchrl.rl.env_config import SEED_CALLS
 from gp_torchrl.run.config import ConfigError
-from gp_torchrl.run.files import finite_or_null
+from gp_torchrl.run.files import UnsafePath, finite_or_null, folder_file, read_bytes
 
 __all__ = ["CHECKPOINT_VERSION", "CheckpointError", "accept_checkpoint", "check_fields",
            "content_hash", "dumps", "parse", "random_states", "read_checkpoint", "run_config",
@@ -39,6 +39,10 @@ CHECKPOINT_VERSION = 2
 VERSIONS = (1, 2)  # 1: before the content hash
 HASH_KEY = "sha256"
 MAX_DEPTH = 32  # deeper JSON nesting than any checkpoint field has is refused
+MAX_BYTES = 1 << 30  # a larger checkpoint.json is refused before it is read
+STATE_FILES = ("dataset",)  # keys of an algorithm's state naming a file of the run folder,
+# whose SHA-256 the state holds under "sha256" (distill's DAgger dataset)
+VERSION_2_FIELDS = ("algorithm", HASH_KEY)  # fields after version 1: none in a version 1 file
 TOTALS = ("episodes", "frames", "diverged", "env_calls")
 REQUIRED = ("version", "config", "generation", "wall_s", "totals", "random", "population")
 OPTIONAL = ("totals_before", "algorithm", HASH_KEY)  # algorithm: its own state (distill)
@@ -96,6 +100,31 @@ def parse(text: str) -> dict:
     if _depth(data, MAX_DEPTH) > MAX_DEPTH:
         raise CheckpointError(f"nested deeper than {MAX_DEPTH} levels")
     return data
+
+
+def check_state_files(data: dict, folder: Path) -> None:
+    """The files an algorithm's state names (:data:`STATE_FILES`): plain names inside the run
+    folder (no separator, not ``..``, not absolute), regular files (not links), of the SHA-256
+    the state holds: checked before the algorithm is built (CheckpointError)."""
+    state = data.get("algorithm")
+    if not isinstance(state, dict):
+        return
+    for name in STATE_FILES:
+        if name not in state:
+            continue
+        try:
+            path = folder_file(folder, state[name])
+            content = read_bytes(path)
+        except UnsafePath as error:
+            raise CheckpointError(f"algorithm.{name}: {error}") from None
+        except FileNotFoundError:
+            raise CheckpointError(f"algorithm.{name}: {state[name]} is missing") from None
+        except OSError as error:
+            raise CheckpointError(f"algorithm.{name}: {state[name]} cannot be read "
+                                  f"({error.strerror})") from None
+        if hashlib.sha256(content).hexdigest() != state.get("sha256"):
+            raise CheckpointError(f"algorithm.{name}: {state[name]} does not match the "
+                                  f"checkpoint (sha256 differs)")
 
 
 def verify_hash(data: dict) -> None:
@@ -215,6 +244,10 @@ def check_fields(data: dict, *, mu: int, state_keys: tuple[str, ...],
     if not _is_int(data["version"]) or data["version"] not in VERSIONS:
         raise CheckpointError(f"version {_short(data['version'])}, expected one of "
                               f"{list(VERSIONS)}")
+    newer = [key for key in VERSION_2_FIELDS if key in data]
+    if data["version"] == 1 and newer:  # (a version 2 file edited to skip its hash)
+        raise CheckpointError(f"version 1 but it holds version 2 field(s) {newer}: a version "
+                              f"1 checkpoint has none of {list(VERSION_2_FIELDS)}")
     if data["version"] >= 2 and not (isinstance(data.get(HASH_KEY), str)
                                      and len(data[HASH_KEY]) == 64):
         raise CheckpointError(f"{HASH_KEY} must be the 64 hex digits of the content hash")
@@ -343,14 +376,16 @@ def set_random_states(states: dict) -> None:
 def read_checkpoint(path: Path, cfg: DictConfig) -> dict | None:
     """The checkpoint in ``path``, its fields checked (gp_torchrl/run/checkpoint.py) and its run
     that of ``cfg`` within its budgets; None when there is none; else a ConfigError."""
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():
         return None
     algorithm = ALGORITHMS[cfg.algo.name]
     try:
-        checkpoint = parse(path.read_text(encoding="utf-8"))
+        checkpoint = parse(read_bytes(path, limit=MAX_BYTES).decode("utf-8"))
         check_fields(checkpoint, mu=cfg.evolution.mu, state_keys=algorithm.state_keys,
                      state_required=algorithm.state_required)
-    except (CheckpointError, UnicodeDecodeError) as error:
+        verify_hash(checkpoint)  # (before the algorithm is built: nothing written before it)
+        check_state_files(checkpoint, path.parent)
+    except (CheckpointError, UnicodeDecodeError, UnsafePath) as error:
         raise ConfigError(
             f"{path} is not a readable checkpoint ({error}); remove it or set resume=false"
         ) from None

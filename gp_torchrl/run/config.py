@@ -265,6 +265,30 @@ _OTHER_CONFIG_FOLDERS = ("--config-dir", "-cd", "--config-path", "-cp", "hydra.s
 _GROUP_OVERRIDE = re.compile(r"^[+~]{0,2}(?P<group>[A-Za-z_][\w/]*)=(?P<value>[\w.,-]*)$")
 
 
+def check_override_grammar(argv: Sequence[str]) -> None:
+    """Every override of a command line (``key=value``, what Hydra's own argument parser
+    leaves as overrides) parsed by Hydra's override grammar before Hydra runs: a value its
+    grammar refuses (``seed=٣``, ``logger=ｃｓｖ``, a 5000-digit integer) is a ConfigError of
+    one line instead of Hydra's multi-line message or a traceback. The flags (``-m``,
+    ``--config-dir``, ...) are left to Hydra."""
+    from hydra._internal.utils import get_args_parser
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        args, _ = get_args_parser().parse_known_args(list(argv))
+    except SystemExit:  # (a flag Hydra's parser refuses: Hydra says so itself)
+        return
+    parser = OverridesParser.create()
+    for override in args.overrides:
+        try:
+            parser.parse_override(override)
+        except Exception as error:  # noqa: BLE001 (the grammar's exception, or int()'s limit)
+            shown = override if len(override) <= 60 else override[:57] + "..."
+            why = " ".join(str(error).split())[:160] or type(error).__name__
+            raise ConfigError(f"{shown!r}: not an override Hydra's grammar reads ({why}); "
+                              f"write key=value with ASCII digits and names") from None
+
+
 def check_group_choices(overrides: Sequence[str], conf_dir: str | Path) -> None:
     """The command line's config group choices (``env=lunar``, ``+teacher=ppo``, a sweep's
     ``algo=treegp,lineargp``) name files that ``conf_dir`` has: ConfigError of one line for one

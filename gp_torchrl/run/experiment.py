@@ -52,7 +52,7 @@ from gp_torchrl.run.config import (
     key,
     markdown_table,
 )
-from gp_torchrl.run.files import atomic_write_bytes
+from gp_torchrl.run.files import UnsafePath, atomic_write_bytes, links_in, open_fd, open_text
 from gp_torchrl.run.final import (
     FinalPruneConfig,
     FinalSearchConfig,
@@ -168,7 +168,10 @@ def run_folder_lock(out_dir: Path):
     SIGKILL): the file it leaves does not block the next run."""
     path = out_dir / LOCK_NAME
     while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:  # (never through a link: run/files.open_fd)
+            fd = open_fd(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except UnsafePath as error:
+            raise ConfigError(str(error)) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -206,24 +209,32 @@ class StatsWriter:
     checkpoint, by a run killed before it saved that checkpoint, is dropped); None: start afresh.
     """
 
-    def __init__(self, path: Path, keep_until: int | None = None):
+    def __init__(self, path: Path, keep_until: int | None = None,
+                 rows: list[dict] | None = None):
         self.path = path
-        rows = []
-        if keep_until is not None and path.exists():
-            try:  # (read whole before the file is rewritten: a bad one is left as it is)
-                with path.open(newline="") as f:
-                    rows = [r for r in csv.DictReader(f) if int(r["generation"]) <= keep_until]
-                rows = [{c: r[c] for c in STATS_COLUMNS} for r in rows]
-            except (ValueError, KeyError, TypeError, csv.Error, UnicodeDecodeError) as error:
-                raise ConfigError(f"{path} is not a readable stats file ({error!r}); remove "
-                                  f"the run folder or set resume=false") from None
-        with path.open("w", newline="") as f:
+        if rows is None:
+            rows = [] if keep_until is None else self.kept_rows(path, keep_until)
+        with open_text(path, "w", newline="") as f:  # (never through a link: run/files.py)
             writer = csv.writer(f)
             writer.writerow(STATS_COLUMNS)
             writer.writerows([r[c] for c in STATS_COLUMNS] for r in rows)
 
+    @staticmethod
+    def kept_rows(path: Path, keep_until: int) -> list[dict]:
+        """The rows of ``path`` up to generation ``keep_until`` (read whole before the file is
+        rewritten: part of the acceptance step; a bad file is a ConfigError, left as it is)."""
+        if not path.exists() and not path.is_symlink():
+            return []
+        try:
+            with open_text(path, "r", newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["generation"]) <= keep_until]
+            return [{c: r[c] for c in STATS_COLUMNS} for r in rows]
+        except (ValueError, KeyError, TypeError, csv.Error, UnicodeDecodeError) as error:
+            raise ConfigError(f"{path} is not a readable stats file ({error!r}); remove "
+                              f"the run folder or set resume=false") from None
+
     def write(self, row: dict) -> None:
-        with self.path.open("a", newline="") as f:
+        with open_text(self.path, "a", newline="") as f:
             csv.writer(f).writerow([row[c] for c in STATS_COLUMNS])
 
 
@@ -254,17 +265,36 @@ def _log_row(generation: int, population: list, totals: dict, wall_s: float) -> 
     }
 
 
-def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None) -> dict:
+def run(cfg: DictConfig, out_dir: str | Path, progress: Callable | None = None,
+        accepted: Callable[[], None] | None = None) -> dict:
     """Validate ``cfg``, seed everything, and run ``cfg.algo.name`` writing into ``out_dir``
-    (resuming from ``out_dir/checkpoint.json`` when it holds a run of the same config)."""
+    (resuming from ``out_dir/checkpoint.json`` when it holds a run of the same config).
+
+    ``accepted``: called once the run folder is accepted (:func:`_run`'s acceptance step),
+    before the first file of the run is written (``scripts/train.py`` writes its record of the
+    command, ``.hydra/``, there: a refused command leaves the folder's earlier record as it was).
+    """
     validate(cfg)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    links = links_in(out_dir)
+    if links:  # (before the lock: run.lock itself may be one)
+        raise ConfigError(f"{out_dir} holds symbolic links ({', '.join(links[:5])}): a run "
+                          f"folder's files are never written or read through a link; remove them")
     with run_folder_lock(out_dir):  # one writer per run folder, taken before anything is written
-        return _run(cfg, out_dir, progress)
+        return _run(cfg, out_dir, progress, accepted)
 
 
-def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None) -> dict:
+def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None,
+         accepted: Callable[[], None] | None = None) -> dict:
+    """The acceptance step, then the generations. Acceptance: the checkpoint read and checked
+    whole (strict JSON, every field, the config, the content hash, the algorithm's state file
+    and its hash: ``checkpoint.read_checkpoint``) before the algorithm is built; built (distill:
+    its teacher loaded from the run folder, and checked, or trained and saved there when the
+    folder has none), the population parsed and fitted to it (``accept_checkpoint``). Nothing of
+    the run folder is written before the checkpoint's content is known good; a population
+    that does not parse (in a checkpoint whose hash was written again) is refused after a
+    distill run's missing teacher was saved, nothing else."""
     checkpoint_path = out_dir / "checkpoint.json"
     torch.set_num_threads(int(cfg.threads))
     random.seed(cfg.seed)
@@ -279,14 +309,18 @@ def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None) -> dict:
         raise ConfigError(str(error)) from None
     loaded = None if checkpoint is None else accept_checkpoint(checkpoint_path, checkpoint,
                                                                 algorithm)
+    kept = None if loaded is None else StatsWriter.kept_rows(out_dir / "stats.csv",
+                                                             checkpoint["generation"])
     # the checkpoint is accepted (or there is none): from here on the run folder is written
+    if accepted is not None:
+        accepted()
     if loaded is None:
         first, wall_before = 0, 0.0
         stats = StatsWriter(out_dir / "stats.csv")
     else:
         population = loaded
         first, wall_before = checkpoint["generation"] + 1, checkpoint["wall_s"]
-        stats = StatsWriter(out_dir / "stats.csv", keep_until=checkpoint["generation"])
+        stats = StatsWriter(out_dir / "stats.csv", rows=kept)
         ctx.totals.update(checkpoint["totals"])
         set_random_states(checkpoint["random"])
     logger = make_logger(cfg, out_dir)

@@ -16,7 +16,9 @@ one-line why (tests/test_guarantees.py holds every YAML key to a schema key and 
 is not its default). The composed config has every key, so an override needs no ``+`` and
 ``.hydra/config.yaml`` records the whole run. ``scripts/*.py`` call :func:`register` before
 Hydra composes; so does ``import gp_torchrl`` (for Hydra's compose API in one's own code). It
-also registers the resolver ``env_folder`` (the run folder's env part: ``env.name``, or the id).
+also registers the resolvers ``env_folder`` (the run folder's env part: ``env.name``, or the id)
+and ``inside`` (the overrides' part of the run folder's path with every ``.``/``..`` part made
+``_``: an override value such as ``env.name=../../x`` cannot lead the folder out of outputs/).
 """
 
 from __future__ import annotations
@@ -29,12 +31,20 @@ from gp_torchrl.rl.env_config import env_folder
 from gp_torchrl.run.config import defaults
 from gp_torchrl.run.experiment import RunConfig
 
-__all__ = ["register"]
+__all__ = ["inside", "register"]
+
+
+def inside(path: str) -> str:
+    """``path`` (Hydra's ``override_dirname``) with its ``.`` and ``..`` parts made ``_`` and no
+    leading ``/``: a relative path that stays below the folder it is joined to."""
+    parts = str(path).split("/")
+    return "/".join("_" if part in (".", "..") else part for part in parts).lstrip("/")
 
 
 def register() -> None:
     """Store the schema's defaults in Hydra's ConfigStore (idempotent)."""
     OmegaConf.register_new_resolver("env_folder", env_folder, replace=True)
+    OmegaConf.register_new_resolver("inside", inside, replace=True)
     store = ConfigStore.instance()
     store.store(name="gp_torchrl_run", node=defaults(RunConfig))
     for name, cls in ALGORITHMS.items():

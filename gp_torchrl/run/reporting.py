@@ -35,10 +35,9 @@ matplotlib.use("Agg")  # headless; before pyplot is imported
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
 from sympy.printing.latex import LatexPrinter  # noqa: E402
 
-from gp_torchrl.run.files import output_problem  # noqa: E402
+from gp_torchrl.run.files import UnsafePath, output_problem, read_bytes  # noqa: E402
 
 __all__ = [
     "BANDS",
@@ -53,6 +52,7 @@ __all__ = [
     "plot_learning_curves",
     "plot_pareto",
     "results_table",
+    "run_record",
     "step_values",
     "write_report",
 ]
@@ -213,13 +213,17 @@ def _number(text: str) -> float:
 
 
 def read_stats(path: Path) -> dict[str, list[float]]:
-    """stats.csv as ``{column: [float per generation]}`` (unparsable cells: NaN)."""
-    with path.open(newline="") as f:
-        reader = csv.DictReader(f)
-        columns: dict[str, list[float]] = {name: [] for name in reader.fieldnames or []}
-        for row in reader:
-            for name in columns:
-                columns[name].append(_number(row.get(name)))
+    """stats.csv as ``{column: [float per generation]}`` (unparsable cells: NaN); ValueError
+    (one line) for a file that is not CSV text."""
+    try:
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            columns: dict[str, list[float]] = {name: [] for name in reader.fieldnames or []}
+            for row in reader:
+                for name in columns:
+                    columns[name].append(_number(row.get(name)))
+    except (UnicodeDecodeError, csv.Error) as error:
+        raise ValueError(f"{path}: not a stats file ({type(error).__name__})") from None
     return columns
 
 
@@ -232,18 +236,86 @@ def _read_json(path: Path) -> Any:
         return None
 
 
+MAX_RECORD_BYTES = 1 << 20  # a larger .hydra file is refused before it is read
+
+
+def _yaml_file(path: Path) -> Any:
+    """A YAML file of a run's record as plain data (``yaml.safe_load``: no tag constructs an
+    object), or ValueError (one line): unreadable, not UTF-8, malformed, a tag, too deep."""
+    import yaml
+
+    try:
+        text = read_bytes(path, limit=MAX_RECORD_BYTES).decode("utf-8")
+        return yaml.safe_load(text)
+    except UnsafePath as error:
+        raise ValueError(str(error)) from None
+    except OSError as error:
+        raise ValueError(f"{path}: cannot read ({error.strerror})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not UTF-8 text") from None
+    except yaml.YAMLError as error:
+        raise ValueError(f"{path}: malformed YAML ({' '.join(str(error).split())[:160]})"
+                         ) from None
+    except RecursionError:
+        raise ValueError(f"{path}: nested too deeply") from None
+
+
+def _field(cfg: dict, dotted: str) -> Any:
+    node: Any = cfg
+    for part in dotted.split("."):
+        node = node.get(part) if isinstance(node, dict) else None
+    return node
+
+
+def _int_field(value: Any, low: int, high: int | None = None) -> bool:
+    return (isinstance(value, int) and not isinstance(value, bool) and value >= low
+            and (high is None or value < high))
+
+
+def run_record(folder: str | Path) -> dict:
+    """What a run folder's ``.hydra/config.yaml`` records, read as data and checked (the one
+    reader of ``scripts/report.py`` and ``scripts/replay_results.py``): ``env_id`` (a non-empty
+    string; never imported here, see ``rl/spaces.resolve_env_id``), ``env_name``, ``algo``,
+    ``seed`` (an integer in [0, 2**63)), ``final_eval_episodes`` (an integer >= 0),
+    ``max_episode_steps`` (an integer >= 1 or null). ValueError (one line, naming the file and
+    the field) for anything else: bad YAML, a ``!!python`` tag, ``seed: abc``, a missing key."""
+    path = Path(folder) / ".hydra" / "config.yaml"
+    cfg = _yaml_file(path)
+    if not isinstance(cfg, dict):
+        raise ValueError(f"{path}: not a config (a YAML mapping)")
+    record = {"env_id": _field(cfg, "env.id"), "env_name": _field(cfg, "env.name"),
+              "algo": _field(cfg, "algo.name"), "seed": _field(cfg, "seed"),
+              "final_eval_episodes": _field(cfg, "final_eval_episodes"),
+              "max_episode_steps": _field(cfg, "env.max_episode_steps")}
+    checks = (
+        ("env.id", isinstance(record["env_id"], str) and record["env_id"].strip() != ""),
+        ("env.name", record["env_name"] is None or isinstance(record["env_name"], str)),
+        ("algo.name", isinstance(record["algo"], str) and record["algo"] != ""),
+        ("seed", _int_field(record["seed"], 0, 2**63)),
+        ("final_eval_episodes", _int_field(record["final_eval_episodes"], 0)),
+        ("env.max_episode_steps", record["max_episode_steps"] is None
+         or _int_field(record["max_episode_steps"], 1)),
+    )
+    for name, ok in checks:
+        if not ok:
+            value = repr(_field(cfg, name))
+            raise ValueError(f"{path}: {name} is {value[:60]}, not a value a run records")
+    return record
+
+
 def load_run(folder: str | Path) -> Run:
-    """Read a run folder. Env id/name, algo and seed come from ``.hydra/config.yaml``."""
+    """Read a run folder. Env id/name, algo and seed come from ``.hydra/config.yaml``
+    (:func:`run_record`: a malformed one is a one-line ValueError)."""
     folder = Path(folder)
-    cfg = OmegaConf.load(folder / ".hydra" / "config.yaml")
-    env_id = str(OmegaConf.select(cfg, "env.id", default="?"))
-    env_name = str(OmegaConf.select(cfg, "env.name", default=None) or env_id)
-    algo = str(OmegaConf.select(cfg, "algo.name", default="?"))
-    seed = OmegaConf.select(cfg, "seed", default=None)
+    record = run_record(folder)
+    env_id = record["env_id"]
+    env_name = record["env_name"] or env_id
+    algo = record["algo"]
+    seed = record["seed"]
     overrides_file = folder / ".hydra" / "overrides.yaml"
     overrides = []
     if overrides_file.is_file():
-        loaded = OmegaConf.to_container(OmegaConf.load(overrides_file))
+        loaded = _yaml_file(overrides_file)
         overrides = [str(o) for o in loaded] if isinstance(loaded, list) else []
     pareto = _read_json(folder / "pareto.json")
     best = _read_json(folder / "best.json")
@@ -397,7 +469,7 @@ def _finite(value: Any) -> bool:
 def _probe_env(env_id: str) -> tuple[int, int]:
     from gp_torchrl.rl.env_config import probe_env
 
-    return probe_env(env_id)
+    return probe_env(env_id, from_file=True)  # (an id from .hydra/config.yaml: never imported)
 
 
 # --- formulas ------------------------------------------------------------------------------------
