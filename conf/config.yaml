@@ -19,6 +19,11 @@ hydra:
   # no .hydra/ written by Hydra before scripts/train.py runs: train.py writes that record itself
   # once the run folder is accepted (a refused command leaves a folder's record as it was)
   output_subdir: null
+  job_logging:
+    handlers:
+      file:
+        delay: true  # train.log opened at its first record, not before main(): a read-only run
+        # folder gets train.py's own one-line error (scripts/train.py), not logging's traceback
   run:
     # one folder per command line, so that running the same command again resumes the run
     dir: outputs/${env_folder:${env.name},${env.id}}_${algo.name}_seed${seed}/${inside:${hydra.job.override_dirname}}

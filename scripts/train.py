@@ -6,6 +6,7 @@ best.json, checkpoint.json, the resolved config in .hydra/) land in the Hydra ru
 
 from __future__ import annotations
 
+import logging
 import shutil
 import sys
 from pathlib import Path
@@ -60,6 +61,7 @@ def fail(message: str, out_dir: Path, fresh: bool) -> None:
 
 @hydra.main(config_path=CONFIG_DIR, config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    logging.raiseExceptions = False  # (train.log on a full disk: no "Logging error" traceback)
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     fresh = all(path.name in HYDRA_FILES for path in out_dir.iterdir())
     try:

@@ -45,7 +45,7 @@ def os_fault(error: OSError) -> str | None:
     what = OS_FAULTS.get(error.errno)
     if what is None:
         return None
-    where = f" writing {error.filename}" if error.filename else ""
+    where = f" writing {error.filename}" if error.filename else " writing the run folder"
     return (f"{what}{where} (the run folder is intact; the same command resumes once there "
             f"is room or write access)")
 
