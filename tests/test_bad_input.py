@@ -256,3 +256,153 @@ def test_no_eval_exec_or_unpickling_in_the_package_and_scripts():
             if (rel, what) not in ALLOWED:
                 found.append(f"{rel}:{line}: {what}")
     assert found == []
+
+
+# --- 3. issue 37: every entry point's bad input, one line ---
+TRAIN_TEACHER = ROOT / "scripts" / "train_teacher.py"
+REPORT = ROOT / "scripts" / "report.py"
+REPLAY = ROOT / "scripts" / "replay_results.py"
+
+
+def tree_of(folder: Path) -> list[str]:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+# Hydra's grammar refuses these before any schema sees them (config.check_override_grammar,
+# the parse step before Hydra's): (script, overrides, text of the error line)
+GRAMMAR = {
+    "an Arabic-Indic digit": (ROOT / "scripts" / "train.py", ["seed=٣"], "seed=٣"),
+    "full-width letters": (ROOT / "scripts" / "train.py", ["logger=ｃｓｖ"], "logger=ｃｓｖ"),
+    "a 5000-digit seed": (ROOT / "scripts" / "train.py", ["seed=" + "9" * 5000], "4300 digits"),
+    "train_teacher.py: an Arabic-Indic digit": (TRAIN_TEACHER, ["teacher=ppo", "seed=٣",
+                                                                "+out=t"], "seed=٣"),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(GRAMMAR))
+def test_an_override_hydras_grammar_refuses_is_one_line_and_no_folder(case, tmp_path):
+    script, overrides, needle = GRAMMAR[case]
+    done = run_script(script, [*GPDQN_RUN, *overrides], cwd=tmp_path)
+    assert_one_line_error(done, needle, "Hydra's grammar")
+    assert tree_of(tmp_path) == []  # (no outputs/ folder: refused before Hydra runs)
+
+
+# train_teacher.py: its schema, and +out, checked before any training (teacher.py's schemas)
+BAD_TEACHER_TRAINING = {
+    "teacher.minibatch=0": (["teacher.minibatch=0"], "teacher.minibatch"),
+    "teacher.lr=-1": (["teacher.lr=-1"], "teacher.lr"),
+    "teacher.final_episodes=0": (["teacher.final_episodes=0"], "teacher.final_episodes"),
+    "+out under a file": (["+out=afile/teacher"], "afile is a file"),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(BAD_TEACHER_TRAINING))
+def test_bad_train_teacher_input_is_refused_before_training(case, tmp_path):
+    overrides, needle = BAD_TEACHER_TRAINING[case]
+    (tmp_path / "afile").write_text("a file\n")
+    out = [] if any(o.startswith("+out") for o in overrides) else ["+out=teacher"]
+    done = run_script(TRAIN_TEACHER, ["teacher=ppo", "progress=false", *out, *overrides],
+                      cwd=tmp_path)
+    assert_one_line_error(done, needle)
+    assert not (tmp_path / "teacher").exists() and not (tmp_path / "afile" / "teacher").exists()
+
+
+def _good_teacher(folder: Path) -> Path:
+    from gp_torchrl.rl.teacher import Teacher, TeacherSpec, make_network, save_teacher
+
+    spec = TeacherSpec(kind="dqn", env_id="CartPole-v1", n_inputs=4, n_actions=2, hidden=[8],
+                       activation="tanh", return_mean=200.0, return_std=1.0, final_episodes=10)
+    save_teacher(folder, Teacher(make_network(spec), spec))
+    return folder
+
+
+def _edit_json(**change):
+    def edit(path: Path) -> None:
+        raw = json.loads(path.read_text())
+        raw.update(change)
+        path.write_text(json.dumps(raw))
+    return edit
+
+
+# bad teacher.json files for teacher=file: (a change to the file, extra overrides, error text)
+BAD_TEACHERS = {
+    '"hidden": 5': (_edit_json(hidden=5), [], "sizes must be integers"),
+    "binary bytes": (lambda p: p.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00"), [], "UTF-8"),
+    "deep nesting": (lambda p: p.write_text("[" * 100_000 + "]" * 100_000), [], "nested deeper"),
+    '"return_mean": "high" with a target_return': (
+        _edit_json(return_mean="high"), ["teacher.target_return=100"], "return_mean"),
+    "an empty weights_sha256": (_edit_json(weights_sha256=""), [], "weights_sha256"),
+    "an edited return_mean": (_edit_json(return_mean=500.0), [], "does not match its sha256"),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(BAD_TEACHERS))
+def test_a_bad_teacher_file_is_one_line_and_no_run_folder(case, tmp_path):
+    change, overrides, needle = BAD_TEACHERS[case]
+    teacher = _good_teacher(tmp_path / "teacher")
+    change(teacher / "teacher.json")
+    before = {p.name: p.read_bytes() for p in teacher.iterdir()}
+    done = train(tmp_path / "run", ["algo=distill", "teacher=file", f"teacher.path={teacher}",
+                                    "evolution.mu=4", "evolution.lambda_=4", "progress=false",
+                                    *overrides], ok=False)
+    assert_one_line_error(done, needle)
+    assert not (tmp_path / "run").exists()  # (no half-written fresh run folder)
+    assert {p.name: p.read_bytes() for p in teacher.iterdir()} == before
+
+
+# a malformed .hydra/config.yaml beside a run's files: report.py and replay_results.py
+BAD_RECORDS = {
+    "bad YAML": ("seed: [0\nenv: {id: CartPole-v1\n", "malformed YAML"),
+    "a !!python tag": ("seed: !!python/object/apply:os.system ['touch pwned']\n", "malformed YAML"),
+    "seed: abc": ("seed: abc\nfinal_eval_episodes: 3\nenv: {id: CartPole-v1, name: null, "
+                  "max_episode_steps: 40}\nalgo: {name: gpdqn}\n", "seed is 'abc'"),
+    "binary bytes": (b"\xff\xfe\x00\x01", "not UTF-8"),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("script", ["report", "replay_results"])
+@pytest.mark.parametrize("case", list(BAD_RECORDS))
+def test_a_malformed_run_config_is_one_line(case, script, tmp_path):
+    text, needle = BAD_RECORDS[case]
+    run_dir = tmp_path / "runs" / "run"
+    (run_dir / ".hydra").mkdir(parents=True)
+    config = run_dir / ".hydra" / "config.yaml"
+    config.write_bytes(text if isinstance(text, bytes) else text.encode())
+    (run_dir / "stats.csv").write_text("generation,episodes,best_return\n0,4,10.0\n")
+    (run_dir / "best.json").write_text(json.dumps({**GOOD_ENTRY, "return_mean": 1.0,
+                                                   "return_std": 0.0, "episodes": 3}))
+    if script == "report":
+        done = run_script(REPORT, [tmp_path / "runs", "--out", tmp_path / "report"], cwd=tmp_path)
+    else:
+        done = run_script(REPLAY, [run_dir], cwd=tmp_path)
+    assert_one_line_error(done, needle, "config.yaml")
+    assert not (tmp_path / "pwned").exists() and not (tmp_path / "report").exists()
+
+
+def test_a_huge_tree_text_is_refused_before_any_regex_reads_it():
+    import time
+
+    from gp_torchrl.rl.policies import individual_from_entry, max_input_index, policy_from_entry
+    from gp_torchrl.trees.export import MAX_TEXT_LENGTH
+
+    huge = "add(" * 10 + "x0" * (5 * MAX_TEXT_LENGTH)
+    entry = {**GOOD_ENTRY, "trees": [huge, "x1"]}
+    start = time.perf_counter()
+    for call in (lambda: policy_from_entry(entry, "CartPole-v1"),
+                 lambda: individual_from_entry(entry, 4, 2), lambda: max_input_index([huge])):
+        with pytest.raises(ValueError, match=f"{MAX_TEXT_LENGTH}"):
+            call()
+    assert time.perf_counter() - start < 1.0
+
+
+@pytest.mark.slow
+def test_a_210_mb_entries_file_is_refused_before_it_is_read(tmp_path):
+    path = tmp_path / "best.json"
+    with path.open("wb") as f:  # (a sparse file: 210 MB that take no room)
+        f.truncate(210 * 1024 * 1024)
+    done = evaluate(path)
+    assert_one_line_error(done, "larger than")
