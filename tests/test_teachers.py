@@ -368,6 +368,7 @@ def test_a_killed_script_resumes_to_the_uninterrupted_teacher(tmp_path):
     def spec(folder):
         raw = json.loads((folder / "teacher.json").read_text())
         raw.pop("wall_s")
+        raw.pop("sha256")  # (its content hash covers wall_s)
         return raw
 
     assert spec(killed) == spec(ref)
