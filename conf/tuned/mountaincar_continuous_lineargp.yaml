@@ -1,5 +1,16 @@
 # @package _global_
-# mountaincar_continuous, lineargp: the issue's budget (5M env frames a seed); GPRL's sizes and schedule otherwise
-# (conf/algo/lineargp.yaml). Not yet tuned on held-out seeds: a first setting.
+# MountainCarContinuous-v0, Linear GP: the issue's budget (5M env frames a seed); the gain on the
+# velocity tuned by the paired constant search, as for Tree GP (docs/continuous.md). Chosen on
+# seeds 5 and 6 (98.50 @ 1, 98.51 @ 8).
 evolution:
   max_frames: 5000000
+algo:
+  constant_search:       # each generation, the 5 fittest with constants: a paired (1+1) step
+    top: 5               #   on 20 common starts
+    episodes: 20
+final_search:            # then the 5 final candidates' constants, 20 steps on 100 starts
+  top: 5
+  episodes: 100
+final_validation:        # the pick and 5 more of the first front on 100 paired episodes
+  candidates: 6
+  pool: front

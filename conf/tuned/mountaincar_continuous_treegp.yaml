@@ -1,5 +1,18 @@
 # @package _global_
-# mountaincar_continuous, treegp: the issue's budget (5M env frames a seed); GPRL's sizes and schedule otherwise
-# (conf/algo/treegp.yaml). Not yet tuned on held-out seeds: a first setting.
+# MountainCarContinuous-v0, Tree GP: the issue's budget (5M env frames a seed). The energy cost
+# rewards the least push that still climbs, so the gain on the velocity matters (clip(13 v)
+# 97.3, clip(6 v) 92, clip(100 v) 92; docs/continuous.md): the paired constant search tunes it,
+# which evolution's few noisy episodes do not. Chosen on seeds 5 and 6 (98.23 @ 10, 98.05 @ 3).
 evolution:
   max_frames: 5000000
+  complexity_limit: 10   # the issue's readable size
+algo:
+  constant_search:       # each generation, the 5 fittest with constants: a paired (1+1) step
+    top: 5               #   on 20 common starts
+    episodes: 20
+final_search:            # then the 5 final candidates' constants, 20 steps on 100 starts
+  top: 5
+  episodes: 100
+final_validation:        # the pick and 5 more of the first front on 100 paired episodes
+  candidates: 6
+  pool: front

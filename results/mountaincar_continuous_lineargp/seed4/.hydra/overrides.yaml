@@ -1,4 +1,0 @@
-- env=mountaincar_continuous
-- algo=lineargp
-- seed=4
-- progress=False

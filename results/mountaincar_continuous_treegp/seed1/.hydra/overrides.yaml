@@ -1,4 +1,0 @@
-- env=mountaincar_continuous
-- algo=treegp
-- seed=1
-- progress=False

@@ -1,4 +1,0 @@
-- env=mountaincar_continuous
-- algo=treegp
-- seed=3
-- progress=False
