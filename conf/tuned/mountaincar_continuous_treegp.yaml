@@ -4,15 +4,16 @@
 # 97.3, clip(6 v) 92, clip(100 v) 92; docs/continuous.md): the paired constant search tunes it,
 # which evolution's few noisy episodes do not. Chosen on seeds 5 and 6 (98.23 @ 10, 98.05 @ 3).
 evolution:
-  max_frames: 5000000
+  max_frames: 4200000    # (with the final steps' ~0.7M frames: under the issue's 5M a seed)
   complexity_limit: 10   # the issue's readable size
 algo:
   constant_search:       # each generation, the 5 fittest with constants: a paired (1+1) step
     top: 5               #   on 20 common starts
     episodes: 20
-final_search:            # then the 5 final candidates' constants, 20 steps on 100 starts
-  top: 5
-  episodes: 100
+final_search:            # then the 3 fittest final candidates' constants, 10 paired steps on
+  top: 3                 #   20 starts
+  steps: 10
+  episodes: 20
 final_validation:        # the pick and 5 more of the first front on 100 paired episodes
   candidates: 6
   pool: front
