@@ -1,0 +1,4 @@
+- env=mountaincar_continuous
+- algo=lineargp
+- seed=2
+- progress=False

@@ -1,0 +1,5 @@
+- env=pendulum
+- algo=distill
+- seed=0
+- progress=False
+- teacher=sac

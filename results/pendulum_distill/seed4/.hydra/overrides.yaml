@@ -1,0 +1,5 @@
+- env=pendulum
+- algo=distill
+- seed=4
+- progress=False
+- teacher=sac

@@ -1,0 +1,4 @@
+- env=pendulum
+- algo=lineargp
+- seed=0
+- progress=False

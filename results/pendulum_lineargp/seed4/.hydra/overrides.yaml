@@ -1,0 +1,4 @@
+- env=pendulum
+- algo=lineargp
+- seed=4
+- progress=False

@@ -1,0 +1,4 @@
+- env=pendulum
+- algo=treegp
+- seed=0
+- progress=False

@@ -1,0 +1,4 @@
+- env=pendulum
+- algo=treegp
+- seed=1
+- progress=False

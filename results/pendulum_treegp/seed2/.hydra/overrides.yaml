@@ -1,0 +1,4 @@
+- env=pendulum
+- algo=treegp
+- seed=2
+- progress=False
