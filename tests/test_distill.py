@@ -319,7 +319,9 @@ def test_teacher_file_reuses_a_saved_teacher_and_bad_files_are_one_line_errors(r
     assert not (tmp_path / "refused").exists()
     # a teacher below its target stops the run with one line
     done = train(tmp_path / "low", [*reuse, "teacher.target_return=1000"])
-    assert_one_line_error(done, "below teacher.target_return=1000")
+    # the line names what would work: training longer, the other kind of teacher
+    assert_one_line_error(done, "below teacher.target_return=1000", "teacher.max_frames",
+                          "teacher=dqn")
 
 
 @pytest.mark.slow

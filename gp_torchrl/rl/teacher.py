@@ -576,6 +576,16 @@ class TeacherProgress:
     best_return: float  # the best mean so far (its weights are kept)
 
 
+# what a teacher that missed its target may try instead: (kind, Box actions) -> the other kind
+_OTHER_KIND = {
+    ("ppo", False): "teacher=dqn, which solves sparse-reward tasks such as MountainCar-v0 "
+                    "where PPO rarely does",
+    ("dqn", False): "teacher=ppo",
+    ("ppo", True): "teacher=sac, stronger than PPO on Pendulum-v1 and MountainCarContinuous-v0",
+    ("sac", True): "teacher=ppo",
+}
+
+
 def check_target(teacher: Teacher, target_return: float | None, where: str) -> None:
     """A :class:`TeacherError` when the teacher's measured return is below ``target_return``."""
     spec = teacher.spec
@@ -585,7 +595,8 @@ def check_target(teacher: Teacher, target_return: float | None, where: str) -> N
         raise TeacherError(
             f"the {spec.kind} teacher in {where} scored {spec.return_mean} on "
             f"{spec.final_episodes} fresh episodes, below teacher.target_return={target_return}: "
-            f"not distilled (train longer: teacher.max_frames, or lower the target)")
+            f"not distilled (train longer: teacher.max_frames; or "
+            f"{_OTHER_KIND[spec.kind, spec.box]}; or lower the target)")
 
 
 def teacher_seed(run_seed: int) -> int:
