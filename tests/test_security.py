@@ -399,9 +399,10 @@ def test_the_committed_version_1_teachers_still_load():
     from gp_torchrl.rl.teacher import load_teacher
 
     folders = sorted((ROOT / "results").glob("*_distill/*/teacher.json"))
-    assert folders
+    versions = {path: json.loads(path.read_text())["version"] for path in folders}
+    # the teachers committed before the hash (version 1) and since (version 2) all load
+    assert 1 in versions.values() and set(versions.values()) <= {1, 2}
     for path in folders:
-        assert json.loads(path.read_text())["version"] == 1
         load_teacher(path)
 
 
