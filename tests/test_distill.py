@@ -399,6 +399,7 @@ def test_prescreen_assesses_the_fitted_candidates_that_agree_most_with_the_teach
     validate(cfg)
     OmegaConf.set_struct(cfg, False)
     distill = Distill(cfg, RunContext(cfg, n_inputs=4, n_actions=2))
+    distill.prepare()  # (its teacher)
     teacher = distill.teacher
     states, _ = visited_states(formula_teacher().policy(), 1, 10, seed=3)
     distill.dataset.add(states)
@@ -419,3 +420,25 @@ def test_prescreen_assesses_the_fitted_candidates_that_agree_most_with_the_teach
     assert min(kept_agree) >= max(other) - 0.02  # (measured on all states, chosen on a sample)
     assert np.mean(kept_agree) > np.mean(other)
     assert distill.prescreened(candidates[:5], 6) == candidates[:5]  # nothing to screen out
+
+
+@pytest.mark.slow
+def test_an_unparsable_population_under_a_rewritten_hash_is_refused_before_a_teacher(reference,
+                                                                                       tmp_path):
+    # an attacker's checkpoint: a population that does not parse, its hash written again; the
+    # run folder lacks its teacher. Refused in one line, and no teacher trained or saved
+    from gp_torchrl.run.checkpoint import dumps, parse
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(reference, run_dir)
+    for name in ("teacher.json", "teacher.pt", "best.json", "pareto.json"):
+        (run_dir / name).unlink()
+    checkpoint = parse((run_dir / "checkpoint.json").read_text())
+    checkpoint.pop("sha256")
+    checkpoint["population"][0]["trees"] = ["__import__('os')"]
+    (run_dir / "checkpoint.json").write_text(dumps(checkpoint))
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    done = train(run_dir, TINY)
+    assert_one_line_error(done, "population[0]")
+    assert not (run_dir / "teacher.json").exists() and not (run_dir / "teacher.pt").exists()
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before

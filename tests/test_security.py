@@ -316,8 +316,8 @@ def test_an_accepted_command_writes_its_record(finished, tmp_path):
 def test_the_checkpoint_is_checked_before_the_algorithm_is_built(case, finished, tmp_path,
                                                                   monkeypatch):
     """A checkpoint with a bad hash, or whose algorithm state file differs from its hash, is
-    refused before ``ALGORITHMS[name](cfg, ctx)`` runs: a distill run trains and saves its
-    teacher there, so nothing of it is written."""
+    refused before ``ALGORITHMS[name](cfg, ctx)`` runs (and so before distill's
+    ``prepare`` trains or saves its teacher): nothing of the folder is written."""
     from conftest import compose_cfg
 
     from gp_torchrl.run import experiment

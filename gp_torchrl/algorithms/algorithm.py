@@ -207,6 +207,11 @@ class Algorithm:
             self._assess_paired,
         )
 
+    def prepare(self) -> None:
+        """What the algorithm needs beyond its settings, after a checkpoint was accepted and
+        before the first generation (distill: its teacher, which it may train and save in the
+        run folder): building the algorithm writes nothing."""
+
     @classmethod
     def check_run(cls, values: dict) -> None:
         """The checks across config nodes (``values``: {top-level name: its checked settings},

@@ -172,7 +172,7 @@ class DAggerDataset:
     (``TensorDictReplayBuffer`` over a ``LazyTensorStorage``; keys ``"observation"`` ``[n]``
     and ``"teacher"`` ``[A]``)."""
 
-    def __init__(self, teacher: Teacher, capacity: int):
+    def __init__(self, teacher: Teacher | None, capacity: int):
         self.teacher, self.capacity = teacher, capacity
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity))
 
@@ -333,14 +333,19 @@ class Distill(TreeLoop):
         super().__init__(cfg, ctx)
         self.fit = from_node(FitSettings, cfg.algo.fit)
         self.dagger = from_node(DaggerSettings, cfg.algo.dagger)
-        self.teacher = obtain_teacher(cfg, ctx, ctx.out_dir)
         # Box actions: the teacher's outputs are its actions, the student's clipped to these
         self.bounds = None if ctx.spaces is None else ctx.spaces.bounds
-        # the streams from here on do not depend on whether the teacher was trained or loaded
-        random.seed(cfg.seed)
-        torch.manual_seed(cfg.seed)
-        self.dataset = DAggerDataset(self.teacher, self.dagger.capacity)
+        self.teacher = None  # (prepare: after the checkpoint is accepted)
+        self.dataset = DAggerDataset(None, self.dagger.capacity)
         self.visited = StateRecorder()
+
+    def prepare(self) -> None:
+        """The teacher: loaded from the run folder, or ``teacher=file``'s, or trained now and
+        saved there (:func:`obtain_teacher`); only after a checkpoint was accepted."""
+        self.teacher = self.dataset.teacher = obtain_teacher(self.cfg, self.ctx, self.ctx.out_dir)
+        # the streams from here on do not depend on whether the teacher was trained or loaded
+        random.seed(self.cfg.seed)
+        torch.manual_seed(self.cfg.seed)
 
     @classmethod
     def check_run(cls, values: dict) -> None:

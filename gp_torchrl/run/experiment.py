@@ -289,12 +289,11 @@ def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None,
          accepted: Callable[[], None] | None = None) -> dict:
     """The acceptance step, then the generations. Acceptance: the checkpoint read and checked
     whole (strict JSON, every field, the config, the content hash, the algorithm's state file
-    and its hash: ``checkpoint.read_checkpoint``) before the algorithm is built; built (distill:
-    its teacher loaded from the run folder, and checked, or trained and saved there when the
-    folder has none), the population parsed and fitted to it (``accept_checkpoint``). Nothing of
-    the run folder is written before the checkpoint's content is known good; a population
-    that does not parse (in a checkpoint whose hash was written again) is refused after a
-    distill run's missing teacher was saved, nothing else."""
+    and its hash: ``checkpoint.read_checkpoint``) before the algorithm is built; built (it
+    writes nothing), the population parsed and fitted to it (``accept_checkpoint``); only then
+    ``Algorithm.prepare`` (distill: its teacher loaded from the run folder, or trained and
+    saved there). Nothing of the run folder is written before the checkpoint's content is known
+    good."""
     checkpoint_path = out_dir / "checkpoint.json"
     torch.set_num_threads(int(cfg.threads))
     random.seed(cfg.seed)
@@ -303,14 +302,15 @@ def _run(cfg: DictConfig, out_dir: Path, progress: Callable | None,
     spaces = probe(cfg.env.id)
     ctx = RunContext(cfg, spaces.n_inputs, spaces.n_actions, out_dir=out_dir, spaces=spaces)
     checkpoint = read_checkpoint(checkpoint_path, cfg) if cfg.get("resume", True) else None
-    try:  # (distill: its teacher, loaded from the run folder or trained and saved there)
-        algorithm = ALGORITHMS[cfg.algo.name](cfg, ctx)
-    except TeacherError as error:  # (a teacher below its target, or unreadable)
-        raise ConfigError(str(error)) from None
+    algorithm = ALGORITHMS[cfg.algo.name](cfg, ctx)  # (writes nothing)
     loaded = None if checkpoint is None else accept_checkpoint(checkpoint_path, checkpoint,
                                                                 algorithm)
     kept = None if loaded is None else StatsWriter.kept_rows(out_dir / "stats.csv",
                                                              checkpoint["generation"])
+    try:  # (distill: its teacher, loaded from the run folder or trained and saved there)
+        algorithm.prepare()
+    except TeacherError as error:  # (a teacher below its target, or unreadable)
+        raise ConfigError(str(error)) from None
     # the checkpoint is accepted (or there is none): from here on the run folder is written
     if accepted is not None:
         accepted()
