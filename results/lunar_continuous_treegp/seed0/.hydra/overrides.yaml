@@ -1,0 +1,4 @@
+- env=lunar_continuous
+- algo=treegp
+- seed=0
+- progress=False

@@ -1,0 +1,4 @@
+- env=lunar_continuous
+- algo=treegp
+- seed=3
+- progress=False
