@@ -1,0 +1,4 @@
+- env=acrobot
+- algo=gpdqn
+- seed=1
+- progress=False

@@ -1,0 +1,4 @@
+- env=acrobot
+- algo=gpdqn
+- seed=2
+- progress=False

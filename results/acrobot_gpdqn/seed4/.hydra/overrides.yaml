@@ -1,0 +1,4 @@
+- env=acrobot
+- algo=gpdqn
+- seed=4
+- progress=False

@@ -1,0 +1,106 @@
+seed: 3
+device: cpu
+final_eval_episodes: 100
+threads: 1
+progress: false
+logger: csv
+resume: true
+env:
+  name: lunar_continuous
+  id: LunarLanderContinuous-v3
+  max_episode_steps: 1000
+  workers: 1
+evolution:
+  mu: 100
+  lambda_: 100
+  generations: 200
+  max_episodes: null
+  max_frames: 5000000
+  cxpb: 0.0
+  mutpb: 1.0
+  height_limit: 8
+  complexity_limit: null
+  distinct_objectives: false
+  init_min_depth: 1
+  init_max_depth: 3
+final_prune:
+  episodes: 0
+  max_steps: 20
+final_validation:
+  candidates: 0
+  episodes: 100
+  pool: fittest
+  tolerance: 0.0
+  min_return: null
+final_search:
+  top: 0
+  steps: 20
+  episodes: 50
+  mutants: 1
+  rate: 0.7
+  log_sigma: 0.5
+  sigma: 0.1
+  mutation_rate: 0.0
+  insert_rate: 0.0
+  shrink_rate: 0.0
+  ties: accept
+  max_complexity: null
+  insert_grid: 0
+algo:
+  name: lineargp
+  final_pick: videau
+  final_pick_share: 0.8
+  final_pick_min_episodes: 10
+  reevaluation:
+    simulation_budget: 5
+    parallel_update: 16
+    exploration_c: 0.0
+    budget_schedule:
+    - - 50
+      - 10
+    - - 100
+      - 20
+    - - 190
+      - 50
+  operators: small
+  calculation_registers: 4
+  constants:
+  - 1.0
+  - 2.0
+  - 3.0
+  - 4.0
+  - 5.0
+  - 6.0
+  - 7.0
+  - 8.0
+  - 9.0
+  - 10.0
+  init_min_length: 2
+  init_max_length: 5
+  max_length: 128
+  tournament_size: 5
+  mutation:
+    p_delete: 0.6
+    p_insert: 0.3
+    p_swap: 0.1
+    p_modify: 0.5
+    modify_weights:
+    - 0.3
+    - 0.3
+    - 0.4
+    constant_sigma: 1.0
+    exclusive: false
+  constant_search:
+    top: 0
+    steps: 1
+    episodes: 50
+    mutants: 1
+    rate: 0.7
+    log_sigma: 0.5
+    sigma: 0.1
+    mutation_rate: 0.0
+    insert_rate: 0.0
+    shrink_rate: 0.0
+    ties: accept
+    max_complexity: null
+    insert_grid: 0
