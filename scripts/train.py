@@ -115,10 +115,26 @@ def env_file_for(overrides: list[str], conf_dir: str | Path = CONFIG_DIR) -> lis
     return ["env=gym", *overrides]
 
 
+def check_teacher_kind(overrides: list[str], conf_dir: str | Path = CONFIG_DIR) -> None:
+    """``teacher.<key>=`` without ``teacher=`` on an env whose ``teacher=auto`` is the schema's
+    defaults (no ``conf/teacher/tuned/auto_<env>.yaml``): one line naming the fix, instead of
+    Hydra's several lines about a key not in the struct."""
+    if any(arg.lstrip("+~").startswith("teacher=") for arg in overrides):
+        return
+    keys = [arg.split("=", 1)[0] for arg in overrides if arg.startswith("teacher.")]
+    envs = [arg.split("=", 1)[1] for arg in overrides if arg.startswith("env=")] or ["cartpole"]
+    if keys and "," not in envs[0] and not Path(
+            conf_dir, "teacher", "tuned", f"auto_{envs[0]}.yaml").is_file():
+        raise ConfigError(f"{keys[0]}: teacher=auto gives env={envs[0]} the schema's defaults "
+                          f"of sac (Box actions) or ppo; to change a setting, name the kind "
+                          f"(teacher=sac or teacher=ppo {keys[0]}=...)")
+
+
 if __name__ == "__main__":
     try:  # before Hydra: its grammar's errors, and group choices conf/ lacks, in one line
         check_override_grammar(sys.argv[1:])
         sys.argv[1:] = env_file_for(sys.argv[1:])
+        check_teacher_kind(sys.argv[1:])
         check_group_choices(sys.argv[1:], CONFIG_DIR)
     except ConfigError as error:
         print(f"error: {error}", file=sys.stderr)

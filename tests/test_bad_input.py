@@ -36,6 +36,8 @@ BAD_TRAIN_INPUT = {
     "typo in an evolution key": (["+evolution.mutbp=0.5"], "mutbp"),
     "typo in a dqn key": (["+algo.dqn.eps_decay_frames=5"], "eps_decay_frames"),
     "cxpb + mutpb > 1": (["evolution.cxpb=0.5", "evolution.mutpb=0.6"], "cxpb"),
+    "a teacher setting with teacher=auto's defaults": (
+        ["algo=distill", "env.id=Pendulum-v1", "teacher.lr=0.1"], "name the kind"),
 }
 
 

@@ -141,3 +141,42 @@ def test_the_composed_config_has_every_schema_key_of_its_algorithm():
             assert _get(cfg, dotted) is not MISSING, (name, dotted)
         for dotted, _ in _leaves(defaults(RunConfig)):
             assert _get(cfg, dotted) is not MISSING, (name, dotted)
+
+
+AUTO_FILES = sorted((CONF / "teacher" / "tuned").glob("auto_*.yaml"))
+
+
+@pytest.mark.parametrize("path", AUTO_FILES, ids=lambda p: p.stem)
+def test_teacher_auto_is_the_kind_and_settings_its_env_file_names(path):
+    # algo=distill env=<env>, no teacher setting: the teacher that file names, exactly as if the
+    # user had named its kind (with that kind's own tuned file)
+    env = path.stem.split("_", 1)[1]
+    kind = [d for d in OmegaConf.load(path).defaults if d.startswith("/teacher/")][0]
+    kind = kind.split("/")[2].split("@")[0]
+    auto = compose_cfg(["algo=distill", f"env={env}"]).teacher
+    named = compose_cfg(["algo=distill", f"env={env}", f"teacher={kind}"]).teacher
+    assert auto.kind == kind
+    assert OmegaConf.to_container(auto) == OmegaConf.to_container(named)
+
+
+def test_teacher_auto_elsewhere_is_sac_for_box_actions_and_ppo_for_discrete_ones():
+    from gp_torchrl.rl.teacher import TEACHER_SCHEMAS, concrete_teacher
+
+    auto = compose_cfg(["algo=distill", "env=gym", "env.id=BipedalWalker-v3"]).teacher
+    assert OmegaConf.to_container(auto) == {"kind": "auto"}
+    for box, kind in ((True, "sac"), (False, "ppo")):
+        node = concrete_teacher(auto, box)
+        assert OmegaConf.to_container(node) == defaults(TEACHER_SCHEMAS[kind])
+    # teacher=sac at the schema's defaults is the same teacher (conf/teacher/sac.yaml adds none)
+    sac = compose_cfg(["algo=distill", "env=gym", "teacher=sac"]).teacher
+    assert OmegaConf.to_container(sac) == defaults(TEACHER_SCHEMAS["sac"])
+    named = compose_cfg(["algo=distill", "env=mountaincar", "teacher=dqn"]).teacher
+    assert concrete_teacher(named, False) is named
+
+
+def test_a_setting_of_teacher_auto_at_the_schema_s_defaults_names_the_fix():
+    from gp_torchrl.run.config import ConfigError, check_config
+
+    cfg = compose_cfg(["algo=distill", "env=gym", "env.id=BipedalWalker-v3", "+teacher.lr=0.1"])
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['lr'\] in teacher.*name the kind"):
+        check_config(cfg, RunConfig, ALGORITHMS)

@@ -5,4 +5,4 @@
 defaults:
   - /schema/algo/distill@algo
   - _self_
-  - override /teacher: ppo   # conf/teacher: ppo, dqn, file (teacher.path=...)
+  - override /teacher: auto  # conf/teacher: auto (the env's own), ppo, dqn, sac, file (teacher.path=...)

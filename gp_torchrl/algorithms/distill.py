@@ -50,6 +50,7 @@ from gp_torchrl.rl.teacher import (
     Teacher,
     TeacherError,
     check_target,
+    concrete_teacher,
     load_teacher,
     save_teacher,
     teacher_seed,
@@ -304,7 +305,8 @@ def obtain_teacher(cfg: DictConfig, ctx: RunContext, out_dir: Path | None) -> Te
     """The run's teacher: the one in the run folder (a resumed or restarted run), else the one of
     ``teacher=file`` (copied into the run folder), else a new one trained now (saved there).
     Below ``teacher.target_return``: :class:`~gp_torchrl.rl.teacher.TeacherError`."""
-    settings, where = cfg.teacher, "the run folder"
+    box = ctx.spaces is not None and ctx.spaces.continuous
+    settings, where = concrete_teacher(cfg.teacher, box), "the run folder"
     fits = {"env_id": ctx.env_id, "n_inputs": ctx.n_inputs, "n_actions": ctx.n_actions}
     if out_dir is not None and (out_dir / "teacher.json").exists():
         teacher = load_teacher(out_dir, **fits)

@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import torch
+from omegaconf import OmegaConf
 from tensordict.nn import (
     AddStateIndependentNormalScale,
     NormalParamExtractor,
@@ -60,7 +61,7 @@ from torch import nn
 from torchrl.modules import MLP
 
 from gp_torchrl.rl.actors import make_policy_actor
-from gp_torchrl.run.config import ConfigError, Schema, from_node, key
+from gp_torchrl.run.config import ConfigError, Schema, defaults, from_node, key
 from gp_torchrl.run.files import UnsafePath, atomic_write_bytes, read_bytes
 
 __all__ = [
@@ -167,7 +168,17 @@ class SACTeacherConfig(_TrainedTeacher):
     """``teacher=sac`` (conf/teacher/sac.yaml): Box action spaces only."""
 
     kind: str = key("sac", "the teacher kind", "str", choices=("sac",))
-    updates: int = key(1, "gradient updates per collector batch", "int", low=1)
+    # (TorchRL's sota SAC on Pendulum-v1 at 8 updates per 4 x 8 frames: -138 in 24k frames)
+    activation: str = key("relu", "tanh or relu", "str", choices=("tanh", "relu"))
+    envs: int = key(4, "collector lanes", "int", low=1)
+    steps: int = key(8, "steps per lane per collector batch", "int", low=1)
+    lr: float = key(0.001, "Adam learning rate", "float", low=0, low_open=True)
+    gamma: float = key(0.99, "discount", "float", low=0, high=1)
+    grad_clip: float = key(10.0, "gradient-norm clipping", "float", low=0, low_open=True)
+    max_frames: int = key(24_000, "training budget (frames)", "int", low=1)
+    eval_every: int = key(100, "collector batches between greedy measures", "int", low=1)
+    eval_episodes: int = key(10, "episodes of a greedy measure", "int", low=1)
+    updates: int = key(8, "gradient updates per collector batch", "int", low=1)
     batch_size: int = key(256, "transitions per update", "int", low=1)
     buffer_size: int = key(100_000, "replay buffer transitions", "int", low=1)
     learning_starts: int = key(1000, "frames of uniform random actions before the first update",
@@ -198,9 +209,36 @@ class FileTeacherConfig(_TeacherBase):
                               "teacher.path=RUN)")
 
 
+@dataclass
+class AutoTeacherConfig(Schema):
+    """``teacher=auto``, algo=distill's default (conf/teacher/auto.yaml): an env with a
+    ``conf/teacher/tuned/auto_<env>.yaml`` gets the teacher kind and settings that file names
+    (the one that works there: DQN on MountainCar, say); any other env, the schema's defaults of
+    :func:`default_kind` (:func:`concrete_teacher`)."""
+
+    section: ClassVar[str] = "teacher"
+    hint: ClassVar[str] = ("teacher=auto here is the schema's defaults of sac (Box actions) or "
+                           "ppo: to change a setting, name the kind (teacher=sac teacher.lr=...)")
+    kind: str = key("auto", "the teacher kind", "str", choices=("auto",))
+
+
 TEACHER_SCHEMAS = {"ppo": PPOTeacherConfig, "dqn": DQNTeacherConfig, "sac": SACTeacherConfig,
-                   "file": FileTeacherConfig}
+                   "file": FileTeacherConfig, "auto": AutoTeacherConfig}
 TRAINED_KINDS = ("dqn", "ppo", "sac")
+
+
+def default_kind(box: bool) -> str:
+    """The teacher kind of ``teacher=auto`` for an env with no teacher file of its own: SAC for
+    Box actions (PPO is weak on Pendulum-like tasks), PPO for discrete ones."""
+    return "sac" if box else "ppo"
+
+
+def concrete_teacher(node, box: bool):
+    """``node`` itself, or for ``kind: auto`` the schema's defaults of :func:`default_kind` (an
+    OmegaConf node, as the composed ``teacher`` node is)."""
+    if node is None or node.get("kind") != "auto":
+        return node
+    return OmegaConf.create(defaults(TEACHER_SCHEMAS[default_kind(box)]))
 
 
 def teacher_settings(node) -> _TrainedTeacher | FileTeacherConfig:

@@ -169,6 +169,7 @@ class Schema:
     with :func:`key` and :func:`group`; :meth:`check`: the combinations that cannot work."""
 
     section: ClassVar[str] = ""
+    hint: ClassVar[str] = ""  # (added to an unknown key's message: what to do instead)
 
     def __post_init__(self):
         for f in fields(self):
@@ -200,8 +201,9 @@ def from_node(schema: type[Schema], node: Any, where: str | None = None) -> Sche
     known = {f.name: f for f in fields(schema)}
     unknown = sorted(set(node) - set(known))
     if unknown:
+        hint = f"; {schema.hint}" if schema.hint else ""
         raise ConfigError(f"unknown key(s) {unknown} in {where or 'the top level'}; "
-                          f"known: {sorted(known)}")
+                          f"known: {sorted(known)}{hint}")
     values = {}
     for name, value in node.items():
         meta = known[name].metadata
