@@ -299,6 +299,50 @@ def test_a_killed_distill_run_resumes_to_the_uninterrupted_outputs(reference, tm
     assert stats(run_dir) == stats(reference)
 
 
+# a teacher of 12 collector batches, measured and checkpointed after each
+LONG_TEACHER = [*TINY, "teacher.max_frames=3072", "evolution.generations=2"]
+
+
+@pytest.mark.slow
+def test_a_run_killed_mid_teacher_resumes_to_the_same_teacher_and_outputs(tmp_path):
+    reference = tmp_path / "reference"
+    done = train(reference, [*LONG_TEACHER, "progress=true"])
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "teacher ppo CartPole-v1" in done.stderr  # the teacher's own bar, with its returns
+    assert "greedy=" in done.stderr and "best=" in done.stderr
+    assert not list(reference.glob("teacher-checkpoint*"))  # (removed once the teacher is saved)
+    killed = tmp_path / "killed"
+    proc = start_train(killed, LONG_TEACHER)
+    deadline = time.monotonic() + 300
+    try:
+        while proc.poll() is None:
+            try:
+                batches = json.loads((killed / "teacher-checkpoint.json").read_text())["batches"]
+            except (FileNotFoundError, ValueError, KeyError):
+                batches = 0
+            if batches >= 4:
+                proc.send_signal(signal.SIGKILL)
+                break
+            assert time.monotonic() < deadline, "no teacher checkpoint of 4 batches"
+            time.sleep(0.002)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    assert not (killed / "teacher.json").exists()  # killed mid-teacher
+    done = train(killed, LONG_TEACHER)
+    assert done.returncode == 0, done.stderr[-3000:]
+    for name in ("teacher.pt", "pareto.json"):
+        assert (killed / name).read_bytes() == (reference / name).read_bytes(), name
+    assert without_teacher_wall(killed / "best.json") == \
+        without_teacher_wall(reference / "best.json")
+    teacher = {k: v for k, v in json.loads((killed / "teacher.json").read_text()).items()
+               if k not in ("wall_s", "sha256")}
+    assert teacher == {k: v for k, v in json.loads((reference / "teacher.json").read_text())
+                       .items() if k not in ("wall_s", "sha256")}
+
+
 @pytest.mark.slow
 def test_teacher_file_reuses_a_saved_teacher_and_bad_files_are_one_line_errors(reference,
                                                                               tmp_path):

@@ -55,7 +55,7 @@ from gp_torchrl.rl.teacher import (
     save_teacher,
     teacher_seed,
 )
-from gp_torchrl.rl.teacher_train import buffer_state, train_teacher
+from gp_torchrl.rl.teacher_train import buffer_state, clear_checkpoint, train_teacher
 from gp_torchrl.run.config import ConfigError, Schema, from_node, group, key
 from gp_torchrl.run.files import atomic_write_bytes, folder_file
 from gp_torchrl.trees.evolution import linear_height, linear_population
@@ -312,14 +312,18 @@ def obtain_teacher(cfg: DictConfig, ctx: RunContext, out_dir: Path | None) -> Te
         teacher = load_teacher(out_dir, **fits)
     elif settings.kind == "file":
         teacher, where = load_teacher(settings.path, **fits), str(settings.path)
-    else:
+    else:  # (a bar while it trains; a checkpoint in the run folder at every greedy measure,
+        # from which a killed run resumes to the same teacher)
         teacher = train_teacher(settings, ctx.env_id, ctx.max_episode_steps, ctx.n_inputs,
-                                ctx.n_actions, teacher_seed(ctx.seed))
+                                ctx.n_actions, teacher_seed(ctx.seed),
+                                progress=bool(cfg.get("progress", False)), checkpoint_dir=out_dir)
     if settings.kind not in ("file", teacher.spec.kind):
         raise TeacherError(f"{where} holds a {teacher.spec.kind} teacher, this run asks for "
                            f"teacher={settings.kind}: use another run folder")
     if out_dir is not None and not (out_dir / "teacher.json").exists():
         save_teacher(out_dir, teacher)
+    if out_dir is not None:
+        clear_checkpoint(out_dir)  # (the saved teacher replaces it)
     check_target(teacher, settings.get("target_return"), where)
     return teacher
 

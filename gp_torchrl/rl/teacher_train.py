@@ -57,7 +57,7 @@ from gp_torchrl.rl.teacher import (
     make_network,
     teacher_settings,
 )
-from gp_torchrl.run.files import atomic_write_bytes
+from gp_torchrl.run.files import UnsafePath, atomic_write_bytes, read_bytes
 
 CHECKPOINT_VERSION = 1
 CHECKPOINT_JSON = "teacher-checkpoint.json"
@@ -443,7 +443,9 @@ class CheckpointStore:
         if not path.exists():
             return None
         try:
-            meta = json.loads(path.read_text())
+            meta = json.loads(read_bytes(path).decode())  # (never through a link)
+        except UnsafePath as error:
+            raise TeacherError(str(error)) from None
         except (ValueError, UnicodeDecodeError) as error:
             raise TeacherError(f"{path} is not JSON ({str(error)[:100]}): delete it to start "
                                f"the teacher afresh") from None
@@ -458,7 +460,10 @@ class CheckpointStore:
                 and name.endswith(".pt") and "/" not in name and _meta_ok(meta, parts)):
             raise TeacherError(f"{path} is not a teacher checkpoint (bad fields)")
         weights = self.folder / name
-        data = weights.read_bytes() if weights.is_file() else b""
+        try:
+            data = read_bytes(weights) if weights.is_file() else b""
+        except UnsafePath as error:
+            raise TeacherError(str(error)) from None
         if hashlib.sha256(data).hexdigest() != meta.get("weights_sha256"):
             raise TeacherError(f"{weights} does not match {CHECKPOINT_JSON} (missing, or sha256 "
                                f"differs: truncated or replaced): delete the checkpoint")
