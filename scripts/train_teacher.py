@@ -9,9 +9,10 @@ distilled run that loads it counts them. A Box action space (``env.id=Pendulum-v
 
 Before any training the teacher config is checked against its schema, the env's spaces against
 the teacher kind, and ``+out`` must be a folder that can be made and written (one ``error:``
-line, exit 2). While it trains, a checkpoint in ``<out>/checkpoint/`` is written at every greedy
-measure: the same command after a kill resumes there, to the same teacher; it is removed once
-the teacher is saved.
+line, exit 2). ``env.workers=W`` > 1 steps its training lanes in a TorchRL ``ParallelEnv`` of W
+processes (``teacher.envs`` a multiple of W), to the same teacher as W = 1. While it trains, a
+checkpoint in ``<out>/checkpoint/`` is written at every greedy measure: the same command after a
+kill resumes there (on any W), to the same teacher; it is removed once the teacher is saved.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from gp_torchrl.rl.teacher import (
     teacher_seed,
     teacher_settings,
 )
+from gp_torchrl.rl.teacher_lanes import check_shards
 from gp_torchrl.rl.teacher_train import train_teacher
 from gp_torchrl.run.config import (
     ConfigError,
@@ -47,8 +49,8 @@ CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 
 def checked(cfg: DictConfig):
-    """(the env's spaces, the out folder) once the config is fit to train; ConfigError or
-    TeacherError (one line) otherwise."""
+    """(the env's spaces, the out folder, env.workers) once the config is fit to train;
+    ConfigError or TeacherError (one line) otherwise."""
     out, node = cfg.get("out"), cfg.get("teacher")
     if not out or node is None or node.get("kind") not in TRAINED_KINDS:
         raise ConfigError(f"need teacher={'|'.join(TRAINED_KINDS)} and +out=<folder>")
@@ -64,10 +66,11 @@ def checked(cfg: DictConfig):
     if not spaces.box and settings.kind == "sac":
         raise ConfigError(f"teacher=sac needs a Box action space; {env.id}'s is Discrete "
                           f"(teacher=dqn or ppo)")
+    check_shards(settings.envs, env.workers)
     problem = output_problem(out, folder=True)
     if problem is not None:
         raise ConfigError(f"+out={out}: {problem}")
-    return spaces, Path(out)
+    return spaces, Path(out), env.workers
 
 
 def fail(error: Exception) -> None:
@@ -78,7 +81,7 @@ def fail(error: Exception) -> None:
 @hydra.main(config_path=CONFIG_DIR, config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     try:
-        spaces, out = checked(cfg)
+        spaces, out, workers = checked(cfg)
     except (ConfigError, TeacherError) as error:
         fail(error)
     torch.set_num_threads(int(cfg.threads))
@@ -89,7 +92,8 @@ def main(cfg: DictConfig) -> None:
     try:
         teacher = train_teacher(cfg.teacher, cfg.env.id, cfg.env.max_episode_steps,
                                 spaces.n_inputs, spaces.n_actions, teacher_seed(cfg.seed),
-                                progress=progress, checkpoint_dir=out / "checkpoint")
+                                progress=progress, checkpoint_dir=out / "checkpoint",
+                                workers=workers)
         save_teacher(out, teacher)
     except TeacherError as error:  # (a checkpoint of another training, or a damaged one)
         fail(error)

@@ -262,6 +262,79 @@ def test_a_stopped_training_resumes_to_the_same_teacher(kind, tmp_path, monkeypa
     assert files(train(kind, checkpoint_dir=tmp_path / "ckpt"), tmp_path / "again") == reference
 
 
+# --- env.workers: the training lanes in a TorchRL ParallelEnv ------------------------------------
+@pytest.mark.parametrize("kind", ["dqn", "ppo", "sac"])
+def test_two_env_workers_train_the_same_teacher_and_resume_its_checkpoints(kind, tmp_path,
+                                                                           monkeypatch):
+    """W = 2 (a ParallelEnv of 2 shards of 1 lane; Discrete: make_lanes shards, Box: GymWrapper
+    ones, SAC with its InitTracker on top) gives the byte-identical teacher.pt and teacher.json of
+    W = 1, also when it stops after a checkpoint and is resumed on W = 1 (the checkpoint does not
+    depend on W); its workers are ended and torch's thread count is left as it was."""
+    import multiprocessing
+
+    threads = torch.get_num_threads()
+    reference = files(train(kind), tmp_path / "reference")
+    assert files(train(kind, workers=2), tmp_path / "w2") == reference
+    restore = stopped_after(monkeypatch, 1)
+    with pytest.raises(Stop):
+        train(kind, checkpoint_dir=tmp_path / "ckpt", workers=2)
+    restore()
+    assert multiprocessing.active_children() == []  # (the ParallelEnv closed on the way out)
+    assert json.loads((tmp_path / "ckpt" / "teacher-checkpoint.json").read_text())["batches"] == 2
+    resumed = files(train(kind, checkpoint_dir=tmp_path / "ckpt"), tmp_path / "resumed")
+    assert resumed == reference
+    assert torch.get_num_threads() == threads and multiprocessing.active_children() == []
+
+
+def test_the_lanes_of_two_env_workers_are_the_lanes_of_one_process():
+    """Lane i of the ParallelEnv's batch is lane i of the one-process env: the same batch
+    shape, the same seeded starts, the same steps under the same actions (and its next segment,
+    reseeded, starts as a fresh env of that seed would)."""
+    for env_id, box in (("CartPole-v1", False), ("Pendulum-v1", True)):
+        one = teacher_train.TeacherRun(env_id, 20, seed=5, box=box)
+        two = teacher_train.TeacherRun(env_id, 20, seed=5, box=box, workers=2)
+        try:
+            for seed in (11, 12):  # (the second: W = 2's ParallelEnv reseeded, not rebuilt)
+                a, b = one.lanes(4, seed), two.lanes(4, seed)
+                assert a.batch_size == b.batch_size == ((4,) if box else (1, 4))
+                ta, tb = a.reset(), b.reset()
+                assert torch.equal(ta["observation"], tb["observation"])
+                ended = 0
+                for _ in range(25):  # (past the 20-step limit: partial resets of done lanes)
+                    action = a.rand_action(ta.clone())["action"]
+                    ta, tb = ta.set("action", action), tb.set("action", action.clone())
+                    out_a, ta = a.step_and_maybe_reset(ta)
+                    out_b, tb = b.step_and_maybe_reset(tb)
+                    for key in ("observation", "reward", "done", "truncated"):
+                        assert torch.equal(out_a["next", key], out_b["next", key]), key
+                    assert torch.equal(ta["observation"], tb["observation"])
+                    ended += int(out_a["next", "done"].sum())
+                assert ended >= 4  # (every lane ended an episode, and went on in a new one)
+                one.release(a)
+                two.release(b)
+                assert not b.is_closed  # (kept for the next segment)
+        finally:
+            two.close()
+        assert b.is_closed
+
+
+def test_lanes_that_do_not_split_into_equal_shards_are_refused_before_training():
+    from conftest import compose_cfg
+
+    from gp_torchrl.run.experiment import validate
+
+    with pytest.raises(TeacherError, match=r"teacher.envs=3 .* env.workers=2 .*multiple"):
+        train("ppo", settings=tiny("ppo", envs=3), workers=2)
+    # a distill run's config, before any work (teacher=auto on lunar: the tuned 64 lanes)
+    for overrides, needle in ((["teacher=ppo", "teacher.envs=3", "env.workers=2"],
+                               "teacher.envs=3 lanes"),
+                              (["env=lunar", "env.workers=3"], "teacher.envs=64 lanes"),
+                              (["env=pendulum", "env.workers=3"], "teacher.envs=")):
+        with pytest.raises(ConfigError, match=needle):
+            validate(compose_cfg(["algo=distill", *overrides]))
+    validate(compose_cfg(["algo=distill", "env=lunar", "env.workers=2"]))  # (64 = 2 x 32)
+
+
 def test_a_damaged_or_foreign_checkpoint_is_refused_in_one_line(tmp_path, monkeypatch):
     restore = stopped_after(monkeypatch, 1)
     with pytest.raises(Stop):
@@ -311,6 +384,7 @@ SCRIPT_TINY = [f"teacher.{k}={json.dumps(v)}" for k, v in TINY["dqn"].items()]
     (["teacher=dqn", "env.id=Pendulum-v1"], ["teacher=dqn needs a Discrete"]),
     (["teacher=dqn", "env.id=NoSuchEnv-v0"], ["unknown environment"]),
     (["teacher=file"], ["need teacher=dqn|ppo|sac"]),
+    (["teacher=ppo", "teacher.envs=3", "env.workers=2"], ["teacher.envs=3", "multiple"]),
 ])
 def test_the_script_refuses_bad_configs_in_one_line(overrides, needles, tmp_path):
     done = run_script(SCRIPT, [*overrides, f"+out={tmp_path / 'out'}",

@@ -38,7 +38,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 import torch.nn.functional as F
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
@@ -55,6 +55,7 @@ from gp_torchrl.rl.teacher import (
     save_teacher,
     teacher_seed,
 )
+from gp_torchrl.rl.teacher_lanes import check_shards
 from gp_torchrl.rl.teacher_train import buffer_state, train_teacher
 from gp_torchrl.run.config import ConfigError, Schema, from_node, group, key
 from gp_torchrl.run.files import atomic_write_bytes, folder_file
@@ -314,7 +315,7 @@ def obtain_teacher(cfg: DictConfig, ctx: RunContext, out_dir: Path | None) -> Te
         teacher, where = load_teacher(settings.path, **fits), str(settings.path)
     else:
         teacher = train_teacher(settings, ctx.env_id, ctx.max_episode_steps, ctx.n_inputs,
-                                ctx.n_actions, teacher_seed(ctx.seed))
+                                ctx.n_actions, teacher_seed(ctx.seed), workers=ctx.workers)
     if settings.kind not in ("file", teacher.spec.kind):
         raise TeacherError(f"{where} holds a {teacher.spec.kind} teacher, this run asks for "
                            f"teacher={settings.kind}: use another run folder")
@@ -370,6 +371,13 @@ class Distill(TreeLoop):
                                   f"are {height} high, over evolution.height_limit="
                                   f"{evo.height_limit}")
         teacher = values["teacher"]
+        if teacher.kind != "file":  # its training lanes in env.workers equal shards
+            envs = concrete_teacher(OmegaConf.create({"kind": "auto"}), box).envs \
+                if teacher.kind == "auto" else teacher.envs
+            try:
+                check_shards(envs, values["env"].workers)
+            except TeacherError as error:
+                raise ConfigError(str(error)) from None
         if teacher.kind != "file" and algo.init != "linear":
             return
         try:

@@ -68,6 +68,7 @@ __all__ = [
     "lane_vector_env",
     "make_lanes",
     "reseed",
+    "seed_lanes",
 ]
 
 LANE_SEED_STRIDE = 1_000_003  # a prime; lane seeds of different base seeds never overlap
@@ -302,6 +303,13 @@ def reseed(env: EnvBase, seed: int, *, common: bool = False) -> None:
         seeds = lane_seeds(seed, n) * k  # lanes are individual-major: lane k * N + j
     else:
         seeds = lane_seeds(seed, vec.num_envs)
+    seed_lanes(env, seeds)
+
+
+def seed_lanes(env: EnvBase, seeds: list[int]) -> None:
+    """Make the next reset of lane ``i`` of ``env`` (:func:`make_lanes`) use ``seeds[i]`` (one
+    seed per lane, in the flat lane order)."""
+    vec = env.base_env._env if isinstance(env, TransformedEnv) else env._env
     if isinstance(vec, _ShardedLaneVectorEnv):
         vec.set_pending_seeds(seeds)
         return

@@ -22,17 +22,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
-from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import InteractionType, TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
-from torchrl.envs import GymWrapper, InitTracker, TransformedEnv
+from torchrl.envs import InitTracker, TransformedEnv
 from torchrl.modules import (
     EGreedyModule,
     OrnsteinUhlenbeckProcessModule,
@@ -44,9 +42,6 @@ from torchrl.modules import (
 from torchrl.objectives import ClipPPOLoss, DQNLoss, HardUpdate, SACLoss, SoftUpdate
 from torchrl.objectives.value import GAE
 
-from gp_torchrl.rl.actors import make_policy_actor
-from gp_torchrl.rl.assessment import assess
-from gp_torchrl.rl.envs import lane_seeds, make_lanes, reseed
 from gp_torchrl.rl.teacher import (
     Teacher,
     TeacherError,
@@ -57,118 +52,11 @@ from gp_torchrl.rl.teacher import (
     make_network,
     teacher_settings,
 )
+from gp_torchrl.rl.teacher_lanes import TeacherRun, check_shards
 from gp_torchrl.run.files import atomic_write_bytes
 
 CHECKPOINT_VERSION = 1
 CHECKPOINT_JSON = "teacher-checkpoint.json"
-MEASURE_LANES = 50
-
-
-# --- env lanes and measures -----------------------------------------------------------------------
-class _SeedFirstReset(gym.Wrapper):
-    """Uses ``seed`` for the first ``reset()`` that is called without one."""
-
-    def __init__(self, env: gym.Env, seed: int):
-        super().__init__(env)
-        self._pending_seed: int | None = seed
-
-    def reset(self, *, seed=None, options=None):
-        seed, self._pending_seed = (self._pending_seed if seed is None else seed), None
-        return self.env.reset(seed=seed, options=options)
-
-
-def _box_vector(env_id: str, seeds: list[int], max_episode_steps: int | None) -> SyncVectorEnv:
-    """A gymnasium ``SyncVectorEnv`` (autoreset ``DISABLED``) of one lane per seed."""
-    def lane(seed: int):
-        return lambda: _SeedFirstReset(gym.make(env_id, max_episode_steps=max_episode_steps),
-                                       seed)
-
-    return SyncVectorEnv([lane(s) for s in seeds], autoreset_mode=AutoresetMode.DISABLED)
-
-
-class TeacherRun:
-    """Env seeds and frame counts of one teacher's training (its own seed space)."""
-
-    def __init__(self, env_id: str, max_episode_steps: int | None, seed: int, box: bool = False):
-        self.env_id, self.max_episode_steps, self.box = env_id, max_episode_steps, box
-        self.seed, self.calls = seed, 0
-        self.frames = self.episodes = 0
-
-    def next_seed(self) -> int:
-        self.calls += 1
-        return self.seed + self.calls
-
-    def state(self) -> dict:
-        return {"calls": self.calls, "frames": self.frames, "episodes": self.episodes}
-
-    def load(self, state: dict) -> None:
-        self.calls, self.frames, self.episodes = state["calls"], state["frames"], state["episodes"]
-
-    def lanes(self, n: int, seed: int | None):
-        """The training env: ``n`` lanes seeded from ``seed`` (None: unseeded, for its specs).
-        Discrete: :func:`~gp_torchrl.rl.envs.make_lanes` (``[1, n]``); Box: a ``GymWrapper``
-        around a ``SyncVectorEnv`` (``[n]``)."""
-        if not self.box:
-            env = make_lanes(self.env_id, 1, n, seed=0, max_episode_steps=self.max_episode_steps)
-            if seed is not None:
-                reseed(env, seed)
-            return env
-        seeds = lane_seeds(0 if seed is None else seed, n)
-        return GymWrapper(_box_vector(self.env_id, seeds, self.max_episode_steps))
-
-    def measure(self, network: nn.Module, episodes: int, *, observe=None) -> np.ndarray:
-        """Greedy returns of ``network`` on ``episodes`` fresh episodes (counted)."""
-        was_training = network.training
-        network.eval()
-        try:
-            if self.box:
-                returns, frames = self._box_returns(network, episodes)
-            else:
-                returns, frames = self._discrete_returns(network, episodes, observe)
-        finally:
-            network.train(was_training)
-        self.frames += frames
-        self.episodes += len(returns)
-        return returns
-
-    def _discrete_returns(self, network, episodes: int, observe):
-        env = make_lanes(self.env_id, 1, min(episodes, MEASURE_LANES), seed=0,
-                         max_episode_steps=self.max_episode_steps)
-        reseed(env, self.next_seed())
-        try:
-            result = assess(env, make_policy_actor(network), episodes, observe=observe)
-        finally:
-            env.close()
-        return result.returns[0].numpy(), result.frames
-
-    @torch.no_grad()
-    def _box_returns(self, network, episodes: int):
-        """Box: rounds of at most 50 lanes of a gymnasium ``SyncVectorEnv``, one episode each
-        (lane ``i`` of the measure seeded ``lane_seeds(seed, episodes)[i]``), all lanes stepped
-        at once until the last is done; a lane's return counts its steps until it is done (then
-        it restarts, as autoreset ``DISABLED`` wants, and is no longer counted)."""
-        seeds = lane_seeds(self.next_seed(), episodes)
-        returns, frames = [], 0
-        for start in range(0, episodes, MEASURE_LANES):
-            vec = _box_vector(self.env_id, seeds[start:start + MEASURE_LANES],
-                              self.max_episode_steps)
-            try:
-                obs, _ = vec.reset()
-                total = np.zeros(vec.num_envs)
-                alive = np.ones(vec.num_envs, dtype=bool)
-                while alive.any():
-                    action = network(torch.as_tensor(obs, dtype=torch.float32)).numpy()
-                    obs, reward, terminated, truncated, _ = vec.step(action)
-                    total += np.where(alive, reward, 0.0)
-                    frames += int(alive.sum())
-                    done = terminated | truncated
-                    alive &= ~done
-                    if done.any() and alive.any():  # (a done lane restarts, no longer counted)
-                        obs, _ = vec.reset(options={"reset_mask": done})
-            finally:
-                vec.close()
-            returns.append(total)
-        return np.concatenate(returns), frames
 
 
 def _orthogonal(mlp: nn.Module, last_gain: float) -> None:
@@ -326,7 +214,7 @@ def _sac(network: nn.Module, settings, run: TeacherRun) -> Parts:
         modules["noise"], policy = noise, TensorDictSequential(actor, noise)
 
         def wrap(env):
-            return TransformedEnv(env, InitTracker())
+            return TransformedEnv(env, InitTracker(), auto_unwrap=True)
 
     def learn(batch, frames: int) -> None:
         buffer.extend(batch.reshape(-1))
@@ -534,17 +422,18 @@ def _measure(parts: Parts, settings, run: TeacherRun, rec: _Record, report) -> N
 
 def _segments(parts: Parts, settings, run: TeacherRun, rec: _Record,
               store: CheckpointStore | None, report, bar) -> None:
-    """Segments of ``eval_every`` collector batches (a fresh env and ``Collector`` each, seeded
-    from ``run``), each followed by a measure and a checkpoint, until a measure says stop or
-    ``max_frames`` (rounded up to whole batches) are collected."""
+    """Segments of ``eval_every`` collector batches (a new ``Collector`` each, on lanes seeded
+    from ``run``: a fresh env, or W > 1's ``ParallelEnv`` reseeded), each followed by a measure
+    and a checkpoint, until a measure says stop or ``max_frames`` (rounded up to whole batches)
+    are collected. (The collector runs unbounded, left after ``size`` batches: one that reaches
+    its ``total_frames`` closes its env.)"""
     n_batches = -(-settings.max_frames // parts.per_batch)
     while not rec.stopped and rec.batches < n_batches:
         size = min(settings.eval_every, n_batches - rec.batches)
-        env = run.lanes(settings.envs, run.next_seed())
-        if parts.wrap_env is not None:
-            env = parts.wrap_env(env)
+        lanes = run.lanes(settings.envs, run.next_seed())
+        env = lanes if parts.wrap_env is None else parts.wrap_env(lanes)
         collector = Collector(env, parts.policy, frames_per_batch=parts.per_batch,
-                              total_frames=size * parts.per_batch, track_traj_ids=False,
+                              total_frames=-1, track_traj_ids=False,
                               init_random_frames=max(0, parts.random_frames - rec.frames),
                               auto_register_policy_transforms=False)  # (wrap_env adds them)
         try:
@@ -555,8 +444,12 @@ def _segments(parts: Parts, settings, run: TeacherRun, rec: _Record,
                 rec.batches += 1
                 if bar is not None:
                     bar.update(batch.numel())
+                size -= 1
+                if size == 0:
+                    break
         finally:
-            collector.shutdown()  # (and the env)
+            collector.shutdown(close_env=False)
+            run.release(lanes)  # (closed, unless it is W > 1's ParallelEnv, kept)
         if rec.batches % settings.eval_every == 0:
             _measure(parts, settings, run, rec, report)
             if store is not None:
@@ -570,13 +463,15 @@ def _identity(config: dict, env_id: str, max_episode_steps, seed: int, spec: Tea
 
 
 def train(settings, env_id: str, max_episode_steps: int | None, n_inputs: int, n_actions: int,
-          seed: int, *, progress=None, checkpoint_dir: str | Path | None = None) -> Teacher:
+          seed: int, *, progress=None, checkpoint_dir: str | Path | None = None,
+          workers: int = 1) -> Teacher:
     """:func:`gp_torchrl.rl.teacher.train_teacher` (its docstring)."""
     config = settings if isinstance(settings, dict) else OmegaConf.to_container(settings,
                                                                               resolve=True)
     values = teacher_settings(config)
     if values.kind not in TRAINERS:
         raise TeacherError(f"teacher={values.kind} is not trained (dqn, ppo or sac are)")
+    check_shards(values.envs, workers)
     spaces = env_spaces(env_id)
     if (spaces.n_inputs, spaces.n_actions) != (n_inputs, n_actions):
         raise TeacherError(f"{env_id} has {spaces.n_inputs} inputs and {spaces.n_actions} "
@@ -586,7 +481,7 @@ def train(settings, env_id: str, max_episode_steps: int | None, n_inputs: int, n
                        box=spaces.box, action_low=list(spaces.low) if spaces.box else None,
                        action_high=list(spaces.high) if spaces.box else None)
     network = make_network(spec)
-    run = TeacherRun(env_id, max_episode_steps, seed, box=spaces.box)
+    run = TeacherRun(env_id, max_episode_steps, seed, box=spaces.box, workers=workers)
     parts = TRAINERS[values.kind](network, values, run)
     rec, start = _Record(), time.perf_counter()
     store = None if checkpoint_dir is None else CheckpointStore(
@@ -612,6 +507,7 @@ def train(settings, env_id: str, max_episode_steps: int | None, n_inputs: int, n
     try:
         _segments(parts, values, run, rec, store, report, bar)
     finally:
+        run.close()
         if bar is not None:
             bar.close()
     parts.finish()
@@ -636,7 +532,7 @@ def clear_checkpoint(folder: str | Path) -> None:
 def train_teacher(settings: DictConfig, env_id: str, max_episode_steps: int | None,
                   n_inputs: int, n_actions: int, seed: int,
                   progress: Callable[[TeacherProgress], None] | bool | None = None, *,
-                  checkpoint_dir: str | Path | None = None) -> Teacher:
+                  checkpoint_dir: str | Path | None = None, workers: int = 1) -> Teacher:
     """Train the teacher ``settings`` describes (the ``teacher`` config: kind dqn, ppo or sac,
     checked against its schema) on ``env_id`` (its action space, Discrete or Box, read from the
     env; ``n_inputs`` and ``n_actions`` must fit it), with env seeds derived from ``seed`` and
@@ -646,6 +542,9 @@ def train_teacher(settings: DictConfig, env_id: str, max_episode_steps: int | No
     True: a tqdm bar of the training frames (postfix: the last greedy return, the best).
     ``checkpoint_dir``: a folder for a checkpoint written atomically at every measure; training
     started again with the same folder resumes from it to the same teacher (a run killed at any
-    point included). The result does not depend on whether, or how often, it was resumed."""
+    point included). The result does not depend on whether, or how often, it was resumed.
+    ``workers`` (``env.workers``): W > 1 steps the training lanes in a TorchRL ``ParallelEnv``
+    of W processes (``teacher.envs`` must be a multiple of W; :mod:`~gp_torchrl.rl.teacher_lanes`),
+    to the same teacher as W = 1; the greedy measures stay in this process."""
     return train(settings, env_id, max_episode_steps, n_inputs, n_actions, seed,
-                 progress=progress, checkpoint_dir=checkpoint_dir)
+                 progress=progress, checkpoint_dir=checkpoint_dir, workers=workers)
