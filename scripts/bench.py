@@ -12,14 +12,16 @@
     python scripts/bench.py baselines --algo lineargp --quick
     python scripts/bench.py workers             # env.workers: W=1 vs W=2
     python scripts/bench.py distill             # distill's batched constant fit
+    python scripts/bench.py teacher             # a teacher's training frames/s: W=1 vs W=2
+    python scripts/bench.py teacher --kind dqn --env CartPole-v1 --envs 16 --quick
 
 Every subcommand is a module of ``scripts/benchmarks/`` (``forest``, ``gpdqn``, ``baselines``,
-``distill``, ``workers``) with ``main(args) -> int`` (prints its own table, returns an exit
-status) and, for its own options, ``add_arguments(parser)``; each module's docstring says what
-it measures. The shared timing and printing helpers are ``benchmarks/timing.py``, the naive
-evaluators ``benchmarks/naive.py``, the pyoperon adapter ``benchmarks/operon.py``. To add one,
-write ``benchmarks/<name>.py`` and register it in ``COMMANDS``; ``--repeats``, ``--quick``,
-``--seed`` and ``--min-time`` are shared by all.
+``distill``, ``workers``, ``teacher``) with ``main(args) -> int`` (prints its own table, returns
+an exit status) and, for its own options, ``add_arguments(parser)``; each module's docstring
+says what it measures. The shared timing and printing helpers are ``benchmarks/timing.py``,
+the naive evaluators ``benchmarks/naive.py``, the pyoperon adapter ``benchmarks/operon.py``. To
+add one, write ``benchmarks/<name>.py`` and register it in ``COMMANDS``; ``--repeats``,
+``--quick``, ``--seed`` and ``--min-time`` are shared by all.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ try:  # run from a checkout without installing the package
 except ImportError:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks import baselines, distill, forest, gpdqn, workers  # noqa: E402  (scripts/)
+from benchmarks import baselines, distill, forest, gpdqn, teacher, workers  # noqa: E402
 
 # --- CLI -----------------------------------------------------------------------------------------
 COMMANDS = {
@@ -45,6 +47,7 @@ COMMANDS = {
     "baselines": baselines,
     "distill": distill,
     "workers": workers,
+    "teacher": teacher,
 }
 """Subcommand name -> its module (``main(args)``, optionally ``add_arguments(parser)``)."""
 

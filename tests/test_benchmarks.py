@@ -63,3 +63,38 @@ def test_the_raw_side_by_side_ceiling_steps_every_lane_in_its_own_processes():
         assert frames > 0 and frames % lanes == 0 and seconds >= 0.3
     rate = workers._side_by_side_rate(done)
     assert rate == sum(f for _, f, _ in done) / max(s for _, _, s in done)
+
+
+def test_the_teacher_benchmark_trains_at_the_tuned_layout_by_default():
+    """``bench.py teacher``'s default training: PPO on LunarLander-v3 at ppo_lunar.yaml's layout
+    (64 lanes x 256 steps, 8 epochs of minibatches of 1024); --envs / --steps over it."""
+    from argparse import Namespace
+
+    teacher = _module("teacher")
+    args = Namespace(kind="ppo", env="LunarLander-v3", envs=None, steps=None, quick=False)
+    config = teacher.settings(args)
+    assert (config["kind"], config["envs"], config["steps"], config["minibatch"],
+            config["epochs"]) == ("ppo", 64, 256, 1024, 8)
+    args.envs, args.steps = 8, 32
+    assert teacher.settings(args)["minibatch"] == 256  # (at most one batch)
+    args.kind, args.env = "dqn", "CartPole-v1"
+    config = teacher.settings(args)
+    assert config["kind"] == "dqn" and config["envs"] == 8 and "minibatch" not in config
+
+
+def test_the_teacher_benchmark_quick_run_trains_one_teacher_on_w_1_and_2():
+    """``bench.py teacher --quick``: a row per W, both training the byte-identical teacher
+    (exit 1 otherwise); lanes that do not split into W equal shards: one error line, exit 2."""
+    from conftest import run_script
+
+    bench = ROOT / "scripts" / "bench.py"
+    done = run_script(bench, ["teacher", "--quick", "--repeats", "1"], timeout=300)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    rows = [line.split("|")[1:-1] for line in done.stdout.splitlines()
+            if line.startswith("| ppo LunarLander-v3 |")]
+    assert [row[1].strip() for row in rows] == ["W=1", "W=2"]
+    assert all(float(row[2].replace(",", "")) > 0 for row in rows)
+    assert "every W trained the byte-identical teacher" in done.stdout
+    done = run_script(bench, ["teacher", "--quick", "--repeats", "1", "--envs", "3"],
+                      timeout=300)
+    assert done.returncode == 2 and "error: teacher.envs=3 lanes do not split" in done.stdout

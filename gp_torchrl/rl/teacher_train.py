@@ -462,6 +462,14 @@ def _identity(config: dict, env_id: str, max_episode_steps, seed: int, spec: Tea
             "config": config}
 
 
+def _spec(values, config: dict, env_id: str, spaces) -> TeacherSpec:
+    return TeacherSpec(kind=values.kind, env_id=env_id, n_inputs=spaces.n_inputs,
+                       n_actions=spaces.n_actions, hidden=list(values.hidden),
+                       activation=values.activation, config=config, box=spaces.box,
+                       action_low=list(spaces.low) if spaces.box else None,
+                       action_high=list(spaces.high) if spaces.box else None)
+
+
 def train(settings, env_id: str, max_episode_steps: int | None, n_inputs: int, n_actions: int,
           seed: int, *, progress=None, checkpoint_dir: str | Path | None = None,
           workers: int = 1) -> Teacher:
@@ -476,10 +484,7 @@ def train(settings, env_id: str, max_episode_steps: int | None, n_inputs: int, n
     if (spaces.n_inputs, spaces.n_actions) != (n_inputs, n_actions):
         raise TeacherError(f"{env_id} has {spaces.n_inputs} inputs and {spaces.n_actions} "
                            f"actions, not {n_inputs} and {n_actions}")
-    spec = TeacherSpec(kind=values.kind, env_id=env_id, n_inputs=n_inputs, n_actions=n_actions,
-                       hidden=list(values.hidden), activation=values.activation, config=config,
-                       box=spaces.box, action_low=list(spaces.low) if spaces.box else None,
-                       action_high=list(spaces.high) if spaces.box else None)
+    spec = _spec(values, config, env_id, spaces)
     network = make_network(spec)
     run = TeacherRun(env_id, max_episode_steps, seed, box=spaces.box, workers=workers)
     parts = TRAINERS[values.kind](network, values, run)
@@ -522,6 +527,28 @@ def train(settings, env_id: str, max_episode_steps: int | None, n_inputs: int, n
         spec.return_mean, spec.return_std = float(np.mean(returns)), float(np.std(returns))
         spec.final_episodes = len(returns)
     return Teacher(network, spec)
+
+
+def collect(settings, env_id: str, max_episode_steps: int | None, seed: int, batches: int, *,
+            workers: int = 1) -> tuple[int, nn.Module]:
+    """``batches`` collector batches of the training ``settings`` describes, each learned from
+    as :func:`train` learns (one segment, with no greedy measure and no checkpoint): (its
+    training frames, the network). What ``scripts/bench.py teacher`` times."""
+    config = settings if isinstance(settings, dict) else OmegaConf.to_container(settings,
+                                                                              resolve=True)
+    values = teacher_settings({**config, "eval_every": batches + 1})
+    check_shards(values.envs, workers)
+    spaces = env_spaces(env_id)
+    spec = _spec(values, config, env_id, spaces)
+    run = TeacherRun(env_id, max_episode_steps, seed, box=spaces.box, workers=workers)
+    parts = TRAINERS[values.kind](make_network(spec), values, run)
+    values.max_frames = batches * parts.per_batch
+    rec = _Record()
+    try:
+        _segments(parts, values, run, rec, None, lambda returns: None, None)
+    finally:
+        run.close()
+    return rec.frames, parts.network
 
 
 def clear_checkpoint(folder: str | Path) -> None:
