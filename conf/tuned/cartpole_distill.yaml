@@ -1,17 +1,23 @@
 # @package _global_
-# CartPole distilled from a PPO teacher: small trees (height 4), 5 episodes per new individual,
-# the pick validated and pruned on paired episodes (a 2-tree argmax needs about 6 nodes)
+# CartPole distilled from a PPO teacher within 200k frames in all (teacher ~25-50k of them): few
+# individuals, few episodes each, many more fitted than run (the prescreen costs no env frames);
+# every individual within complexity 6 (a linear threshold on 2 or 3 inputs; its trees are then
+# at most 2 high, so no height limit is needed)
 evolution:
-  mu: 40
-  lambda_: 40
-  generations: 20
-  height_limit: 4
+  mu: 10                  # 10 assessed a generation: a good individual costs 500 frames an episode
+  lambda_: 10
+  generations: 5          # the winners are mostly in the initial population; 5 generations reassess
+  max_frames: 170000      # guard: no generation starts past it (a generation is at most 15k)
+  complexity_limit: 6     # the goal's complexity, held by every individual
   init_max_depth: 2
+  distinct_objectives: true  # keeps distinct formulas beside the copies of the best
 algo:
-  eval_episodes: 5
-  reassess_episodes: 3
+  primitives: [add, sub, mul]  # a linear threshold needs no more; fewer draws wasted on div/sin/dif
+  eval_episodes: 2        # a new individual: 2 episodes (bad ones end in ~10-50 frames)
+  reassess_episodes: 1    # a survivor: 1 more a generation
+  prescreen: 30           # 300 fitted per 10 run: those agreeing most with the teacher
+  dagger:
+    teacher_episodes: 4   # 2,000 teacher states start the dataset (the students' states join it)
 final_validation:
-  candidates: 10
-  episodes: 50
-final_prune:
-  episodes: 20
+  candidates: 3           # the 3 fittest on 10 paired episodes (at most 15k frames)
+  episodes: 10
