@@ -41,6 +41,7 @@ __all__ = [
     "ReplaySettings",
     "TargetSettings",
     "TrainResult",
+    "collect_episodes",
     "dqn_settings",
     "train_population",
 ]
@@ -441,16 +442,48 @@ def _train_with_collector(learner: DQNLearner, env: EnvBase, k: int, n: int,
 
 def _train_direct(learner: DQNLearner, vec, k: int, n: int, train_episodes: int,
                   lanes_per_individual: int | None) -> TrainResult:
-    """The fast driver: :func:`_collect_direct` on the lanes' vector env, numpy accounting."""
-    pooled = lanes_per_individual is not None
-    accounts = LaneAccounts(k, n, episode_quota(train_episodes, k), idle=pooled)
-    lanes = _LanePool(accounts, vec.num_envs) if pooled else _BoundLanes(accounts)
-    _collect_direct(vec, learner.forest.numpy_forward(n), learner.eps, accounts,
-                    lambda: learner.follow_episodes(torch.from_numpy(accounts.completed),
-                                                    train_episodes),
-                    learner.learn, k, n, learner.dqn.train_freq, lanes)
+    """The fast driver: :func:`collect_episodes` on the lanes' vector env, epsilon-greedy."""
+    greedy, eps = learner.forest.numpy_forward(n), learner.eps
+    n_actions = int(vec.single_action_space.n)
+
+    def epsilon_greedy(observation: np.ndarray) -> torch.Tensor:
+        """The greedy actions of the compiled evaluator, then ``EGreedyModule``'s draws in its
+        order (``torch.rand([K, N]) < eps``, then the random actions ``torch.randint``), so the
+        torch random stream is the collector's."""
+        action = torch.from_numpy(greedy(observation).argmax(axis=-1))
+        explore = torch.rand(k, n) < eps
+        return torch.where(explore, torch.randint(0, n_actions, (k, n)), action)
+
+    accounts = collect_episodes(
+        vec, epsilon_greedy, learner.learn, k, n, train_episodes, learner.dqn.train_freq,
+        on_episode_end=lambda accounts: learner.follow_episodes(
+            torch.from_numpy(accounts.completed), train_episodes),
+        lanes_per_individual=lanes_per_individual,
+    )
     return learner.result(accounts.frames, int(accounts.completed.sum()),
                           torch.from_numpy(accounts.returns))
+
+
+def collect_episodes(vec, act, learn, k: int, n: int, episodes: int, steps_per_batch: int, *,
+                     on_episode_end=None, lanes_per_individual: int | None = None
+                     ) -> LaneAccounts:
+    """K individuals' ``episodes`` episodes each on the lanes' vector env ``vec`` (a CPU
+    :func:`~gp_torchrl.rl.envs.make_lanes` env's, :func:`~gp_torchrl.rl.envs.lane_vector_env`),
+    stepped by :func:`_collect_direct`: ``act`` (``[K*N, n]`` float32 numpy observations -> the
+    ``[K, N]`` actions, a torch tensor) picks every step's actions, ``learn(batch, counted)``
+    gets every ``steps_per_batch`` steps (``[K, N, T]``; one step: ``[K, N]``) and
+    ``on_episode_end(accounts)`` is called after a step in which a counted episode ended.
+    ``lanes_per_individual`` (N): the lanes form a pool, N at most per individual
+    (:class:`_LanePool`); else individual k owns lanes ``[k, :]``. Returns the accounts
+    (frames, completed episodes and their returns)."""
+    pooled = lanes_per_individual is not None
+    accounts = LaneAccounts(k, n, episode_quota(episodes, k), idle=pooled)
+    lanes = _LanePool(accounts, vec.num_envs) if pooled else _BoundLanes(accounts)
+    _collect_direct(vec, act, accounts,
+                    (lambda: None) if on_episode_end is None else
+                    (lambda: on_episode_end(accounts)),
+                    learn, k, n, steps_per_batch, lanes)
+    return accounts
 
 
 class _LanePool:
@@ -587,16 +620,14 @@ def _reset(vec, starting: np.ndarray) -> np.ndarray:
 
 # held equal to torchrl's Collector (direct=False) by tests/test_gpdqn.py::
 # test_direct_steps_train_as_the_collector_does_bit_for_bit
-def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_episode_end,
-                    learn, k: int, n: int, steps_per_batch: int,
-                    lanes: _BoundLanes | _LanePool) -> None:
+def _collect_direct(vec, act, accounts: LaneAccounts, on_episode_end, learn, k: int, n: int,
+                    steps_per_batch: int, lanes: _BoundLanes | _LanePool) -> None:
     """:func:`train_population`'s steps without the collector: what its rollout does, on the
     vector env itself.
 
-    Per step: the greedy actions of the compiled evaluator ``greedy`` (``[K*N, n]`` numpy ->
-    ``[K, N, A]``) on the current observations; epsilon-greedy with ``EGreedyModule``'s draws in
-    its order (``torch.rand([K, N]) < eps``, then the random actions ``torch.randint``), so the
-    torch random stream is the collector's; the step with the paused lanes masked; the numpy
+    Per step: the actions ``act`` picks on the current observations (``[K*N, n]`` numpy ->
+    ``[K, N]``; GP-DQN's: epsilon-greedy with ``EGreedyModule``'s draws in its order, so the
+    torch random stream is the collector's); the step with the paused lanes masked; the numpy
     accounting (:class:`~gp_torchrl.rl.assessment.LaneAccounts`); the transition as a ``[K, N]``
     tensordict of the keys and dtypes the collector gives; a reset of the lanes whose counted
     episode ended and that start another (torchrl resets every lane whose episode ended, and
@@ -612,7 +643,6 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_e
     lane keeps its last observation and does not count. Only the lanes that start an episode
     are reset.
     """
-    n_actions = int(vec.single_action_space.n)
     copy, vec.copy = vec.copy, False  # every array is copied or read before the next step
     steps: list[TensorDictBase] = []
     counted_steps: list[np.ndarray] = []
@@ -620,9 +650,7 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_e
         obs = lanes.start(vec)
         while accounts.n_active or steps:
             observation = lanes.gather(obs)
-            action = torch.from_numpy(greedy(observation).argmax(axis=-1))
-            explore = torch.rand(k, n) < eps  # EGreedyModule: rand < eps, then spec.rand()
-            action = torch.where(explore, torch.randint(0, n_actions, (k, n)), action)
+            action = act(observation)
             counted = accounts.active
             obs, reward, terminated, done, next_obs = lanes.step(vec, action.numpy(), counted)
             ended = done & counted
