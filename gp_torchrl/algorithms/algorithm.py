@@ -43,6 +43,7 @@ from gp_torchrl.trees.evolution import (
     select_nsga2,
     within_complexity,
 )
+from gp_torchrl.trees.forest import Forest
 from gp_torchrl.trees.primitives import make_pset, resolve_names
 from gp_torchrl.trees.trees import TreeGenome
 
@@ -480,6 +481,23 @@ class TreeLoop(Algorithm):
     def _train_and_assess(self, individuals: list) -> None:
         """Train the constants of ``individuals`` and set their returns and fitness."""
         raise NotImplementedError
+
+    def assess_trained(self, individuals: list, trained: list, diverged: list) -> None:
+        """The greedy assessment of ``individuals`` after training: their ``trained`` trees
+        (the individuals themselves when Lamarckian, else copies, kept as their phenotypes)
+        run ``algo.eval_episodes`` episodes each on ``algo.lanes_per_individual`` lanes (the
+        argmax of their outputs, seen by :attr:`observer`); returns and fitness are set, a
+        ``diverged`` one marked worst."""
+        algo, ctx = self.cfg.algo, self.ctx
+        forest = Forest(trained, self.pset, device=ctx.device)
+        assessment = ctx.assess(self.actor(forest), len(individuals), algo.lanes_per_individual,
+                                algo.eval_episodes, observe=self.observer)
+        for ind, phenotype, returns, bad in zip(individuals, trained,
+                                                assessment.returns.tolist(), diverged,
+                                                strict=True):
+            ind.phenotype = None if algo.lamarckian else phenotype
+            ind.returns = [float(r) for r in returns]
+            set_fitness(ind, bad)
 
     def _reassess(self, survivors: list) -> None:
         """``reassess_episodes`` more greedy episodes for each survivor (not trained), added to

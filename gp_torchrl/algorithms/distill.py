@@ -42,7 +42,7 @@ from omegaconf import DictConfig
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from gp_torchrl.algorithms.algorithm import RunContext, TreeAlgoSettings, TreeLoop, set_fitness
+from gp_torchrl.algorithms.algorithm import RunContext, TreeAlgoSettings, TreeLoop
 from gp_torchrl.algorithms.constant_search import constant_search_settings
 from gp_torchrl.rl.env_config import probe, probe_env
 from gp_torchrl.rl.teacher import (
@@ -59,6 +59,7 @@ from gp_torchrl.run.config import ConfigError, Schema, from_node, group, key
 from gp_torchrl.run.files import atomic_write_bytes, folder_file
 from gp_torchrl.trees.evolution import linear_height, linear_population
 from gp_torchrl.trees.forest import Forest
+from gp_torchrl.trees.population import clip_per_individual
 from gp_torchrl.trees.primitives import resolve_names
 
 __all__ = ["DAggerDataset", "DaggerSettings", "Distill", "DistillConfig", "FitSettings",
@@ -248,18 +249,6 @@ def action_error(outputs: torch.Tensor, teacher: torch.Tensor, bounds: tuple) ->
     return error.pow(2).sum(-1)
 
 
-def _clip_rows(grad: torch.Tensor, n_constants: torch.Tensor, max_norm: float) -> None:
-    """Scale each row of ``grad [K, C_max]`` (an individual) to norm at most ``max_norm``, in
-    place. The norm runs over the row's own ``n_constants`` as a running sum in their order
-    (``cumsum``), so it is the same number whatever the padding of the other individuals: an
-    individual's clipping, like the rest of its fit, does not depend on who it is fitted with
-    (a plain row norm's vectorised reduction rounds differently for other row lengths)."""
-    running = grad.pow(2).cumsum(1)
-    last = running.gather(1, (n_constants - 1).clamp(min=0)[:, None])[:, 0]
-    norms = torch.where(n_constants > 0, last, 0.0).sqrt()[:, None]
-    grad.mul_((max_norm / (norms + 1e-6)).clamp(max=1.0))
-
-
 # held equal to fitting each individual alone by tests/test_distill.py::
 # test_fitting_k_individuals_at_once_equals_fitting_each_alone
 def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings,
@@ -288,7 +277,7 @@ def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings,
         per_individual.sum().backward()
         grad = forest.constants.grad
         grad.masked_fill_(diverged[:, None] | ~torch.isfinite(grad), 0.0)
-        _clip_rows(grad, n_constants, settings.grad_clip)
+        clip_per_individual(grad, n_constants, settings.grad_clip)
         kept = forest.constants.detach()[diverged] if diverged.any() else None
         optimizer.step()
         if kept is not None:
@@ -400,14 +389,7 @@ class Distill(TreeLoop):
         diverged = fit_constants(forest, self.dataset, self.fit, self.bounds)
         forest.write_back()
         ctx.count(0, 0, int(diverged.sum()))
-        k, lanes = len(individuals), algo.lanes_per_individual
-        assessment = ctx.assess(self.actor(Forest(trained, self.pset, device=ctx.device)),
-                                k, lanes, algo.eval_episodes, observe=self.visited)
-        for ind, phenotype, returns, bad in zip(individuals, trained, assessment.returns.tolist(),
-                                                diverged.tolist(), strict=True):
-            ind.phenotype = None if algo.lamarckian else phenotype
-            ind.returns = [float(r) for r in returns]
-            set_fitness(ind, bad)
+        self.assess_trained(individuals, trained, diverged.tolist())
 
     def _grow_dataset(self) -> None:
         """The generation's visited states (at most ``states_per_generation``, drawn at random)

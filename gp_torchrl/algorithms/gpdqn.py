@@ -26,7 +26,6 @@ from gp_torchrl.algorithms.algorithm import (
     RunContext,
     TreeAlgoSettings,
     TreeLoop,
-    set_fitness,
 )
 from gp_torchrl.algorithms.constant_search import constant_search_settings
 from gp_torchrl.algorithms.dqn_training import (
@@ -37,7 +36,6 @@ from gp_torchrl.algorithms.dqn_training import (
     train_population,
 )
 from gp_torchrl.run.config import ConfigError, group, key
-from gp_torchrl.trees.forest import Forest
 
 __all__ = ["GPDQN", "GPDQNConfig"]
 
@@ -103,15 +101,7 @@ class GPDQN(TreeLoop):
         ctx.count(result.episodes, result.frames, int(result.diverged.sum()))
         # greedy: the argmax of the Q-values (make_policy_actor, which the direct assessment
         # loop calls as bare tensor ops; the same actions as the Q-actor's QValueModule)
-        trained = Forest(result.trained, self.pset, device=ctx.device)
-        assessment = ctx.assess(self.actor(trained), k, lanes, algo.eval_episodes)
-        for ind, phenotype, returns, diverged in zip(
-            individuals, result.trained, assessment.returns.tolist(), result.diverged.tolist(),
-            strict=True,
-        ):
-            ind.phenotype = None if algo.lamarckian else phenotype
-            ind.returns = [float(r) for r in returns]
-            set_fitness(ind, diverged)
+        self.assess_trained(individuals, result.trained, result.diverged.tolist())
 
     @classmethod
     def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:

@@ -12,7 +12,8 @@ then needs three reshapes, which this module names:
 2. :func:`individual_major`: a sampled ``[B, K]`` -> ``[K, B]``, the Forest's layout.
 3. :func:`per_individual_loss`: ``DQNLoss(reduction="none")``'s ``[K, B]`` loss -> ``[K]``, one
    mean per individual; ``.sum()`` of it backpropagates each individual on its own scale (the
-   mean over all K would divide every gradient by K).
+   mean over all K would divide every gradient by K); :func:`clip_per_individual` clips each
+   individual's gradient on its own, whatever the padding of the others.
 
 :func:`random_forest` draws trees for an env's observation and action specs (no DEAP calls): one
 tree per discrete action, or one float tree per dimension of a continuous ``Bounded`` action
@@ -34,7 +35,8 @@ from gp_torchrl.rl.actors import action_count, leaf_action_spec  # noqa: I001
 from gp_torchrl.trees.forest import Forest
 from gp_torchrl.trees.primitives import make_pset
 
-__all__ = ["individual_major", "per_individual_loss", "random_forest", "replay_rows"]
+__all__ = ["clip_per_individual", "individual_major", "per_individual_loss", "random_forest",
+           "replay_rows"]
 
 
 def replay_rows(data: TensorDictBase, n_individuals: int) -> TensorDictBase:
@@ -69,6 +71,18 @@ def per_individual_loss(loss: TensorDictBase | torch.Tensor, key: str = "loss") 
             f"a per-sample loss [K, B] is needed (reduction='none'), got shape {tuple(value.shape)}"
         )
     return value.reshape(value.shape[0], -1).mean(dim=1)
+
+
+def clip_per_individual(grad: torch.Tensor, n_constants: torch.Tensor, max_norm: float) -> None:
+    """Scale each row of ``grad [K, C_max]`` (an individual) to norm at most ``max_norm``, in
+    place. The norm runs over the row's own ``n_constants`` as a running sum in their order
+    (``cumsum``), so it is the same number whatever the padding of the other individuals: an
+    individual's clipping, like the rest of its fit, does not depend on who it is fitted with
+    (a plain row norm's vectorised reduction rounds differently for other row lengths)."""
+    running = grad.pow(2).cumsum(1)
+    last = running.gather(1, (n_constants - 1).clamp(min=0)[:, None])[:, 0]
+    norms = torch.where(n_constants > 0, last, 0.0).sqrt()[:, None]
+    grad.mul_((max_norm / (norms + 1e-6)).clamp(max=1.0))
 
 
 def random_forest(
