@@ -23,6 +23,7 @@ ALGORITHMS = {
     "gpdqn": (["algo=gpdqn", "env=mountaincar"], 2, 3, TreeGenome),
     "treegp": (["algo=treegp", "env=cartpole"], 4, 2, TreeGenome),
     "lineargp": (["algo=lineargp", "env=mountaincar"], 2, 3, ProgramGenome),
+    "pg": (["algo=pg", "env=cartpole"], 4, 2, TreeGenome),
 }
 
 
@@ -61,7 +62,8 @@ def test_a_genomes_forms_fit_together(name):
     torch.manual_seed(3)
     algorithm = algorithm_for(name)
     genome = algorithm.genome
-    population = algorithm.initial_trees(6) if name == "gpdqn" else algorithm.new_individuals(6)
+    population = (algorithm.initial_trees(6) if name in ("gpdqn", "pg")
+                  else algorithm.new_individuals(6))
     _, n_inputs, n_actions, _ = ALGORITHMS[name]
     outputs = 1 if name == "treegp" else n_actions  # Tree GP: one bool tree for two actions
     obs = torch.randn(len(population), 5, n_inputs)
@@ -99,7 +101,7 @@ def test_every_algorithm_class_carries_its_genomes_checkpoint_keys():
     from gp_torchrl.run.experiment import ALGORITHMS as BUILT
 
     genomes = {"gpdqn": TreeGenome, "treegp": TreeGenome, "distill": TreeGenome,
-               "lineargp": ProgramGenome}
+               "pg": TreeGenome, "lineargp": ProgramGenome}
     assert set(BUILT) == set(genomes)
     for name, algorithm in BUILT.items():
         genome = genomes[name]

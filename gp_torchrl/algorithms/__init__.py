@@ -8,6 +8,7 @@
 * ``algo=treegp``: :class:`~gp_torchrl.algorithms.treegp.TreeGP` (:mod:`.treegp`).
 * ``algo=lineargp``: :class:`~gp_torchrl.algorithms.lineargp.LinearGP` (:mod:`.lineargp`).
 * ``algo=distill``: :class:`~gp_torchrl.algorithms.distill.Distill` (:mod:`.distill`).
+* ``algo=pg``: :class:`~gp_torchrl.algorithms.pg.PG` (:mod:`.pg`), policy-gradient-trained trees.
 * Shared steps: :mod:`.reevaluation` (Videau et al.'s re-evaluation loop, Tree GP and Linear GP)
   and :mod:`.constant_search` (the paired search on the fittest individuals' constants).
 
@@ -21,9 +22,10 @@ from gp_torchrl.algorithms.algorithm import Algorithm
 from gp_torchrl.algorithms.distill import Distill
 from gp_torchrl.algorithms.gpdqn import GPDQN
 from gp_torchrl.algorithms.lineargp import LinearGP
+from gp_torchrl.algorithms.pg import PG
 from gp_torchrl.algorithms.treegp import TreeGP
 
 ALGORITHMS: dict[str, type[Algorithm]] = {cls.name: cls for cls in (GPDQN, TreeGP, LinearGP,
-                                                                    Distill)}
+                                                                    Distill, PG)}
 
-__all__ = ["ALGORITHMS", "Algorithm", "Distill", "GPDQN", "LinearGP", "TreeGP"]
+__all__ = ["ALGORITHMS", "PG", "Algorithm", "Distill", "GPDQN", "LinearGP", "TreeGP"]

@@ -48,7 +48,7 @@ from gp_torchrl.trees.primitives import make_pset, resolve_names
 from gp_torchrl.trees.trees import TreeGenome
 
 __all__ = ["DIVERGED_RETURN", "Algorithm", "EvolutionConfig", "RunContext", "TreeAlgoSettings",
-           "TreeLoop", "set_fitness"]
+           "TreeLoop", "TreeLoopSettings", "set_fitness"]
 
 DIVERGED_RETURN = -1e9  # fitness of a diverged / non-finite individual (finite, for NSGA-II)
 
@@ -118,6 +118,32 @@ class TreeAlgoSettings(Schema):
         if self.constant_search.insert_grid:
             raise ConfigError("algo.constant_search.insert_grid is Linear GP's (its inserted "
                               "constant registers); trees have none: set it to 0")
+
+
+@dataclass
+class TreeLoopSettings(TreeAlgoSettings):
+    """The ``algo`` keys of :class:`TreeLoop` algorithms whose individuals are trained on env
+    episodes before they are assessed (gpdqn, pg)."""
+
+    train_episodes: int = key(10, "M: training episodes per new individual", "int", low=1)
+    eval_episodes: int = key(5, "E: greedy episodes that measure fitness", "int", low=1)
+    lanes_per_individual: int = key(4, "N: env lanes each individual runs in parallel", "int",
+                                    low=1)
+    lane_pool: int | None = key(None, "L: lanes shared by all individuals in training (CPU); "
+                                "null: N bound to each", "int", low=1, null=True)
+    train_survivors: bool = key(False, "also keep training the survivors each generation",
+                                "bool")
+    reassess_episodes: int | None = key(None, "more greedy episodes per survivor each "
+                                        "generation", "int", low=0, null=True)
+    lamarckian: bool = key(True, "write trained constants back into the trees", "bool")
+    constant_relative: bool = key(True, "constant mutation c + N(0, sigma |c|), else "
+                                  "c + N(0, sigma)", "bool")
+
+    def check(self) -> None:
+        super().check()
+        if self.reassess_episodes and self.train_survivors:
+            raise ConfigError("algo.reassess_episodes needs train_survivors=false (trained "
+                              "survivors are assessed afresh every generation)")
 
 
 class RunContext:
@@ -481,6 +507,22 @@ class TreeLoop(Algorithm):
     def _train_and_assess(self, individuals: list) -> None:
         """Train the constants of ``individuals`` and set their returns and fitness."""
         raise NotImplementedError
+
+    def train_on_lanes(self, individuals: list, train) -> None:
+        """Train ``individuals`` on the run's lanes, then :meth:`assess_trained`: ``train(env,
+        lanes_per_individual)`` trains them on ``env`` (``[K, N]`` lanes, individual k's
+        ``[k, :]``; with ``algo.lane_pool``, a pool of that many lanes and N the most one
+        individual runs at once) and returns its frames, episodes, ``[K]`` diverged and trained
+        individuals, all counted."""
+        if not individuals:
+            return
+        algo, ctx = self.cfg.algo, self.ctx
+        k, lanes = len(individuals), algo.lanes_per_individual
+        pool = algo.get("lane_pool")  # L lanes shared by all, N at most per individual
+        result = train(ctx.lanes(1, pool) if pool else ctx.lanes(k, lanes),
+                       lanes if pool else None)
+        ctx.count(result.episodes, result.frames, int(result.diverged.sum()))
+        self.assess_trained(individuals, result.trained, result.diverged.tolist())
 
     def assess_trained(self, individuals: list, trained: list, diverged: list) -> None:
         """The greedy assessment of ``individuals`` after training: their ``trained`` trees

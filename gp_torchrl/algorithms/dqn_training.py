@@ -35,6 +35,7 @@ from gp_torchrl.rl.assessment import EpisodeTracker, LaneAccounts, TrackEpisodes
 from gp_torchrl.rl.envs import lane_vector_env
 from gp_torchrl.run.config import ConfigError, Schema, from_node, key
 from gp_torchrl.trees.forest import Forest
+from gp_torchrl.trees.population import individual_means, step_rows
 
 __all__ = [
     "DQNSettings",
@@ -43,7 +44,9 @@ __all__ = [
     "TrainResult",
     "collect_episodes",
     "dqn_settings",
+    "lane_layout",
     "train_population",
+    "trained_result",
 ]
 
 
@@ -300,33 +303,32 @@ class DQNLearner:
         batch = self.buffer.sample()
         weight = batch["weight"] * (learning & ~diverged)[:, None]
         per_sample = self.loss(batch)["loss"]  # [K, B]
-        per_individual = (per_sample * weight).sum(1) / weight.sum(1).clamp(min=1.0)
-        bad = ~torch.isfinite(per_individual)
-        if bad.any():  # the deadly triad: mark, stop training, keep the others going
-            diverged.logical_or_(bad)
-            per_individual = torch.where(bad, 0.0, per_individual)
+        # (the deadly triad: a non-finite loss marks its individual, the others go on)
+        per_individual = individual_means(per_sample, weight, diverged)
         constants.grad = None  # (zero_grad(set_to_none): backward writes it afresh)
         per_individual.sum().backward()
         grad = constants.grad
         grad.masked_fill_(diverged[:, None] | ~torch.isfinite(grad), 0.0)
         _clip_per_individual(grad, self.dqn.grad_clip)
-        frozen = ~learning | diverged
-        kept = constants.detach()[frozen] if frozen.any() else None  # (a copy)
-        self.optimizer.step()
-        if kept is not None:
-            with torch.no_grad():
-                constants[frozen] = kept
+        step_rows(self.optimizer, [constants], ~learning | diverged)
         self.updater.step()
         self.updates += 1
 
     def result(self, frames: int, episodes: int, returns: torch.Tensor) -> TrainResult:
-        """The constants written back into the trees; the generation's record."""
-        with torch.no_grad():
-            self.diverged.logical_or_(~torch.isfinite(self.forest.constants).all(dim=1))
-        self.forest.write_back()
-        return TrainResult(frames=frames, episodes=episodes, updates=self.updates,
-                           diverged=self.diverged.cpu(), returns=returns.cpu(),
-                           trained=self.forest.individuals)
+        return trained_result(self.forest, self.diverged, self.updates, frames, episodes,
+                              returns)
+
+
+def trained_result(forest: Forest, diverged: torch.Tensor, updates: int, frames: int,
+                   episodes: int, returns: torch.Tensor) -> TrainResult:
+    """A learner's trained constants written back into the trees (an individual whose
+    constants are not finite marked in ``diverged``, in place); the generation's record."""
+    with torch.no_grad():
+        diverged.logical_or_(~torch.isfinite(forest.constants).all(dim=1))
+    forest.write_back()
+    return TrainResult(frames=frames, episodes=episodes, updates=updates,
+                       diverged=diverged.cpu(), returns=returns.cpu(),
+                       trained=forest.individuals)
 
 
 def train_population(
@@ -373,6 +375,25 @@ def train_population(
     """
     if not (isinstance(dqn.train_freq, int) and dqn.train_freq >= 1):
         raise ValueError(f"algo.dqn.train_freq must be an integer >= 1, got {dqn.train_freq!r}")
+    k, n, individuals = lane_layout(individuals, env, lanes_per_individual, lamarckian)
+    learner = DQNLearner(individuals, pset, k, n, dqn=dqn, replay=replay, target=target,
+                         device=device)
+    vec = lane_vector_env(env) if direct and torch.device(device).type == "cpu" else None
+    on_cpu = env.device is None or env.device.type == "cpu"
+    if vec is not None and on_cpu:
+        return _train_direct(learner, vec, k, n, train_episodes, lanes_per_individual)
+    if lanes_per_individual is not None:
+        raise ValueError("a lane pool (lanes_per_individual) needs the direct loop: a CPU "
+                         "make_lanes env, a CPU Forest with its compiled evaluator")
+    return _train_with_collector(learner, env, k, n, train_episodes)
+
+
+def lane_layout(individuals, env: EnvBase, lanes_per_individual: int | None,
+                lamarckian: bool) -> tuple[int, int, list]:
+    """``(K, N, the individuals to train)`` of a generation's training on ``env``: its ``[K,
+    N]`` batch size (individual k owns lanes ``[k, :]``), or, with ``lanes_per_individual``
+    (N), the K individuals on a pool of lanes; the individuals themselves when ``lamarckian``
+    (trained constants written back into them), else copies."""
     if lanes_per_individual is None:
         k, n = env.batch_size
         if k != len(individuals):
@@ -384,16 +405,7 @@ def train_population(
             raise ValueError(f"lanes_per_individual must be >= 1, got {n}")
     if not lamarckian:
         individuals = [copy.deepcopy(list(ind)) for ind in individuals]
-    learner = DQNLearner(individuals, pset, k, n, dqn=dqn, replay=replay, target=target,
-                         device=device)
-    vec = lane_vector_env(env) if direct and torch.device(device).type == "cpu" else None
-    on_cpu = env.device is None or env.device.type == "cpu"
-    if vec is not None and on_cpu:
-        return _train_direct(learner, vec, k, n, train_episodes, lanes_per_individual)
-    if lanes_per_individual is not None:
-        raise ValueError("a lane pool (lanes_per_individual) needs the direct loop: a CPU "
-                         "make_lanes env, a CPU Forest with its compiled evaluator")
-    return _train_with_collector(learner, env, k, n, train_episodes)
+    return k, n, individuals
 
 
 def _train_with_collector(learner: DQNLearner, env: EnvBase, k: int, n: int,

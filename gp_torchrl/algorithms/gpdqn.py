@@ -24,8 +24,8 @@ from omegaconf import DictConfig
 
 from gp_torchrl.algorithms.algorithm import (
     RunContext,
-    TreeAlgoSettings,
     TreeLoop,
+    TreeLoopSettings,
 )
 from gp_torchrl.algorithms.constant_search import constant_search_settings
 from gp_torchrl.algorithms.dqn_training import (
@@ -42,32 +42,13 @@ __all__ = ["GPDQN", "GPDQNConfig"]
 
 # --- settings -------------------------------------------------------------------------------------
 @dataclass
-class GPDQNConfig(TreeAlgoSettings):
+class GPDQNConfig(TreeLoopSettings):
     """``algo`` of GP-DQN (conf/algo/gpdqn.yaml)."""
 
     top_groups: ClassVar[dict] = {"buffer": ReplaySettings, "target": TargetSettings}
     name: str = key("gpdqn", "the algorithm (conf/algo/<name>.yaml)", "str")
     primitives: Any = key("gpdqn", "a primitive set's name or a list of primitives", "names")
-    train_episodes: int = key(10, "M: DQN episodes per new individual", "int", low=1)
-    eval_episodes: int = key(5, "E: greedy episodes that measure fitness", "int", low=1)
-    lanes_per_individual: int = key(4, "N: env lanes each individual runs in parallel", "int",
-                                    low=1)
-    lane_pool: int | None = key(None, "L: lanes shared by all individuals in training (CPU); "
-                                "null: N bound to each", "int", low=1, null=True)
-    train_survivors: bool = key(False, "also keep training the survivors each generation",
-                                "bool")
-    reassess_episodes: int | None = key(None, "more greedy episodes per survivor each "
-                                        "generation", "int", low=0, null=True)
-    lamarckian: bool = key(True, "write trained constants back into the trees", "bool")
-    constant_relative: bool = key(True, "constant mutation c + N(0, sigma |c|), else "
-                                  "c + N(0, sigma)", "bool")
     dqn: DQNSettings = group(DQNSettings, "the DQN hyperparameters")
-
-    def check(self) -> None:
-        super().check()
-        if self.reassess_episodes and self.train_survivors:
-            raise ConfigError("algo.reassess_episodes needs train_survivors=false (trained "
-                              "survivors are assessed afresh every generation)")
 
 
 class GPDQN(TreeLoop):
@@ -87,21 +68,13 @@ class GPDQN(TreeLoop):
             raise ConfigError("algo.lane_pool runs on the CPU only (device=cpu)")
 
     def _train_and_assess(self, individuals: list) -> None:
-        if not individuals:
-            return
-        algo, ctx = self.cfg.algo, self.ctx
-        k, lanes = len(individuals), algo.lanes_per_individual
-        pool = algo.get("lane_pool")  # L lanes shared by all, N at most per individual
-        result = train_population(
-            individuals, self.pset, ctx.lanes(1, pool) if pool else ctx.lanes(k, lanes),
-            train_episodes=algo.train_episodes, dqn=self.dqn, replay=self.replay,
-            target=self.target, device=ctx.device, lamarckian=algo.lamarckian,
-            lanes_per_individual=lanes if pool else None,
-        )
-        ctx.count(result.episodes, result.frames, int(result.diverged.sum()))
         # greedy: the argmax of the Q-values (make_policy_actor, which the direct assessment
         # loop calls as bare tensor ops; the same actions as the Q-actor's QValueModule)
-        self.assess_trained(individuals, result.trained, result.diverged.tolist())
+        algo = self.cfg.algo
+        self.train_on_lanes(individuals, lambda env, pooled: train_population(
+            individuals, self.pset, env, train_episodes=algo.train_episodes, dqn=self.dqn,
+            replay=self.replay, target=self.target, device=self.ctx.device,
+            lamarckian=algo.lamarckian, lanes_per_individual=pooled))
 
     @classmethod
     def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:

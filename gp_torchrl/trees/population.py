@@ -35,8 +35,8 @@ from gp_torchrl.rl.actors import action_count, leaf_action_spec  # noqa: I001
 from gp_torchrl.trees.forest import Forest
 from gp_torchrl.trees.primitives import make_pset
 
-__all__ = ["clip_per_individual", "individual_major", "per_individual_loss", "random_forest",
-           "replay_rows"]
+__all__ = ["clip_per_individual", "individual_major", "individual_means", "per_individual_loss",
+           "random_forest", "replay_rows", "step_rows"]
 
 
 def replay_rows(data: TensorDictBase, n_individuals: int) -> TensorDictBase:
@@ -84,6 +84,32 @@ def clip_per_individual(grad: torch.Tensor, n_constants: torch.Tensor, max_norm:
     norms = torch.where(n_constants > 0, last, 0.0).sqrt()[:, None]
     grad.mul_((max_norm / (norms + 1e-6)).clamp(max=1.0))
 
+
+
+def individual_means(per_sample: torch.Tensor, weight: torch.Tensor,
+                     diverged: torch.Tensor) -> torch.Tensor:
+    """``[K, B]`` per-sample losses -> ``[K]``: each individual's mean over its samples of
+    weight (``[K, B]``; 0 for a sample that does not count). An individual whose mean is not
+    finite is marked in ``diverged`` (``[K]`` bool, in place) and gets 0, so that ``.sum()``
+    of the means backpropagates every other individual as before."""
+    means = (per_sample * weight).sum(1) / weight.sum(1).clamp(min=1.0)
+    bad = ~torch.isfinite(means)
+    if bad.any():
+        diverged.logical_or_(bad)
+        means = torch.where(bad, 0.0, means)
+    return means
+
+
+def step_rows(optimizer: torch.optim.Optimizer, params, frozen: torch.Tensor) -> None:
+    """``optimizer.step()`` with the rows (individuals) ``frozen`` (``[K]`` bool) of every
+    parameter ``[K, ...]`` of ``params`` left as they were (Adam's momentum would otherwise
+    move an individual that has stopped learning)."""
+    kept = [p.detach()[frozen] for p in params] if frozen.any() else None  # (copies)
+    optimizer.step()
+    if kept is not None:
+        with torch.no_grad():
+            for p, rows in zip(params, kept, strict=True):
+                p[frozen] = rows
 
 def random_forest(
     env=None,
