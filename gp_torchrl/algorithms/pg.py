@@ -166,6 +166,8 @@ def _clip_critic(critic: PopulationCritic, max_norm: float) -> None:
 
 
 # --- one generation's training --------------------------------------------------------------------
+# held equal to training each individual alone by tests/test_pg.py::
+# test_training_k_individuals_at_once_equals_training_each_alone
 class PGLearner:
     """The policy-gradient learner of a population: one Forest of the K individuals (its
     outputs the logits of torchrl's ``Categorical``, :func:`make_probabilistic_actor`), their
