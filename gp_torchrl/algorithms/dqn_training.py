@@ -35,14 +35,18 @@ from gp_torchrl.rl.assessment import EpisodeTracker, LaneAccounts, TrackEpisodes
 from gp_torchrl.rl.envs import lane_vector_env
 from gp_torchrl.run.config import ConfigError, Schema, from_node, key
 from gp_torchrl.trees.forest import Forest
+from gp_torchrl.trees.population import individual_means, step_rows
 
 __all__ = [
     "DQNSettings",
     "ReplaySettings",
     "TargetSettings",
     "TrainResult",
+    "collect_episodes",
     "dqn_settings",
+    "lane_layout",
     "train_population",
+    "trained_result",
 ]
 
 
@@ -299,33 +303,32 @@ class DQNLearner:
         batch = self.buffer.sample()
         weight = batch["weight"] * (learning & ~diverged)[:, None]
         per_sample = self.loss(batch)["loss"]  # [K, B]
-        per_individual = (per_sample * weight).sum(1) / weight.sum(1).clamp(min=1.0)
-        bad = ~torch.isfinite(per_individual)
-        if bad.any():  # the deadly triad: mark, stop training, keep the others going
-            diverged.logical_or_(bad)
-            per_individual = torch.where(bad, 0.0, per_individual)
+        # (the deadly triad: a non-finite loss marks its individual, the others go on)
+        per_individual = individual_means(per_sample, weight, diverged)
         constants.grad = None  # (zero_grad(set_to_none): backward writes it afresh)
         per_individual.sum().backward()
         grad = constants.grad
         grad.masked_fill_(diverged[:, None] | ~torch.isfinite(grad), 0.0)
         _clip_per_individual(grad, self.dqn.grad_clip)
-        frozen = ~learning | diverged
-        kept = constants.detach()[frozen] if frozen.any() else None  # (a copy)
-        self.optimizer.step()
-        if kept is not None:
-            with torch.no_grad():
-                constants[frozen] = kept
+        step_rows(self.optimizer, [constants], ~learning | diverged)
         self.updater.step()
         self.updates += 1
 
     def result(self, frames: int, episodes: int, returns: torch.Tensor) -> TrainResult:
-        """The constants written back into the trees; the generation's record."""
-        with torch.no_grad():
-            self.diverged.logical_or_(~torch.isfinite(self.forest.constants).all(dim=1))
-        self.forest.write_back()
-        return TrainResult(frames=frames, episodes=episodes, updates=self.updates,
-                           diverged=self.diverged.cpu(), returns=returns.cpu(),
-                           trained=self.forest.individuals)
+        return trained_result(self.forest, self.diverged, self.updates, frames, episodes,
+                              returns)
+
+
+def trained_result(forest: Forest, diverged: torch.Tensor, updates: int, frames: int,
+                   episodes: int, returns: torch.Tensor) -> TrainResult:
+    """A learner's trained constants written back into the trees (an individual whose
+    constants are not finite marked in ``diverged``, in place); the generation's record."""
+    with torch.no_grad():
+        diverged.logical_or_(~torch.isfinite(forest.constants).all(dim=1))
+    forest.write_back()
+    return TrainResult(frames=frames, episodes=episodes, updates=updates,
+                       diverged=diverged.cpu(), returns=returns.cpu(),
+                       trained=forest.individuals)
 
 
 def train_population(
@@ -372,6 +375,25 @@ def train_population(
     """
     if not (isinstance(dqn.train_freq, int) and dqn.train_freq >= 1):
         raise ValueError(f"algo.dqn.train_freq must be an integer >= 1, got {dqn.train_freq!r}")
+    k, n, individuals = lane_layout(individuals, env, lanes_per_individual, lamarckian)
+    learner = DQNLearner(individuals, pset, k, n, dqn=dqn, replay=replay, target=target,
+                         device=device)
+    vec = lane_vector_env(env) if direct and torch.device(device).type == "cpu" else None
+    on_cpu = env.device is None or env.device.type == "cpu"
+    if vec is not None and on_cpu:
+        return _train_direct(learner, vec, k, n, train_episodes, lanes_per_individual)
+    if lanes_per_individual is not None:
+        raise ValueError("a lane pool (lanes_per_individual) needs the direct loop: a CPU "
+                         "make_lanes env, a CPU Forest with its compiled evaluator")
+    return _train_with_collector(learner, env, k, n, train_episodes)
+
+
+def lane_layout(individuals, env: EnvBase, lanes_per_individual: int | None,
+                lamarckian: bool) -> tuple[int, int, list]:
+    """``(K, N, the individuals to train)`` of a generation's training on ``env``: its ``[K,
+    N]`` batch size (individual k owns lanes ``[k, :]``), or, with ``lanes_per_individual``
+    (N), the K individuals on a pool of lanes; the individuals themselves when ``lamarckian``
+    (trained constants written back into them), else copies."""
     if lanes_per_individual is None:
         k, n = env.batch_size
         if k != len(individuals):
@@ -383,16 +405,7 @@ def train_population(
             raise ValueError(f"lanes_per_individual must be >= 1, got {n}")
     if not lamarckian:
         individuals = [copy.deepcopy(list(ind)) for ind in individuals]
-    learner = DQNLearner(individuals, pset, k, n, dqn=dqn, replay=replay, target=target,
-                         device=device)
-    vec = lane_vector_env(env) if direct and torch.device(device).type == "cpu" else None
-    on_cpu = env.device is None or env.device.type == "cpu"
-    if vec is not None and on_cpu:
-        return _train_direct(learner, vec, k, n, train_episodes, lanes_per_individual)
-    if lanes_per_individual is not None:
-        raise ValueError("a lane pool (lanes_per_individual) needs the direct loop: a CPU "
-                         "make_lanes env, a CPU Forest with its compiled evaluator")
-    return _train_with_collector(learner, env, k, n, train_episodes)
+    return k, n, individuals
 
 
 def _train_with_collector(learner: DQNLearner, env: EnvBase, k: int, n: int,
@@ -441,16 +454,48 @@ def _train_with_collector(learner: DQNLearner, env: EnvBase, k: int, n: int,
 
 def _train_direct(learner: DQNLearner, vec, k: int, n: int, train_episodes: int,
                   lanes_per_individual: int | None) -> TrainResult:
-    """The fast driver: :func:`_collect_direct` on the lanes' vector env, numpy accounting."""
-    pooled = lanes_per_individual is not None
-    accounts = LaneAccounts(k, n, episode_quota(train_episodes, k), idle=pooled)
-    lanes = _LanePool(accounts, vec.num_envs) if pooled else _BoundLanes(accounts)
-    _collect_direct(vec, learner.forest.numpy_forward(n), learner.eps, accounts,
-                    lambda: learner.follow_episodes(torch.from_numpy(accounts.completed),
-                                                    train_episodes),
-                    learner.learn, k, n, learner.dqn.train_freq, lanes)
+    """The fast driver: :func:`collect_episodes` on the lanes' vector env, epsilon-greedy."""
+    greedy, eps = learner.forest.numpy_forward(n), learner.eps
+    n_actions = int(vec.single_action_space.n)
+
+    def epsilon_greedy(observation: np.ndarray) -> torch.Tensor:
+        """The greedy actions of the compiled evaluator, then ``EGreedyModule``'s draws in its
+        order (``torch.rand([K, N]) < eps``, then the random actions ``torch.randint``), so the
+        torch random stream is the collector's."""
+        action = torch.from_numpy(greedy(observation).argmax(axis=-1))
+        explore = torch.rand(k, n) < eps
+        return torch.where(explore, torch.randint(0, n_actions, (k, n)), action)
+
+    accounts = collect_episodes(
+        vec, epsilon_greedy, learner.learn, k, n, train_episodes, learner.dqn.train_freq,
+        on_episode_end=lambda accounts: learner.follow_episodes(
+            torch.from_numpy(accounts.completed), train_episodes),
+        lanes_per_individual=lanes_per_individual,
+    )
     return learner.result(accounts.frames, int(accounts.completed.sum()),
                           torch.from_numpy(accounts.returns))
+
+
+def collect_episodes(vec, act, learn, k: int, n: int, episodes: int, steps_per_batch: int, *,
+                     on_episode_end=None, lanes_per_individual: int | None = None
+                     ) -> LaneAccounts:
+    """K individuals' ``episodes`` episodes each on the lanes' vector env ``vec`` (a CPU
+    :func:`~gp_torchrl.rl.envs.make_lanes` env's, :func:`~gp_torchrl.rl.envs.lane_vector_env`),
+    stepped by :func:`_collect_direct`: ``act`` (``[K*N, n]`` float32 numpy observations -> the
+    ``[K, N]`` actions, a torch tensor) picks every step's actions, ``learn(batch, counted)``
+    gets every ``steps_per_batch`` steps (``[K, N, T]``; one step: ``[K, N]``) and
+    ``on_episode_end(accounts)`` is called after a step in which a counted episode ended.
+    ``lanes_per_individual`` (N): the lanes form a pool, N at most per individual
+    (:class:`_LanePool`); else individual k owns lanes ``[k, :]``. Returns the accounts
+    (frames, completed episodes and their returns)."""
+    pooled = lanes_per_individual is not None
+    accounts = LaneAccounts(k, n, episode_quota(episodes, k), idle=pooled)
+    lanes = _LanePool(accounts, vec.num_envs) if pooled else _BoundLanes(accounts)
+    _collect_direct(vec, act, accounts,
+                    (lambda: None) if on_episode_end is None else
+                    (lambda: on_episode_end(accounts)),
+                    learn, k, n, steps_per_batch, lanes)
+    return accounts
 
 
 class _LanePool:
@@ -587,16 +632,14 @@ def _reset(vec, starting: np.ndarray) -> np.ndarray:
 
 # held equal to torchrl's Collector (direct=False) by tests/test_gpdqn.py::
 # test_direct_steps_train_as_the_collector_does_bit_for_bit
-def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_episode_end,
-                    learn, k: int, n: int, steps_per_batch: int,
-                    lanes: _BoundLanes | _LanePool) -> None:
+def _collect_direct(vec, act, accounts: LaneAccounts, on_episode_end, learn, k: int, n: int,
+                    steps_per_batch: int, lanes: _BoundLanes | _LanePool) -> None:
     """:func:`train_population`'s steps without the collector: what its rollout does, on the
     vector env itself.
 
-    Per step: the greedy actions of the compiled evaluator ``greedy`` (``[K*N, n]`` numpy ->
-    ``[K, N, A]``) on the current observations; epsilon-greedy with ``EGreedyModule``'s draws in
-    its order (``torch.rand([K, N]) < eps``, then the random actions ``torch.randint``), so the
-    torch random stream is the collector's; the step with the paused lanes masked; the numpy
+    Per step: the actions ``act`` picks on the current observations (``[K*N, n]`` numpy ->
+    ``[K, N]``; GP-DQN's: epsilon-greedy with ``EGreedyModule``'s draws in its order, so the
+    torch random stream is the collector's); the step with the paused lanes masked; the numpy
     accounting (:class:`~gp_torchrl.rl.assessment.LaneAccounts`); the transition as a ``[K, N]``
     tensordict of the keys and dtypes the collector gives; a reset of the lanes whose counted
     episode ended and that start another (torchrl resets every lane whose episode ended, and
@@ -612,7 +655,6 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_e
     lane keeps its last observation and does not count. Only the lanes that start an episode
     are reset.
     """
-    n_actions = int(vec.single_action_space.n)
     copy, vec.copy = vec.copy, False  # every array is copied or read before the next step
     steps: list[TensorDictBase] = []
     counted_steps: list[np.ndarray] = []
@@ -620,9 +662,7 @@ def _collect_direct(vec, greedy, eps: torch.Tensor, accounts: LaneAccounts, on_e
         obs = lanes.start(vec)
         while accounts.n_active or steps:
             observation = lanes.gather(obs)
-            action = torch.from_numpy(greedy(observation).argmax(axis=-1))
-            explore = torch.rand(k, n) < eps  # EGreedyModule: rand < eps, then spec.rand()
-            action = torch.where(explore, torch.randint(0, n_actions, (k, n)), action)
+            action = act(observation)
             counted = accounts.active
             obs, reward, terminated, done, next_obs = lanes.step(vec, action.numpy(), counted)
             ended = done & counted

@@ -12,7 +12,8 @@ then needs three reshapes, which this module names:
 2. :func:`individual_major`: a sampled ``[B, K]`` -> ``[K, B]``, the Forest's layout.
 3. :func:`per_individual_loss`: ``DQNLoss(reduction="none")``'s ``[K, B]`` loss -> ``[K]``, one
    mean per individual; ``.sum()`` of it backpropagates each individual on its own scale (the
-   mean over all K would divide every gradient by K).
+   mean over all K would divide every gradient by K); :func:`clip_per_individual` clips each
+   individual's gradient on its own, whatever the padding of the others.
 
 :func:`random_forest` draws trees for an env's observation and action specs (no DEAP calls): one
 tree per discrete action, or one float tree per dimension of a continuous ``Bounded`` action
@@ -34,7 +35,8 @@ from gp_torchrl.rl.actors import action_count, leaf_action_spec  # noqa: I001
 from gp_torchrl.trees.forest import Forest
 from gp_torchrl.trees.primitives import make_pset
 
-__all__ = ["individual_major", "per_individual_loss", "random_forest", "replay_rows"]
+__all__ = ["clip_per_individual", "individual_major", "individual_means", "per_individual_loss",
+           "random_forest", "replay_rows", "step_rows"]
 
 
 def replay_rows(data: TensorDictBase, n_individuals: int) -> TensorDictBase:
@@ -70,6 +72,44 @@ def per_individual_loss(loss: TensorDictBase | torch.Tensor, key: str = "loss") 
         )
     return value.reshape(value.shape[0], -1).mean(dim=1)
 
+
+def clip_per_individual(grad: torch.Tensor, n_constants: torch.Tensor, max_norm: float) -> None:
+    """Scale each row of ``grad [K, C_max]`` (an individual) to norm at most ``max_norm``, in
+    place. The norm runs over the row's own ``n_constants`` as a running sum in their order
+    (``cumsum``), so it is the same number whatever the padding of the other individuals: an
+    individual's clipping, like the rest of its fit, does not depend on who it is fitted with
+    (a plain row norm's vectorised reduction rounds differently for other row lengths)."""
+    running = grad.pow(2).cumsum(1)
+    last = running.gather(1, (n_constants - 1).clamp(min=0)[:, None])[:, 0]
+    norms = torch.where(n_constants > 0, last, 0.0).sqrt()[:, None]
+    grad.mul_((max_norm / (norms + 1e-6)).clamp(max=1.0))
+
+
+
+def individual_means(per_sample: torch.Tensor, weight: torch.Tensor,
+                     diverged: torch.Tensor) -> torch.Tensor:
+    """``[K, B]`` per-sample losses -> ``[K]``: each individual's mean over its samples of
+    weight (``[K, B]``; 0 for a sample that does not count). An individual whose mean is not
+    finite is marked in ``diverged`` (``[K]`` bool, in place) and gets 0, so that ``.sum()``
+    of the means backpropagates every other individual as before."""
+    means = (per_sample * weight).sum(1) / weight.sum(1).clamp(min=1.0)
+    bad = ~torch.isfinite(means)
+    if bad.any():
+        diverged.logical_or_(bad)
+        means = torch.where(bad, 0.0, means)
+    return means
+
+
+def step_rows(optimizer: torch.optim.Optimizer, params, frozen: torch.Tensor) -> None:
+    """``optimizer.step()`` with the rows (individuals) ``frozen`` (``[K]`` bool) of every
+    parameter ``[K, ...]`` of ``params`` left as they were (Adam's momentum would otherwise
+    move an individual that has stopped learning)."""
+    kept = [p.detach()[frozen] for p in params] if frozen.any() else None  # (copies)
+    optimizer.step()
+    if kept is not None:
+        with torch.no_grad():
+            for p, rows in zip(params, kept, strict=True):
+                p[frozen] = rows
 
 def random_forest(
     env=None,
