@@ -1,6 +1,0 @@
-- env=cartpole
-- algo=distill
-- seed=2
-- progress=False
-- teacher=file
-- teacher.path=results/cartpole_distill/teacher
