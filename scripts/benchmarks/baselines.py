@@ -90,7 +90,7 @@ def _paired_rates(ours: Callable[[], int], raw: Callable[[], int], min_time: flo
     return frames / seconds, raw_frames / raw_seconds, frames / calls
 
 
-def _bench_baseline_env(name: str, args, min_time: float) -> tuple[list, list]:
+def bench_baseline_env(name: str, args, min_time: float) -> tuple[list, list]:
     """Rows and notes of one environment of ``bench_baselines``."""
     import gymnasium as gym
     from hydra import compose, initialize_config_dir
@@ -158,7 +158,7 @@ def main(args) -> int:
     for algo in algos:
         for name in args.envs.split(","):
             one = argparse.Namespace(**{**vars(args), "algo": algo})
-            env_rows, env_notes = _bench_baseline_env(name, one, min_time)
+            env_rows, env_notes = bench_baseline_env(name, one, min_time)
             rows += [[algo, *row] for row in env_rows]
             notes += [f"{algo}: {note}" for note in env_notes]
     print(f"{' and '.join(algos)} assessment (1 episode per individual, K lanes, greedy, exact "

@@ -486,6 +486,32 @@ FOREST_SIZES = {
 }
 
 
+def _continuous_row(args) -> bool:
+    """The continuous row: frames/s of a Tree GP assessment round on Pendulum-v1 (Box actions,
+    the Forest's outputs clipped to the bounds) against raw ``SyncVectorEnv`` stepping of the
+    same K lanes, in the same run (``bench.py baselines``' measure). True if it crashed."""
+    import argparse
+
+    from benchmarks.baselines import BASELINE_TARGET, bench_baseline_env
+
+    try:
+        rows, notes = bench_baseline_env(
+            "pendulum", argparse.Namespace(**{**vars(args), "algo": "treegp",
+                                              "individuals": None}),
+            0.3 if args.quick else 2.0)
+    except Exception:
+        print(f"- case continuous crashed:\n{traceback.format_exc()}")
+        return True
+    print(f"continuous: Tree GP assessment of Pendulum-v1 (1 episode per individual, clipped "
+          f"Box actions) vs raw gymnasium SyncVectorEnv of the same K lanes (target >= "
+          f"{BASELINE_TARGET:g}x)")
+    for note in notes:
+        print(f"- {note}")
+    print_table(["env", "population", "lanes", "assess frames/s", "raw frames/s", "ratio",
+                 "target", "result"], rows, markdown=True)
+    return False
+
+
 def main(args) -> int:
     """The Forest (batched tree program) against DEAP+numpy, naive torch and pyoperon."""
     torch.manual_seed(args.seed)
@@ -553,6 +579,8 @@ def main(args) -> int:
         for r in rows
     ]
     print_table(md_headers, md_rows, markdown=True)
+    print()
+    crashed |= _continuous_row(args)
     # Failed speed targets are reported, not an error; a crash, a misbehaving Forest (ERROR)
     # or wrong values exit 1, so --quick works as a smoke test.
     errored = crashed or any(r.passed is None or "WRONG" in r.ratio_text for r in rows)
