@@ -243,6 +243,50 @@ def test_torch_compile_fullgraph_equals_eager():
         assert torch.equal(got, expected)
 
 
+def test_one_compiled_graph_serves_every_forest_of_one_layout():
+    """16 Forests of one layout (K = 2, A = 2, 4 inputs): other constants, other trees, deep
+    copies (a target network) go through one compiled function without a recompile (the
+    custom op reads the Forest by a handle tensor, a graph input), outputs and gradients
+    eager's bit for bit."""
+    import copy
+
+    from torch._dynamo.utils import counters
+
+    pset = make_pset(4, "gpdqn")
+    shapes = ["add(mul(x2, {c}), x3)", "sub(x0, mul(x1, {c}))", "dif(x2, mul(x0, {c}), x1)",
+              "sin(add(x3, {c}))"]
+    forests = []
+    for i in range(8):
+        trees = [[parse_tree(shapes[(i + j + a) % 4].format(c=0.25 * (i + 1) + j), pset)
+                  for a in range(2)] for j in range(2)]
+        forests.append(Forest(trees, pset))
+    forests += [copy.deepcopy(forest) for forest in forests]
+    with torch.no_grad():
+        for i, forest in enumerate(forests[8:]):
+            forest.constants.mul_(-0.5 - i)  # the copies' constants differ from the originals'
+
+    def outputs(forest, x):
+        return forest(x)
+
+    compiled = torch.compile(outputs, fullgraph=True)
+    torch._dynamo.reset()
+    counters.clear()
+    obs = torch.randn(2, 6, 4, generator=torch.Generator().manual_seed(0))
+    weights = torch.randn(2, 6, 2, generator=torch.Generator().manual_seed(1))
+    with torch._dynamo.config.patch(error_on_recompile=True):
+        for forest in forests:
+            results = []
+            for function in (compiled, outputs):
+                forest.constants.grad = None
+                out = function(forest, obs)
+                (out * weights).sum().backward()
+                results.append((out.detach(), forest.constants.grad.clone()))
+            for got, expected in zip(*results, strict=True):
+                assert torch.equal(got, expected)
+    assert counters["stats"]["unique_graphs"] == 1
+    assert len({id(f._op_handle) for f in forests}) == 16  # each Forest its own handle
+
+
 # --- self-describing state --------------------------------------------------------------------
 def test_state_dict_is_self_describing(tmp_path):
     pset = make_pset(4, "gpdqn")

@@ -123,38 +123,44 @@ class _Compiled:
 # --- torch.compile: the Forest as a custom op --------------------------------------------------
 # Dynamo cannot trace the compiled evaluator (a ctypes call) nor the torch program's Python
 # bookkeeping; under torch.compile the forward is one opaque op instead, which runs the eager
-# code (so outputs and gradients are eager's). Forests are found by an integer id (ops take no
-# Python objects); the registry holds them weakly.
+# code (so outputs and gradients are eager's). Ops take no Python objects: a Forest is found by
+# its handle, an int64 scalar *tensor* holding its id in a weak registry. A tensor is an input
+# of the graph, not a constant baked into it, so one compiled graph serves every Forest of one
+# layout (K, A, n_inputs: what the guards and the fake implementation read): a population, a
+# target copy, a deepcopy, other trees; an int id would be a constant and recompile for each.
 _FORESTS: weakref.WeakValueDictionary[int, Forest] = weakref.WeakValueDictionary()
 _FOREST_IDS = itertools.count()
 
 
+def _forest_of(handle: torch.Tensor) -> Forest:
+    return _FORESTS[int(handle)]
+
+
 @torch.library.custom_op("gp_torchrl::forest", mutates_args=())
 def _forest_op(
-    constants: torch.Tensor, observation: torch.Tensor, forest_id: int, per_individual: bool,
-    grad_path: bool,
+    constants: torch.Tensor, observation: torch.Tensor, handle: torch.Tensor, n_outputs: int,
+    per_individual: bool, grad_path: bool,
 ) -> torch.Tensor:
-    """``[K, B, A]`` outputs of forest ``forest_id`` (:meth:`Forest._eager_outputs`)."""
-    forest = _FORESTS[forest_id]
+    """``[K, B, A]`` outputs of the forest of ``handle`` (:meth:`Forest._eager_outputs`)."""
+    forest = _forest_of(handle)
     with torch.no_grad():
         return forest._eager_outputs(constants, observation, per_individual, grad_path).contiguous()
 
 
 @_forest_op.register_fake
-def _forest_op_fake(constants, observation, forest_id, per_individual, grad_path):
-    forest = _FORESTS[forest_id]
-    return constants.new_empty((forest.n_individuals, observation.shape[-2], forest.n_outputs))
+def _forest_op_fake(constants, observation, handle, n_outputs, per_individual, grad_path):
+    return constants.new_empty((constants.shape[0], observation.shape[-2], n_outputs))
 
 
 @torch.library.custom_op("gp_torchrl::forest_backward", mutates_args=())
 def _forest_backward_op(
-    grad_out: torch.Tensor, constants: torch.Tensor, observation: torch.Tensor, forest_id: int,
-    per_individual: bool, need_observation: bool,
+    grad_out: torch.Tensor, constants: torch.Tensor, observation: torch.Tensor,
+    handle: torch.Tensor, per_individual: bool, need_observation: bool,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Gradients to the constants and the observations (zeros unless ``need_observation``) of
     ``(grad_out * outputs).sum()``: the torch program's reverse sweep (which the compiled
     evaluator's equals bit for bit)."""
-    program: ForestProgram = _FORESTS[forest_id]._program
+    program: ForestProgram = _forest_of(handle)._program
     k, n_inputs = program.n_individuals, program.n_inputs
     if per_individual:
         inputs = observation.transpose(1, 2).reshape(k * n_inputs, -1)
@@ -176,25 +182,25 @@ def _forest_backward_op(
 
 
 @_forest_backward_op.register_fake
-def _forest_backward_op_fake(grad_out, constants, observation, forest_id, per_individual,
+def _forest_backward_op_fake(grad_out, constants, observation, handle, per_individual,
                              need_observation):
     return torch.empty_like(constants), torch.empty_like(observation)
 
 
 def _forest_op_setup(ctx, inputs, output):
-    constants, observation, forest_id, per_individual, _ = inputs
-    ctx.save_for_backward(constants, observation)
-    ctx.forest_id, ctx.per_individual = forest_id, per_individual
+    constants, observation, handle, _, per_individual, _ = inputs
+    ctx.save_for_backward(constants, observation, handle)
+    ctx.per_individual = per_individual
 
 
 def _forest_op_backward(ctx, grad_out):
-    constants, observation = ctx.saved_tensors
+    constants, observation, handle = ctx.saved_tensors
     need_constants, need_observation = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
     grad_constants, grad_observation = torch.ops.gp_torchrl.forest_backward(
-        grad_out, constants, observation, ctx.forest_id, ctx.per_individual, need_observation
+        grad_out, constants, observation, handle, ctx.per_individual, need_observation
     )
     return (grad_constants if need_constants else None,
-            grad_observation if need_observation else None, None, None, None)
+            grad_observation if need_observation else None, None, None, None, None)
 
 
 _forest_op.register_autograd(_forest_op_backward, setup_context=_forest_op_setup)
@@ -339,9 +345,12 @@ class Forest(nn.Module):
         self._register()
 
     def _register(self) -> None:
-        """Give this Forest its own id for the ``torch.compile`` custom op."""
-        self._op_id = next(_FOREST_IDS)
-        _FORESTS[self._op_id] = self
+        """Give this Forest its own handle for the ``torch.compile`` custom op: its id in an
+        int64 scalar tensor (a graph input, so Forests of one layout share a compiled graph;
+        a plain attribute, not a buffer: never in the state, never moved by ``.to()``)."""
+        op_id = next(_FOREST_IDS)
+        self._op_handle = torch.tensor(op_id, dtype=torch.int64)
+        _FORESTS[op_id] = self
 
     def __setstate__(self, state):  # copy.deepcopy: the copy gets an id of its own
         super().__setstate__(state)
@@ -516,7 +525,8 @@ class Forest(nn.Module):
         )
         if torch.compiler.is_compiling():
             return torch.ops.gp_torchrl.forest(
-                constants, observation, self._op_id, per_individual, needs_grad
+                constants, observation, self._op_handle, self.n_outputs, per_individual,
+                needs_grad,
             )
         return self._eager_outputs(constants, observation, per_individual, needs_grad)
 
