@@ -33,6 +33,7 @@ from gp_torchrl.trees.export import (
 from gp_torchrl.trees.forest import Forest
 from gp_torchrl.trees.population import (
     individual_major,
+    linear_forest,
     per_individual_loss,
     random_forest,
     replay_rows,
@@ -59,6 +60,7 @@ __all__ = [
     "individual_major",
     "individual_to_dict",
     "lane_seeds",
+    "linear_forest",
     "load_individuals",
     "make_deterministic_actor",
     "make_lanes",

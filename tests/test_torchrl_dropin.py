@@ -31,6 +31,7 @@ from gp_torchrl import Forest, make_pset, parse_tree
 from gp_torchrl.rl.actors import make_policy_actor, make_probabilistic_actor, make_q_actor
 from gp_torchrl.trees.population import (
     individual_major,
+    linear_forest,
     per_individual_loss,
     random_forest,
     replay_rows,
@@ -345,6 +346,104 @@ def test_logits_module_trains_under_clip_ppo_loss():
         assert losses[-1] < losses[0], losses
     collector.shutdown()
     assert forest.constants.grad is not None and forest.constants.grad.abs().sum() > 0
+
+
+# --- linear_forest: the drop-in that learns ---------------------------------------------------
+def _monomials(x: torch.Tensor, degree: int) -> torch.Tensor:
+    """``[B, n]`` -> the features in the trees' constant order: ``x_i`` (degree 1), then
+    ``x_i``, ``x_i * x_j`` (``i <= j``) for degree 2, then the bias's 1."""
+    n = x.shape[-1]
+    features = [x[:, i] for i in range(n)]
+    if degree == 2:
+        features += [x[:, i] * x[:, j] for i in range(n) for j in range(i, n)]
+    return torch.stack([*features, torch.ones(len(x), dtype=x.dtype)], dim=1)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_linear_forest_is_linear_in_its_constants_over_every_input(degree):
+    import random
+
+    env = _env()
+    state = random.getstate()
+    forest = linear_forest(env, degree=degree, seed=3)
+    assert random.getstate() == state  # the global random state is left as it was
+    n_features = 5 if degree == 1 else 15
+    assert forest.single and forest.n_constants == [2 * n_features]
+    weights = forest.constants.detach().double().view(2, n_features)  # one row per action
+    assert weights.abs().max() <= 0.5 and weights.std() > 0.1  # nn.Linear's bound 1/sqrt(4)
+    obs = torch.randn(64, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    expected = _monomials(obs, degree) @ weights.t()
+    assert torch.allclose(forest(obs.float()).double(), expected, atol=1e-5)
+    assert torch.equal(linear_forest(env, degree=degree, seed=3).constants, forest.constants)
+    assert not torch.equal(linear_forest(env, degree=degree, seed=4).constants,
+                           forest.constants)
+    population = linear_forest(env, 3, degree=degree, seed=3)
+    assert population.constants.shape == (3, 2 * n_features) and not population.single
+    assert len({tuple(row.tolist()) for row in population.constants}) == 3
+    with pytest.raises(ValueError, match="degree must be 1 or 2"):
+        linear_forest(env, degree=3)
+
+
+def test_a_linear_forest_trains_and_write_back_puts_the_trained_constants_in_its_formulas():
+    import sympy
+
+    from gp_torchrl import formula_strings
+
+    env = _env()
+    forest = linear_forest(env, seed=0)
+    before = formula_strings(forest.individuals[0])
+    obs = torch.randn(32, 4, generator=torch.Generator().manual_seed(0))
+    optimizer = torch.optim.Adam(forest.parameters(), lr=0.1)
+    for _ in range(5):  # any loss: push both outputs towards x2
+        loss = (forest(obs) - obs[:, 2:3]).square().mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert formula_strings(forest.individuals[0]) == before  # trees still hold the old ones
+    forest.write_back()
+    after = formula_strings(forest.individuals[0])
+    assert after != before
+    symbols = sympy.symbols("x0:4")
+    for a, formula in enumerate(after):  # the printed formula computes the trained outputs
+        function = sympy.lambdify(symbols, sympy.sympify(formula))
+        values = torch.tensor([float(function(*row.tolist())) for row in obs])
+        assert torch.allclose(values, forest(obs)[:, a].detach(), atol=2e-3)
+
+
+# --- the example scripts, short ---------------------------------------------------------------
+def _script_main(name: str):
+    return runpy.run_path(str(ROOT / "scripts" / name), run_name="example")["main"]
+
+
+def test_example_ppo_script_runs_short_and_trains_the_trees():
+    result = _script_main("example_ppo.py")(
+        ["--frames", "1024", "--frames-per-batch", "512", "--num-envs", "2", "--mini-batch",
+         "128", "--epochs", "2", "--test-every", "1024", "--test-episodes", "1"])
+    assert [frames for frames, _ in result["tests"]] == [1024]
+    assert result["tests"][0][1] >= 8  # a CartPole episode lasts at least 8 steps
+    initial = linear_forest(_env(), seed=0)
+    forest = result["forest"]
+    assert not torch.equal(forest.constants, initial.constants)  # PPO moved the constants
+    assert result["formulas"] == formula_strings_of(forest)  # written back
+    assert result["formulas"] != formula_strings_of(initial)
+
+
+def test_example_dqn_cartpole_script_runs_short_and_trains_the_trees():
+    result = _script_main("example_dqn_cartpole.py")(
+        ["--frames", "600", "--frames-per-batch", "100", "--init-random-frames", "200",
+         "--updates", "2", "--batch-size", "32", "--test-every", "600", "--test-episodes", "1"])
+    assert [frames for frames, _ in result["tests"]] == [600]
+    initial = linear_forest(_env(), degree=2, seed=0)
+    network = result["network"]
+    assert not torch.equal(network.constants, initial.constants)  # DQN moved the constants
+    assert result["formulas"] == formula_strings_of(network)
+    assert result["formulas"] != formula_strings_of(initial)
+
+
+def formula_strings_of(forest) -> list[str]:
+    from gp_torchrl import formula_strings
+
+    return formula_strings(forest.individuals[0])
 
 
 # --- the README's section ---------------------------------------------------------------------

@@ -14,9 +14,10 @@ then needs three reshapes, which this module names:
    mean per individual; ``.sum()`` of it backpropagates each individual on its own scale (the
    mean over all K would divide every gradient by K).
 
-:func:`random_forest` draws trees for an env's observation and action specs (no DEAP calls): one
-tree per discrete action, or one float tree per dimension of a continuous ``Bounded`` action
-(a Box: clip its outputs with :func:`gp_torchrl.rl.actors.make_deterministic_actor` or
+:func:`linear_forest` (the drop-in that learns) and :func:`random_forest` (random structure)
+build trees for an env's observation and action specs: one tree per discrete action, or one
+float tree per dimension of a continuous ``Bounded`` action (a Box: clip its outputs with
+:func:`gp_torchrl.rl.actors.make_deterministic_actor` or
 :func:`~gp_torchrl.rl.actors.make_policy_actor`; ``make_q_actor`` is for discrete actions only).
 """
 
@@ -31,10 +32,12 @@ from tensordict import TensorDictBase
 # (the one upward import, listed in tests/test_structure.py: random_forest(env) reads a TorchRL
 # env's action spec with the actors' spec helpers)
 from gp_torchrl.rl.actors import action_count, leaf_action_spec  # noqa: I001
+from gp_torchrl.trees.evolution import linear_population
 from gp_torchrl.trees.forest import Forest
 from gp_torchrl.trees.primitives import make_pset
 
-__all__ = ["individual_major", "per_individual_loss", "random_forest", "replay_rows"]
+__all__ = ["individual_major", "linear_forest", "per_individual_loss", "random_forest",
+           "replay_rows"]
 
 
 def replay_rows(data: TensorDictBase, n_individuals: int) -> TensorDictBase:
@@ -71,6 +74,107 @@ def per_individual_loss(loss: TensorDictBase | torch.Tensor, key: str = "loss") 
     return value.reshape(value.shape[0], -1).mean(dim=1)
 
 
+def _spec_sizes(env, observation_spec, action_spec, observation_key: str, name: str):
+    """``(n_inputs, n_outputs)``: the observation's last dim, and the number of discrete
+    actions or of a Box's dimensions."""
+    if env is not None:
+        observation_spec = env.observation_spec
+        action_spec = env.full_action_spec
+    if observation_spec is None or action_spec is None:
+        raise ValueError(f"{name} needs env= or both observation_spec= and action_spec=")
+    obs = observation_spec[observation_key] if observation_key in observation_spec.keys() else (
+        observation_spec)
+    return int(obs.shape[-1]), action_count(leaf_action_spec(spec=action_spec))
+
+
+def _n_individuals(n_individuals: int | None) -> int:
+    k = 1 if n_individuals is None else int(n_individuals)
+    if k < 1:
+        raise ValueError(f"n_individuals must be >= 1, got {n_individuals}")
+    return k
+
+
+def _quadratic_population(pset, k: int, n_outputs: int) -> list[list[gp.PrimitiveTree]]:
+    """``k`` individuals of ``n_outputs`` trees ``sum_i c * x_i + sum_{i<=j} c * x_i * x_j + c``
+    (a balanced ``add``), constants drawn from ``pset``'s ephemeral (Python's ``random``)."""
+    prims = {p.name: p for p in pset.primitives.get(float, ())}
+    if "add" not in prims or "mul" not in prims:
+        raise ValueError("linear_forest needs the primitives add and mul")
+    const = next(t for t in pset.terminals[float] if isinstance(t, gp.MetaEphemeral))
+    inputs = {t.name: t for t in pset.terminals[float] if getattr(t, "name", None)
+              in pset.arguments}
+    xs = [inputs[name] for name in pset.arguments]
+    mul, add = prims["mul"], prims["add"]
+
+    def balanced_sum(parts: list[list]) -> list:
+        if len(parts) == 1:
+            return parts[0]
+        half = (len(parts) + 1) // 2
+        return [add, *balanced_sum(parts[:half]), *balanced_sum(parts[half:])]
+
+    def tree() -> gp.PrimitiveTree:
+        parts = [[mul, const(), x] for x in xs]
+        parts += [[mul, const(), mul, xs[i], xs[j]] for i in range(len(xs))
+                  for j in range(i, len(xs))]
+        return gp.PrimitiveTree(balanced_sum([*parts, [const()]]))
+
+    return [[tree() for _ in range(n_outputs)] for _ in range(k)]
+
+
+def linear_forest(
+    env=None,
+    n_individuals: int | None = None,
+    *,
+    observation_spec=None,
+    action_spec=None,
+    observation_key: str = "observation",
+    primitives: str = "gpdqn",
+    degree: int = 1,
+    seed: int = 0,
+    device: torch.device | str | None = None,
+) -> Forest:
+    """A Forest whose trees are linear in every input, the drop-in for an MLP that learns:
+    each output ``a`` is ``c_a0 * x0 + ... + c_a{n-1} * x{n-1} + c_a`` (a balanced ``add`` of
+    ``mul(c, x_i)`` over all ``n_inputs`` and a bias), so its ``(n_inputs + 1) * A``
+    trainable constants can express any linear policy (logits, Q-values or Box actions).
+    ``degree=2`` adds every product ``c * x_i * x_j`` (``i <= j``): still linear in the
+    constants, ``(n + 1) * (n + 2) / 2`` of them per tree, a quadratic form over the inputs
+    (the shape of a linear-quadratic regulator's value function, for Q-values).
+
+    Sizes are read as in :func:`random_forest` (one tree per discrete action, one per Box
+    dimension); ``n_individuals=None``: one individual, batch-first (``single=True``); an int
+    K: a population of K. Constants are drawn as ``torch.nn.Linear``'s default init bounds
+    them: uniform in ``[-1/sqrt(n_inputs), 1/sqrt(n_inputs)]``, from
+    ``torch.Generator().manual_seed(seed)`` (no global random state touched), and written
+    into the trees. The primitive set ``make_pset(n_inputs, primitives)`` (it needs ``add``,
+    ``mul`` and constants) is the one evolution or printing then uses.
+    """
+    n_inputs, n_outputs = _spec_sizes(env, observation_spec, action_spec, observation_key,
+                                      "linear_forest")
+    k = _n_individuals(n_individuals)
+    if degree not in (1, 2):
+        raise ValueError(f"linear_forest: degree must be 1 or 2, got {degree}")
+    pset = make_pset(n_inputs, primitives)
+    state = random.getstate()
+    try:  # (the structure is fixed: random only draws placeholder constants, replaced below)
+        random.seed(seed)
+        if degree == 1:
+            individuals = linear_population(pset, k, n_outputs, terms=[n_inputs, n_inputs])
+        else:
+            individuals = _quadratic_population(pset, k, n_outputs)
+    finally:
+        random.setstate(state)
+    forest = Forest(individuals, pset, device=device, single=n_individuals is None)
+    bound = 1.0 / n_inputs ** 0.5
+    generator = torch.Generator().manual_seed(seed)
+    init = torch.empty(forest.constants.shape, dtype=torch.float64)
+    init.uniform_(-bound, bound, generator=generator)
+    with torch.no_grad():
+        forest.constants.copy_(init)
+    forest.write_back()
+    return forest
+
+
 def random_forest(
     env=None,
     n_individuals: int | None = None,
@@ -88,23 +192,18 @@ def random_forest(
     ``n_inputs`` from the observation's last dim, one tree per discrete action, or, for a
     continuous ``Bounded`` action spec (a Box), one float tree per action dimension.
 
+    Random small trees read few inputs and hold few constants (seed 0 on CartPole: "push right
+    iff x2 > 0"), so training their constants rarely makes a good policy: for a drop-in that
+    learns, :func:`linear_forest`. These are the start of an evolution's search.
+
     ``n_individuals=None``: one individual, batch-first (``single=True``), a drop-in for an MLP;
     an int K: a population of K. Trees are DEAP's ramped half-and-half (depths ``min_depth`` to
     ``max_depth``) over ``make_pset(n_inputs, primitives)``, drawn from ``random.Random(seed)``
     (the global ``random`` state is left as it was).
     """
-    if env is not None:
-        observation_spec = env.observation_spec
-        action_spec = env.full_action_spec
-    if observation_spec is None or action_spec is None:
-        raise ValueError("random_forest needs env= or both observation_spec= and action_spec=")
-    obs = observation_spec[observation_key] if observation_key in observation_spec.keys() else (
-        observation_spec)
-    n_inputs = int(obs.shape[-1])
-    n_actions = action_count(leaf_action_spec(spec=action_spec))
-    k = 1 if n_individuals is None else int(n_individuals)
-    if k < 1:
-        raise ValueError(f"n_individuals must be >= 1, got {n_individuals}")
+    n_inputs, n_actions = _spec_sizes(env, observation_spec, action_spec, observation_key,
+                                      "random_forest")
+    k = _n_individuals(n_individuals)
     pset = make_pset(n_inputs, primitives)
     state = random.getstate()
     try:

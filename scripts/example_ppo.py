@@ -1,0 +1,162 @@
+"""PPO with a symbolic policy: TorchRL's PPO recipe with linear trees as the actor's logits.
+
+The shape of TorchRL's ``sota-implementations/ppo``: an env with ``RewardSum``, a
+``ProbabilisticActor`` (here over the logits of ``linear_forest(env)``: one tree per action,
+``c * x0 + ... + c * x{n-1} + c``), a ``ValueOperator`` critic (a small MLP: the critic is only
+needed while training), a ``Collector``, a replay buffer that samples each batch without
+replacement, ``GAE``, ``ClipPPOLoss`` and an ``update`` closure. Greedy (mode of the
+distribution) test episodes every ``--test-every`` frames; at the end the trained constants
+are written back into the trees (``forest.write_back()``) and the formulas printed.
+
+    python scripts/example_ppo.py                                   # CartPole-v1, 300k frames
+    python scripts/example_ppo.py --env LunarLander-v3 --frames 3000000 --lr-actor 3e-3
+"""
+
+from __future__ import annotations
+
+import argparse
+import random
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.envs import (
+    ExplorationType,
+    GymEnv,
+    GymWrapper,
+    RewardSum,
+    TransformedEnv,
+    set_exploration_type,
+)
+from torchrl.modules import MLP, ValueOperator
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from gp_torchrl import formula_strings, linear_forest, make_probabilistic_actor
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add = parser.add_argument
+    add("--env", default="CartPole-v1", help="a Gymnasium id with Discrete actions")
+    add("--seed", type=int, default=0, help="torch, random, numpy and the envs' seeds")
+    add("--frames", type=int, default=300_000, help="training frames (env steps)")
+    add("--num-envs", type=int, default=8, help="vectorised training envs (one GymEnv)")
+    add("--frames-per-batch", type=int, default=1024, help="frames per collector batch")
+    add("--mini-batch", type=int, default=256, help="PPO minibatch size")
+    add("--epochs", type=int, default=4, help="PPO epochs per batch")
+    add("--gamma", type=float, default=0.99, help="discount")
+    add("--gae-lambda", type=float, default=0.95, help="GAE's lambda")
+    add("--clip", type=float, default=0.2, help="ClipPPOLoss's clip_epsilon")
+    add("--entropy", type=float, default=0.0, help="entropy bonus coefficient")
+    add("--lr-actor", type=float, default=1e-2, help="Adam's lr of the tree constants")
+    add("--lr-critic", type=float, default=1e-3, help="Adam's lr of the critic MLP")
+    add("--critic-cells", type=int, nargs="+", default=[64, 64], help="critic hidden sizes")
+    add("--max-grad-norm", type=float, default=0.5, help="gradient clipping")
+    add("--test-every", type=int, default=50_000, help="frames between greedy tests")
+    add("--test-episodes", type=int, default=10, help="greedy episodes per test")
+    return parser.parse_args(argv)
+
+
+def make_env(env_id: str, num_envs: int, seed: int):
+    """``num_envs`` > 1: one in-process gymnasium ``SyncVectorEnv`` (autoreset ``DISABLED``:
+    TorchRL resets the done lanes itself) through ``GymWrapper``; else a ``GymEnv``."""
+    if num_envs > 1:
+        base = GymWrapper(gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync",
+                                       vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED}))
+    else:
+        base = GymEnv(env_id)
+    env = TransformedEnv(base, RewardSum())
+    env.set_seed(seed)
+    return env
+
+
+def greedy_returns(actor, env, episodes: int) -> list[float]:
+    """Returns of ``episodes`` greedy (mode) episodes on ``env``, one after another."""
+    returns = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        for _ in range(episodes):
+            rollout = env.rollout(100_000, actor, break_when_any_done=True)
+            returns.append(float(rollout["next", "episode_reward"][-1]))
+    return returns
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    torch.manual_seed(args.seed)
+    random.seed(args.seed)
+    train_env = make_env(args.env, args.num_envs, args.seed)
+    test_env = make_env(args.env, 1, args.seed + 10_000)  # seeds apart from training's
+
+    forest = linear_forest(train_env, seed=args.seed)  # [*batch, n_inputs] -> [*batch, A]
+    actor = make_probabilistic_actor(forest, env=train_env)  # logits -> (OneHot)Categorical
+    n_inputs = train_env.observation_spec["observation"].shape[-1]
+    critic = ValueOperator(MLP(in_features=n_inputs, out_features=1,
+                               num_cells=args.critic_cells), in_keys=["observation"])
+
+    collector = Collector(train_env, actor, frames_per_batch=args.frames_per_batch,
+                          total_frames=args.frames)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(args.frames_per_batch),
+                                    sampler=SamplerWithoutReplacement(),
+                                    batch_size=args.mini_batch)
+    advantage = GAE(gamma=args.gamma, lmbda=args.gae_lambda, value_network=critic,
+                    average_gae=False)
+    loss_module = ClipPPOLoss(actor, critic, clip_epsilon=args.clip,
+                              entropy_coeff=args.entropy, critic_coeff=1.0,
+                              loss_critic_type="smooth_l1", normalize_advantage=True)
+    optimizer = torch.optim.Adam([
+        {"params": list(actor.parameters()), "lr": args.lr_actor},
+        {"params": list(critic.parameters()), "lr": args.lr_critic},
+    ], eps=1e-5)
+    base_lrs = [group["lr"] for group in optimizer.param_groups]
+    parameters = list(loss_module.parameters())
+
+    def update(batch, progress: float):
+        for group, lr in zip(optimizer.param_groups, base_lrs, strict=True):
+            group["lr"] = lr * (1.0 - progress)  # linear annealing, as the recipe does
+        loss = loss_module(batch)
+        total = loss["loss_objective"] + loss["loss_critic"] + loss.get("loss_entropy", 0.0)
+        optimizer.zero_grad()
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(parameters, args.max_grad_norm)
+        optimizer.step()
+        return loss.detach()
+
+    frames, next_test, tests, start = 0, args.test_every, [], time.time()
+    for data in collector:
+        frames += data.numel()
+        done = data["next", "done"].squeeze(-1)
+        train_return = data["next", "episode_reward"].squeeze(-1)[done]
+        for _ in range(args.epochs):
+            with torch.no_grad():
+                advantage(data)  # recomputed each epoch with the current critic
+            buffer.extend(data.reshape(-1))
+            for batch in buffer:
+                loss = update(batch, frames / args.frames)
+        line = (f"frames {frames:8d}  train/return "
+                f"{train_return.mean().item() if done.any() else float('nan'):7.1f}  "
+                f"train/loss_objective {loss['loss_objective'].item():7.4f}  "
+                f"time/s {time.time() - start:6.0f}")
+        if frames >= next_test or frames >= args.frames:
+            next_test += args.test_every
+            returns = greedy_returns(actor, test_env, args.test_episodes)
+            tests.append((frames, float(np.mean(returns))))
+            line += f"  eval/greedy_return {tests[-1][1]:7.1f}"
+        print(line, flush=True)
+    collector.shutdown()
+    test_env.close()
+
+    forest.write_back()  # the trained constants into the trees: their formulas now show them
+    formulas = formula_strings(forest.individuals[0])
+    for a, formula in enumerate(formulas):
+        print(f"logit {a} = {formula}")
+    return {"tests": tests, "formulas": formulas, "forest": forest}
+
+
+if __name__ == "__main__":
+    main()
