@@ -454,14 +454,16 @@ def section_snippets(path: Path, heading: str) -> list[str]:
 
 
 def readme_snippets() -> list[str]:
-    """The README's "Use it in your TorchRL code" and docs/torchrl.md's population section."""
+    """The README's "Use it in your TorchRL code" and docs/torchrl.md's training and
+    population sections."""
     return [*section_snippets(ROOT / "README.md", "Use it in your TorchRL code"),
+            *section_snippets(ROOT / "docs" / "torchrl.md", "Training, then reading the formula"),
             *section_snippets(ROOT / "docs" / "torchrl.md", "A population on batched envs")]
 
 
 def test_readme_torchrl_snippets_run(tmp_path):
     snippets = readme_snippets()
-    assert len(snippets) >= 2
+    assert len(snippets) >= 3
     for i, code in enumerate(snippets):
         script = tmp_path / f"snippet{i}.py"
         script.write_text(code)
