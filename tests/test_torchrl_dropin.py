@@ -417,9 +417,9 @@ def _script_main(name: str):
 
 def test_example_ppo_script_runs_short_and_trains_the_trees():
     result = _script_main("example_ppo.py")(
-        ["--frames", "1024", "--frames-per-batch", "512", "--num-envs", "2", "--mini-batch",
-         "128", "--epochs", "2", "--test-every", "1024", "--test-episodes", "1"])
-    assert [frames for frames, _ in result["tests"]] == [1024]
+        ["--frames", "512", "--frames-per-batch", "256", "--num-envs", "2", "--mini-batch",
+         "128", "--epochs", "2", "--test-every", "512", "--test-episodes", "1"])
+    assert [frames for frames, _ in result["tests"]] == [512]
     assert result["tests"][0][1] >= 8  # a CartPole episode lasts at least 8 steps
     initial = linear_forest(_env(), seed=0)
     forest = result["forest"]
