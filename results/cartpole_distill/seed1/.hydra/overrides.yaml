@@ -1,0 +1,4 @@
+- env=cartpole
+- algo=distill
+- seed=1
+- progress=False

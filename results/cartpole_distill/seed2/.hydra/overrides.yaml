@@ -1,0 +1,4 @@
+- env=cartpole
+- algo=distill
+- seed=2
+- progress=False

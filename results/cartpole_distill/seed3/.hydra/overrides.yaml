@@ -1,0 +1,4 @@
+- env=cartpole
+- algo=distill
+- seed=3
+- progress=False
