@@ -1,0 +1,4 @@
+- env=cartpole
+- algo=pg
+- seed=1
+- progress=False

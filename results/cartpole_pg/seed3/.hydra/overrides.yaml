@@ -1,0 +1,4 @@
+- env=cartpole
+- algo=pg
+- seed=3
+- progress=False

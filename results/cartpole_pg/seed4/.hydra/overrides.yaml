@@ -1,0 +1,4 @@
+- env=cartpole
+- algo=pg
+- seed=4
+- progress=False
