@@ -13,9 +13,9 @@ from torchrl.objectives import DQNLoss
 from gp_torchrl import Forest, make_pset, make_q_actor, parse_tree
 from gp_torchrl.algorithms.dqn_training import (
     DQNSettings,
+    Replay,
     ReplaySettings,
     TargetSettings,
-    _Replay,
     _target_updater,
     train_population,
 )
@@ -53,7 +53,7 @@ def tagged_step(step: int) -> TensorDict:
     return td
 
 
-def fill(replay: _Replay, steps: int, counted=None) -> None:
+def fill(replay: Replay, steps: int, counted=None) -> None:
     for s in range(steps):
         mask = torch.ones(K, N, dtype=torch.bool) if counted is None else counted(s)
         replay.add(tagged_step(s), mask)
@@ -61,7 +61,7 @@ def fill(replay: _Replay, steps: int, counted=None) -> None:
 
 def test_individual_buffers_never_mix_individuals():
     torch.manual_seed(0)
-    replay = _Replay(ReplaySettings("individual", capacity=100, warmup=4), K, N, batch_size=8)
+    replay = Replay(ReplaySettings("individual", capacity=100, warmup=4), K, N, batch_size=8)
     fill(replay, 30)
     assert replay.ready()
     for _ in range(5):
@@ -75,7 +75,7 @@ def test_individual_buffers_never_mix_individuals():
 
 def test_individual_buffers_weigh_out_frozen_lanes():
     torch.manual_seed(0)
-    replay = _Replay(ReplaySettings("individual", capacity=100, warmup=1), K, N, batch_size=8)
+    replay = Replay(ReplaySettings("individual", capacity=100, warmup=1), K, N, batch_size=8)
 
     def counted(step):  # lane 1 of individual 0 stops counting after step 4
         mask = torch.ones(K, N, dtype=torch.bool)
@@ -91,7 +91,7 @@ def test_individual_buffers_weigh_out_frozen_lanes():
 
 def test_shared_buffer_mixes_individuals_and_keeps_only_counted_transitions():
     torch.manual_seed(0)
-    replay = _Replay(ReplaySettings("shared", capacity=1000, warmup=10), K, N, batch_size=64)
+    replay = Replay(ReplaySettings("shared", capacity=1000, warmup=10), K, N, batch_size=64)
 
     def counted(step):  # individual 2 never counts
         mask = torch.ones(K, N, dtype=torch.bool)
@@ -108,7 +108,7 @@ def test_shared_buffer_mixes_individuals_and_keeps_only_counted_transitions():
 
 
 def test_no_buffer_trains_on_the_step_just_collected():
-    replay = _Replay(ReplaySettings("none"), K, N, batch_size=8)
+    replay = Replay(ReplaySettings("none"), K, N, batch_size=8)
     assert not replay.ready()
     fill(replay, 3)
     batch = replay.sample()
@@ -364,7 +364,7 @@ def tagged_batch(first_step: int, steps: int) -> TensorDict:
 
 
 def test_no_buffer_with_several_steps_per_batch_trains_on_those_steps():
-    replay = _Replay(ReplaySettings("none"), K, N, batch_size=8)
+    replay = Replay(ReplaySettings("none"), K, N, batch_size=8)
     counted = torch.ones(K, N, 3, dtype=torch.bool)
     counted[1, 0, 2] = False
     replay.add(tagged_batch(0, 3), torch.ones(K, N, 3, dtype=torch.bool))
@@ -387,7 +387,7 @@ def test_no_buffer_with_several_steps_per_batch_trains_on_those_steps():
 def test_buffers_store_multi_step_batches_step_by_step(mode):
     torch.manual_seed(0)
     capacity = N * 5 if mode == "individual" else K * N * 5  # 5 steps of all lanes
-    replay = _Replay(ReplaySettings(mode, capacity=capacity, warmup=1), K, N, batch_size=8)
+    replay = Replay(ReplaySettings(mode, capacity=capacity, warmup=1), K, N, batch_size=8)
     for first in (0, 4):  # 8 steps into a buffer of 5 steps: the 3 oldest are overwritten
         replay.add(tagged_batch(first, 4), torch.ones(K, N, 4, dtype=torch.bool))
     stored = replay.buffer[:]["observation"]
@@ -472,14 +472,14 @@ def test_no_buffer_with_train_freq_trains_on_every_counted_transition_once(monke
     from gp_torchrl.algorithms import dqn_training as gpdqn
 
     sampled = []
-    original = gpdqn._Replay.sample
+    original = gpdqn.Replay.sample
 
     def spy(self):
         batch = original(self)
         sampled.append((tuple(batch.batch_size), float(batch["weight"].sum())))
         return batch
 
-    monkeypatch.setattr(gpdqn._Replay, "sample", spy)
+    monkeypatch.setattr(gpdqn.Replay, "sample", spy)
     result = cartpole_generation("none", train_freq=5)
     assert result.updates == len(sampled) > 1
     assert {shape for shape, _ in sampled} == {(4, 2 * 5)}  # [K, N * train_freq]

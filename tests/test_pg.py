@@ -18,7 +18,7 @@ import torch
 from conftest import assert_one_line_error, compose_cfg, stats_rows, train
 from deap import gp
 from tensordict import TensorDict
-from test_reliability import start_and_kill, stats_without_wall
+from test_reliability import assert_kill_resumes, stats_without_wall
 
 from gp_torchrl import make_pset, parse_tree
 from gp_torchrl.algorithms.pg import PGLearner, PGSettings, train_population_pg
@@ -169,15 +169,7 @@ def test_a_killed_pg_run_resumes_to_the_uninterrupted_outputs(tmp_path):
     for loss in ("reinforce", "ppo"):
         overrides = [*PG_RUN, f"algo.pg.loss={loss}",
                      *(["algo.pg.epochs=2", "algo.pg.minibatches=2"] if loss == "ppo" else [])]
-        reference = tmp_path / f"reference_{loss}"
-        train(reference, overrides)
-        killed = tmp_path / f"killed_{loss}"
-        generation, _ = start_and_kill(killed, overrides, at_generation=3)
-        assert generation < 8
-        train(killed, overrides)
-        assert stats_without_wall(killed) == stats_without_wall(reference)
-        for name in ("pareto.json", "best.json"):
-            assert (killed / name).read_bytes() == (reference / name).read_bytes(), name
+        assert_kill_resumes(tmp_path / loss, overrides, generations=8)
 
 
 BAD_VALUES = {

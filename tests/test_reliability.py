@@ -94,6 +94,23 @@ def start_and_kill(run_dir: Path, overrides, at_generation: int, timeout: float 
     return checkpoint_generation(run_dir / "checkpoint.json"), stats_rows(run_dir)
 
 
+def assert_kill_resumes(folder: Path, overrides, generations: int, at_generation: int = 3
+                        ) -> tuple[Path, Path]:
+    """An uninterrupted run (``folder/reference``) and one SIGKILLed at ``at_generation``
+    (before its last, ``generations``) then resumed (``folder/killed``): the same stats.csv
+    (but wall_s), pareto.json and best.json. Returns the two folders."""
+    reference, killed = folder / "reference", folder / "killed"
+    folder.mkdir(parents=True, exist_ok=True)
+    train(reference, overrides)
+    generation, _ = start_and_kill(killed, overrides, at_generation=at_generation)
+    assert generation < generations
+    train(killed, overrides)
+    assert stats_without_wall(killed) == stats_without_wall(reference)
+    for name in ("pareto.json", "best.json"):
+        assert (killed / name).read_bytes() == (reference / name).read_bytes(), name
+    return killed, reference
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     """``reference(algo)``: the folder of one uninterrupted tiny run of ``algo`` (run once)."""

@@ -37,17 +37,9 @@ from gp_torchrl.run.config import ConfigError, Schema, from_node, key
 from gp_torchrl.trees.forest import Forest
 from gp_torchrl.trees.population import individual_means, step_rows
 
-__all__ = [
-    "DQNSettings",
-    "ReplaySettings",
-    "TargetSettings",
-    "TrainResult",
-    "collect_episodes",
-    "dqn_settings",
-    "lane_layout",
-    "train_population",
-    "trained_result",
-]
+__all__ = ["DQNSettings", "Replay", "ReplaySettings", "TargetSettings", "TrainResult",
+           "collect_episodes", "dqn_settings", "lane_layout", "train_population",
+           "trained_result"]
 
 
 # --- settings -------------------------------------------------------------------------------------
@@ -110,14 +102,8 @@ def dqn_settings(cfg: DictConfig) -> tuple[DQNSettings, ReplaySettings, TargetSe
     )
 
 
-_TRANSITION_KEYS = (
-    "observation",
-    "action",
-    ("next", "observation"),
-    ("next", "reward"),
-    ("next", "done"),
-    ("next", "terminated"),
-)
+_TRANSITION_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
+                    ("next", "done"), ("next", "terminated"))
 
 
 # Collector options: no trajectory ids (unused here: they cost a few ops per step) and the
@@ -138,7 +124,7 @@ class TrainResult:
 
 
 # --- replay ---------------------------------------------------------------------------------------
-class _Replay:
+class Replay:
     """The three buffer modes behind one interface: ``add`` a collector batch (``[K, N, T]``,
     T env steps, time last), ``sample`` a [K, B] batch.
 
@@ -257,13 +243,13 @@ def _clip_per_individual(grad: torch.Tensor, max_norm: float) -> None:
 class DQNLearner:
     """The DQN learner of a population: one Forest of the K individuals, ``DQNLoss``
     (``reduction="none"``: ``[K, B]``), Adam on the ``[K, C]`` constants, the target updater,
-    the replay (:class:`_Replay`) and each individual's epsilon ``[K, 1]``. What drives it (the
+    the replay (:class:`Replay`) and each individual's epsilon ``[K, 1]``. What drives it (the
     TorchRL ``Collector``, or the direct loop) hands it batches through :meth:`learn`."""
 
     def __init__(self, individuals, pset, k: int, n: int, *, dqn: DQNSettings,
                  replay: ReplaySettings, target: TargetSettings,
-                 device: str | torch.device = "cpu"):
-        self.dqn, self.device = dqn, device
+                 device: str | torch.device = "cpu", observe=None):
+        self.dqn, self.device, self.observe = dqn, device, observe
         self.forest = Forest(individuals, pset, device=device)
         self.actor = make_q_actor(self.forest, action_space="categorical")
         # epsilon per individual, [K, 1] (EGreedyModule's draws are rand([K, N]) < eps): each
@@ -274,7 +260,7 @@ class DQNLearner:
         self.loss.make_value_estimator(gamma=dqn.gamma)
         self.updater = _target_updater(self.loss, target)
         self.optimizer = torch.optim.Adam([self.forest.constants], lr=dqn.lr)
-        self.buffer = _Replay(replay, k, n, dqn.batch_size)
+        self.buffer = Replay(replay, k, n, dqn.batch_size)
         self.diverged = torch.zeros(k, dtype=torch.bool, device=device)
         self.updates = 0
 
@@ -285,6 +271,8 @@ class DQNLearner:
     def learn(self, data: TensorDictBase, counted: torch.Tensor) -> None:
         """One batch ``[K, N, T]`` of T env steps (or one step ``[K, N]`` of the direct loop,
         exactly the transition keys): into the buffer, then ``updates_per_step`` updates."""
+        if self.observe is not None:
+            self.observe(data, counted)
         if data.batch_dims == 2:
             self.buffer.add_step(data, counted)
         else:
@@ -344,6 +332,7 @@ def train_population(
     lamarckian: bool = True,
     direct: bool = True,
     lanes_per_individual: int | None = None,
+    observe=None,
 ) -> TrainResult:
     """Train K individuals with DQN for exactly ``train_episodes`` episodes each.
 
@@ -372,12 +361,13 @@ def train_population(
     batch size, form a pool shared by the K individuals, each running at most N of them at a
     time (:class:`_LanePool`): a lane whose individual has started all its episodes goes to one
     that has not. Without it, the env is ``[K, N]`` and individual k owns lanes ``[k, :]``.
+    ``observe(batch, counted)``: sees every batch first, unchanged (injection's shared replay).
     """
     if not (isinstance(dqn.train_freq, int) and dqn.train_freq >= 1):
         raise ValueError(f"algo.dqn.train_freq must be an integer >= 1, got {dqn.train_freq!r}")
     k, n, individuals = lane_layout(individuals, env, lanes_per_individual, lamarckian)
     learner = DQNLearner(individuals, pset, k, n, dqn=dqn, replay=replay, target=target,
-                         device=device)
+                         device=device, observe=observe)
     vec = lane_vector_env(env) if direct and torch.device(device).type == "cpu" else None
     on_cpu = env.device is None or env.device.type == "cpu"
     if vec is not None and on_cpu:

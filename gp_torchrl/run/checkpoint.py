@@ -40,8 +40,9 @@ VERSIONS = (1, 2)  # 1: before the content hash
 HASH_KEY = "sha256"
 MAX_DEPTH = 32  # deeper JSON nesting than any checkpoint field has is refused
 MAX_BYTES = 1 << 30  # a larger checkpoint.json is refused before it is read
-STATE_FILES = ("dataset",)  # keys of an algorithm's state naming a file of the run folder,
-# whose SHA-256 the state holds under "sha256" (distill's DAgger dataset)
+# keys of an algorithm's state naming a file of the run folder, whose SHA-256 the state holds
+# under "sha256" (distill's DAgger dataset, GP-DQN's injection learner)
+STATE_FILES = ("dataset", "learner")
 VERSION_2_FIELDS = ("algorithm", HASH_KEY)  # fields after version 1: none in a version 1 file
 TOTALS = ("episodes", "frames", "diverged", "env_calls")
 REQUIRED = ("version", "config", "generation", "wall_s", "totals", "random", "population")

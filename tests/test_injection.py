@@ -1,0 +1,143 @@
+"""``algo.injection``: ERL's actor injection into GP-DQN (gp_torchrl/algorithms/injection.py).
+
+An injection puts the learner's copy, greedily assessed, in place of the worst survivor (the
+population keeps its size) and restarts the learner from the fittest; the learner trains on the
+whole population's transitions; with ``every=0`` a run's outputs are main's (before injection
+existed) bit for bit; a SIGKILLed run with injection resumes to the uninterrupted outputs; bad
+values of the new keys are one-line errors (and rows of test_guarantees.py's table).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+
+import pytest
+import torch
+from conftest import compose_cfg
+from test_reliability import assert_kill_resumes
+
+from gp_torchrl.algorithms import ALGORITHMS
+from gp_torchrl.algorithms.algorithm import RunContext
+from gp_torchrl.algorithms.injection import fittest, worst
+from gp_torchrl.run.config import ConfigError
+from gp_torchrl.run.experiment import run, validate
+from gp_torchrl.trees.evolution import Individual
+from gp_torchrl.trees.export import parse_tree, to_string
+
+TINY = [
+    "evolution.mu=4", "evolution.lambda_=4", "evolution.generations=4",
+    "algo.train_episodes=2", "algo.eval_episodes=1", "algo.lanes_per_individual=2",
+    "env.max_episode_steps=40", "final_eval_episodes=3", "progress=false",
+    "buffer=shared", "buffer.warmup=16",
+]
+INJECTING = [*TINY, "algo.injection.every=2", "algo.injection.warmup=16",
+             "algo.injection.updates=20"]
+
+# main's outputs of TINY (commit f03ab9e, before algo.injection existed, this machine's
+# torch): SHA-256 of best.json, pareto.json and of stats.csv's rows without wall_s
+MAIN_TINY = {
+    "best.json": "306dfd7c182afe82b714cce848c5a0c20bad9b8cbdc6e65aa3372bf550100f1f",
+    "pareto.json": "eec1d46d68b348c4168140303abf12e0a464efe271aa509211a2d885dfdfd2b4",
+    "stats": "4fcb90a6f24f66bc0229915429cc6c04939dbbc14be7880cc8cd0800f75fde2e",
+}
+
+
+def fingerprint(folder) -> dict:
+    with open(folder / "stats.csv") as file:
+        rows = [{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(file)]
+    prints = {name: hashlib.sha256((folder / name).read_bytes()).hexdigest()
+              for name in ("best.json", "pareto.json")}
+    prints["stats"] = hashlib.sha256(json.dumps(rows, sort_keys=True).encode()).hexdigest()
+    return prints
+
+
+def test_every_0_gives_mains_outputs_bit_for_bit_and_injection_changes_them(tmp_path):
+    run(compose_cfg([*TINY, "algo.injection.every=0"]), tmp_path / "off")
+    assert fingerprint(tmp_path / "off") == MAIN_TINY
+    assert not list((tmp_path / "off").glob("learner-*.pt"))
+    run(compose_cfg(INJECTING), tmp_path / "on")
+    assert fingerprint(tmp_path / "on") != MAIN_TINY
+    assert (tmp_path / "on" / "learner-4.pt").is_file()
+
+
+def test_an_injection_replaces_the_worst_survivor_and_keeps_the_population_size():
+    torch.manual_seed(0)
+    cfg = compose_cfg(INJECTING)
+    algorithm = ALGORITHMS["gpdqn"](cfg, RunContext(cfg, n_inputs=4, n_actions=2))
+    population = algorithm.initial_population()
+    injector = algorithm.injector
+    assert to_string(injector.individual) == to_string(fittest(population))
+    stored = len(injector.replay.buffer)
+    assert stored > 0  # every counted transition of the population's training
+    seen = {}
+    select, injected = algorithm.select, injector.injected
+    algorithm.select = lambda pool, k: seen.setdefault("survivors", list(select(pool, k)))
+    injector.injected = lambda: seen.setdefault("new", injected())
+    # generation 1: no injection, the learner (here of known trees with constants) trains on
+    # the grown replay
+    injector.reset_to(Individual(parse_tree(text, algorithm.pset) for text in
+                                 ("add(x2, 0.5)", "mul(x3, -0.25)")))
+    before = injector.learner.forest.constants.detach().clone()
+    assert before.tolist() == [[0.5, -0.25]]
+    population = algorithm.next_generation(population, 1)
+    assert "new" not in seen and population == seen.pop("survivors")
+    assert len(injector.replay.buffer) > stored and injector.updates == 20
+    assert not torch.equal(before, injector.learner.forest.constants.detach())
+    population = algorithm.next_generation(population, 2)
+    survivors, (new, diverged) = seen["survivors"], seen["new"]
+    assert len(population) == cfg.evolution.mu == len(survivors)
+    out = worst(survivors)
+    assert population[out] is new and not diverged
+    assert [ind for ind in population if ind is not new] == survivors[:out] + survivors[out + 1:]
+    assert len(new.returns) == cfg.algo.eval_episodes and new.fitness.valid
+    assert new.fitness.values[0] == sum(new.returns) / len(new.returns)
+    # the worst had no better fitness than any survivor; the learner restarts from the fittest
+    assert all(survivors[out].fitness.values[0] <= ind.fitness.values[0] for ind in survivors)
+    assert to_string(injector.individual) == to_string(fittest(population))
+
+
+@pytest.mark.slow
+def test_a_killed_run_with_injection_resumes_to_the_uninterrupted_outputs(tmp_path):
+    overrides = [*INJECTING, "evolution.generations=8"]
+    killed, reference = assert_kill_resumes(tmp_path, overrides, generations=8)
+    # the learner's last state too (its constants, Adam, target and replay), entry by entry
+    # (torch.save's bytes of equal contents may differ)
+    states = [torch.load(folder / "learner-8.pt", weights_only=True)
+              for folder in (killed, reference)]
+    assert differences(*states) == []
+
+
+def differences(a, b, where: str = "") -> list[str]:
+    """Where two loaded states differ (nested dicts and lists of tensors and plain values)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if set(a) != set(b):
+            return [f"{where}: keys {sorted(map(str, set(a) ^ set(b)))}"]
+        return [d for k in a for d in differences(a[k], b[k], f"{where}/{k}")]
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple) and len(a) == len(b):
+        return [d for i, (x, y) in enumerate(zip(a, b, strict=True))
+                for d in differences(x, y, f"{where}[{i}]")]
+    if isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor):
+        same = a.shape == b.shape and a.dtype == b.dtype and torch.equal(a, b)
+        return [] if same else [where]
+    return [] if type(a) is type(b) and a == b else [where]
+
+
+BAD_VALUES = {
+    "algo.injection.every=-1": "algo.injection.every",
+    "algo.injection.updates=0": "algo.injection.updates",
+    "algo.injection.lr=0": "algo.injection.lr",
+    "algo.injection.warmup=100": "algo.injection.warmup (100) must be at most",
+}
+
+
+@pytest.mark.parametrize("override", list(BAD_VALUES))
+def test_bad_values_of_the_new_keys_are_refused_in_one_line(override):
+    overrides = [*INJECTING, override]
+    if "warmup" in override:
+        overrides.append("algo.injection.capacity=50")
+    with pytest.raises(ConfigError) as error:
+        validate(compose_cfg(overrides))
+    message = str(error.value)
+    assert BAD_VALUES[override] in message and "\n" not in message, message
