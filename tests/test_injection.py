@@ -1,4 +1,4 @@
-"""``algo.injection``: ERL's actor injection into GP-DQN (gp_torchrl/algorithms/injection.py).
+"""``algo.injection``: ERL's actor injection into GP-DQN and pg (algorithms/injection.py).
 
 An injection puts the learner's copy, greedily assessed, in place of the worst survivor (the
 population keeps its size) and restarts the learner from the fittest; the learner trains on the
@@ -15,7 +15,7 @@ import json
 
 import pytest
 import torch
-from conftest import compose_cfg
+from conftest import compose_cfg, stats_rows
 from test_reliability import assert_kill_resumes
 
 from gp_torchrl.algorithms import ALGORITHMS
@@ -26,22 +26,30 @@ from gp_torchrl.run.experiment import run, validate
 from gp_torchrl.trees.evolution import Individual
 from gp_torchrl.trees.export import parse_tree, to_string
 
-TINY = [
+BASE = [
     "evolution.mu=4", "evolution.lambda_=4", "evolution.generations=4",
     "algo.train_episodes=2", "algo.eval_episodes=1", "algo.lanes_per_individual=2",
     "env.max_episode_steps=40", "final_eval_episodes=3", "progress=false",
-    "buffer=shared", "buffer.warmup=16",
 ]
-INJECTING = [*TINY, "algo.injection.every=2", "algo.injection.warmup=16",
-             "algo.injection.updates=20"]
+TINY = {"gpdqn": [*BASE, "buffer=shared", "buffer.warmup=16"],
+        "pg": ["algo=pg", *BASE, "algo.pg.steps_per_batch=8"]}
+INJECTION = ["algo.injection.every=2", "algo.injection.warmup=16", "algo.injection.updates=20"]
 
 # main's outputs of TINY (commit f03ab9e, before algo.injection existed, this machine's
 # torch): SHA-256 of best.json, pareto.json and of stats.csv's rows without wall_s
 MAIN_TINY = {
-    "best.json": "306dfd7c182afe82b714cce848c5a0c20bad9b8cbdc6e65aa3372bf550100f1f",
-    "pareto.json": "eec1d46d68b348c4168140303abf12e0a464efe271aa509211a2d885dfdfd2b4",
-    "stats": "4fcb90a6f24f66bc0229915429cc6c04939dbbc14be7880cc8cd0800f75fde2e",
+    "gpdqn": {
+        "best.json": "306dfd7c182afe82b714cce848c5a0c20bad9b8cbdc6e65aa3372bf550100f1f",
+        "pareto.json": "eec1d46d68b348c4168140303abf12e0a464efe271aa509211a2d885dfdfd2b4",
+        "stats": "4fcb90a6f24f66bc0229915429cc6c04939dbbc14be7880cc8cd0800f75fde2e",
+    },
+    "pg": {
+        "best.json": "c1b84d5f9529d667dfc55bc9a248ee5ec4dcd72b70ae8c848651287cb2858e5d",
+        "pareto.json": "57d285554de873c7c1742396740d636f66d580b101976e3df57345de4ec5370d",
+        "stats": "2bf4f404f67a0fc57a5c7ebe458972bdcf01c87a22aa62099b763f9d5cec69ad",
+    },
 }
+ALGOS = list(TINY)
 
 
 def fingerprint(folder) -> dict:
@@ -53,19 +61,23 @@ def fingerprint(folder) -> dict:
     return prints
 
 
-def test_every_0_gives_mains_outputs_bit_for_bit_and_injection_changes_them(tmp_path):
-    run(compose_cfg([*TINY, "algo.injection.every=0"]), tmp_path / "off")
-    assert fingerprint(tmp_path / "off") == MAIN_TINY
+@pytest.mark.parametrize("algo", ALGOS)
+def test_every_0_gives_mains_outputs_bit_for_bit_and_injection_changes_them(algo, tmp_path):
+    run(compose_cfg([*TINY[algo], "algo.injection.every=0"]), tmp_path / "off")
+    assert fingerprint(tmp_path / "off") == MAIN_TINY[algo]
     assert not list((tmp_path / "off").glob("learner-*.pt"))
-    run(compose_cfg(INJECTING), tmp_path / "on")
-    assert fingerprint(tmp_path / "on") != MAIN_TINY
+    run(compose_cfg([*TINY[algo], *INJECTION]), tmp_path / "on")
+    assert fingerprint(tmp_path / "on") != MAIN_TINY[algo]
     assert (tmp_path / "on" / "learner-4.pt").is_file()
+    # generation 2 and 4 assess the injected copy on eval_episodes (1) more episodes
+    assert [int(row["episodes"]) for row in stats_rows(tmp_path / "on")] == [12, 24, 37, 49, 62]
 
 
-def test_an_injection_replaces_the_worst_survivor_and_keeps_the_population_size():
+@pytest.mark.parametrize("algo", ALGOS)
+def test_an_injection_replaces_the_worst_survivor_and_keeps_the_population_size(algo):
     torch.manual_seed(0)
-    cfg = compose_cfg(INJECTING)
-    algorithm = ALGORITHMS["gpdqn"](cfg, RunContext(cfg, n_inputs=4, n_actions=2))
+    cfg = compose_cfg([*TINY[algo], *INJECTION])
+    algorithm = ALGORITHMS[algo](cfg, RunContext(cfg, n_inputs=4, n_actions=2))
     population = algorithm.initial_population()
     injector = algorithm.injector
     assert to_string(injector.individual) == to_string(fittest(population))
@@ -99,8 +111,9 @@ def test_an_injection_replaces_the_worst_survivor_and_keeps_the_population_size(
 
 
 @pytest.mark.slow
-def test_a_killed_run_with_injection_resumes_to_the_uninterrupted_outputs(tmp_path):
-    overrides = [*INJECTING, "evolution.generations=8"]
+@pytest.mark.parametrize("algo", ALGOS)
+def test_a_killed_run_with_injection_resumes_to_the_uninterrupted_outputs(algo, tmp_path):
+    overrides = [*TINY[algo], *INJECTION, "evolution.generations=8"]
     killed, reference = assert_kill_resumes(tmp_path, overrides, generations=8)
     # the learner's last state too (its constants, Adam, target and replay), entry by entry
     # (torch.save's bytes of equal contents may differ)
@@ -134,7 +147,7 @@ BAD_VALUES = {
 
 @pytest.mark.parametrize("override", list(BAD_VALUES))
 def test_bad_values_of_the_new_keys_are_refused_in_one_line(override):
-    overrides = [*INJECTING, override]
+    overrides = [*TINY["gpdqn"], *INJECTION, override]
     if "warmup" in override:
         overrides.append("algo.injection.capacity=50")
     with pytest.raises(ConfigError) as error:

@@ -35,8 +35,8 @@ from gp_torchrl.algorithms.dqn_training import (
     dqn_settings,
     train_population,
 )
-from gp_torchrl.algorithms.injection import InjectionSettings, Injector, fittest, worst
-from gp_torchrl.run.config import ConfigError, from_node, group, key
+from gp_torchrl.algorithms.injection import InjectionLoop, InjectionSettings
+from gp_torchrl.run.config import ConfigError, group, key
 
 __all__ = ["GPDQN", "GPDQNConfig"]
 
@@ -54,7 +54,7 @@ class GPDQNConfig(TreeLoopSettings):
                                          "gradient-trained tree learner")
 
 
-class GPDQN(TreeLoop):
+class GPDQN(InjectionLoop, TreeLoop):
     """Algorithm 3: mu + lambda Q-individuals, each new one trained for ``train_episodes`` DQN
     episodes then assessed greedily for ``eval_episodes``; NSGA-II on (mean return, complexity)."""
 
@@ -64,9 +64,7 @@ class GPDQN(TreeLoop):
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         super().__init__(cfg, ctx)
         self.dqn, self.replay, self.target = dqn_settings(cfg)
-        injection = from_node(InjectionSettings, cfg.algo.get("injection") or {})
-        self.injector = Injector(injection, self.pset, self.dqn, self.target, ctx.device) \
-            if injection.every else None
+        self.setup_injection(cfg, self.dqn, self.target)
 
     @classmethod
     def check_run(cls, values: dict) -> None:
@@ -76,43 +74,12 @@ class GPDQN(TreeLoop):
     def _train_and_assess(self, individuals: list) -> None:
         # greedy: the argmax of the Q-values (make_policy_actor, which the direct assessment
         # loop calls as bare tensor ops; the same actions as the Q-actor's QValueModule)
-        algo, injector = self.cfg.algo, self.injector
+        algo = self.cfg.algo
         self.train_on_lanes(individuals, lambda env, pooled: train_population(
             individuals, self.pset, env, train_episodes=algo.train_episodes, dqn=self.dqn,
             replay=self.replay, target=self.target, device=self.ctx.device,
-            lamarckian=algo.lamarckian, lanes_per_individual=pooled,
-            observe=None if injector is None else injector.record))
-        if injector is not None:  # the learner trains on all of the population's experience
-            injector.train()
-
-    # --- actor injection (algo.injection; off: every=0) ---
-    def initial_population(self) -> list:
-        population = super().initial_population()
-        if self.injector is not None:  # the learner starts from the fittest
-            self.injector.reset_to(fittest(population))
-        return population
-
-    def next_generation(self, population: list, generation: int) -> list:
-        survivors = super().next_generation(population, generation)
-        if self.injector is not None and self.injector.due(generation):
-            self.inject(survivors)
-        return survivors
-
-    def inject(self, population: list) -> None:
-        """A copy of the learner, assessed greedily as any new individual, in place of the
-        worst of ``population`` (in place); the learner then restarts from the fittest."""
-        new, diverged = self.injector.injected()
-        self.assess_trained([new], [new], [diverged])
-        population[worst(population)] = new
-        self.injector.reset_to(fittest(population))
-
-    def checkpoint_state(self, out_dir, generation: int) -> dict | None:
-        return None if self.injector is None else self.injector.state(out_dir, generation)
-
-    def restore_state(self, state: dict, out_dir) -> None:
-        if self.injector is None:
-            raise ValueError("a learner's state, but algo.injection.every is 0")
-        self.injector.restore(state, out_dir)
+            lamarckian=algo.lamarckian, lanes_per_individual=pooled, observe=self.observe))
+        self.train_learner()
 
     @classmethod
     def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:

@@ -34,12 +34,12 @@ from gp_torchrl.algorithms.dqn_training import (
     TargetSettings,
 )
 from gp_torchrl.rl.teacher_train import buffer_state
-from gp_torchrl.run.config import ConfigError, Schema, key
+from gp_torchrl.run.config import ConfigError, Schema, from_node, key
 from gp_torchrl.run.files import atomic_write_bytes, folder_file
 from gp_torchrl.trees.evolution import Individual
 from gp_torchrl.trees.export import parse_tree, to_string
 
-__all__ = ["InjectionSettings", "Injector", "fittest", "worst"]
+__all__ = ["InjectionLoop", "InjectionSettings", "Injector", "fittest", "worst"]
 
 
 @dataclass
@@ -165,3 +165,55 @@ class Injector:
         learner.diverged.copy_(saved["diverged"])
         learner.updates, self.updates = saved["learner_updates"], saved["updates"]
         self.replay.buffer.load_state_dict(saved["replay"])
+
+
+class InjectionLoop:
+    """The injection steps of a :class:`~gp_torchrl.algorithms.algorithm.TreeLoop` (GP-DQN,
+    pg), mixed in before it: :meth:`setup_injection` in ``__init__``, :attr:`observe` handed
+    to the population's training and :meth:`train_learner` after it."""
+
+    injector: Injector | None = None
+
+    def setup_injection(self, cfg, dqn: DQNSettings, target: TargetSettings) -> None:
+        """The injector of ``algo.injection`` (None when ``every`` is 0)."""
+        settings = from_node(InjectionSettings, cfg.algo.get("injection") or {})
+        self.injector = Injector(settings, self.pset, dqn, target, self.ctx.device) \
+            if settings.every else None
+
+    @property
+    def observe(self):
+        """What sees every batch of the population's training: the shared replay, or None."""
+        return None if self.injector is None else self.injector.record
+
+    def train_learner(self) -> None:
+        """The learner's updates on all of the population's experience (after its training)."""
+        if self.injector is not None:
+            self.injector.train()
+
+    def initial_population(self) -> list:
+        population = super().initial_population()
+        if self.injector is not None:  # the learner starts from the fittest
+            self.injector.reset_to(fittest(population))
+        return population
+
+    def next_generation(self, population: list, generation: int) -> list:
+        survivors = super().next_generation(population, generation)
+        if self.injector is not None and self.injector.due(generation):
+            self.inject(survivors)
+        return survivors
+
+    def inject(self, population: list) -> None:
+        """A copy of the learner, assessed greedily as any new individual, in place of the
+        worst of ``population`` (in place); the learner then restarts from the fittest."""
+        new, diverged = self.injector.injected()
+        self.assess_trained([new], [new], [diverged])
+        population[worst(population)] = new
+        self.injector.reset_to(fittest(population))
+
+    def checkpoint_state(self, out_dir, generation: int) -> dict | None:
+        return None if self.injector is None else self.injector.state(out_dir, generation)
+
+    def restore_state(self, state: dict, out_dir) -> None:
+        if self.injector is None:
+            raise ValueError("a learner's state, but algo.injection.every is 0")
+        self.injector.restore(state, out_dir)

@@ -44,12 +44,15 @@ from torchrl.objectives import ClipPPOLoss, ReinforceLoss, ValueEstimators
 
 from gp_torchrl.algorithms.algorithm import RunContext, TreeLoop, TreeLoopSettings
 from gp_torchrl.algorithms.dqn_training import (
+    DQNSettings,
+    TargetSettings,
     TrainResult,
     collect_episodes,
     lane_layout,
     trained_result,
 )
 from gp_torchrl.algorithms.gpdqn import GPDQN
+from gp_torchrl.algorithms.injection import InjectionLoop, InjectionSettings
 from gp_torchrl.rl.actors import make_probabilistic_actor
 from gp_torchrl.rl.envs import lane_vector_env
 from gp_torchrl.run.config import ConfigError, Schema, from_node, group, key
@@ -112,6 +115,8 @@ class PGConfig(TreeLoopSettings):
     name: str = key("pg", "the algorithm (conf/algo/<name>.yaml)", "str")
     primitives: Any = key("gpdqn", "a primitive set's name or a list of primitives", "names")
     pg: PGSettings = group(PGSettings, "the policy-gradient hyperparameters")
+    injection: InjectionSettings = group(InjectionSettings, "ERL's actor injection of a "
+                                         "DQN-trained Q-tree learner")
 
 
 # --- the critic -----------------------------------------------------------------------------------
@@ -280,8 +285,8 @@ def _normalized(advantage: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
 
 def train_population_pg(individuals, pset, env, *, train_episodes: int, settings: PGSettings,
                         n_inputs: int, n_actions: int, device: str | torch.device = "cpu",
-                        lamarckian: bool = True, lanes_per_individual: int | None = None
-                        ) -> TrainResult:
+                        lamarckian: bool = True, lanes_per_individual: int | None = None,
+                        observe=None) -> TrainResult:
     """Train K individuals by policy gradient for exactly ``train_episodes`` episodes each.
 
     ``env``: a CPU :func:`~gp_torchrl.rl.envs.make_lanes` env of batch size ``[K, N]``
@@ -292,13 +297,16 @@ def train_population_pg(individuals, pset, env, *, train_episodes: int, settings
     :meth:`PGLearner.learn` updates all individuals on them (GAE bootstraps from the critic
     where a batch cuts an episode or a time limit truncates it; a terminated episode is not
     bootstrapped). The trained constants are written back into ``individuals`` when
-    ``lamarckian``, else into copies (``TrainResult.trained``)."""
+    ``lamarckian``, else into copies (``TrainResult.trained``). ``observe(batch, counted)``
+    sees every batch first, unchanged (actor injection's shared replay)."""
     vec = lane_vector_env(env)
     if vec is None or env.device not in (None, torch.device("cpu")):
         raise ValueError("policy-gradient training steps a CPU make_lanes env directly")
     k, n, individuals = lane_layout(individuals, env, lanes_per_individual, lamarckian)
     learner = PGLearner(individuals, pset, k, n_inputs, n_actions, settings, device=device)
-    accounts = collect_episodes(vec, learner.sampler(n), learner.learn, k, n, train_episodes,
+    learn = learner.learn if observe is None else (
+        lambda data, counted: (observe(data, counted), learner.learn(data, counted)))
+    accounts = collect_episodes(vec, learner.sampler(n), learn, k, n, train_episodes,
                                 settings.steps_per_batch,
                                 lanes_per_individual=lanes_per_individual)
     return learner.result(accounts.frames, int(accounts.completed.sum()),
@@ -306,7 +314,7 @@ def train_population_pg(individuals, pset, env, *, train_episodes: int, settings
 
 
 # --- the evolutionary loop (driven by gp_torchrl.run.experiment.run) ------------------------------
-class PG(TreeLoop):
+class PG(InjectionLoop, TreeLoop):
     """GP-DQN's (mu + lambda) loop with each new individual's constants trained by policy
     gradient (module docstring); fitness is the greedy return (the argmax of the logits)."""
 
@@ -316,6 +324,9 @@ class PG(TreeLoop):
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         super().__init__(cfg, ctx)
         self.pg = from_node(PGSettings, cfg.algo.pg)
+        # the injected learner is a Q-tree (its argmax the policy) trained by DQN on pg's
+        # transitions: GP-DQN's DQN defaults at pg's gamma, a hard target every 200 updates
+        self.setup_injection(cfg, DQNSettings(gamma=self.pg.gamma), TargetSettings())
 
     @classmethod
     def check_run(cls, values: dict) -> None:
@@ -328,7 +339,8 @@ class PG(TreeLoop):
         self.train_on_lanes(individuals, lambda env, pooled: train_population_pg(
             individuals, self.pset, env, train_episodes=algo.train_episodes, settings=self.pg,
             n_inputs=ctx.n_inputs, n_actions=ctx.n_actions, device=ctx.device,
-            lamarckian=algo.lamarckian, lanes_per_individual=pooled))
+            lamarckian=algo.lamarckian, lanes_per_individual=pooled, observe=self.observe))
+        self.train_learner()
 
     @classmethod
     def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:
