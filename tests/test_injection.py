@@ -35,8 +35,9 @@ TINY = {"gpdqn": [*BASE, "buffer=shared", "buffer.warmup=16"],
         "pg": ["algo=pg", *BASE, "algo.pg.steps_per_batch=8"]}
 INJECTION = ["algo.injection.every=2", "algo.injection.warmup=16", "algo.injection.updates=20"]
 
-# main's outputs of TINY (commit f03ab9e, before algo.injection existed, this machine's
-# torch): SHA-256 of best.json, pareto.json and of stats.csv's rows without wall_s
+# main's outputs of TINY (commit cf375c1, before algo.injection existed; f03ab9e's are the
+# same; this machine's torch): SHA-256 of best.json, pareto.json and stats.csv's rows
+# without wall_s
 MAIN_TINY = {
     "gpdqn": {
         "best.json": "306dfd7c182afe82b714cce848c5a0c20bad9b8cbdc6e65aa3372bf550100f1f",
