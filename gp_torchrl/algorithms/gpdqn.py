@@ -35,6 +35,7 @@ from gp_torchrl.algorithms.dqn_training import (
     dqn_settings,
     train_population,
 )
+from gp_torchrl.algorithms.injection import InjectionLoop, InjectionSettings
 from gp_torchrl.run.config import ConfigError, group, key
 
 __all__ = ["GPDQN", "GPDQNConfig"]
@@ -49,9 +50,11 @@ class GPDQNConfig(TreeLoopSettings):
     name: str = key("gpdqn", "the algorithm (conf/algo/<name>.yaml)", "str")
     primitives: Any = key("gpdqn", "a primitive set's name or a list of primitives", "names")
     dqn: DQNSettings = group(DQNSettings, "the DQN hyperparameters")
+    injection: InjectionSettings = group(InjectionSettings, "ERL's actor injection of a "
+                                         "gradient-trained tree learner")
 
 
-class GPDQN(TreeLoop):
+class GPDQN(InjectionLoop, TreeLoop):
     """Algorithm 3: mu + lambda Q-individuals, each new one trained for ``train_episodes`` DQN
     episodes then assessed greedily for ``eval_episodes``; NSGA-II on (mean return, complexity)."""
 
@@ -61,6 +64,7 @@ class GPDQN(TreeLoop):
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         super().__init__(cfg, ctx)
         self.dqn, self.replay, self.target = dqn_settings(cfg)
+        self.setup_injection(cfg, self.dqn, self.target)
 
     @classmethod
     def check_run(cls, values: dict) -> None:
@@ -74,7 +78,8 @@ class GPDQN(TreeLoop):
         self.train_on_lanes(individuals, lambda env, pooled: train_population(
             individuals, self.pset, env, train_episodes=algo.train_episodes, dqn=self.dqn,
             replay=self.replay, target=self.target, device=self.ctx.device,
-            lamarckian=algo.lamarckian, lanes_per_individual=pooled))
+            lamarckian=algo.lamarckian, lanes_per_individual=pooled, observe=self.observe))
+        self.train_learner()
 
     @classmethod
     def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:
@@ -83,7 +88,10 @@ class GPDQN(TreeLoop):
         search = constant_search_settings(algo.get("constant_search"))
         if generation == 0:
             return evo.mu * per_individual + search.episodes_at_most(evo.mu)
+        every = (algo.get("injection") or {}).get("every") or 0
+        # (an injection: the greedy assessment of the learner's copy)
         search_at_most = search.episodes_at_most(evo.mu + evo.lambda_)
+        search_at_most += algo.eval_episodes if every and generation % every == 0 else 0
         if algo.train_survivors:  # survivors are trained and assessed afresh
             return (evo.lambda_ + evo.mu) * per_individual + search_at_most
         return (evo.lambda_ * per_individual + evo.mu * (algo.get("reassess_episodes") or 0)
