@@ -326,7 +326,8 @@ def test_lanes_that_do_not_split_into_equal_shards_are_refused_before_training()
     with pytest.raises(TeacherError, match=r"teacher.envs=3 .* env.workers=2 .*multiple"):
         train("ppo", settings=tiny("ppo", envs=3), workers=2)
     # a distill run's config, before any work (teacher=auto on lunar: the tuned 64 lanes)
-    for overrides, needle in ((["teacher=ppo", "teacher.envs=3", "env.workers=2"],
+    for overrides, needle in ((["teacher=ppo", "teacher.envs=3", "teacher.minibatch=64",
+                                "env.workers=2"],
                                "teacher.envs=3 lanes"),
                               (["env=lunar", "env.workers=3"], "teacher.envs=64 lanes"),
                               (["env=pendulum", "env.workers=3"], "teacher.envs=")):
@@ -384,7 +385,8 @@ SCRIPT_TINY = [f"teacher.{k}={json.dumps(v)}" for k, v in TINY["dqn"].items()]
     (["teacher=dqn", "env.id=Pendulum-v1"], ["teacher=dqn needs a Discrete"]),
     (["teacher=dqn", "env.id=NoSuchEnv-v0"], ["unknown environment"]),
     (["teacher=file"], ["need teacher=dqn|ppo|sac"]),
-    (["teacher=ppo", "teacher.envs=3", "env.workers=2"], ["teacher.envs=3", "multiple"]),
+    (["teacher=ppo", "teacher.envs=3", "teacher.minibatch=64", "env.workers=2"],
+     ["teacher.envs=3", "multiple"]),
 ])
 def test_the_script_refuses_bad_configs_in_one_line(overrides, needles, tmp_path):
     done = run_script(SCRIPT, [*overrides, f"+out={tmp_path / 'out'}",

@@ -126,7 +126,8 @@ def saved_teacher(folder: Path) -> list[str]:
     spec = TeacherSpec(kind="ppo", env_id="CartPole-v1", n_inputs=4, n_actions=2, hidden=[8],
                        activation="tanh", return_mean=0.0, final_episodes=1)
     save_teacher(folder, Teacher(make_network(spec), spec))
-    return ["algo=distill", "teacher=file", f"teacher.path={folder}", "evolution.mu=4",
+    # (~tuned: CartPole's tuned distill settings, e.g. its complexity limit, are not under test)
+    return ["algo=distill", "~tuned", "teacher=file", f"teacher.path={folder}", "evolution.mu=4",
             "evolution.lambda_=4", "algo.eval_episodes=2", "algo.reassess_episodes=1",
             "algo.lanes_per_individual=2", "algo.fit.steps=5", "algo.fit.batch_size=64",
             "algo.dagger.teacher_episodes=2", "algo.dagger.states_per_generation=200",
