@@ -1,0 +1,4 @@
+- env=acrobot
+- algo=distill
+- seed=1
+- progress=False

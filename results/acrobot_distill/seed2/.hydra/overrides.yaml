@@ -1,0 +1,4 @@
+- env=acrobot
+- algo=distill
+- seed=2
+- progress=False

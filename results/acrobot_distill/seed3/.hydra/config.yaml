@@ -1,0 +1,121 @@
+seed: 3
+device: cpu
+final_eval_episodes: 100
+threads: 1
+progress: false
+logger: csv
+resume: true
+env:
+  name: acrobot
+  id: Acrobot-v1
+  max_episode_steps: 500
+  workers: 1
+evolution:
+  mu: 40
+  lambda_: 40
+  generations: 30
+  max_episodes: null
+  max_frames: null
+  cxpb: 0.3
+  mutpb: 0.6
+  height_limit: 5
+  complexity_limit: 15
+  distinct_objectives: false
+  init_min_depth: 1
+  init_max_depth: 3
+final_prune:
+  episodes: 0
+  max_steps: 20
+final_validation:
+  candidates: 6
+  episodes: 100
+  pool: front
+  tolerance: 0.0
+  min_return: null
+final_search:
+  top: 0
+  steps: 20
+  episodes: 50
+  mutants: 1
+  rate: 0.7
+  log_sigma: 0.5
+  sigma: 0.1
+  mutation_rate: 0.0
+  insert_rate: 0.0
+  shrink_rate: 0.0
+  ties: accept
+  max_complexity: null
+  insert_grid: 0
+teacher:
+  kind: dqn
+  target_return: null
+  hidden:
+  - 256
+  - 256
+  activation: relu
+  envs: 4
+  steps: 1
+  lr: 0.00063
+  gamma: 0.99
+  grad_clip: 10.0
+  max_frames: 200000
+  eval_every: 2500
+  eval_episodes: 20
+  stop_return: null
+  final_episodes: 100
+  updates: 1
+  batch_size: 128
+  buffer_size: 50000
+  learning_starts: 1000
+  loss: smooth_l1
+  target_interval: 250
+  eps_start: 1.0
+  eps_end: 0.1
+  eps_frames: 12000
+algo:
+  name: distill
+  primitives: gpdqn
+  constant_range:
+  - -1.0
+  - 1.0
+  constant_mutation_rate: 0.2
+  constant_sigma: 0.1
+  constant_search:
+    top: 0
+    steps: 1
+    episodes: 50
+    mutants: 1
+    rate: 0.7
+    log_sigma: 0.5
+    sigma: 0.1
+    mutation_rate: 0.0
+    insert_rate: 0.0
+    shrink_rate: 0.0
+    ties: accept
+    max_complexity: null
+    insert_grid: 0
+  eval_episodes: 10
+  reassess_episodes: 5
+  lanes_per_individual: 4
+  train_survivors: false
+  lamarckian: true
+  constant_relative: true
+  init: linear
+  linear_terms:
+  - 0
+  - 3
+  term_mutation_rate: 0.5
+  prescreen: 1
+  prescreen_states: 4096
+  fit:
+    loss: ce
+    weight: none
+    temperature: 1.0
+    steps: 100
+    batch_size: 512
+    lr: 0.05
+    grad_clip: 10.0
+  dagger:
+    teacher_episodes: 20
+    capacity: 200000
+    states_per_generation: 20000

@@ -1,0 +1,4 @@
+- env=acrobot
+- algo=distill
+- seed=3
+- progress=False
