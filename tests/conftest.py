@@ -203,6 +203,24 @@ def start_train(run_dir: Path, overrides) -> ScriptProcess:
     return ScriptProcess(TRAIN, [*overrides, f"hydra.run.dir={run_dir}"], cwd=run_dir.parent)
 
 
+def kill_when(proc: ScriptProcess, ready, what: str, timeout: float = 300) -> None:
+    """SIGKILL ``proc`` as soon as ``ready()`` holds (polled); fails if it does not within
+    ``timeout`` seconds or the process ended first (it must really be interrupted)."""
+    deadline = time.monotonic() + timeout
+    try:
+        while proc.poll() is None:
+            if ready():
+                proc.send_signal(signal.SIGKILL)
+                break
+            assert time.monotonic() < deadline, f"no {what} in {timeout} s"
+            time.sleep(0.002)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL, f"the run ended before {what}"
+
+
 def train(run_dir: Path, overrides, *, ok: bool = True, timeout: float = 300):
     """``scripts/train.py overrides`` into ``run_dir``, run from its parent folder
     (:func:`run_script`); with ``ok`` the run must succeed. Returns the completed process."""

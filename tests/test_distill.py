@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import assert_one_line_error, run_script, start_train
+from conftest import assert_one_line_error, kill_when, run_script, start_train
 from deap import gp
 from torch import nn
 
@@ -312,24 +312,14 @@ def test_a_run_killed_mid_teacher_resumes_to_the_same_teacher_and_outputs(tmp_pa
     assert "greedy=" in done.stderr and "best=" in done.stderr
     assert not list(reference.glob("teacher-checkpoint*"))  # (removed once the teacher is saved)
     killed = tmp_path / "killed"
-    proc = start_train(killed, LONG_TEACHER)
-    deadline = time.monotonic() + 300
-    try:
-        while proc.poll() is None:
-            try:
-                batches = json.loads((killed / "teacher-checkpoint.json").read_text())["batches"]
-            except (FileNotFoundError, ValueError, KeyError):
-                batches = 0
-            if batches >= 4:
-                proc.send_signal(signal.SIGKILL)
-                break
-            assert time.monotonic() < deadline, "no teacher checkpoint of 4 batches"
-            time.sleep(0.002)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait()
-    assert proc.returncode == -signal.SIGKILL
+
+    def four_batches() -> bool:
+        try:
+            return json.loads((killed / "teacher-checkpoint.json").read_text())["batches"] >= 4
+        except (FileNotFoundError, ValueError, KeyError):
+            return False
+
+    kill_when(start_train(killed, LONG_TEACHER), four_batches, "teacher checkpoint of 4 batches")
     assert not (killed / "teacher.json").exists()  # killed mid-teacher
     done = train(killed, LONG_TEACHER)
     assert done.returncode == 0, done.stderr[-3000:]
