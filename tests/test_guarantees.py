@@ -166,6 +166,7 @@ BAD_VALUES: dict[str, tuple] = {
     "algo.pg.critic_hidden": (32.5, -1),
     "algo.pg.grad_clip": ("10", 0),
     "algo.pg.normalize_advantage": ("yes", None),
+    "algo.pg.init_std": (0, "big"),
     "algo.fit.loss": (1, "l1"),
     "algo.fit.weight": (1, "heavy"),
     "algo.fit.temperature": ("1", 0),

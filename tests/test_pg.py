@@ -39,7 +39,7 @@ PG_RUN = [
 
 def batch(observation, action, reward, terminated, next_observation) -> TensorDict:
     """``[K, N, T]`` transitions as the direct loop gives them (done = terminated here)."""
-    k, n, t = action.shape
+    k, n, t = reward.shape
     done = terminated.clone()
     return TensorDict({
         "observation": observation, "action": action,
@@ -76,6 +76,77 @@ def test_reinforce_gradient_of_a_known_tree_equals_the_hand_computation():
     assert learner.forest.constants[0, 0].item() == pytest.approx(c - 0.01 * np.sign(grad),
                                                                   abs=1e-6)
     assert learner.updates == 1
+
+
+def test_box_reinforce_gradient_of_a_known_tree_equals_the_hand_computation():
+    """Box actions: the tree's output is the mean of a Gaussian of learned log-std."""
+    pset = make_pset(2, "gpdqn")
+    c, low, high = 0.5, (-2.0,), (2.0,)
+    trees = [parse_tree(f"mul({c}, x0)", pset)]  # mean c*x0, std 0.5 * 2 (half-range) = 1
+    obs = torch.tensor([[0.3, -0.2], [1.0, 0.4], [-0.7, 0.9]])
+    action = torch.tensor([[0.8], [-0.1], [2.5]])  # (a sample beyond the bounds counts as is)
+    reward = torch.tensor([1.0, 0.5, 2.0])
+    terminated = torch.tensor([False, False, True])
+    data = batch(obs[None, None], action[None, None], reward[None, None],
+                 terminated[None, None], torch.roll(obs, -1, 0)[None, None])
+    settings = PGSettings(loss="reinforce", gamma=0.9, gae_lambda=1.0, critic_hidden=0,
+                          normalize_advantage=False, grad_clip=1e9, lr=0.01, init_std=0.5)
+    learner = PGLearner([trees], pset, 1, 2, 1, settings, bounds=(low, high))
+    assert learner.head.log_std.shape == (1, 1)
+    learner.learn(data, torch.ones(1, 1, 3, dtype=torch.bool))
+
+    returns = [1.0 + 0.9 * 0.5 + 0.81 * 2.0, 0.5 + 0.9 * 2.0, 2.0]
+    sigma = 1.0
+    grad_c = grad_log_std = 0.0
+    for (x0, _), (a,), g in zip(obs.tolist(), action.tolist(), returns, strict=True):
+        z = (a - c * x0) / sigma
+        # -log pi = z^2 / 2 + log sigma + const: d/dc = -z x0 / sigma, d/dlog_std = 1 - z^2
+        grad_c += -z * x0 / sigma * g / 3
+        grad_log_std += (1 - z * z) * g / 3
+    assert learner.forest.constants.grad[0, 0].item() == pytest.approx(grad_c, rel=1e-5)
+    assert learner.head.log_std.grad[0, 0].item() == pytest.approx(grad_log_std, rel=1e-5)
+    # the env gets the samples clipped to the bounds
+    np.testing.assert_array_equal(learner.to_env(action[None]),
+                                  np.array([[[0.8], [-0.1], [2.0]]], dtype=np.float32))
+
+
+def test_box_k_individuals_at_once_train_as_each_alone_and_sample_in_the_bounds_shape():
+    pset = make_pset(3, "gpdqn")
+    random.seed(4)
+    population = init_population(pset, 6, 1, min_depth=2, max_depth=3)
+    settings = PGSettings(loss="ppo", epochs=2, minibatches=2, grad_clip=0.05, critic_hidden=4)
+    g = torch.Generator().manual_seed(0)
+    k, n, t = len(population), 4, 16
+    data = batch(torch.randn(k, n, t, 3, generator=g), torch.randn(k, n, t, 1, generator=g),
+                 torch.rand(k, n, t, generator=g), torch.rand(k, n, t, generator=g) < 0.1,
+                 torch.randn(k, n, t, 3, generator=g))
+    counted = torch.rand(k, n, t, generator=g) < 0.8
+
+    def trained(individuals, rows):
+        torch.manual_seed(5)
+        learner = PGLearner([[gp.PrimitiveTree(list(t)) for t in ind] for ind in individuals],
+                            pset, len(individuals), 3, 1, settings, bounds=((-2.0,), (2.0,)))
+        learner.learn(data[rows].clone(), counted[rows])
+        return learner
+
+    together = trained(population, slice(None))
+    sample = together.sampler(n)(np.zeros((k * n, 3), dtype=np.float32))
+    assert sample.shape == (k, n, 1) and sample.dtype == torch.float32
+    for i, ind in enumerate(population):
+        alone = trained([ind], slice(i, i + 1))
+        width = Forest([ind], pset).n_constants[0]
+        assert torch.equal(together.forest.constants.detach()[i, :width],
+                           alone.forest.constants.detach()[0, :width]), i
+        assert torch.equal(together.head.log_std.detach()[i], alone.head.log_std.detach()[0])
+
+
+def test_a_tiny_pendulum_run_writes_a_clipped_formula(tmp_path):
+    cfg = compose_cfg([*PG_RUN, "env.id=Pendulum-v1", "evolution.generations=2"])
+    run(cfg, tmp_path / "run")
+    best = json.loads((tmp_path / "run" / "best.json").read_text())
+    assert best["algo"] == "pg" and best["env"] == "Pendulum-v1" and len(best["trees"]) == 1
+    assert best["action_bounds"] == [[-2.0], [2.0]] and best["formula"][0].startswith("clip(")
+    assert -2000 < best["return_mean"] < 0
 
 
 def random_batch(k: int, n: int, t: int, seed: int) -> tuple[TensorDict, torch.Tensor]:
@@ -179,14 +250,15 @@ BAD_VALUES = {
     "algo.pg.gae_lambda=1.5": "algo.pg.gae_lambda",
     "algo.pg.steps_per_batch=0": "algo.pg.steps_per_batch",
     "algo.pg.critic_hidden=-1": "algo.pg.critic_hidden",
-    "env.id=MountainCarContinuous-v0": "algo=pg needs discrete actions",
+    "algo.pg.init_std=0": "algo.pg.init_std",
+    "env.id=MountainCarContinuous-v0 algo.injection.every=2": "needs discrete actions",
 }
 
 
 @pytest.mark.parametrize("override", list(BAD_VALUES))
 def test_bad_values_of_the_new_keys_are_refused_in_one_line(override):
     with pytest.raises(ConfigError) as error:
-        validate(compose_cfg([*PG_RUN, override]))
+        validate(compose_cfg([*PG_RUN, *override.split()]))
     message = str(error.value)
     assert BAD_VALUES[override] in message and "\n" not in message, message
 

@@ -217,6 +217,19 @@ def test_env_name_cannot_put_the_run_folder_outside_outputs(tmp_path):
         assert snapshot(tmp_path) == {"a": "<dir>", "a/b": "<dir>", "a/b/c": "<dir>"}, name
 
 
+def test_the_overrides_folder_stays_inside_and_fits_a_file_name():
+    from gp_torchrl.run.hydra_conf import inside
+
+    assert inside("/a/../b/./c") == "a/_/b/_/c"
+    # a command line of many overrides: each part at most 200 bytes, the same for the same
+    # overrides (the command resumes), different for different ones
+    long = ",".join(f"teacher.key{i}={i}" for i in range(40))
+    made = inside(f"{long}/x")
+    assert all(len(part.encode()) <= 200 for part in made.split("/"))
+    assert made == inside(f"{long}/x") != inside(f"{long}1/x")
+    assert made.endswith("/x") and made.startswith("teacher.key0=0,")
+
+
 DATASETS = {  # distill's algorithm.dataset field in a checkpoint, re-hashed
     "absolute": "/etc/passwd",
     "parent": "../dagger-0.pt",

@@ -244,6 +244,11 @@ class Algorithm:
         """The checks across config nodes (``values``: {top-level name: its checked settings},
         ``run.config.check_config``'s) that no one node can make: ConfigError of one line."""
 
+    @classmethod
+    def check_spaces(cls, cfg: DictConfig, spaces) -> None:
+        """The checks of the config against the env's spaces (``rl.spaces.EnvSpaces``; a Box
+        action space reaches here only where ``box_actions``): ConfigError of one line."""
+
     # --- evolution ---
     @classmethod
     def episodes_needed(cls, cfg: DictConfig, generation: int) -> int:

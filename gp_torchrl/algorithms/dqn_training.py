@@ -467,8 +467,8 @@ def _train_direct(learner: DQNLearner, vec, k: int, n: int, train_episodes: int,
 
 
 def collect_episodes(vec, act, learn, k: int, n: int, episodes: int, steps_per_batch: int, *,
-                     on_episode_end=None, lanes_per_individual: int | None = None
-                     ) -> LaneAccounts:
+                     on_episode_end=None, lanes_per_individual: int | None = None,
+                     to_env=None) -> LaneAccounts:
     """K individuals' ``episodes`` episodes each on the lanes' vector env ``vec`` (a CPU
     :func:`~gp_torchrl.rl.envs.make_lanes` env's, :func:`~gp_torchrl.rl.envs.lane_vector_env`),
     stepped by :func:`_collect_direct`: ``act`` (``[K*N, n]`` float32 numpy observations -> the
@@ -476,15 +476,17 @@ def collect_episodes(vec, act, learn, k: int, n: int, episodes: int, steps_per_b
     gets every ``steps_per_batch`` steps (``[K, N, T]``; one step: ``[K, N]``) and
     ``on_episode_end(accounts)`` is called after a step in which a counted episode ended.
     ``lanes_per_individual`` (N): the lanes form a pool, N at most per individual
-    (:class:`_LanePool`); else individual k owns lanes ``[k, :]``. Returns the accounts
-    (frames, completed episodes and their returns)."""
+    (:class:`_LanePool`); else individual k owns lanes ``[k, :]``. ``to_env``: the actions as
+    the env gets them (default: as ``act`` gave them). Returns the accounts (frames, completed
+    episodes and their returns)."""
     pooled = lanes_per_individual is not None
     accounts = LaneAccounts(k, n, episode_quota(episodes, k), idle=pooled)
     lanes = _LanePool(accounts, vec.num_envs) if pooled else _BoundLanes(accounts)
     _collect_direct(vec, act, accounts,
                     (lambda: None) if on_episode_end is None else
                     (lambda: on_episode_end(accounts)),
-                    learn, k, n, steps_per_batch, lanes)
+                    learn, k, n, steps_per_batch, lanes,
+                    (lambda action: action.numpy()) if to_env is None else to_env)
     return accounts
 
 
@@ -556,8 +558,10 @@ class _LanePool:
         """The slots' ``[K, N]`` actions to their lanes, one step, back in the slots' layout."""
         running, slots, shape = self.running, self.slots, (self.k, self.n)
         vec.step_mask = running
-        lane_action = np.zeros(len(running), dtype=np.int64)
-        lane_action[running] = action.reshape(-1)[slots]
+        flat = action.reshape(self.k * self.n, *action.shape[2:])  # (Box: [K*N, A] floats)
+        dtype = flat.dtype if flat.ndim > 1 else np.int64
+        lane_action = np.zeros((len(running), *flat.shape[1:]), dtype)
+        lane_action[running] = flat[slots]
         obs, lane_reward, lane_term, lane_trunc, _ = vec.step(lane_action)
         reward = np.zeros(self.k * self.n, dtype=np.float32)
         reward[slots] = lane_reward[running]
@@ -602,7 +606,8 @@ class _BoundLanes:
     def step(self, vec, action: np.ndarray, counted: np.ndarray) -> tuple:
         shape = (self.k, self.n)
         vec.step_mask = counted.reshape(-1)
-        obs, reward, terminated, truncated, _ = vec.step(action.reshape(-1))
+        obs, reward, terminated, truncated, _ = vec.step(
+            action.reshape(self.k * self.n, *action.shape[2:]))
         terminated = terminated.reshape(shape).copy()
         done = terminated | truncated.reshape(shape)
         return (obs, reward.astype(np.float32).reshape(shape), terminated, done,
@@ -623,7 +628,7 @@ def _reset(vec, starting: np.ndarray) -> np.ndarray:
 # held equal to torchrl's Collector (direct=False) by tests/test_gpdqn.py::
 # test_direct_steps_train_as_the_collector_does_bit_for_bit
 def _collect_direct(vec, act, accounts: LaneAccounts, on_episode_end, learn, k: int, n: int,
-                    steps_per_batch: int, lanes: _BoundLanes | _LanePool) -> None:
+                    steps_per_batch: int, lanes: _BoundLanes | _LanePool, to_env) -> None:
     """:func:`train_population`'s steps without the collector: what its rollout does, on the
     vector env itself.
 
@@ -638,6 +643,8 @@ def _collect_direct(vec, act, accounts: LaneAccounts, on_episode_end, learn, k: 
     ``learn`` gets the ``[K, N, T]`` batch (one step: ``[K, N]``) and its counted mask. Once
     every individual has its episodes, the last batch is filled with steps of all lanes paused
     (as the collector's is) and learned.
+
+    ``to_env``: the actions (torch) as the env steps with them (numpy; e.g. clipped samples).
 
     ``lanes``: :class:`_BoundLanes` (lane ``[k, j]`` is individual k's slot j), or a
     :class:`_LanePool` whose lanes are not bound to slots: each step gathers the lanes'
@@ -654,7 +661,7 @@ def _collect_direct(vec, act, accounts: LaneAccounts, on_episode_end, learn, k: 
             observation = lanes.gather(obs)
             action = act(observation)
             counted = accounts.active
-            obs, reward, terminated, done, next_obs = lanes.step(vec, action.numpy(), counted)
+            obs, reward, terminated, done, next_obs = lanes.step(vec, to_env(action), counted)
             ended = done & counted
             restart = accounts.update(reward, done)
             steps.append(_transition(observation, action, next_obs, reward, done, terminated,

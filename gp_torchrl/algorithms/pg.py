@@ -4,10 +4,14 @@ integrated into our framework. Instead of performing Q-updates we could perform 
 updates").
 
 A (mu + lambda) population of policy individuals (A trees each, one per discrete action: their
-outputs are the logits of a categorical policy). Every new individual's constants are trained
-for ``train_episodes`` episodes by policy gradient (``algo.pg.loss``: REINFORCE with a value
-baseline, torchrl's ``ReinforceLoss``, or PPO's clipped objective, ``ClipPPOLoss``; advantages
-by torchrl's ``GAE``), then it is assessed greedily (the argmax of its logits) for
+outputs are the logits of a categorical policy; for a Box of A dimensions, one per dimension:
+their outputs are the mean of a Gaussian whose state-independent log-std each individual learns
+beside its constants, :class:`~gp_torchrl.rl.actors.GaussianHead`; the env gets the samples
+clipped to the bounds, and the greedy action, the formula's, is the clipped mean). Every new
+individual's constants are trained for ``train_episodes`` episodes by policy gradient
+(``algo.pg.loss``: REINFORCE with a value baseline, torchrl's ``ReinforceLoss``, or PPO's
+clipped objective, ``ClipPPOLoss``; advantages by torchrl's ``GAE``), then it is assessed
+greedily (the argmax of its logits, or the clipped outputs) for
 ``eval_episodes`` episodes, and NSGA-II keeps mu of mu + lambda on (mean return, complexity),
 with GP-DQN's variation, Lamarckian write-back, re-assessment and constant search
 (:class:`~gp_torchrl.algorithms.algorithm.TreeLoop`).
@@ -39,6 +43,7 @@ from omegaconf import DictConfig
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
+from torchrl.data import Bounded
 from torchrl.data import Categorical as CategoricalSpec
 from torchrl.objectives import ClipPPOLoss, ReinforceLoss, ValueEstimators
 
@@ -53,7 +58,7 @@ from gp_torchrl.algorithms.dqn_training import (
 )
 from gp_torchrl.algorithms.gpdqn import GPDQN
 from gp_torchrl.algorithms.injection import InjectionLoop, InjectionSettings
-from gp_torchrl.rl.actors import make_probabilistic_actor
+from gp_torchrl.rl.actors import GaussianHead, make_probabilistic_actor
 from gp_torchrl.rl.envs import lane_vector_env
 from gp_torchrl.run.config import ConfigError, Schema, from_node, group, key
 from gp_torchrl.trees.forest import Forest
@@ -94,6 +99,9 @@ class PGSettings(Schema):
                            "each)", "float", low=0, low_open=True)
     normalize_advantage: bool = key(True, "advantages normalised per individual and batch",
                                     "bool")
+    init_std: float = key(0.5, "Box actions: the Gaussian's first standard deviation, in "
+                          "half-ranges of the bounds (then learned by each individual)", "float",
+                          low=0, low_open=True)
 
     def check(self) -> None:
         if self.loss == "reinforce" and self.epochs != 1:
@@ -182,10 +190,18 @@ class PGLearner:
     through :meth:`learn`."""
 
     def __init__(self, individuals, pset, k: int, n_inputs: int, n_actions: int,
-                 settings: PGSettings, device: str | torch.device = "cpu"):
+                 settings: PGSettings, device: str | torch.device = "cpu", bounds=None):
         self.settings, self.device = settings, device
         self.forest = Forest(individuals, pset, device=device)
-        self.actor = make_probabilistic_actor(self.forest, spec=CategoricalSpec(n_actions))
+        # Box actions (``bounds``: (low, high)): a Gaussian over the clipped action's space
+        spec = CategoricalSpec(n_actions) if bounds is None else Bounded(
+            torch.tensor(bounds[0]), torch.tensor(bounds[1]), shape=(n_actions,))
+        self.actor = make_probabilistic_actor(self.forest, spec=spec,
+                                              init_std=settings.init_std)
+        heads = [m for m in self.actor.modules() if isinstance(m, GaussianHead)]
+        self.head = heads[0] if heads else None
+        self.bounds = None if bounds is None else tuple(
+            np.asarray(b, dtype=np.float32) for b in bounds)
         self.critic = PopulationCritic(k, n_inputs, settings.critic_hidden, device=device)
         critic = TensorDictModule(self.critic, in_keys=["observation"],
                                   out_keys=["state_value"])
@@ -200,8 +216,10 @@ class PGLearner:
         self.loss.make_value_estimator(ValueEstimators.GAE, gamma=settings.gamma,
                                        lmbda=settings.lmbda)
         self.log_prob_key = self.loss.tensor_keys.sample_log_prob
+        self.actor_rows = [self.forest.constants] + (
+            [] if self.head is None else [self.head.log_std])
         self.optimizer = torch.optim.Adam([
-            {"params": [self.forest.constants], "lr": settings.lr},
+            {"params": self.actor_rows, "lr": settings.lr},
             {"params": self.critic.rows(), "lr": settings.critic_lr},
         ])
         self.n_constants = torch.tensor(self.forest.n_constants, device=device)
@@ -211,8 +229,17 @@ class PGLearner:
     def sampler(self, n: int):
         """``[K*N, n]`` numpy observations -> ``[K, N]`` actions drawn from each individual's
         categorical policy (the compiled evaluator's logits, the constants as they are now;
-        non-finite logits read as equal)."""
+        non-finite logits read as equal); Box: ``[K, N, A]`` Gaussian samples around the
+        outputs (a non-finite output read as 0, or as the largest float)."""
         logits_of = self.forest.numpy_forward(n)
+        if self.head is not None:
+            def sample_box(observation: np.ndarray) -> torch.Tensor:
+                loc = torch.nan_to_num(torch.from_numpy(logits_of(observation)), nan=0.0)
+                with torch.no_grad():
+                    scale = self.head.scale(loc.shape)
+                return torch.normal(loc, scale)
+
+            return sample_box
 
         def sample(observation: np.ndarray) -> torch.Tensor:
             logits = torch.from_numpy(logits_of(observation))
@@ -220,6 +247,12 @@ class PGLearner:
             return torch.distributions.Categorical(logits=logits).sample()
 
         return sample
+
+    def to_env(self, action: torch.Tensor) -> np.ndarray:
+        """The actions as the env steps with them: Box samples clipped to the bounds."""
+        if self.bounds is None:
+            return action.numpy()
+        return np.clip(action.numpy(), *self.bounds)
 
     def learn(self, data: TensorDictBase, counted: torch.Tensor) -> None:
         """One batch ``[K, N, T]`` of T env steps (``[K, N]``: one step) and its counted mask:
@@ -257,12 +290,16 @@ class PGLearner:
         per_individual = individual_means(per_sample, weight, diverged)
         self.optimizer.zero_grad(set_to_none=False)
         per_individual.sum().backward()
-        params = [self.forest.constants, *self.critic.rows()]
+        params = [*self.actor_rows, *self.critic.rows()]
         for p in params:
             rows = diverged.reshape(-1, *[1] * (p.dim() - 1))
             p.grad.masked_fill_(rows | ~torch.isfinite(p.grad), 0.0)
         clip_per_individual(self.forest.constants.grad, self.n_constants,
                             self.settings.grad_clip)
+        if self.head is not None:  # (the log-std rows: clipped on their own, as the critic's)
+            log_std = self.head.log_std
+            clip_per_individual(log_std.grad, torch.full((log_std.shape[0],), log_std.shape[1]),
+                                self.settings.grad_clip)
         _clip_critic(self.critic, self.settings.grad_clip)
         step_rows(self.optimizer, params, ~learning | diverged)
         self.updates += 1
@@ -286,7 +323,7 @@ def _normalized(advantage: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
 def train_population_pg(individuals, pset, env, *, train_episodes: int, settings: PGSettings,
                         n_inputs: int, n_actions: int, device: str | torch.device = "cpu",
                         lamarckian: bool = True, lanes_per_individual: int | None = None,
-                        observe=None) -> TrainResult:
+                        observe=None, bounds=None) -> TrainResult:
     """Train K individuals by policy gradient for exactly ``train_episodes`` episodes each.
 
     ``env``: a CPU :func:`~gp_torchrl.rl.envs.make_lanes` env of batch size ``[K, N]``
@@ -298,17 +335,20 @@ def train_population_pg(individuals, pset, env, *, train_episodes: int, settings
     where a batch cuts an episode or a time limit truncates it; a terminated episode is not
     bootstrapped). The trained constants are written back into ``individuals`` when
     ``lamarckian``, else into copies (``TrainResult.trained``). ``observe(batch, counted)``
-    sees every batch first, unchanged (actor injection's shared replay)."""
+    sees every batch first, unchanged (actor injection's shared replay). ``bounds``: ``(low,
+    high)`` of a Box action space (None: ``n_actions`` discrete actions)."""
     vec = lane_vector_env(env)
     if vec is None or env.device not in (None, torch.device("cpu")):
         raise ValueError("policy-gradient training steps a CPU make_lanes env directly")
     k, n, individuals = lane_layout(individuals, env, lanes_per_individual, lamarckian)
-    learner = PGLearner(individuals, pset, k, n_inputs, n_actions, settings, device=device)
+    learner = PGLearner(individuals, pset, k, n_inputs, n_actions, settings, device=device,
+                        bounds=bounds)
     learn = learner.learn if observe is None else (
         lambda data, counted: (observe(data, counted), learner.learn(data, counted)))
     accounts = collect_episodes(vec, learner.sampler(n), learn, k, n, train_episodes,
                                 settings.steps_per_batch,
-                                lanes_per_individual=lanes_per_individual)
+                                lanes_per_individual=lanes_per_individual,
+                                to_env=learner.to_env)
     return learner.result(accounts.frames, int(accounts.completed.sum()),
                           torch.from_numpy(accounts.returns))
 
@@ -320,6 +360,7 @@ class PG(InjectionLoop, TreeLoop):
 
     name = "pg"
     schema = PGConfig
+    box_actions = True  # a Gaussian around each dimension's tree, the greedy action clipped
 
     def __init__(self, cfg: DictConfig, ctx: RunContext):
         super().__init__(cfg, ctx)
@@ -333,13 +374,23 @@ class PG(InjectionLoop, TreeLoop):
         if values["device"] != "cpu":
             raise ConfigError("algo=pg steps its lanes on the CPU (device=cpu)")
 
+    @classmethod
+    def check_spaces(cls, cfg: DictConfig, spaces) -> None:
+        if spaces.continuous and (cfg.algo.get("injection") or {}).get("every"):
+            raise ConfigError("algo.injection.every: actor injection trains a Q-tree learner "
+                              "(DQN), which needs discrete actions; a Box env runs algo=pg "
+                              "without it (algo.injection.every=0)")
+
     def _train_and_assess(self, individuals: list) -> None:
-        # greedy: the argmax of the logits (make_policy_actor, as GP-DQN's of its Q-values)
+        # greedy: the argmax of the logits (make_policy_actor, as GP-DQN's of its Q-values), or
+        # (Box) the outputs clipped to the bounds
         algo, ctx = self.cfg.algo, self.ctx
+        bounds = None if ctx.spaces is None else (ctx.spaces.low, ctx.spaces.high)
         self.train_on_lanes(individuals, lambda env, pooled: train_population_pg(
             individuals, self.pset, env, train_episodes=algo.train_episodes, settings=self.pg,
             n_inputs=ctx.n_inputs, n_actions=ctx.n_actions, device=ctx.device,
-            lamarckian=algo.lamarckian, lanes_per_individual=pooled, observe=self.observe))
+            lamarckian=algo.lamarckian, lanes_per_individual=pooled, observe=self.observe,
+            bounds=bounds))
         self.train_learner()
 
     @classmethod

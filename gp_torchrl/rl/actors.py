@@ -11,7 +11,9 @@
 * :func:`make_deterministic_actor`: the clipped outputs as a deterministic actor for a
   ``Bounded`` action spec (the actor of torchrl's TD3/DDPG scripts).
 * :func:`make_logits_module` / :func:`make_probabilistic_actor`: tree outputs as the logits of a
-  categorical policy, for ``ProbabilisticActor`` and PPO/A2C losses.
+  categorical policy, for ``ProbabilisticActor`` and PPO/A2C losses; for a ``Bounded`` action
+  spec, the outputs as the mean of a Gaussian with a learned state-independent scale
+  (:class:`GaussianHead`, as TorchRL's ppo_mujoco), its greedy action the clipped mean.
 
 A ``Forest(..., single=True)`` is batch-first (``[*batch, n] -> [*batch, A]``), as an MLP. A
 population Forest of K individuals reads ``[K, *batch, n]`` (individual k acts on env k of a
@@ -21,6 +23,7 @@ population Forest of K individuals reads ``[K, *batch, n]`` (individual k acts o
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -35,6 +38,7 @@ from gp_torchrl.trees.forest import Forest
 __all__ = [
     "ArgmaxAction",
     "ClipAction",
+    "GaussianHead",
     "IndividualInputs",
     "OneHotAction",
     "action_count",
@@ -407,6 +411,42 @@ def make_logits_module(
     return TensorDictModule(_reader(forest), in_keys=_keys(in_keys), out_keys=[out_key])
 
 
+class GaussianHead(nn.Module):
+    """A Forest's A outputs as the mean of a Gaussian policy over a Box of A dimensions, with a
+    learned state-independent scale (TorchRL's ppo_mujoco head): ``observation`` ->
+    ``(loc, scale)``, ``scale = exp(log_std) * (high - low) / 2``.
+
+    ``log_std`` is a parameter, ``[K, A]`` for a population Forest (each individual its own)
+    or ``[A]`` for a single one, starting at ``log(init_std)``: ``init_std`` is in half-ranges
+    of the bounds. The actions sampled are not clipped (their log-probabilities are the
+    Gaussian's); the env gets them clipped to the bounds, and the greedy action is the clipped
+    mean, the formula's own action."""
+
+    def __init__(self, forest: Forest, low: Sequence[float], high: Sequence[float],
+                 init_std: float = 0.5):
+        super().__init__()
+        if not init_std > 0:
+            raise ValueError(f"init_std must be positive, got {init_std}")
+        self.forest, self.reader = forest, _reader(forest)
+        half = (torch.tensor(high, dtype=torch.float64) - torch.tensor(low, dtype=torch.float64))
+        self.register_buffer("half_range", (half / 2).to(torch.float32))
+        shape = (forest.n_outputs,) if forest.single else (forest.n_individuals, forest.n_outputs)
+        constants = forest.constants
+        self.log_std = nn.Parameter(torch.full(shape, math.log(init_std), dtype=torch.float32,
+                                               device=constants.device))
+
+    def scale(self, loc_shape: torch.Size) -> torch.Tensor:
+        """The scale broadcast to ``loc_shape`` (``[K, *batch, A]``, or ``[*batch, A]``)."""
+        std = self.log_std.exp() * self.half_range
+        if not self.forest.single:
+            std = std.reshape(std.shape[0], *[1] * (len(loc_shape) - 2), std.shape[-1])
+        return std.expand(loc_shape)
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc = self.reader(observation)
+        return loc, self.scale(loc.shape)
+
+
 def make_probabilistic_actor(
     forest: Forest,
     *,
@@ -415,12 +455,28 @@ def make_probabilistic_actor(
     in_keys: str | Sequence = ("observation",),
     action_key: str = "action",
     return_log_prob: bool = True,
+    init_std: float = 0.5,
 ) -> ProbabilisticActor:
     """A ``ProbabilisticActor`` sampling the action from the tree outputs as logits: torchrl's
     ``OneHotCategorical`` for a one-hot action spec, ``Categorical`` for an index (read from
-    ``env``'s or ``spec``'s action spec), with ``sample_log_prob`` for PPO/A2C losses."""
-    from torchrl.modules import OneHotCategorical
+    ``env``'s or ``spec``'s action spec), with ``sample_log_prob`` for PPO/A2C losses.
 
+    For a continuous ``Bounded`` action spec (a Box): the outputs are the mean of torchrl's
+    ``IndependentNormal`` with :class:`GaussianHead`'s learned scale (``init_std`` half-ranges
+    at first; its ``log_std`` is among the actor's parameters, for the optimizer)."""
+    from torchrl.modules import IndependentNormal, OneHotCategorical
+
+    leaf = leaf_action_spec(env, spec, action_key)
+    if is_box_spec(leaf):
+        in_keys = _keys(in_keys)
+        _check_env(forest, env, in_keys[0])
+        _check_box_outputs(forest, leaf.shape[-1])
+        low, high = spec_bounds(leaf)
+        head = TensorDictModule(GaussianHead(forest, low, high, init_std), in_keys=in_keys,
+                                out_keys=["loc", "scale"])
+        return ProbabilisticActor(head, in_keys=["loc", "scale"], out_keys=[action_key],
+                                  spec=leaf, distribution_class=IndependentNormal,
+                                  return_log_prob=return_log_prob)
     encoding, action_spec = _encoding(env, spec, None, action_key, required=True)
     in_keys = _keys(in_keys)
     _check_env(forest, env, in_keys[0])

@@ -130,6 +130,7 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"env.id: {cfg.env.id} has a Box action space of {spaces.n_actions} "
                           f"dimension(s); algo={cfg.algo.name} needs discrete actions (Box "
                           f"actions: algo={takes})")
+    algorithm.check_spaces(cfg, spaces)
 
 
 def _check_episode_budget(cfg: DictConfig) -> None:

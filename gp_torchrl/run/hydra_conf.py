@@ -18,10 +18,13 @@ is not its default). The composed config has every key, so an override needs no 
 Hydra composes; so does ``import gp_torchrl`` (for Hydra's compose API in one's own code). It
 also registers the resolvers ``env_folder`` (the run folder's env part: ``env.name``, or the id)
 and ``inside`` (the overrides' part of the run folder's path with every ``.``/``..`` part made
-``_``: an override value such as ``env.name=../../x`` cannot lead the folder out of outputs/).
+``_``: an override value such as ``env.name=../../x`` cannot lead the folder out of outputs/;
+a part too long for a file name is cut and given a digest of the whole).
 """
 
 from __future__ import annotations
+
+import hashlib
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
@@ -34,11 +37,27 @@ from gp_torchrl.run.experiment import RunConfig
 __all__ = ["inside", "register"]
 
 
+# a path part longer than this many bytes is shortened (file systems refuse names over 255)
+_PART_BYTES = 200
+
+
+def _short(part: str) -> str:
+    """``part``, or, past :data:`_PART_BYTES` bytes, its head and a digest of the whole: the same
+    overrides always name the same folder (so the command resumes), and a distinct one."""
+    if part in (".", ".."):
+        return "_"
+    raw = part.encode()
+    if len(raw) <= _PART_BYTES:
+        return part
+    head = raw[:_PART_BYTES - 17].decode(errors="ignore")
+    return f"{head}_{hashlib.sha256(raw).hexdigest()[:16]}"
+
+
 def inside(path: str) -> str:
-    """``path`` (Hydra's ``override_dirname``) with its ``.`` and ``..`` parts made ``_`` and no
-    leading ``/``: a relative path that stays below the folder it is joined to."""
-    parts = str(path).split("/")
-    return "/".join("_" if part in (".", "..") else part for part in parts).lstrip("/")
+    """``path`` (Hydra's ``override_dirname``) with its ``.`` and ``..`` parts made ``_``, each
+    part at most :data:`_PART_BYTES` bytes (:func:`_short`) and no leading ``/``: a relative path
+    that stays below the folder it is joined to, whatever the length of the command line."""
+    return "/".join(_short(part) for part in str(path).split("/")).lstrip("/")
 
 
 def register() -> None:
