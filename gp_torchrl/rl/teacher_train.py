@@ -13,9 +13,11 @@ resumed from the checkpoint of a segment runs the very segments an uninterrupted
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -128,7 +130,8 @@ def _ppo(network: nn.Module, settings, run: TeacherRun) -> Parts:
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(per_batch),
                                         sampler=SamplerWithoutReplacement(),
                                         batch_size=settings.minibatch)
-        buffer.extend(batch.reshape(-1))
+        with _quiet_torchrl():  # (its INFO line per new storage would split the progress bar)
+            buffer.extend(batch.reshape(-1))
         for _ in range(settings.epochs):
             for _ in range(per_batch // settings.minibatch):
                 parts = loss(buffer.sample())
@@ -140,6 +143,18 @@ def _ppo(network: nn.Module, settings, run: TeacherRun) -> Parts:
 
     return Parts(network, actor, learn, per_batch, modules={"loss": loss},
                  optimizers={"adam": optim})
+
+
+@contextlib.contextmanager
+def _quiet_torchrl():
+    """torchrl's logger at WARNING for the block (then as it was)."""
+    log = logging.getLogger("torchrl")
+    level = log.level
+    log.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        log.setLevel(level)
 
 
 def _dqn(network: nn.Module, settings, run: TeacherRun) -> Parts:
