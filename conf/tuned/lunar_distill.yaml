@@ -14,7 +14,7 @@ algo:
   linear_terms: [0, 4]
   term_mutation_rate: 0.5
   prescreen: 5      # 200 offspring fitted a generation, the 40 agreeing most with the teacher run
-final_validation:  # the pick and 5 more of the Pareto front on 100 paired episodes (~180k frames,
-  candidates: 6    # counted); the least complex whose mean solves the task (200, Gymnasium's
-  pool: front      # "solved") is the pick: the simplest formula that still lands
-  min_return: 200.0
+final_validation:  # the pick and 5 more of the Pareto front on 100 paired episodes (~130-190k
+  candidates: 6    # frames, counted); the least complex within 10 of the best mean is the pick
+  pool: front      # (seed 5 with its own teacher: validated 268.8 @ 46 and 265.1 @ 40, the pick;
+  tolerance: 10.0  # 260.3 +- 51.2 on 100 fresh episodes)
