@@ -67,16 +67,17 @@ def test_the_raw_side_by_side_ceiling_steps_every_lane_in_its_own_processes():
 
 def test_the_teacher_benchmark_trains_at_the_tuned_layout_by_default():
     """``bench.py teacher``'s default training: PPO on LunarLander-v3 at ppo_lunar.yaml's layout
-    (64 lanes x 256 steps, 8 epochs of minibatches of 1024); --envs / --steps over it."""
+    (the zoo's 16 lanes x 1024 steps, 4 epochs of minibatches of 64, its max_frames 1.5M);
+    --envs / --steps over it."""
     from argparse import Namespace
 
     teacher = _module("teacher")
     args = Namespace(kind="ppo", env="LunarLander-v3", envs=None, steps=None, quick=False)
     config = teacher.settings(args)
     assert (config["kind"], config["envs"], config["steps"], config["minibatch"],
-            config["epochs"]) == ("ppo", 64, 256, 1024, 8)
-    args.envs, args.steps = 8, 32
-    assert teacher.settings(args)["minibatch"] == 256  # (at most one batch)
+            config["epochs"], config["max_frames"]) == ("ppo", 16, 1024, 64, 4, 1_500_000)
+    args.envs, args.steps = 2, 16
+    assert teacher.settings(args)["minibatch"] == 32  # (at most one batch)
     args.kind, args.env = "dqn", "CartPole-v1"
     config = teacher.settings(args)
     assert config["kind"] == "dqn" and config["envs"] == 8 and "minibatch" not in config

@@ -4,8 +4,9 @@ W = 2 env workers (``env.workers``), beside raw env stepping.
 The training is ``gp_torchrl.rl.teacher_train.collect``: ``--batches`` collector batches of the
 teacher (its networks, losses and optimiser built afresh, torch seeded ``--seed`` each time),
 each learned from as a real training learns, with no greedy measure (those stay in one process on
-every W). Default: PPO on LunarLander-v3 at its tuned layout (conf/teacher/tuned/ppo_lunar.yaml:
-64 lanes x 256 steps a batch, 8 epochs of minibatches of 1024); ``--kind``, ``--env``, ``--envs``
+every W). Default: PPO on LunarLander-v3 at its tuned layout (conf/teacher/tuned/ppo_lunar.yaml
+over the schema's defaults: rl-baselines3-zoo's 16 lanes x 1024 steps a batch, 4 epochs of
+minibatches of 64); ``--kind``, ``--env``, ``--envs``
 and ``--steps`` change it (other kinds and envs: the schema's defaults). W = 1 steps the lanes in
 this process; W = 2 in a TorchRL ``ParallelEnv`` of 2 worker processes of half the lanes each
 (started once per training: its start and end are inside the timed call). Every W trains the

@@ -1,6 +1,0 @@
-- env=lunar
-- algo=distill
-- seed=3
-- progress=false
-- teacher=file
-- teacher.path=results/lunar_distill/teacher
