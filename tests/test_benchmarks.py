@@ -80,7 +80,7 @@ def test_the_teacher_benchmark_trains_at_the_tuned_layout_by_default():
     assert teacher.settings(args)["minibatch"] == 32  # (at most one batch)
     args.kind, args.env = "dqn", "CartPole-v1"
     config = teacher.settings(args)
-    assert config["kind"] == "dqn" and config["envs"] == 8 and "minibatch" not in config
+    assert config["kind"] == "dqn" and config["envs"] == 2 and "minibatch" not in config
 
 
 def test_the_teacher_benchmark_quick_run_trains_one_teacher_on_w_1_and_2():
