@@ -325,15 +325,15 @@ def test_lanes_that_do_not_split_into_equal_shards_are_refused_before_training()
 
     with pytest.raises(TeacherError, match=r"teacher.envs=3 .* env.workers=2 .*multiple"):
         train("ppo", settings=tiny("ppo", envs=3), workers=2)
-    # a distill run's config, before any work (teacher=auto on lunar: the tuned 64 lanes)
+    # a distill run's config, before any work (teacher=auto on lunar: the zoo's 16 lanes)
     for overrides, needle in ((["teacher=ppo", "teacher.envs=3", "teacher.minibatch=64",
                                 "env.workers=2"],
                                "teacher.envs=3 lanes"),
-                              (["env=lunar", "env.workers=3"], "teacher.envs=64 lanes"),
+                              (["env=lunar", "env.workers=3"], "teacher.envs=16 lanes"),
                               (["env=pendulum", "env.workers=3"], "teacher.envs=")):
         with pytest.raises(ConfigError, match=needle):
             validate(compose_cfg(["algo=distill", *overrides]))
-    validate(compose_cfg(["algo=distill", "env=lunar", "env.workers=2"]))  # (64 = 2 x 32)
+    validate(compose_cfg(["algo=distill", "env=lunar", "env.workers=2"]))  # (16 = 2 x 8)
 
 
 def test_a_damaged_or_foreign_checkpoint_is_refused_in_one_line(tmp_path, monkeypatch):
