@@ -1,0 +1,4 @@
+- env=lunar_continuous
+- algo=distill
+- seed=2
+- progress=False

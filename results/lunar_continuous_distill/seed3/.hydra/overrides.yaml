@@ -1,0 +1,4 @@
+- env=lunar_continuous
+- algo=distill
+- seed=3
+- progress=False
