@@ -1,15 +1,16 @@
 # @package _global_
-# MountainCar, distilled from a DQN teacher (run with teacher=dqn: PPO rarely finds the goal of
-# this sparse task): 80 + 80 for 240 generations from random trees of every primitive, term
-# mutations, 5 offspring fitted per one assessed, states weighted by the teacher's Q gap, every
-# individual within complexity 20; then the final search (the 5 fittest of the 20 candidates,
-# 30 paired (1+8) return steps each), the pick the best of the 20 on 300 paired episodes, then
-# pruned. 5 seeds: -104.8 (120 generations: -105.06, without the final search -105.3; 40 + 40
-# for 30 generations from linear trees, the best of 10 on 100: -107.1; docs/distill.md)
+# MountainCar, distilled from a DQN teacher (teacher=auto: PPO rarely finds the goal of this
+# sparse task): 80 + 80 from random trees of every primitive, term mutations, 5 offspring fitted
+# per one assessed, states weighted by the teacher's Q gap, every individual within complexity
+# 20; then the final search (the fittest of the 20 candidates, paired (1+8) return steps), the
+# pick the best of the 20 on 300 paired episodes, then pruned. Within 10M frames a seed, the teacher's and the final steps' counted: evolution stops
+# at 7M, and the final search takes the 2 fittest for 15 steps (about 1.7M frames; seed 5 with 8M
+# and 5 x 30, 17.6M in all: -104.29 @ 15). The 45M-frame setting's rows: docs/results.md
 evolution:
   mu: 80
   lambda_: 80
   generations: 240
+  max_frames: 7000000
   height_limit: 5
   complexity_limit: 20
 algo:
@@ -21,8 +22,8 @@ final_validation:
   candidates: 20
   episodes: 300
 final_search:
-  top: 5
-  steps: 30
+  top: 2
+  steps: 15
   mutants: 8
   mutation_rate: 0.3
   insert_rate: 0.1

@@ -1,6 +1,0 @@
-- env=mountaincar
-- algo=distill
-- seed=1
-- progress=False
-- teacher=file
-- teacher.path=results/mountaincar_distill/teacher

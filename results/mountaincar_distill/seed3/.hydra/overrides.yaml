@@ -1,6 +1,0 @@
-- env=mountaincar
-- algo=distill
-- seed=3
-- progress=False
-- teacher=file
-- teacher.path=results/mountaincar_distill/teacher
