@@ -1,0 +1,4 @@
+- env=lunar
+- algo=distill
+- seed=0
+- progress=False
