@@ -411,7 +411,10 @@ def test_flipped_weights_are_refused_and_an_intact_teacher_loads(tmp_path):
 def test_the_committed_version_1_teachers_still_load():
     from gp_torchrl.rl.teacher import load_teacher
 
-    folders = sorted((ROOT / "results").glob("*_distill/*/teacher.json"))
+    # the result rows' teachers, and two from before the hash that left results/ with their rows
+    # (tests/data/teachers/: the shared LunarLander and MountainCar teachers)
+    folders = sorted([*(ROOT / "results").glob("*_distill/*/teacher.json"),
+                      *(ROOT / "tests" / "data" / "teachers").glob("*/teacher.json")])
     versions = {path: json.loads(path.read_text())["version"] for path in folders}
     # the teachers committed before the hash (version 1) and since (version 2) all load
     assert 1 in versions.values() and set(versions.values()) <= {1, 2}

@@ -145,15 +145,22 @@ def test_a_sac_teacher_needs_a_box_and_a_discrete_teacher_has_no_bounds(tmp_path
 
 
 def test_every_saved_teacher_under_results_loads_unchanged():
-    folders = sorted((ROOT / "results").glob("*_distill/teacher"))
-    assert folders, "no saved teachers under results/"
+    """Every result row's own teacher, and the shared teachers of the rows they replaced
+    (tests/data/teachers/), load and write back their teacher.json byte for byte."""
+    folders = sorted([path.parent for path in (ROOT / "results").glob("*_distill/*/teacher.json")]
+                     + list((ROOT / "tests" / "data" / "teachers").glob("*")))
+    assert len(folders) > 2, "no saved teachers under results/"
+    kinds = set()
     for folder in folders:
         text = (folder / "teacher.json").read_bytes()
         teacher = load_teacher(folder)
-        assert not teacher.spec.box and teacher.spec.kind in ("dqn", "ppo")
+        kinds.add((teacher.spec.kind, teacher.spec.box))
         assert spec_json(teacher.spec) == text, folder  # (read and written as they were)
         obs = torch.zeros(2, teacher.spec.n_inputs)
-        assert teacher.outputs(obs).shape == (2, teacher.spec.n_actions)
+        if not teacher.spec.box:
+            assert teacher.outputs(obs).shape == (2, teacher.spec.n_actions)
+        assert teacher.action(obs).shape[0] == 2
+    assert {("dqn", False), ("ppo", False), ("ppo", True), ("sac", True)} <= kinds
 
 
 @pytest.mark.parametrize("kind", ["sac", "ppo_box"])
