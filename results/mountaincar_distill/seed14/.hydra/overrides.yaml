@@ -1,0 +1,4 @@
+- env=mountaincar
+- algo=distill
+- seed=14
+- progress=False
