@@ -58,7 +58,7 @@ from gp_torchrl.algorithms.dqn_training import (
 )
 from gp_torchrl.algorithms.gpdqn import GPDQN
 from gp_torchrl.algorithms.injection import InjectionLoop, InjectionSettings
-from gp_torchrl.rl.actors import GaussianHead, make_probabilistic_actor
+from gp_torchrl.rl.actors import ClipAction, GaussianHead, make_probabilistic_actor
 from gp_torchrl.rl.envs import lane_vector_env
 from gp_torchrl.run.config import ConfigError, Schema, from_node, group, key
 from gp_torchrl.trees.forest import Forest
@@ -200,8 +200,7 @@ class PGLearner:
                                               init_std=settings.init_std)
         heads = [m for m in self.actor.modules() if isinstance(m, GaussianHead)]
         self.head = heads[0] if heads else None
-        self.bounds = None if bounds is None else tuple(
-            np.asarray(b, dtype=np.float32) for b in bounds)
+        self.clip = None if bounds is None else ClipAction(*bounds)  # (the env's actions)
         self.critic = PopulationCritic(k, n_inputs, settings.critic_hidden, device=device)
         critic = TensorDictModule(self.critic, in_keys=["observation"],
                                   out_keys=["state_value"])
@@ -249,10 +248,9 @@ class PGLearner:
         return sample
 
     def to_env(self, action: torch.Tensor) -> np.ndarray:
-        """The actions as the env steps with them: Box samples clipped to the bounds."""
-        if self.bounds is None:
-            return action.numpy()
-        return np.clip(action.numpy(), *self.bounds)
+        """The actions as the env steps with them: Box samples clipped to the bounds (as the
+        greedy actions are, :class:`~gp_torchrl.rl.actors.ClipAction`)."""
+        return action.numpy() if self.clip is None else self.clip.numpy(action.numpy())
 
     def learn(self, data: TensorDictBase, counted: torch.Tensor) -> None:
         """One batch ``[K, N, T]`` of T env steps (``[K, N]``: one step) and its counted mask:
