@@ -4,10 +4,15 @@
 #   python scripts/results_table.py results      # the README's table
 #   python scripts/report.py results --out results/report
 # Usage: bash scripts/results.sh cartpole,mountaincar treegp 0,1,2,3,4 [more overrides]
+# ROW=<suffix> names a variant's folders apart (results/<env>_<algo><suffix>/), e.g.
+#   ROW=_injection bash scripts/results.sh cartpole gpdqn 0,1,2,3,4 algo.injection.every=2
 set -euo pipefail
 cd "$(dirname "$0")/.."
 envs=${1:-cartpole,mountaincar}
 algos=${2:-gpdqn,treegp,lineargp}
 seeds=${3:-0,1,2,3,4}
+if [[ ! "${ROW:-}" =~ ^[A-Za-z0-9_-]*$ ]]; then
+  echo "error: ROW=${ROW} must be letters, digits, _ or - (a folder name's suffix)" >&2; exit 2
+fi
 .venv/bin/python scripts/train.py -m "env=$envs" "algo=$algos" "seed=$seeds" progress=false \
-  hydra.sweep.dir=results 'hydra.sweep.subdir=${env.name}_${algo.name}/seed${seed}' "${@:4}"
+  hydra.sweep.dir=results "hydra.sweep.subdir=\${env.name}_\${algo.name}${ROW:-}/seed\${seed}" "${@:4}"

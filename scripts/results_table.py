@@ -16,7 +16,7 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-from gp_torchrl.run.reporting import Run, read_stats
+from gp_torchrl.run.reporting import Run, algo_label, read_stats
 
 
 def run_folders(roots: list[Path]) -> list[Path]:
@@ -32,13 +32,14 @@ def summarise(folder: Path) -> dict:
     best = json.loads((folder / "best.json").read_text())
     # stats.csv's last row plus what ran after it (validation, pruning) and a distill run's
     # teacher's time: the report's own totals (gp_torchrl.run.reporting.Run.totals)
-    run = Run(folder, best["env"], best["env"], best["algo"], None,
+    algo = algo_label(best["algo"], best)  # (+injection: tabled apart)
+    run = Run(folder, best["env"], best["env"], algo, None,
               read_stats(folder / "stats.csv"), best=best)
     totals = run.totals
     teacher = best.get("teacher") or {}
     return {
         "env": best["env"],
-        "algo": best["algo"],
+        "algo": algo,
         "return": float(best["return_mean"]),
         "complexity": int(best["complexity"]),
         "final_episodes": int(best["episodes"]),
@@ -46,7 +47,8 @@ def summarise(folder: Path) -> dict:
         "frames": int(totals["frames"]),
         "wall_s": float(totals["wall_s"]),
         "teacher_return": teacher.get("return_mean"),
-        "teacher_frames": teacher.get("frames"),
+        "teacher_frames": teacher.get("frames", 0) + sum(  # (every attempt's: teacher.attempts)
+            r.get("frames", 0) for r in teacher.get("failed_attempts") or []),
         "formula": best.get("formula"),
         "folder": folder,
     }

@@ -36,7 +36,7 @@ from gp_torchrl.rl.teacher import (
     teacher_settings,
 )
 from gp_torchrl.rl.teacher_lanes import check_shards
-from gp_torchrl.rl.teacher_train import train_teacher
+from gp_torchrl.rl.teacher_train import train_to_target
 from gp_torchrl.run.config import (
     ConfigError,
     check_group_choices,
@@ -90,10 +90,10 @@ def main(cfg: DictConfig) -> None:
         f"teacher {cfg.teacher.kind}: {p.frames:,} frames, greedy {p.last_return:.1f} "
         f"(best {p.best_return:.1f})", flush=True)
     try:
-        teacher = train_teacher(cfg.teacher, cfg.env.id, cfg.env.max_episode_steps,
-                                spaces.n_inputs, spaces.n_actions, teacher_seed(cfg.seed),
-                                progress=progress, checkpoint_dir=out / "checkpoint",
-                                workers=workers)
+        teacher, failed = train_to_target(  # (teacher.attempts trainings at most)
+            cfg.teacher, cfg.env.id, cfg.env.max_episode_steps, spaces.n_inputs,
+            spaces.n_actions, teacher_seed(cfg.seed), progress=progress,
+            checkpoint_dir=out / "checkpoint", workers=workers)
         save_teacher(out, teacher)
     except TeacherError as error:  # (a checkpoint of another training, or a damaged one)
         fail(error)
@@ -107,8 +107,12 @@ def main(cfg: DictConfig) -> None:
     spec = teacher.spec
     print(f"teacher: {spec.return_mean:.2f} +- {spec.return_std:.2f} on {spec.final_episodes} "
           f"episodes, {spec.frames:,} frames, {spec.wall_s / 60:.1f} min -> {out}")
+    for i, record in enumerate(failed, 1):  # (teacher.attempts: those below target before it)
+        print(f"  (attempt {i}: {record['return_mean']:.2f}, {record['frames']:,} frames, "
+              f"{record['wall_s'] / 60:.1f} min: below target, trained again)")
     try:
-        check_target(teacher, cfg.teacher.get("target_return"), str(out))
+        check_target(teacher, cfg.teacher.get("target_return"), str(out),
+                     attempts=len(failed) + 1)
     except TeacherError as error:
         fail(error)
 

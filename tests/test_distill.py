@@ -10,8 +10,10 @@ errors.
 
 from __future__ import annotations
 
+import csv
 import json
 import random
+import re
 import shutil
 import signal
 import time
@@ -44,6 +46,7 @@ from gp_torchrl.rl.teacher import (
     save_teacher,
 )
 from gp_torchrl.rl.teacher import content_hash as teacher_content_hash
+from gp_torchrl.rl.teacher_train import read_attempts
 from gp_torchrl.trees.evolution import Individual, init_population
 from gp_torchrl.trees.forest import Forest
 
@@ -356,6 +359,33 @@ def test_teacher_file_reuses_a_saved_teacher_and_bad_files_are_one_line_errors(r
     # the line names what would work: training longer, the other kind of teacher
     assert_one_line_error(done, "below teacher.target_return=1000", "teacher.max_frames",
                           "teacher=dqn")
+
+
+@pytest.mark.slow
+def test_a_teacher_below_target_trains_again_and_every_attempt_counts(tmp_path):
+    base = [*TINY, "teacher.attempts=2"]
+    # both attempts below an unreachable target: the run stops with one line naming them
+    done = train(tmp_path / "miss", [*base, "teacher.target_return=1000"])
+    assert_one_line_error(done, "the last of 2 attempts", "below teacher.target_return=1000",
+                          "teacher.attempts")
+    assert not (tmp_path / "miss").exists()  # (a new run folder that stopped: left as it was)
+    said = done.stdout + done.stderr  # (the warning: Hydra's log on stdout)
+    first = float(re.search(r"attempt 1 scored (-?[0-9.]+)", said).group(1))
+    second = float(re.search(r"attempts\) scored (-?[0-9.]+)", done.stderr).group(1))
+    assert second > first + 0.1  # (so a target between them passes the second attempt only)
+    done = train(tmp_path / "run", [*base, f"teacher.target_return={(first + second) / 2}"])
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "training again from other seeds" in done.stdout + done.stderr
+    teacher = json.loads((tmp_path / "run" / "best.json").read_text())["teacher"]
+    [kept] = teacher["failed_attempts"]
+    assert kept == read_attempts(tmp_path / "run")[0] and abs(kept["return_mean"] - first) < 0.01
+    assert teacher["return_mean"] == second
+    # every attempt's frames and episodes come first in the run's counts
+    with open(tmp_path / "run" / "stats.csv") as handle:
+        row = next(csv.DictReader(handle))
+    assert int(row["frames"]) > kept["frames"] + teacher["frames"]
+    spec = json.loads((tmp_path / "run" / "teacher.json").read_text())
+    assert int(row["episodes"]) > kept["episodes"] + spec["episodes"]
 
 
 @pytest.mark.slow

@@ -191,6 +191,7 @@ BAD_VALUES: dict[str, tuple] = {
     "teacher.eval_episodes": (2.5, 0),
     "teacher.stop_return": ("500", None),
     "teacher.final_episodes": ("100", -1),
+    "teacher.attempts": (1.5, 5),
     "teacher.minibatch": ("64", 0),
     "teacher.epochs": (4.5, 0),
     "teacher.gae_lambda": ("0.9", 1.5),

@@ -23,6 +23,7 @@ from gp_torchrl.algorithms.algorithm import RunContext
 from gp_torchrl.algorithms.injection import fittest, worst
 from gp_torchrl.run.config import ConfigError
 from gp_torchrl.run.experiment import run, validate
+from gp_torchrl.run.reporting import algo_label
 from gp_torchrl.trees.evolution import Individual
 from gp_torchrl.trees.export import parse_tree, to_string
 
@@ -72,6 +73,11 @@ def test_every_0_gives_mains_outputs_bit_for_bit_and_injection_changes_them(algo
     assert (tmp_path / "on" / "learner-4.pt").is_file()
     # generation 2 and 4 assess the injected copy on eval_episodes (1) more episodes
     assert [int(row["episodes"]) for row in stats_rows(tmp_path / "on")] == [12, 24, 37, 49, 62]
+    # best.json records it, and its rows are tabled and plotted apart (algo+injection)
+    on, off = (json.loads((tmp_path / name / "best.json").read_text()) for name in ("on", "off"))
+    assert "injection" not in off and on["injection"]["every"] == 2
+    assert on["injection"]["learner_updates"] > 0
+    assert (algo_label(algo, on), algo_label(algo, off)) == (f"{algo}+injection", algo)
 
 
 @pytest.mark.parametrize("algo", ALGOS)

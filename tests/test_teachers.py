@@ -30,7 +30,13 @@ from gp_torchrl.rl.teacher import (
     save_teacher,
     spec_json,
 )
-from gp_torchrl.rl.teacher_train import train_teacher
+from gp_torchrl.rl.teacher_train import (
+    ATTEMPT_STRIDE,
+    ATTEMPTS_JSON,
+    read_attempts,
+    train_teacher,
+    train_to_target,
+)
 from gp_torchrl.run.config import ConfigError
 
 SCRIPT = ROOT / "scripts" / "train_teacher.py"
@@ -267,6 +273,85 @@ def test_a_stopped_training_resumes_to_the_same_teacher(kind, tmp_path, monkeypa
     assert resumed[1] == reference[1]
     # a finished training's checkpoint resumes to the same teacher too
     assert files(train(kind, checkpoint_dir=tmp_path / "ckpt"), tmp_path / "again") == reference
+
+
+# --- teacher.attempts: trainings from other seeds until one reaches the target -------------------
+def attempts(settings, **kwargs):
+    env_id, steps = ENVS["dqn"]
+    spaces = env_spaces(env_id)
+    torch.manual_seed(0)
+    return train_to_target(settings, env_id, steps, spaces.n_inputs, spaces.n_actions, 7,
+                           **kwargs)
+
+
+def test_one_attempt_is_the_teacher_of_train_teacher_and_writes_no_record(tmp_path):
+    teacher, failed = attempts(tiny("dqn", attempts=1, target_return=1e9),
+                               checkpoint_dir=tmp_path / "one")
+    assert failed == [] and not (tmp_path / "one" / ATTEMPTS_JSON).exists()
+    # (and teacher.json's config does not hold the key: a teacher of one attempt is the same file)
+    alone = train("dqn", settings=tiny("dqn", target_return=1e9))
+    assert files(teacher, tmp_path / "a") == files(alone, tmp_path / "b")
+    assert "attempts" not in teacher.spec.config
+
+
+def test_a_teacher_below_target_is_trained_again_from_other_seeds(tmp_path):
+    settings = tiny("dqn", attempts=3, target_return=1e9)  # (never reached: 3 trainings)
+    teacher, failed = attempts(settings, checkpoint_dir=tmp_path / "run")
+    assert [r["seed"] for r in failed] == [7, 7 + ATTEMPT_STRIDE]
+    first = train("dqn", settings=tiny("dqn", target_return=1e9))  # attempt 0: train_teacher's
+    assert failed[0]["return_mean"] == first.spec.return_mean
+    assert failed[0]["frames"] == first.spec.frames and failed[0]["episodes"] == first.spec.episodes
+    # attempt 2: the env seeds of seed + 2 strides, torch's generator seeded from them
+    env_id, steps = ENVS["dqn"]
+    spaces = env_spaces(env_id)
+    torch.manual_seed(7 + 2 * ATTEMPT_STRIDE)
+    third = train_teacher(tiny("dqn", target_return=1e9), env_id, steps, spaces.n_inputs,
+                          spaces.n_actions, 7 + 2 * ATTEMPT_STRIDE)
+    assert files(teacher, tmp_path / "a") == files(third, tmp_path / "b")
+    assert read_attempts(tmp_path / "run") == failed
+    # a target that the first attempt reaches: no more trainings
+    teacher, failed = attempts(tiny("dqn", attempts=3, target_return=-1e9))
+    assert failed == [] and files(teacher, tmp_path / "c")[0] == files(first, tmp_path / "d")[0]
+
+
+def test_a_run_stopped_in_its_second_attempt_resumes_to_the_same_teacher(tmp_path, monkeypatch):
+    settings = tiny("dqn", attempts=2, target_return=1e9)
+    reference, ref_failed = attempts(settings)  # (no folder: no checkpoints, no record)
+    restore = stopped_after(monkeypatch, 5 + 2)  # 5 checkpoints an attempt: 2 into the second
+    with pytest.raises(Stop):
+        attempts(settings, checkpoint_dir=tmp_path / "run")
+    restore()
+    assert len(read_attempts(tmp_path / "run")) == 1
+    resumed, failed = attempts(settings, checkpoint_dir=tmp_path / "run")
+    assert files(resumed, tmp_path / "a") == files(reference, tmp_path / "b")
+    drop = lambda records: [{k: v for k, v in r.items() if k != "wall_s"} for r in records]  # noqa: E731
+    assert drop(failed) == drop(ref_failed)
+    # a record of as many attempts as allowed: refused, nothing trained
+    with pytest.raises(TeacherError, match="records 1 attempts, teacher.attempts=1"):
+        attempts(tiny("dqn", attempts=1, target_return=1e9), checkpoint_dir=tmp_path / "run")
+
+
+@pytest.mark.parametrize("text", [
+    "not json", "{}", "[1]", '[{"seed": 7}]', "[" + ",".join(['{"seed": 1, "return_mean": 1, '
+                                                           '"frames": 1, "episodes": 1, '
+                                                           '"wall_s": 1}'] * 4) + "]",
+    '[{"seed": -1, "return_mean": 1, "frames": 1, "episodes": 1, "wall_s": 1}]',
+    '[{"seed": 1, "return_mean": NaN, "frames": 1, "episodes": 1, "wall_s": 1}]',
+    '[{"seed": 1, "return_mean": 1, "frames": true, "episodes": 1, "wall_s": 1}]',
+])
+def test_a_damaged_attempts_record_is_refused_in_one_line(text, tmp_path):
+    (tmp_path / ATTEMPTS_JSON).write_text(text)
+    with pytest.raises(TeacherError, match="not a teacher attempts record") as error:
+        read_attempts(tmp_path)
+    assert "\n" not in str(error.value)
+
+
+def test_attempts_are_bounded_by_the_teachers_share_of_seeds():
+    from gp_torchrl.rl.env_config import SEED_CALLS
+
+    assert 4 * ATTEMPT_STRIDE <= SEED_CALLS // 2
+    with pytest.raises(ConfigError, match="attempts"):
+        teacher_train.teacher_settings(OmegaConf.to_container(tiny("dqn", attempts=5)))
 
 
 # --- env.workers: the training lanes in a TorchRL ParallelEnv ------------------------------------

@@ -56,7 +56,12 @@ from gp_torchrl.rl.teacher import (
     teacher_seed,
 )
 from gp_torchrl.rl.teacher_lanes import check_shards
-from gp_torchrl.rl.teacher_train import buffer_state, clear_checkpoint, train_teacher
+from gp_torchrl.rl.teacher_train import (
+    buffer_state,
+    clear_checkpoint,
+    read_attempts,
+    train_to_target,
+)
 from gp_torchrl.run.config import ConfigError, Schema, from_node, group, key
 from gp_torchrl.run.files import atomic_write_bytes, folder_file
 from gp_torchrl.trees.evolution import linear_height, linear_population
@@ -291,22 +296,27 @@ def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings,
 
 
 # --- the algorithm --------------------------------------------------------------------------------
-def obtain_teacher(cfg: DictConfig, ctx: RunContext, out_dir: Path | None) -> Teacher:
+def obtain_teacher(cfg: DictConfig, ctx: RunContext, out_dir: Path | None
+                   ) -> tuple[Teacher, list[dict]]:
     """The run's teacher: the one in the run folder (a resumed or restarted run), else the one of
-    ``teacher=file`` (copied into the run folder), else a new one trained now (saved there).
-    Below ``teacher.target_return``: :class:`~gp_torchrl.rl.teacher.TeacherError`."""
+    ``teacher=file`` (copied into the run folder), else a new one trained now (saved there; up
+    to ``teacher.attempts`` trainings, :func:`~gp_torchrl.rl.teacher_train.train_to_target`),
+    with the records of the attempts below target before it. Below ``teacher.target_return``:
+    :class:`~gp_torchrl.rl.teacher.TeacherError`."""
     box = ctx.spaces is not None and ctx.spaces.continuous
     settings, where = concrete_teacher(cfg.teacher, box), "the run folder"
     fits = {"env_id": ctx.env_id, "n_inputs": ctx.n_inputs, "n_actions": ctx.n_actions}
+    failed = read_attempts(out_dir)  # (the attempts below target before this teacher)
     if out_dir is not None and (out_dir / "teacher.json").exists():
         teacher = load_teacher(out_dir, **fits)
     elif settings.kind == "file":
         teacher, where = load_teacher(settings.path, **fits), str(settings.path)
     else:  # (a bar while it trains; a checkpoint in the run folder at every greedy measure,
-        # from which a killed run resumes to the same teacher)
-        teacher = train_teacher(settings, ctx.env_id, ctx.max_episode_steps, ctx.n_inputs,
-                                ctx.n_actions, teacher_seed(ctx.seed), workers=ctx.workers,
-                                progress=bool(cfg.get("progress", False)), checkpoint_dir=out_dir)
+        # from which a killed run resumes to the same teacher; teacher.attempts trainings)
+        teacher, failed = train_to_target(
+            settings, ctx.env_id, ctx.max_episode_steps, ctx.n_inputs, ctx.n_actions,
+            teacher_seed(ctx.seed), workers=ctx.workers,
+            progress=bool(cfg.get("progress", False)), checkpoint_dir=out_dir)
     if settings.kind not in ("file", teacher.spec.kind):
         raise TeacherError(f"{where} holds a {teacher.spec.kind} teacher, this run asks for "
                            f"teacher={settings.kind}: use another run folder")
@@ -314,8 +324,8 @@ def obtain_teacher(cfg: DictConfig, ctx: RunContext, out_dir: Path | None) -> Te
         save_teacher(out_dir, teacher)
     if out_dir is not None:
         clear_checkpoint(out_dir)  # (the saved teacher replaces it)
-    check_target(teacher, settings.get("target_return"), where)
-    return teacher
+    check_target(teacher, settings.get("target_return"), where, attempts=len(failed) + 1)
+    return teacher, failed
 
 
 class Distill(TreeLoop):
@@ -332,13 +342,15 @@ class Distill(TreeLoop):
         # Box actions: the teacher's outputs are its actions, the student's clipped to these
         self.bounds = None if ctx.spaces is None else ctx.spaces.bounds
         self.teacher = None  # (prepare: after the checkpoint is accepted)
+        self.failed_attempts: list[dict] = []  # (teacher.attempts: those below target)
         self.dataset = DAggerDataset(None, self.dagger.capacity)
         self.visited = StateRecorder()
 
     def prepare(self) -> None:
         """The teacher: loaded from the run folder, or ``teacher=file``'s, or trained now and
         saved there (:func:`obtain_teacher`); only after a checkpoint was accepted."""
-        self.teacher = self.dataset.teacher = obtain_teacher(self.cfg, self.ctx, self.ctx.out_dir)
+        self.teacher, self.failed_attempts = obtain_teacher(self.cfg, self.ctx, self.ctx.out_dir)
+        self.dataset.teacher = self.teacher
         # the streams from here on do not depend on whether the teacher was trained or loaded
         random.seed(self.cfg.seed)
         torch.manual_seed(self.cfg.seed)
@@ -456,7 +468,9 @@ class Distill(TreeLoop):
 
     def initial_population(self) -> list:
         spec, ctx = self.teacher.spec, self.ctx
-        ctx.count(spec.episodes, spec.frames)  # the teacher's frames come first
+        failed = self.failed_attempts  # the teachers' frames come first, every attempt's
+        ctx.count(spec.episodes + sum(r["episodes"] for r in failed),
+                  spec.frames + sum(r["frames"] for r in failed))
         if self.dagger.teacher_episodes > 0:
             recorder = StateRecorder()
             lanes = min(self.dagger.teacher_episodes, 50)
@@ -512,6 +526,8 @@ class Distill(TreeLoop):
             "episodes": spec.final_episodes, "frames": spec.frames, "wall_s": spec.wall_s,
             "hidden": list(spec.hidden),
         }}
+        if self.failed_attempts:  # (teacher.attempts: the trainings below target before it)
+            report["teacher"]["failed_attempts"] = [dict(r) for r in self.failed_attempts]
         states = recorder.states() if recorder is not None else np.zeros((0, 0))
         if len(states):
             obs = torch.as_tensor(states)

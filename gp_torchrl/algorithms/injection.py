@@ -210,6 +210,15 @@ class InjectionLoop:
         population[worst(population)] = new
         self.injector.reset_to(fittest(population))
 
+    def final_report(self, best, recorder) -> dict:
+        """best.json's ``injection`` record when it is on (its rows are tabled apart:
+        :func:`~gp_torchrl.run.reporting.algo_label`)."""
+        report = super().final_report(best, recorder)
+        if self.injector is not None:
+            report["injection"] = {"every": self.injector.settings.every,
+                                   "learner_updates": self.injector.updates}
+        return report
+
     def checkpoint_state(self, out_dir, generation: int) -> dict | None:
         return None if self.injector is None else self.injector.state(out_dir, generation)
 

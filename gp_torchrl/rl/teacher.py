@@ -127,6 +127,8 @@ class _TrainedTeacher(_TeacherBase):
                                     null=True)
     final_episodes: int = key(100, "episodes of the kept teacher's recorded return", "int",
                               low=1)
+    attempts: int = key(1, "trainings, each from fresh seeds, until one reaches target_return "
+                        "(every attempt's frames count)", "int", low=1, high=4)
 
 
 @dataclass
@@ -618,23 +620,26 @@ class TeacherProgress:
 _OTHER_KIND = {
     ("ppo", False): "teacher=dqn, which solves sparse-reward tasks such as MountainCar-v0 "
                     "where PPO rarely does",
-    ("dqn", False): "teacher=ppo",
+    ("dqn", False): "teacher=ppo, where the reward is dense (CartPole-v1, LunarLander-v3)",
     ("ppo", True): "teacher=sac, stronger than PPO on Pendulum-v1 and MountainCarContinuous-v0",
     ("sac", True): "teacher=ppo",
 }
 
 
-def check_target(teacher: Teacher, target_return: float | None, where: str) -> None:
-    """A :class:`TeacherError` when the teacher's measured return is below ``target_return``."""
+def check_target(teacher: Teacher, target_return: float | None, where: str,
+                 attempts: int = 1) -> None:
+    """A :class:`TeacherError` when the teacher's measured return is below ``target_return``
+    (``attempts``: the trainings it was the last of)."""
     spec = teacher.spec
     if target_return is None:
         return
     if spec.return_mean is None or not spec.return_mean >= target_return:
+        tries = f" (the last of {attempts} attempts)" if attempts > 1 else ""
         raise TeacherError(
-            f"the {spec.kind} teacher in {where} scored {spec.return_mean} on "
+            f"the {spec.kind} teacher in {where}{tries} scored {spec.return_mean} on "
             f"{spec.final_episodes} fresh episodes, below teacher.target_return={target_return}: "
-            f"not distilled (train longer: teacher.max_frames; or "
-            f"{_OTHER_KIND[spec.kind, spec.box]}; or lower the target)")
+            f"not distilled (train longer: teacher.max_frames; or train again from other seeds: "
+            f"teacher.attempts; or {_OTHER_KIND[spec.kind, spec.box]}; or lower the target)")
 
 
 def teacher_seed(run_seed: int) -> int:

@@ -44,6 +44,7 @@ from torchrl.modules import (
 from torchrl.objectives import ClipPPOLoss, DQNLoss, HardUpdate, SACLoss, SoftUpdate
 from torchrl.objectives.value import GAE
 
+from gp_torchrl.rl.env_config import SEED_CALLS
 from gp_torchrl.rl.teacher import (
     Teacher,
     TeacherError,
@@ -59,6 +60,10 @@ from gp_torchrl.run.files import UnsafePath, atomic_write_bytes, read_bytes
 
 CHECKPOINT_VERSION = 1
 CHECKPOINT_JSON = "teacher-checkpoint.json"
+ATTEMPTS_JSON = "teacher-attempts.json"
+ATTEMPT_STRIDE = SEED_CALLS // 8  # attempt a's env seeds from seed + a * stride (the teacher's
+# share of a run seed's calls is SEED_CALLS / 2: 4 attempts at most)
+ATTEMPT_KEYS = ("seed", "return_mean", "frames", "episodes", "wall_s")
 
 
 def _orthogonal(mlp: nn.Module, last_gain: float) -> None:
@@ -494,9 +499,10 @@ def train(settings, env_id: str, max_episode_steps: int | None, n_inputs: int, n
           seed: int, *, progress=None, checkpoint_dir: str | Path | None = None,
           workers: int = 1) -> Teacher:
     """:func:`gp_torchrl.rl.teacher.train_teacher` (its docstring)."""
-    config = settings if isinstance(settings, dict) else OmegaConf.to_container(settings,
-                                                                              resolve=True)
-    values = teacher_settings(config)
+    config = dict(settings) if isinstance(settings, dict) else OmegaConf.to_container(
+        settings, resolve=True)
+    config.pop("attempts", None)  # (how many trainings: not a setting of this one; see
+    values = teacher_settings(config)  # train_to_target)
     if values.kind not in TRAINERS:
         raise TeacherError(f"teacher={values.kind} is not trained (dqn, ppo or sac are)")
     check_shards(values.envs, workers)
@@ -595,3 +601,69 @@ def train_teacher(settings: DictConfig, env_id: str, max_episode_steps: int | No
     to the same teacher as W = 1; the greedy measures stay in this process."""
     return train(settings, env_id, max_episode_steps, n_inputs, n_actions, seed,
                  progress=progress, checkpoint_dir=checkpoint_dir, workers=workers)
+
+
+# --- attempts: trainings from fresh seeds until one reaches the target ---------------------------
+def read_attempts(folder: str | Path | None) -> list[dict]:
+    """The records of the attempts below target that ``folder``'s ``teacher-attempts.json``
+    holds ([] without one): strict JSON, a list of objects of :data:`ATTEMPT_KEYS` (ints, and
+    finite numbers for the return and the time); anything else is a one-line
+    :class:`TeacherError`."""
+    path = None if folder is None else Path(folder) / ATTEMPTS_JSON
+    if path is None or not path.exists():
+        return []
+    try:
+        raw = json.loads(read_bytes(path, limit=1 << 16),
+                         parse_constant=lambda token: float("nan"))
+    except (OSError, UnsafePath, ValueError) as error:
+        raise TeacherError(f"{path}: not a teacher attempts record ({error})") from None
+    ok = isinstance(raw, list) and len(raw) < 4 and all(
+        isinstance(r, dict) and set(r) == set(ATTEMPT_KEYS)
+        and all(isinstance(r[k], int) and not isinstance(r[k], bool) and r[k] >= 0
+                for k in ("seed", "frames", "episodes"))
+        and all(isinstance(r[k], (int, float)) and not isinstance(r[k], bool)
+                and math.isfinite(r[k]) for k in ("return_mean", "wall_s")) for r in raw)
+    if not ok:
+        raise TeacherError(f"{path}: not a teacher attempts record (a list of at most 3 "
+                           f"{{{', '.join(ATTEMPT_KEYS)}}})")
+    return raw
+
+
+def train_to_target(settings: DictConfig, env_id: str, max_episode_steps: int | None,
+                    n_inputs: int, n_actions: int, seed: int, *, progress=None,
+                    checkpoint_dir: str | Path | None = None,
+                    workers: int = 1) -> tuple[Teacher, list[dict]]:
+    """:func:`train_teacher` up to ``settings.attempts`` times, until a teacher reaches
+    ``settings.target_return`` (or the last attempt ends). Attempt ``a`` trains from the env
+    seeds of ``seed + a * ATTEMPT_STRIDE`` (attempt 0: ``seed`` and torch's generator as it
+    stands, hence a teacher of one attempt is that of :func:`train_teacher`; later ones reseed
+    torch's generator from their seed). An attempt below target is dropped, its record (seed,
+    return, frames, episodes, wall time) kept in ``checkpoint_dir``'s ``teacher-attempts.json``
+    before the next starts, so that a killed run resumes in the attempt it was in, to the
+    same teacher. Returns the last teacher and the records of the attempts before it."""
+    attempts = int(settings.get("attempts", 1) or 1)
+    target = settings.get("target_return")
+    failed = read_attempts(checkpoint_dir)
+    if len(failed) >= attempts:
+        raise TeacherError(f"{Path(checkpoint_dir) / ATTEMPTS_JSON} records {len(failed)} "
+                           f"attempts, teacher.attempts={attempts}: use another run folder")
+    while True:
+        attempt_seed = seed + len(failed) * ATTEMPT_STRIDE
+        if failed:
+            torch.manual_seed(attempt_seed)
+        teacher = train_teacher(settings, env_id, max_episode_steps, n_inputs, n_actions,
+                                attempt_seed, progress, checkpoint_dir=checkpoint_dir,
+                                workers=workers)
+        spec = teacher.spec
+        if (len(failed) + 1 >= attempts or target is None
+                or (spec.return_mean is not None and spec.return_mean >= target)):
+            return teacher, failed
+        failed.append({"seed": attempt_seed, "return_mean": spec.return_mean,
+                       "frames": spec.frames, "episodes": spec.episodes, "wall_s": spec.wall_s})
+        logging.getLogger(__name__).warning(
+            "the %s teacher of attempt %d scored %.2f, below teacher.target_return=%s: training "
+            "again from other seeds", spec.kind, len(failed), spec.return_mean, target)
+        if checkpoint_dir is not None:
+            clear_checkpoint(checkpoint_dir)  # (killed here: attempt a again, the same teacher)
+            atomic_write_bytes(Path(checkpoint_dir) / ATTEMPTS_JSON,
+                               json.dumps(failed, indent=1, allow_nan=False).encode())

@@ -182,8 +182,8 @@ class Run:
     def totals(self) -> dict[str, float]:
         """The last stats.csv row with best.json's final search, validation and pruning added
         (their ``searched``, ``validated`` and ``pruned`` records' episodes, frames and wall_s:
-        spent after that row), and a distill run's teacher's wall_s (its frames are in
-        stats.csv already)."""
+        spent after that row), and a distill run's teacher's wall_s, its failed attempts'
+        included (their frames are in stats.csv already)."""
         totals = self.last
         for record in ("searched", "validated", "pruned"):
             after = (self.best or {}).get(record) or {}
@@ -191,8 +191,10 @@ class Run:
                 if key in totals and _finite(after.get(key)):
                     totals[key] += after[key]
         teacher = (self.best or {}).get("teacher") or {}
-        if "wall_s" in totals and _finite(teacher.get("wall_s")):
-            totals["wall_s"] += teacher["wall_s"]
+        failed = teacher.get("failed_attempts")  # (teacher.attempts: trainings below target)
+        for record in [teacher, *(failed if isinstance(failed, list) else [])]:
+            if "wall_s" in totals and isinstance(record, dict) and _finite(record.get("wall_s")):
+                totals["wall_s"] += record["wall_s"]
         return totals
 
 
@@ -303,6 +305,13 @@ def run_record(folder: str | Path) -> dict:
     return record
 
 
+def algo_label(algo: str, best: dict | None) -> str:
+    """The name a run's algorithm is tabled and plotted under: ``algo``, with ``+injection``
+    where its best.json records actor injection (``algo.injection.every > 0``)."""
+    return f"{algo}+injection" if isinstance(best, dict) and isinstance(
+        best.get("injection"), dict) else algo
+
+
 def load_run(folder: str | Path) -> Run:
     """Read a run folder. Env id/name, algo and seed come from ``.hydra/config.yaml``
     (:func:`run_record`: a malformed one is a one-line ValueError)."""
@@ -323,7 +332,7 @@ def load_run(folder: str | Path) -> Run:
         folder=folder,
         env_id=env_id,
         env_name=env_name,
-        algo=algo,
+        algo=algo_label(algo, best if isinstance(best, dict) else None),
         seed=int(seed) if isinstance(seed, int) else None,
         stats=read_stats(folder / "stats.csv"),
         pareto=[e for e in pareto if isinstance(e, dict)] if isinstance(pareto, list) else [],

@@ -15,3 +15,4 @@ eval_every: 625            # every 10k frames
 eval_episodes: 10
 stop_return: -100
 target_return: -110
+attempts: 2                # a teacher below target_return is trained again from other seeds
