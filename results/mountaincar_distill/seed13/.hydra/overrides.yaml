@@ -1,0 +1,4 @@
+- env=mountaincar
+- algo=distill
+- seed=13
+- progress=False
