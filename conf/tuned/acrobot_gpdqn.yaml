@@ -3,4 +3,4 @@
 # Not yet tuned on held-out seeds: a first setting.
 evolution:
   generations: 200
-  max_frames: 5000000
+  max_frames: 4800000    # (the generation that crosses it finishes, up to ~150k: under 5M a seed)

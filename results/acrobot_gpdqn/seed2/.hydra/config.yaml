@@ -15,7 +15,7 @@ evolution:
   lambda_: 20
   generations: 200
   max_episodes: null
-  max_frames: 5000000
+  max_frames: 4800000
   cxpb: 0.3
   mutpb: 0.6
   height_limit: 8
@@ -87,6 +87,13 @@ algo:
     eps_start: 1.0
     eps_end: 0.05
     eps_decay: 0.5
+  injection:
+    every: 0
+    updates: 200
+    capacity: 50000
+    warmup: 256
+    batch_size: 64
+    lr: 0.01
 target:
   mode: hard
   interval: 200
