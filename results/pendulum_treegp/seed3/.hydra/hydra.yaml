@@ -1,6 +1,6 @@
 hydra:
   run:
-    dir: outputs/${env_folder:${env.name},${env.id}}_${algo.name}_seed${seed}/${hydra.job.override_dirname}
+    dir: outputs/${env_folder:${env.name},${env.id}}_${algo.name}_seed${seed}/${inside:${hydra.job.override_dirname}}
   sweep:
     dir: results
     subdir: ${env.name}_${algo.name}/seed${seed}
@@ -97,6 +97,7 @@ hydra:
         class: logging.FileHandler
         formatter: simple
         filename: ${hydra.runtime.output_dir}/${hydra.job.name}.log
+        delay: true
     root:
       level: INFO
       handlers:
@@ -107,7 +108,7 @@ hydra:
   mode: MULTIRUN
   searchpath: []
   callbacks: {}
-  output_subdir: .hydra
+  output_subdir: null
   overrides:
     hydra:
     - hydra.sweep.dir=results
