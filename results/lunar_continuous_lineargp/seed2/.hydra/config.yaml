@@ -15,7 +15,7 @@ evolution:
   lambda_: 100
   generations: 200
   max_episodes: null
-  max_frames: 5000000
+  max_frames: 4900000
   cxpb: 0.0
   mutpb: 1.0
   height_limit: 8

@@ -124,8 +124,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: ''
-    id: '8'
-    num: 8
+    id: '3'
+    num: 3
     config_name: config
     env_set: {}
     env_copy: []

@@ -124,8 +124,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: ''
-    id: '9'
-    num: 9
+    id: '4'
+    num: 4
     config_name: config
     env_set: {}
     env_copy: []
