@@ -267,6 +267,28 @@ def test_a_short_distill_run_writes_every_output(reference):
 
 
 @pytest.mark.slow
+def test_a_run_folder_holding_its_saved_teacher_gives_the_trained_runs_outputs(reference,
+                                                                               tmp_path):
+    # a run killed after its teacher was saved, before any checkpoint: the teacher is loaded
+    # from the folder and the rest of the run is the uninterrupted one's (the student's
+    # streams do not depend on whether the teacher was trained or loaded)
+    folder = tmp_path / "run"
+    folder.mkdir()
+    for name in ("teacher.json", "teacher.pt"):
+        shutil.copy(reference / name, folder / name)
+    done = train(folder, TINY)
+    assert done.returncode == 0, done.stderr[-3000:]
+    for name in ("teacher.pt", "teacher.json", "pareto.json", "stats.csv"):
+        if name == "stats.csv":  # (its wall_s column aside)
+            strip = lambda p: [r.rsplit(",", 1)[0] for r in p.read_text().splitlines()]  # noqa: E731
+            assert strip(folder / name) == strip(reference / name)
+        else:
+            assert (folder / name).read_bytes() == (reference / name).read_bytes(), name
+    assert without_teacher_wall(folder / "best.json") == \
+        without_teacher_wall(reference / "best.json")
+
+
+@pytest.mark.slow
 def test_a_killed_distill_run_resumes_to_the_uninterrupted_outputs(reference, tmp_path):
     run_dir = tmp_path / "killed"
     proc = start_train(run_dir, TINY)
