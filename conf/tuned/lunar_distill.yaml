@@ -1,14 +1,14 @@
 # @package _global_
 # LunarLander distilled from a PPO teacher: sparse linear trees (a linear softmax policy fitted to
 # the teacher scores ~260), varied by adding, dropping and changing terms, every individual within
-# complexity 60; a frame budget that the teacher's frames count against (under 5M in all)
+# complexity 50; a frame budget that the teacher's frames count against (under 5M in all)
 evolution:
   mu: 40
   lambda_: 40
   generations: 300
   max_frames: 4600000
   height_limit: 5
-  complexity_limit: 60
+  complexity_limit: 50  # (60 before: seed 5 with its own 267.0 teacher gave 264.9 @ 34 at 50, 260.3 @ 40 at 60)
 algo:
   init: linear
   linear_terms: [0, 4]

@@ -19,7 +19,7 @@ evolution:
   cxpb: 0.3
   mutpb: 0.6
   height_limit: 5
-  complexity_limit: 60
+  complexity_limit: 50
   distinct_objectives: false
   init_min_depth: 1
   init_max_depth: 3
@@ -63,6 +63,7 @@ teacher:
   eval_episodes: 20
   stop_return: 270
   final_episodes: 100
+  attempts: 1
   minibatch: 64
   epochs: 4
   gae_lambda: 0.98
