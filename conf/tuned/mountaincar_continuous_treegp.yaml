@@ -4,7 +4,7 @@
 # 97.3, clip(6 v) 92, clip(100 v) 92; docs/continuous.md): the paired constant search tunes it,
 # which evolution's few noisy episodes do not. Chosen on seeds 5 and 6 (98.23 @ 10, 98.05 @ 3).
 evolution:
-  max_frames: 4200000    # (with the final steps' ~0.7M frames: under the issue's 5M a seed)
+  max_frames: 3900000    # (the generation that crosses it, ~240k, and the final steps' up to ~0.8M frames: under 5M a seed)
   complexity_limit: 10   # the issue's readable size
 algo:
   constant_search:       # each generation, the 5 fittest with constants: a paired (1+1) step

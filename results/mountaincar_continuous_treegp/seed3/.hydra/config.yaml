@@ -15,7 +15,7 @@ evolution:
   lambda_: 100
   generations: 200
   max_episodes: null
-  max_frames: 4200000
+  max_frames: 3900000
   cxpb: 0.1
   mutpb: 0.9
   height_limit: 17
