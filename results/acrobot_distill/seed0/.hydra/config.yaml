@@ -63,6 +63,7 @@ teacher:
   eval_episodes: 20
   stop_return: null
   final_episodes: 100
+  attempts: 1
   updates: 1
   batch_size: 128
   buffer_size: 50000

@@ -114,7 +114,6 @@ hydra:
     - hydra.sweep.dir=results
     - hydra.sweep.subdir=${env.name}_${algo.name}/seed${seed}
     - hydra/launcher=basic
-    - hydra.sweep.dir=results
     - hydra.mode=MULTIRUN
     task:
     - env=acrobot
