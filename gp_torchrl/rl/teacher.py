@@ -626,14 +626,18 @@ _OTHER_KIND = {
 }
 
 
+def below_target(spec: TeacherSpec, target_return: float | None) -> bool:
+    """Whether a teacher's measured return misses ``target_return`` (None: no target)."""
+    return target_return is not None and (spec.return_mean is None
+                                          or not spec.return_mean >= target_return)
+
+
 def check_target(teacher: Teacher, target_return: float | None, where: str,
                  attempts: int = 1) -> None:
     """A :class:`TeacherError` when the teacher's measured return is below ``target_return``
     (``attempts``: the trainings it was the last of)."""
     spec = teacher.spec
-    if target_return is None:
-        return
-    if spec.return_mean is None or not spec.return_mean >= target_return:
+    if below_target(spec, target_return):
         tries = f" (the last of {attempts} attempts)" if attempts > 1 else ""
         raise TeacherError(
             f"the {spec.kind} teacher in {where}{tries} scored {spec.return_mean} on "

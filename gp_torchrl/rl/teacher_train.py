@@ -50,6 +50,7 @@ from gp_torchrl.rl.teacher import (
     TeacherError,
     TeacherProgress,
     TeacherSpec,
+    below_target,
     env_spaces,
     make_mlp,
     make_network,
@@ -641,7 +642,7 @@ def train_to_target(settings: DictConfig, env_id: str, max_episode_steps: int | 
     return, frames, episodes, wall time) kept in ``checkpoint_dir``'s ``teacher-attempts.json``
     before the next starts, so that a killed run resumes in the attempt it was in, to the
     same teacher. Returns the last teacher and the records of the attempts before it."""
-    attempts = int(settings.get("attempts", 1) or 1)
+    attempts = int(settings.get("attempts", 1))
     target = settings.get("target_return")
     failed = read_attempts(checkpoint_dir)
     if len(failed) >= attempts:
@@ -655,8 +656,7 @@ def train_to_target(settings: DictConfig, env_id: str, max_episode_steps: int | 
                                 attempt_seed, progress, checkpoint_dir=checkpoint_dir,
                                 workers=workers)
         spec = teacher.spec
-        if (len(failed) + 1 >= attempts or target is None
-                or (spec.return_mean is not None and spec.return_mean >= target)):
+        if len(failed) + 1 >= attempts or not below_target(spec, target):
             return teacher, failed
         failed.append({"seed": attempt_seed, "return_mean": spec.return_mean,
                        "frames": spec.frames, "episodes": spec.episodes, "wall_s": spec.wall_s})
