@@ -21,6 +21,7 @@ from test_reliability import assert_kill_resumes
 from gp_torchrl.algorithms import ALGORITHMS
 from gp_torchrl.algorithms.algorithm import RunContext
 from gp_torchrl.algorithms.injection import fittest, worst
+from gp_torchrl.rl.spaces import EnvSpaces
 from gp_torchrl.run.config import ConfigError
 from gp_torchrl.run.experiment import run, validate
 from gp_torchrl.run.reporting import algo_label
@@ -33,7 +34,9 @@ BASE = [
     "env.max_episode_steps=40", "final_eval_episodes=3", "progress=false",
 ]
 TINY = {"gpdqn": [*BASE, "buffer=shared", "buffer.warmup=16"],
-        "pg": ["algo=pg", *BASE, "algo.pg.steps_per_batch=8"]}
+        "pg": ["algo=pg", *BASE, "algo.pg.steps_per_batch=8"],
+        # Box actions: the learner is a tree actor trained by TD3 (injection.BoxInjector)
+        "pg_box": ["algo=pg", "env=pendulum", *BASE, "algo.pg.steps_per_batch=8"]}
 INJECTION = ["algo.injection.every=2", "algo.injection.warmup=16", "algo.injection.updates=20"]
 
 # main's outputs of TINY (commit cf375c1, before algo.injection existed; f03ab9e's are the
@@ -52,6 +55,10 @@ MAIN_TINY = {
     },
 }
 ALGOS = list(TINY)
+# the known trees of the learner in test_an_injection_replaces_the_worst_survivor...
+KNOWN = {"gpdqn": ("add(x2, 0.5)", "mul(x3, -0.25)"), "pg": ("add(x2, 0.5)", "mul(x3, -0.25)"),
+         "pg_box": ("add(mul(x2, -0.25), 0.5)",)}
+SPACES = {"pg_box": EnvSpaces(3, "box", 1, (-2.0,), (2.0,))}
 
 
 def fingerprint(folder) -> dict:
@@ -63,7 +70,7 @@ def fingerprint(folder) -> dict:
     return prints
 
 
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", ["gpdqn", "pg"])
 def test_every_0_gives_mains_outputs_bit_for_bit_and_injection_changes_them(algo, tmp_path):
     run(compose_cfg([*TINY[algo], "algo.injection.every=0"]), tmp_path / "off")
     assert fingerprint(tmp_path / "off") == MAIN_TINY[algo]
@@ -84,7 +91,10 @@ def test_every_0_gives_mains_outputs_bit_for_bit_and_injection_changes_them(algo
 def test_an_injection_replaces_the_worst_survivor_and_keeps_the_population_size(algo):
     torch.manual_seed(0)
     cfg = compose_cfg([*TINY[algo], *INJECTION])
-    algorithm = ALGORITHMS[algo](cfg, RunContext(cfg, n_inputs=4, n_actions=2))
+    spaces = SPACES.get(algo)
+    n_inputs, n_actions = (4, 2) if spaces is None else (spaces.n_inputs, spaces.n_actions)
+    algorithm = ALGORITHMS[algo.split("_")[0]](
+        cfg, RunContext(cfg, n_inputs=n_inputs, n_actions=n_actions, spaces=spaces))
     population = algorithm.initial_population()
     injector = algorithm.injector
     assert to_string(injector.individual) == to_string(fittest(population))
@@ -93,19 +103,22 @@ def test_an_injection_replaces_the_worst_survivor_and_keeps_the_population_size(
     seen = {}
     select, injected = algorithm.select, injector.injected
     algorithm.select = lambda pool, k: seen.setdefault("survivors", list(select(pool, k)))
-    injector.injected = lambda: seen.setdefault("new", injected())
+    # (the survivors as they were before the injection: inject() replaces one in place)
+    injector.injected = lambda: (seen.setdefault("before", list(seen["survivors"])),
+                                 seen.setdefault("new", injected()))[1]
     # generation 1: no injection, the learner (here of known trees with constants) trains on
     # the grown replay
-    injector.reset_to(Individual(parse_tree(text, algorithm.pset) for text in
-                                 ("add(x2, 0.5)", "mul(x3, -0.25)")))
-    before = injector.learner.forest.constants.detach().clone()
-    assert before.tolist() == [[0.5, -0.25]]
+    injector.reset_to(Individual(parse_tree(text, algorithm.pset) for text in KNOWN[algo]))
+    before = injector.learner.forest.constants.detach().clone() if spaces is None else \
+        injector.forest.constants.detach().clone()
+    assert sorted(before.flatten().tolist()) == [-0.25, 0.5]
     population = algorithm.next_generation(population, 1)
     assert "new" not in seen and population == seen.pop("survivors")
     assert len(injector.replay.buffer) > stored and injector.updates == 20
-    assert not torch.equal(before, injector.learner.forest.constants.detach())
+    forest = injector.learner.forest if spaces is None else injector.forest
+    assert not torch.equal(before, forest.constants.detach())
     population = algorithm.next_generation(population, 2)
-    survivors, (new, diverged) = seen["survivors"], seen["new"]
+    survivors, (new, diverged) = seen["before"], seen["new"]
     assert len(population) == cfg.evolution.mu == len(survivors)
     out = worst(survivors)
     assert population[out] is new and not diverged
@@ -149,6 +162,13 @@ BAD_VALUES = {
     "algo.injection.updates=0": "algo.injection.updates",
     "algo.injection.lr=0": "algo.injection.lr",
     "algo.injection.warmup=100": "algo.injection.warmup (100) must be at most",
+    "algo.injection.critic_hidden=0": "algo.injection.critic_hidden",
+    "algo.injection.critic_lr=0": "algo.injection.critic_lr",
+    "algo.injection.tau=1.5": "algo.injection.tau",
+    "algo.injection.policy_delay=0": "algo.injection.policy_delay",
+    "algo.injection.policy_noise=-0.1": "algo.injection.policy_noise",
+    "algo.injection.noise_clip=-1": "algo.injection.noise_clip",
+    "algo.injection.grad_clip=0": "algo.injection.grad_clip",
 }
 
 
@@ -161,3 +181,29 @@ def test_bad_values_of_the_new_keys_are_refused_in_one_line(override):
         validate(compose_cfg(overrides))
     message = str(error.value)
     assert BAD_VALUES[override] in message and "\n" not in message, message
+
+
+def test_the_box_learner_stores_the_actions_clipped_and_keeps_its_critics_across_injections():
+    """pg on a Box env: the shared replay holds the population's actions as the env took
+    them (clipped to the bounds, where pg's Gaussian samples are not); an injection restarts
+    the actor from the fittest and keeps the critics (TD3's, trained on all the experience)."""
+    torch.manual_seed(0)
+    cfg = compose_cfg([*TINY["pg_box"], *INJECTION, "algo.pg.init_std=2"])
+    spaces = SPACES["pg_box"]
+    algorithm = ALGORITHMS["pg"](cfg, RunContext(cfg, n_inputs=3, n_actions=1, spaces=spaces))
+    population = algorithm.initial_population()
+    injector = algorithm.injector
+    stored = injector.replay.buffer[:]
+    actions = stored["action"]
+    assert actions.abs().max() == 2.0 and (actions.abs() == 2.0).any()  # clipped samples
+    assert actions.dtype == torch.float32 and actions.shape[-1] == 1
+    population = algorithm.next_generation(population, 1)  # trains the critics and the actor
+    assert injector.learner_updates == 20
+    critics = lambda: {k: v.clone() for k, v in injector.loss.state_dict().items()  # noqa: E731
+                       if "qvalue" in k}
+    seen, reset_to = {}, injector.reset_to
+    injector.reset_to = lambda ind: (seen.setdefault("before", critics()), reset_to(ind))
+    population = algorithm.next_generation(population, 2)  # an injection, then the reset
+    assert seen["before"] and to_string(injector.individual) == to_string(fittest(population))
+    assert differences(seen["before"], critics()) == []
+    assert len(population) == cfg.evolution.mu

@@ -251,7 +251,6 @@ BAD_VALUES = {
     "algo.pg.steps_per_batch=0": "algo.pg.steps_per_batch",
     "algo.pg.critic_hidden=-1": "algo.pg.critic_hidden",
     "algo.pg.init_std=0": "algo.pg.init_std",
-    "env.id=MountainCarContinuous-v0 algo.injection.every=2": "needs discrete actions",
 }
 
 

@@ -102,7 +102,7 @@ def dqn_settings(cfg: DictConfig) -> tuple[DQNSettings, ReplaySettings, TargetSe
     )
 
 
-_TRANSITION_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
+TRANSITION_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
                     ("next", "done"), ("next", "terminated"))
 
 
@@ -163,7 +163,7 @@ class Replay:
     def add(self, batch: TensorDictBase, counted: torch.Tensor) -> None:
         """``batch``: ``[K, N, T]`` transitions (T env steps, time last, as a collector batch)
         or one step ``[K, N]``; ``counted``: bool of the same shape."""
-        batch = batch.select(*_TRANSITION_KEYS)
+        batch = batch.select(*TRANSITION_KEYS)
         if batch.batch_dims == 3 and batch.shape[-1] == 1:  # (indexing beats a reshape)
             batch, counted = batch[..., 0], counted[..., 0]
         if batch.batch_dims == 2:
@@ -595,9 +595,11 @@ class _BoundLanes:
     def start(self, vec) -> np.ndarray:
         obs = _reset(vec, self.accounts.active.reshape(-1))
         # the collector's setup runs the policy once on the first observations (a probe of its
-        # outputs), drawing one exploration pair: drawn here too, for its stream
-        torch.rand(self.k, self.n), torch.randint(0, int(vec.single_action_space.n),
-                                                  (self.k, self.n))
+        # outputs), drawing one exploration pair: drawn here too, for its stream (GP-DQN's
+        # epsilon-greedy; a Box action space, only pg's, has no such pair)
+        space = vec.single_action_space
+        if hasattr(space, "n"):
+            torch.rand(self.k, self.n), torch.randint(0, int(space.n), (self.k, self.n))
         return obs
 
     def gather(self, obs: np.ndarray) -> np.ndarray:

@@ -364,20 +364,14 @@ class PG(InjectionLoop, TreeLoop):
         super().__init__(cfg, ctx)
         self.pg = from_node(PGSettings, cfg.algo.pg)
         # the injected learner is a Q-tree (its argmax the policy) trained by DQN on pg's
-        # transitions: GP-DQN's DQN defaults at pg's gamma, a hard target every 200 updates
+        # transitions: GP-DQN's DQN defaults at pg's gamma, a hard target every 200 updates;
+        # Box actions: a tree actor trained by TD3 at pg's gamma (injection.BoxInjector)
         self.setup_injection(cfg, DQNSettings(gamma=self.pg.gamma), TargetSettings())
 
     @classmethod
     def check_run(cls, values: dict) -> None:
         if values["device"] != "cpu":
             raise ConfigError("algo=pg steps its lanes on the CPU (device=cpu)")
-
-    @classmethod
-    def check_spaces(cls, cfg: DictConfig, spaces) -> None:
-        if spaces.continuous and (cfg.algo.get("injection") or {}).get("every"):
-            raise ConfigError("algo.injection.every: actor injection trains a Q-tree learner "
-                              "(DQN), which needs discrete actions; a Box env runs algo=pg "
-                              "without it (algo.injection.every=0)")
 
     def _train_and_assess(self, individuals: list) -> None:
         # greedy: the argmax of the logits (make_policy_actor, as GP-DQN's of its Q-values), or
