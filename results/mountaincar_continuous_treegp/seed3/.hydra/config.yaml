@@ -15,7 +15,7 @@ evolution:
   lambda_: 100
   generations: 200
   max_episodes: null
-  max_frames: 3900000
+  max_frames: 2600000
   cxpb: 0.1
   mutpb: 0.9
   height_limit: 17
@@ -35,7 +35,7 @@ final_validation:
 final_search:
   top: 3
   steps: 10
-  episodes: 20
+  episodes: 60
   mutants: 1
   rate: 0.7
   log_sigma: 0.5
@@ -48,7 +48,12 @@ final_search:
   insert_grid: 0
 algo:
   name: treegp
-  primitives: small
+  primitives:
+  - add
+  - sub
+  - mul
+  - div
+  - dif
   constant_range:
   - -20.0
   - 20.0
