@@ -12,6 +12,8 @@ formulas printed.
 
     python scripts/example_dqn_cartpole.py                  # 200k frames, the linear trees
     python scripts/example_dqn_cartpole.py --network mlp    # the recipe's MLP [120, 84]
+    python scripts/example_dqn_cartpole.py --lr 1e-2 --buffer-size 100000 \
+        --hard-update-freq 500 --anneal-lr                  # the tree's best probe (torchrl.md)
 """
 
 from __future__ import annotations
@@ -48,8 +50,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     add("--buffer-size", type=int, default=10_000, help="replay capacity")
     add("--batch-size", type=int, default=128, help="replay sample size")
     add("--lr", type=float, default=2.5e-4, help="Adam's learning rate")
+    add("--anneal-lr", action="store_true",
+        help="the learning rate falls linearly to 0 over the training frames (as ppo's recipes)")
     add("--max-grad-norm", type=float, default=10.0, help="gradient clipping")
     add("--gamma", type=float, default=0.99, help="discount")
+    add("--double-dqn", action="store_true", help="DQNLoss(double_dqn=True)")
     add("--hard-update-freq", type=int, default=50, help="updates between target copies")
     add("--test-every", type=int, default=20_000, help="frames between greedy tests")
     add("--test-episodes", type=int, default=5, help="greedy episodes per test")
@@ -91,7 +96,8 @@ def main(argv=None) -> dict:
                           init_random_frames=args.init_random_frames)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(args.buffer_size),
                                     batch_size=args.batch_size)
-    loss_module = DQNLoss(value_network=model, loss_function="l2", delay_value=True)
+    loss_module = DQNLoss(value_network=model, loss_function="l2", delay_value=True,
+                          double_dqn=args.double_dqn)
     loss_module.make_value_estimator(gamma=args.gamma)
     target = HardUpdate(loss_module, value_network_update_interval=args.hard_update_freq)
     optimizer = torch.optim.Adam(loss_module.parameters(), lr=args.lr)
@@ -114,6 +120,9 @@ def main(argv=None) -> dict:
         greedy.step(data.numel())
         if frames < args.init_random_frames:
             continue
+        if args.anneal_lr:
+            for group in optimizer.param_groups:
+                group["lr"] = args.lr * max(0.0, 1.0 - frames / args.frames)
         for _ in range(args.updates):
             loss = update(buffer.sample())
         if frames >= next_test or frames >= args.frames:

@@ -428,10 +428,12 @@ def test_example_ppo_script_runs_short_and_trains_the_trees():
     assert result["formulas"] != formula_strings_of(initial)
 
 
-def test_example_dqn_cartpole_script_runs_short_and_trains_the_trees():
+@pytest.mark.parametrize("options", [[], ["--anneal-lr", "--double-dqn"]])
+def test_example_dqn_cartpole_script_runs_short_and_trains_the_trees(options):
     result = _script_main("example_dqn_cartpole.py")(
         ["--frames", "600", "--frames-per-batch", "100", "--init-random-frames", "200",
-         "--updates", "2", "--batch-size", "32", "--test-every", "600", "--test-episodes", "1"])
+         "--updates", "2", "--batch-size", "32", "--test-every", "600", "--test-episodes", "1",
+         *options])
     assert [frames for frames, _ in result["tests"]] == [600]
     initial = linear_forest(_env(), degree=2, seed=0)
     network = result["network"]
