@@ -1,0 +1,5 @@
+- env=mountaincar
+- algo=gpdqn
+- seed=2
+- progress=False
+- algo.injection.every=2

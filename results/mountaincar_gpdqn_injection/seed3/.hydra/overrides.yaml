@@ -1,0 +1,5 @@
+- env=mountaincar
+- algo=gpdqn
+- seed=3
+- progress=False
+- algo.injection.every=2
