@@ -1,0 +1,5 @@
+- env=lunar
+- algo=gpdqn
+- seed=0
+- progress=False
+- algo.injection.every=2
