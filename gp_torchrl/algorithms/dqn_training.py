@@ -595,11 +595,9 @@ class _BoundLanes:
     def start(self, vec) -> np.ndarray:
         obs = _reset(vec, self.accounts.active.reshape(-1))
         # the collector's setup runs the policy once on the first observations (a probe of its
-        # outputs), drawing one exploration pair: drawn here too, for its stream (GP-DQN's
-        # epsilon-greedy; a Box action space, only pg's, has no such pair)
-        space = vec.single_action_space
-        if hasattr(space, "n"):
-            torch.rand(self.k, self.n), torch.randint(0, int(space.n), (self.k, self.n))
+        # outputs), drawing one exploration pair: drawn here too, for its stream (a Box: none)
+        if (actions := getattr(vec.single_action_space, "n", None)) is not None:
+            torch.rand(self.k, self.n), torch.randint(0, int(actions), (self.k, self.n))
         return obs
 
     def gather(self, obs: np.ndarray) -> np.ndarray:
