@@ -1,0 +1,4 @@
+- env=mountaincar
+- algo=pg
+- seed=0
+- progress=False

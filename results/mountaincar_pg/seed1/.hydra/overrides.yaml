@@ -1,0 +1,4 @@
+- env=mountaincar
+- algo=pg
+- seed=1
+- progress=False

@@ -1,0 +1,4 @@
+- env=mountaincar
+- algo=pg
+- seed=3
+- progress=False
