@@ -109,14 +109,12 @@ def test_an_injection_replaces_the_worst_survivor_and_keeps_the_population_size(
     # generation 1: no injection, the learner (here of known trees with constants) trains on
     # the grown replay
     injector.reset_to(Individual(parse_tree(text, algorithm.pset) for text in KNOWN[algo]))
-    before = injector.learner.forest.constants.detach().clone() if spaces is None else \
-        injector.forest.constants.detach().clone()
+    before = injector.forest.constants.detach().clone()
     assert sorted(before.flatten().tolist()) == [-0.25, 0.5]
     population = algorithm.next_generation(population, 1)
     assert "new" not in seen and population == seen.pop("survivors")
     assert len(injector.replay.buffer) > stored and injector.updates == 20
-    forest = injector.learner.forest if spaces is None else injector.forest
-    assert not torch.equal(before, forest.constants.detach())
+    assert not torch.equal(before, injector.forest.constants.detach())
     population = algorithm.next_generation(population, 2)
     survivors, (new, diverged) = seen["before"], seen["new"]
     assert len(population) == cfg.evolution.mu == len(survivors)

@@ -93,6 +93,12 @@ def worst(population: list) -> int:
                                                       -population[i].fitness.values[1]))
 
 
+def shared_replay(settings: InjectionSettings) -> Replay:
+    """The learner's replay of every individual's counted transitions."""
+    return Replay(ReplaySettings(mode="shared", capacity=settings.capacity,
+                                 warmup=settings.warmup), 1, 1, settings.batch_size)
+
+
 class Injector:
     """The learner, its shared replay and the injections (:class:`InjectionSettings`)."""
 
@@ -103,10 +109,9 @@ class Injector:
         self.settings, self.pset, self.device = settings, pset, device
         self.dqn = dataclasses.replace(dqn, lr=settings.lr, batch_size=settings.batch_size)
         self.target = target
-        self.replay = Replay(ReplaySettings(mode="shared", capacity=settings.capacity,
-                                             warmup=settings.warmup), 1, 1, settings.batch_size)
+        self.replay = shared_replay(settings)
         self.learner: DQNLearner | None = None
-        self.individual = None
+        self.individual = self.forest = None  # (forest: the learner's)
         self.updates = 0
 
     def due(self, generation: int) -> bool:
@@ -125,6 +130,7 @@ class Injector:
         self.learner = DQNLearner([self.individual], self.pset, 1, 1, dqn=self.dqn,
                                   replay=ReplaySettings(), target=self.target, device=self.device)
         self.learner.buffer = self.replay
+        self.forest = self.learner.forest
 
     def train(self) -> None:
         """``updates`` DQN updates of the learner on the shared replay (once it is warm)."""
@@ -208,8 +214,7 @@ class BoxInjector(Injector):
         low, high = bounds
         self.spec = Bounded(torch.tensor(low), torch.tensor(high), shape=(len(low),))
         self.clip = ClipAction(low, high)
-        self.replay = Replay(ReplaySettings(mode="shared", capacity=settings.capacity,
-                                             warmup=settings.warmup), 1, 1, settings.batch_size)
+        self.replay = shared_replay(settings)
         with torch.random.fork_rng():  # (the run's random state is not drawn from)
             torch.manual_seed(0)
             self.qvalue = ValueOperator(
@@ -273,15 +278,12 @@ class BoxInjector(Injector):
                 torch.nn.utils.clip_grad_norm_([constants], settings.grad_clip)
                 self.actor_optimizer.step()
             self.target.step()
-            if not torch.isfinite(constants).all():
-                self.diverged = True
-                break
+        self.diverged = not bool(torch.isfinite(constants).all())
         self.updates += settings.updates
 
     def injected(self):
-        diverged = self.diverged or not bool(torch.isfinite(self.forest.constants).all())
         self.forest.write_back()
-        return Individual(copy.deepcopy(tree) for tree in self.individual), diverged
+        return Individual(copy.deepcopy(tree) for tree in self.individual), self.diverged
 
     def payload(self) -> dict:
         return {
