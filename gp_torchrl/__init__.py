@@ -7,7 +7,9 @@ differentiable torch module, the :class:`Forest`, whose numeric constants are tr
 from gp_torchrl.linear import Program, ProgramBatch, program_from_dict, program_to_dict
 from gp_torchrl.rl.actors import (
     ArgmaxAction,
+    BestTest,
     ClipAction,
+    greedy_returns,
     make_deterministic_actor,
     make_logits_module,
     make_policy_actor,
@@ -45,6 +47,7 @@ __all__ = [
     "PRIMITIVE_SETS",
     "ArgmaxAction",
     "Assessment",
+    "BestTest",
     "ClipAction",
     "EnvSpaces",
     "EpisodeTracker",
@@ -56,6 +59,7 @@ __all__ = [
     "assess",
     "complexity",
     "formula_strings",
+    "greedy_returns",
     "individual_from_dict",
     "individual_major",
     "individual_to_dict",

@@ -27,11 +27,11 @@ import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import ExplorationType, GymEnv, RewardSum, TransformedEnv, set_exploration_type
+from torchrl.envs import GymEnv, RewardSum, TransformedEnv
 from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 
-from gp_torchrl import formula_strings, linear_forest
+from gp_torchrl import BestTest, formula_strings, greedy_returns, linear_forest
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -58,6 +58,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     add("--hard-update-freq", type=int, default=50, help="updates between target copies")
     add("--test-every", type=int, default=20_000, help="frames between greedy tests")
     add("--test-episodes", type=int, default=5, help="greedy episodes per test")
+    add("--keep-best", action="store_true",
+        help="at the end, restore the constants of the best greedy test (a best checkpoint)")
+    add("--final-episodes", type=int, default=0,
+        help="then greedy episodes on a fresh env (seeded apart from the tests'): the final score")
     return parser.parse_args(argv)
 
 
@@ -65,16 +69,6 @@ def make_env(seed: int):
     env = TransformedEnv(GymEnv("CartPole-v1"), RewardSum())
     env.set_seed(seed)
     return env
-
-
-def greedy_returns(actor, env, episodes: int) -> list[float]:
-    """Returns of ``episodes`` greedy episodes on ``env``, one after another."""
-    returns = []
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        for _ in range(episodes):
-            rollout = env.rollout(100_000, actor, break_when_any_done=True)
-            returns.append(float(rollout["next", "episode_reward"][-1]))
-    return returns
 
 
 def main(argv=None) -> dict:
@@ -113,6 +107,7 @@ def main(argv=None) -> dict:
         return loss.detach()
 
     frames, next_test, tests, start = 0, args.test_every, [], time.time()
+    best = BestTest(network)  # --keep-best: the constants of the best greedy test
     for data in collector:
         data = data.reshape(-1)
         frames += data.numel()
@@ -129,11 +124,20 @@ def main(argv=None) -> dict:
             next_test += args.test_every
             returns = greedy_returns(model, test_env, args.test_episodes)
             tests.append((frames, float(np.mean(returns))))
+            best.offer(tests[-1][1])
             print(f"frames {frames:8d}  train/loss {loss.item():9.4f}  "
                   f"train/epsilon {greedy.eps.item():5.3f}  eval/greedy_return "
                   f"{tests[-1][1]:7.1f}  time/s {time.time() - start:6.0f}", flush=True)
     collector.shutdown()
     test_env.close()
+    if args.keep_best and best.restore():
+        print(f"kept the constants of the best greedy test ({best.score:.1f})", flush=True)
+    final = None
+    if args.final_episodes > 0:  # on an env seeded apart from training's and the tests'
+        final_env = make_env(args.seed + 20_000)
+        final = float(np.mean(greedy_returns(model, final_env, args.final_episodes)))
+        final_env.close()
+        print(f"final/greedy_return {final:7.1f} over {args.final_episodes} fresh episodes")
 
     formulas = None
     if args.network == "tree":
@@ -141,7 +145,7 @@ def main(argv=None) -> dict:
         formulas = formula_strings(network.individuals[0])
         for a, formula in enumerate(formulas):
             print(f"Q(action {a}) = {formula}")
-    return {"tests": tests, "formulas": formulas, "network": network}
+    return {"tests": tests, "formulas": formulas, "network": network, "final": final, "best": best}
 
 
 if __name__ == "__main__":

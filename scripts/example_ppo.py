@@ -26,18 +26,22 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.envs import (
-    ExplorationType,
     GymEnv,
     GymWrapper,
     RewardSum,
     TransformedEnv,
-    set_exploration_type,
 )
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from gp_torchrl import formula_strings, linear_forest, make_probabilistic_actor
+from gp_torchrl import (
+    BestTest,
+    formula_strings,
+    greedy_returns,
+    linear_forest,
+    make_probabilistic_actor,
+)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -60,6 +64,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     add("--max-grad-norm", type=float, default=0.5, help="gradient clipping")
     add("--test-every", type=int, default=50_000, help="frames between greedy tests")
     add("--test-episodes", type=int, default=10, help="greedy episodes per test")
+    add("--keep-best", action="store_true",
+        help="at the end, restore the constants of the best greedy test (a best checkpoint)")
+    add("--final-episodes", type=int, default=0,
+        help="then greedy episodes on a fresh env (seeded apart from the tests'): the final score")
     return parser.parse_args(argv)
 
 
@@ -74,16 +82,6 @@ def make_env(env_id: str, num_envs: int, seed: int):
     env = TransformedEnv(base, RewardSum())
     env.set_seed(seed)
     return env
-
-
-def greedy_returns(actor, env, episodes: int) -> list[float]:
-    """Returns of ``episodes`` greedy (mode) episodes on ``env``, one after another."""
-    returns = []
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        for _ in range(episodes):
-            rollout = env.rollout(100_000, actor, break_when_any_done=True)
-            returns.append(float(rollout["next", "episode_reward"][-1]))
-    return returns
 
 
 def main(argv=None) -> dict:
@@ -128,6 +126,7 @@ def main(argv=None) -> dict:
         return loss.detach()
 
     frames, next_test, tests, start = 0, args.test_every, [], time.time()
+    best = BestTest(forest)  # --keep-best: the constants of the best greedy test
     for data in collector:
         frames += data.numel()
         done = data["next", "done"].squeeze(-1)
@@ -146,16 +145,25 @@ def main(argv=None) -> dict:
             next_test += args.test_every
             returns = greedy_returns(actor, test_env, args.test_episodes)
             tests.append((frames, float(np.mean(returns))))
+            best.offer(tests[-1][1])
             line += f"  eval/greedy_return {tests[-1][1]:7.1f}"
         print(line, flush=True)
     collector.shutdown()
     test_env.close()
+    if args.keep_best and best.restore():
+        print(f"kept the constants of the best greedy test ({best.score:.1f})", flush=True)
+    final = None
+    if args.final_episodes > 0:  # on an env seeded apart from training's and the tests'
+        final_env = make_env(args.env, 1, args.seed + 20_000)
+        final = float(np.mean(greedy_returns(actor, final_env, args.final_episodes)))
+        final_env.close()
+        print(f"final/greedy_return {final:7.1f} over {args.final_episodes} fresh episodes")
 
     forest.write_back()  # the trained constants into the trees: their formulas now show them
     formulas = formula_strings(forest.individuals[0])
     for a, formula in enumerate(formulas):
         print(f"logit {a} = {formula}")
-    return {"tests": tests, "formulas": formulas, "forest": forest}
+    return {"tests": tests, "formulas": formulas, "forest": forest, "final": final, "best": best}
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from torchrl.modules import MLP, EGreedyModule, QValueActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss, DQNLoss, HardUpdate
 from torchrl.objectives.value import GAE
 
-from gp_torchrl import Forest, make_pset, parse_tree
+from gp_torchrl import BestTest, Forest, make_pset, parse_tree
 from gp_torchrl.rl.actors import make_policy_actor, make_probabilistic_actor, make_q_actor
 from gp_torchrl.trees.population import (
     individual_major,
@@ -426,6 +426,38 @@ def test_example_ppo_script_runs_short_and_trains_the_trees():
     assert not torch.equal(forest.constants, initial.constants)  # PPO moved the constants
     assert result["formulas"] == formula_strings_of(forest)  # written back
     assert result["formulas"] != formula_strings_of(initial)
+
+
+def test_best_test_keeps_the_constants_of_the_best_score_only():
+    forest = linear_forest(_env(), seed=0)
+    best = BestTest(forest)
+    assert not best.restore()  # nothing offered yet: nothing to restore
+    first = forest.constants.detach().clone()
+    assert best.offer(10.0)
+    with torch.no_grad():
+        forest.constants.add_(1.0)
+    second = forest.constants.detach().clone()
+    assert not best.offer(10.0) and not best.offer(3.0)  # not better: the first stays
+    assert best.restore() and torch.equal(forest.constants, first) and best.score == 10.0
+    with torch.no_grad():
+        forest.constants.copy_(second)
+    assert best.offer(11.0)
+    with torch.no_grad():
+        forest.constants.zero_()
+    assert best.restore() and torch.equal(forest.constants, second)
+
+
+def test_example_ppo_keep_best_restores_the_best_test_and_scores_fresh_episodes():
+    args = ["--frames", "768", "--frames-per-batch", "256", "--num-envs", "2", "--mini-batch",
+            "128", "--epochs", "2", "--test-every", "256", "--test-episodes", "1"]
+    plain = _script_main("example_ppo.py")(args)
+    assert plain["final"] is None
+    kept = _script_main("example_ppo.py")([*args, "--keep-best", "--final-episodes", "2"])
+    assert kept["tests"] == plain["tests"]  # the same training: keeping changes nothing before
+    assert kept["best"].score == max(score for _, score in kept["tests"])
+    kept_constants = kept["forest"].constants.detach()
+    assert torch.equal(kept_constants, kept["best"].state["constants"])  # restored at the end
+    assert kept["final"] >= 8  # CartPole episodes last at least 8 steps
 
 
 @pytest.mark.parametrize("options", [[], ["--anneal-lr", "--double-dqn"]])

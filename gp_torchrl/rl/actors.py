@@ -10,6 +10,8 @@
   (:class:`ClipAction`).
 * :func:`make_deterministic_actor`: the clipped outputs as a deterministic actor for a
   ``Bounded`` action spec (the actor of torchrl's TD3/DDPG scripts).
+* :func:`greedy_returns` (greedy test episodes of any TorchRL policy) and :class:`BestTest`
+  (the constants of the best test kept in memory): for training scripts.
 * :func:`make_logits_module` / :func:`make_probabilistic_actor`: tree outputs as the logits of a
   categorical policy, for ``ProbabilisticActor`` and PPO/A2C losses; for a ``Bounded`` action
   spec, the outputs as the mean of a Gaussian with a learned state-independent scale
@@ -23,6 +25,7 @@ population Forest of K individuals reads ``[K, *batch, n]`` (individual k acts o
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 
@@ -37,12 +40,14 @@ from gp_torchrl.trees.forest import Forest
 
 __all__ = [
     "ArgmaxAction",
+    "BestTest",
     "ClipAction",
     "GaussianHead",
     "IndividualInputs",
     "OneHotAction",
     "action_count",
     "action_encoding",
+    "greedy_returns",
     "is_box_spec",
     "leaf_action_spec",
     "make_deterministic_actor",
@@ -486,3 +491,38 @@ def make_probabilistic_actor(
         make_logits_module(forest, in_keys=in_keys), in_keys=["logits"], out_keys=[action_key],
         spec=action_spec, distribution_class=distribution, return_log_prob=return_log_prob,
     )
+
+
+def greedy_returns(policy, env, episodes: int) -> list[float]:
+    """Returns of ``episodes`` greedy episodes of a TorchRL ``policy`` on ``env`` (one after
+    another, ``ExplorationType.DETERMINISTIC``: a probabilistic actor takes its mode, an
+    ``EGreedyModule`` is skipped). ``env`` needs a ``RewardSum`` transform."""
+    from torchrl.envs import ExplorationType, set_exploration_type
+
+    returns = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        for _ in range(episodes):
+            rollout = env.rollout(100_000, policy, break_when_any_done=True)
+            returns.append(float(rollout["next", "episode_reward"][-1]))
+    return returns
+
+
+class BestTest:
+    """A best checkpoint in memory: :meth:`offer` a greedy test's score, and the module's
+    ``state_dict`` is copied when it beats every earlier one; :meth:`restore` loads it back."""
+
+    def __init__(self, module: nn.Module):
+        self.module, self.score, self.state = module, -math.inf, None
+
+    def offer(self, score: float) -> bool:
+        if score <= self.score:
+            return False
+        self.score = score
+        self.state = copy.deepcopy(self.module.state_dict())
+        return True
+
+    def restore(self) -> bool:
+        if self.state is None:
+            return False
+        self.module.load_state_dict(self.state)
+        return True
