@@ -15,7 +15,7 @@ evolution:
   lambda_: 20
   generations: 40
   max_episodes: null
-  max_frames: null
+  max_frames: 1900000
   cxpb: 0.3
   mutpb: 0.6
   height_limit: 8
@@ -27,8 +27,8 @@ final_prune:
   episodes: 0
   max_steps: 20
 final_validation:
-  candidates: 0
-  episodes: 100
+  candidates: 5
+  episodes: 50
   pool: fittest
   tolerance: 0.0
   min_return: null
@@ -94,6 +94,13 @@ algo:
     warmup: 256
     batch_size: 64
     lr: 0.01
+    critic_hidden: 256
+    critic_lr: 0.0003
+    tau: 0.005
+    policy_delay: 2
+    policy_noise: 0.2
+    noise_clip: 0.5
+    grad_clip: 10.0
 buffer:
   mode: none
   capacity: 20000

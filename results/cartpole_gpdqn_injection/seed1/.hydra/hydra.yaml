@@ -121,10 +121,13 @@ hydra:
     - seed=1
     - progress=False
     - algo.injection.every=2
+    - evolution.max_frames=1900000
+    - final_validation.candidates=5
+    - final_validation.episodes=50
   job:
     name: train
     chdir: false
-    override_dirname: algo.injection.every=2
+    override_dirname: algo.injection.every=2,evolution.max_frames=1900000,final_validation.candidates=5,final_validation.episodes=50
     id: '1'
     num: 1
     config_name: config

@@ -3,3 +3,6 @@
 - seed=4
 - progress=False
 - algo.injection.every=2
+- evolution.max_frames=1900000
+- final_validation.candidates=5
+- final_validation.episodes=50

@@ -13,9 +13,9 @@ env:
 evolution:
   mu: 20
   lambda_: 20
-  generations: 20
+  generations: 40
   max_episodes: null
-  max_frames: null
+  max_frames: 1900000
   cxpb: 0.3
   mutpb: 0.6
   height_limit: 8
@@ -27,8 +27,8 @@ final_prune:
   episodes: 0
   max_steps: 20
 final_validation:
-  candidates: 0
-  episodes: 100
+  candidates: 5
+  episodes: 50
   pool: fittest
   tolerance: 0.0
   min_return: null
@@ -69,7 +69,7 @@ algo:
     max_complexity: null
     insert_grid: 0
   train_episodes: 20
-  eval_episodes: 10
+  eval_episodes: 20
   lanes_per_individual: 10
   lane_pool: 160
   train_survivors: false
@@ -90,3 +90,18 @@ algo:
     critic_hidden: 32
     grad_clip: 10.0
     normalize_advantage: true
+    init_std: 0.5
+  injection:
+    every: 0
+    updates: 200
+    capacity: 50000
+    warmup: 256
+    batch_size: 64
+    lr: 0.01
+    critic_hidden: 256
+    critic_lr: 0.0003
+    tau: 0.005
+    policy_delay: 2
+    policy_noise: 0.2
+    noise_clip: 0.5
+    grad_clip: 10.0
