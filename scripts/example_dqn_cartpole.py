@@ -31,7 +31,7 @@ from torchrl.envs import GymEnv, RewardSum, TransformedEnv
 from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 
-from gp_torchrl import BestTest, formula_strings, greedy_returns, linear_forest
+from gp_torchrl import BestTest, episode_returns, formula_strings, linear_forest
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -122,7 +122,7 @@ def main(argv=None) -> dict:
             loss = update(buffer.sample())
         if frames >= next_test or frames >= args.frames:
             next_test += args.test_every
-            returns = greedy_returns(model, test_env, args.test_episodes)
+            returns = episode_returns(model, test_env, args.test_episodes)
             tests.append((frames, float(np.mean(returns))))
             best.offer(tests[-1][1])
             print(f"frames {frames:8d}  train/loss {loss.item():9.4f}  "
@@ -135,7 +135,7 @@ def main(argv=None) -> dict:
     final = None
     if args.final_episodes > 0:  # on an env seeded apart from training's and the tests'
         final_env = make_env(args.seed + 20_000)
-        final = float(np.mean(greedy_returns(model, final_env, args.final_episodes)))
+        final = float(np.mean(episode_returns(model, final_env, args.final_episodes)))
         final_env.close()
         print(f"final/greedy_return {final:7.1f} over {args.final_episodes} fresh episodes")
 

@@ -37,8 +37,8 @@ from torchrl.objectives.value import GAE
 
 from gp_torchrl import (
     BestTest,
+    episode_returns,
     formula_strings,
-    greedy_returns,
     linear_forest,
     make_probabilistic_actor,
 )
@@ -68,6 +68,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="at the end, restore the constants of the best greedy test (a best checkpoint)")
     add("--final-episodes", type=int, default=0,
         help="then greedy episodes on a fresh env (seeded apart from the tests'): the final score")
+    add("--final-sampled", action="store_true",
+        help="also score the sampled policy (its actions drawn, as in training) on as many")
     return parser.parse_args(argv)
 
 
@@ -143,7 +145,7 @@ def main(argv=None) -> dict:
                 f"time/s {time.time() - start:6.0f}")
         if frames >= next_test or frames >= args.frames:
             next_test += args.test_every
-            returns = greedy_returns(actor, test_env, args.test_episodes)
+            returns = episode_returns(actor, test_env, args.test_episodes)
             tests.append((frames, float(np.mean(returns))))
             best.offer(tests[-1][1])
             line += f"  eval/greedy_return {tests[-1][1]:7.1f}"
@@ -152,18 +154,23 @@ def main(argv=None) -> dict:
     test_env.close()
     if args.keep_best and best.restore():
         print(f"kept the constants of the best greedy test ({best.score:.1f})", flush=True)
-    final = None
+    final = sampled = None
     if args.final_episodes > 0:  # on an env seeded apart from training's and the tests'
         final_env = make_env(args.env, 1, args.seed + 20_000)
-        final = float(np.mean(greedy_returns(actor, final_env, args.final_episodes)))
-        final_env.close()
+        final = float(np.mean(episode_returns(actor, final_env, args.final_episodes)))
         print(f"final/greedy_return {final:7.1f} over {args.final_episodes} fresh episodes")
+        if args.final_sampled:
+            sampled = float(np.mean(episode_returns(actor, final_env, args.final_episodes,
+                                                    greedy=False)))
+            print(f"final/sampled_return {sampled:7.1f} over {args.final_episodes} more episodes")
+        final_env.close()
 
     forest.write_back()  # the trained constants into the trees: their formulas now show them
     formulas = formula_strings(forest.individuals[0])
     for a, formula in enumerate(formulas):
         print(f"logit {a} = {formula}")
-    return {"tests": tests, "formulas": formulas, "forest": forest, "final": final, "best": best}
+    return {"tests": tests, "formulas": formulas, "forest": forest, "final": final,
+            "sampled": sampled, "best": best}
 
 
 if __name__ == "__main__":

@@ -452,12 +452,14 @@ def test_example_ppo_keep_best_restores_the_best_test_and_scores_fresh_episodes(
             "128", "--epochs", "2", "--test-every", "256", "--test-episodes", "1"]
     plain = _script_main("example_ppo.py")(args)
     assert plain["final"] is None
-    kept = _script_main("example_ppo.py")([*args, "--keep-best", "--final-episodes", "2"])
+    kept = _script_main("example_ppo.py")(
+        [*args, "--keep-best", "--final-episodes", "2", "--final-sampled"])
     assert kept["tests"] == plain["tests"]  # the same training: keeping changes nothing before
     assert kept["best"].score == max(score for _, score in kept["tests"])
     kept_constants = kept["forest"].constants.detach()
     assert torch.equal(kept_constants, kept["best"].state["constants"])  # restored at the end
-    assert kept["final"] >= 8  # CartPole episodes last at least 8 steps
+    assert kept["final"] >= 8 and kept["sampled"] >= 8  # CartPole episodes last 8 steps at least
+    assert plain["sampled"] is None
 
 
 @pytest.mark.parametrize("options", [[], ["--anneal-lr", "--double-dqn"]])

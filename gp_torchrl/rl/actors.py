@@ -10,8 +10,8 @@
   (:class:`ClipAction`).
 * :func:`make_deterministic_actor`: the clipped outputs as a deterministic actor for a
   ``Bounded`` action spec (the actor of torchrl's TD3/DDPG scripts).
-* :func:`greedy_returns` (greedy test episodes of any TorchRL policy) and :class:`BestTest`
-  (the constants of the best test kept in memory): for training scripts.
+* :func:`episode_returns` (greedy or sampled test episodes of any TorchRL policy) and
+  :class:`BestTest` (the constants of the best test kept in memory): for training scripts.
 * :func:`make_logits_module` / :func:`make_probabilistic_actor`: tree outputs as the logits of a
   categorical policy, for ``ProbabilisticActor`` and PPO/A2C losses; for a ``Bounded`` action
   spec, the outputs as the mean of a Gaussian with a learned state-independent scale
@@ -47,7 +47,7 @@ __all__ = [
     "OneHotAction",
     "action_count",
     "action_encoding",
-    "greedy_returns",
+    "episode_returns",
     "is_box_spec",
     "leaf_action_spec",
     "make_deterministic_actor",
@@ -493,14 +493,16 @@ def make_probabilistic_actor(
     )
 
 
-def greedy_returns(policy, env, episodes: int) -> list[float]:
-    """Returns of ``episodes`` greedy episodes of a TorchRL ``policy`` on ``env`` (one after
-    another, ``ExplorationType.DETERMINISTIC``: a probabilistic actor takes its mode, an
-    ``EGreedyModule`` is skipped). ``env`` needs a ``RewardSum`` transform."""
+def episode_returns(policy, env, episodes: int, *, greedy: bool = True) -> list[float]:
+    """Returns of ``episodes`` episodes of a TorchRL ``policy`` on ``env``, one after another.
+    ``greedy``: ``ExplorationType.DETERMINISTIC`` (a probabilistic actor takes its mode, an
+    ``EGreedyModule`` is skipped); else ``RANDOM``, the policy's own sampled actions. ``env``
+    needs a ``RewardSum`` transform."""
     from torchrl.envs import ExplorationType, set_exploration_type
 
+    mode = ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM
     returns = []
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+    with set_exploration_type(mode), torch.no_grad():
         for _ in range(episodes):
             rollout = env.rollout(100_000, policy, break_when_any_done=True)
             returns.append(float(rollout["next", "episode_reward"][-1]))
