@@ -34,7 +34,8 @@ BASE = [
     "env.max_episode_steps=40", "final_eval_episodes=3", "progress=false",
 ]
 TINY = {"gpdqn": [*BASE, "buffer=shared", "buffer.warmup=16"],
-        "pg": ["algo=pg", *BASE, "algo.pg.steps_per_batch=8"],
+        # (conf/tuned/cartpole_pg.yaml's final validation off: MAIN_TINY predates it)
+        "pg": ["algo=pg", *BASE, "algo.pg.steps_per_batch=8", "final_validation.candidates=0"],
         # Box actions: the learner is a tree actor trained by TD3 (injection.BoxInjector)
         "pg_box": ["algo=pg", "env=pendulum", *BASE, "algo.pg.steps_per_batch=8"]}
 INJECTION = ["algo.injection.every=2", "algo.injection.warmup=16", "algo.injection.updates=20"]

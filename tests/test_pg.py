@@ -34,6 +34,7 @@ PG_RUN = [
     "algo.train_episodes=2", "algo.eval_episodes=2", "algo.lanes_per_individual=2",
     "algo.pg.steps_per_batch=8", "env.max_episode_steps=40", "final_eval_episodes=3",
     "progress=false",
+    "final_validation.candidates=0",  # (cartpole_pg.yaml's: its record's wall_s is not a byte)
 ]
 
 
