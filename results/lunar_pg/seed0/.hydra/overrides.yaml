@@ -1,0 +1,4 @@
+- env=lunar
+- algo=pg
+- seed=0
+- progress=False

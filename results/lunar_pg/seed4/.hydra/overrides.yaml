@@ -1,0 +1,4 @@
+- env=lunar
+- algo=pg
+- seed=4
+- progress=False
