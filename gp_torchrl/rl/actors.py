@@ -34,6 +34,7 @@ import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import Bounded, Composite
+from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor, QValueActor
 
 from gp_torchrl.trees.forest import Forest
@@ -498,8 +499,6 @@ def episode_returns(policy, env, episodes: int, *, greedy: bool = True) -> list[
     ``greedy``: ``ExplorationType.DETERMINISTIC`` (a probabilistic actor takes its mode, an
     ``EGreedyModule`` is skipped); else ``RANDOM``, the policy's own sampled actions. ``env``
     needs a ``RewardSum`` transform."""
-    from torchrl.envs import ExplorationType, set_exploration_type
-
     mode = ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM
     returns = []
     with set_exploration_type(mode), torch.no_grad():
