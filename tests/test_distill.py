@@ -443,7 +443,7 @@ def test_each_teacher_kind_trains_on_torchrl_and_saves_loadably(kind, tmp_path):
     small = {"max_frames": 600, "eval_every": 100 if kind == "dqn" else 1, "eval_episodes": 2,
              "final_episodes": 3, "envs": 4, "steps": 1 if kind == "dqn" else 50}
     if kind == "dqn":
-        small.update(learning_starts=100, batch_size=32, hidden=[32])
+        small.update(learning_starts=100, batch_size=32, hidden=[32], updates=1)
     else:
         small.update(minibatch=50, epochs=1, hidden=[16])
     settings = OmegaConf.merge(settings, small)
