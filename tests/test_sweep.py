@@ -45,3 +45,17 @@ def test_a_two_job_sweep_on_submitit_local_writes_both_run_folders(tmp_path):
     assert len(jobs) == 2
     for job in jobs:
         assert list(job.glob("*_log.out")) and list(job.glob("*_result.pkl"))
+
+
+def test_results_script_refuses_to_reenter_a_finished_run_folder():
+    """scripts/results.sh never reruns into a committed seed folder (it would rewrite its files):
+    one error line naming the folder, before any work."""
+    best = ROOT / "results" / "cartpole_treegp" / "seed0" / "best.json"
+    before = best.read_bytes()
+    done = subprocess.run(["bash", str(ROOT / "scripts" / "results.sh"), "cartpole", "treegp",
+                           "7,0"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert done.stderr.strip() == ("error: results/cartpole_treegp/seed0 already holds a "
+                                   "finished run (best.json); move it away first")
+    assert not (ROOT / "results" / "cartpole_treegp" / "seed7").exists()
+    assert best.read_bytes() == before
