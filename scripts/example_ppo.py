@@ -9,7 +9,12 @@ distribution) test episodes every ``--test-every`` frames; at the end the traine
 are written back into the trees (``forest.write_back()``) and the formulas printed.
 
     python scripts/example_ppo.py                                   # CartPole-v1, 300k frames
-    python scripts/example_ppo.py --env LunarLander-v3 --frames 3000000 --lr-actor 3e-3
+    python scripts/example_ppo.py --env LunarLander-v3 --seed 1 --frames 2998272 --num-envs 16 \
+        --frames-per-batch 16384 --mini-batch 1024 --gamma 0.999 --gae-lambda 0.98 \
+        --test-every 100000 --keep-best --final-episodes 100 --temperature-end 0.1
+
+``--temperature-end`` anneals the sampling temperature of the logits, so that the policy PPO
+trains becomes the greedy one that the tests play (docs/torchrl.md).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium.vector import AutoresetMode
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
@@ -31,7 +37,7 @@ from torchrl.envs import (
     RewardSum,
     TransformedEnv,
 )
-from torchrl.modules import MLP, ValueOperator
+from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
@@ -40,8 +46,35 @@ from gp_torchrl import (
     episode_returns,
     formula_strings,
     linear_forest,
+    make_logits_module,
     make_probabilistic_actor,
 )
+
+
+class Temperature(torch.nn.Module):
+    """``logits / value``: the sampling temperature of a categorical actor (no parameter)."""
+
+    def __init__(self):
+        super().__init__()
+        self.value = 1.0
+
+    def forward(self, logits: torch.Tensor) -> torch.Tensor:
+        return logits / self.value
+
+
+def make_actor(forest, env, temperature: Temperature | None):
+    """The tree logits' ``ProbabilisticActor``; with ``temperature``, the logits pass through
+    it first (TorchRL's ``OneHotCategorical`` or ``Categorical``, as the env's spec says)."""
+    plain = make_probabilistic_actor(forest, env=env)
+    if temperature is None:
+        return plain
+    logits = TensorDictSequential(
+        make_logits_module(forest),
+        TensorDictModule(temperature, in_keys=["logits"], out_keys=["logits"]))
+    return ProbabilisticActor(logits, in_keys=["logits"], out_keys=["action"],
+                              spec=plain.spec["action"],
+                              distribution_class=plain.module[1].distribution_class,
+                              return_log_prob=True)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -58,6 +91,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     add("--gae-lambda", type=float, default=0.95, help="GAE's lambda")
     add("--clip", type=float, default=0.2, help="ClipPPOLoss's clip_epsilon")
     add("--entropy", type=float, default=0.0, help="entropy bonus coefficient")
+    add("--temperature-end", type=float, default=1.0,
+        help="the sampled policy's logits are divided by a temperature annealed geometrically "
+             "from 1 to this over training (1: off); the greedy action does not depend on it, "
+             "so a low end trains the policy that the greedy tests play")
     add("--lr-actor", type=float, default=1e-2, help="Adam's lr of the tree constants")
     add("--lr-critic", type=float, default=1e-3, help="Adam's lr of the critic MLP")
     add("--critic-cells", type=int, nargs="+", default=[64, 64], help="critic hidden sizes")
@@ -94,7 +131,10 @@ def main(argv=None) -> dict:
     test_env = make_env(args.env, 1, args.seed + 10_000)  # seeds apart from training's
 
     forest = linear_forest(train_env, seed=args.seed)  # [*batch, n_inputs] -> [*batch, A]
-    actor = make_probabilistic_actor(forest, env=train_env)  # logits -> (OneHot)Categorical
+    if not 0 < args.temperature_end <= 1:
+        raise SystemExit(f"error: --temperature-end must be in (0, 1], got {args.temperature_end}")
+    temperature = Temperature() if args.temperature_end < 1 else None
+    actor = make_actor(forest, train_env, temperature)  # logits -> (OneHot)Categorical
     n_inputs = train_env.observation_spec["observation"].shape[-1]
     critic = ValueOperator(MLP(in_features=n_inputs, out_features=1,
                                num_cells=args.critic_cells), in_keys=["observation"])
@@ -139,6 +179,8 @@ def main(argv=None) -> dict:
             buffer.extend(data.reshape(-1))
             for batch in buffer:
                 loss = update(batch, frames / args.frames)
+        if temperature is not None:  # for the next batch: its samples and their log-probs
+            temperature.value = args.temperature_end ** (frames / args.frames)
         line = (f"frames {frames:8d}  train/return "
                 f"{train_return.mean().item() if done.any() else float('nan'):7.1f}  "
                 f"train/loss_objective {loss['loss_objective'].item():7.4f}  "
@@ -170,7 +212,7 @@ def main(argv=None) -> dict:
     for a, formula in enumerate(formulas):
         print(f"logit {a} = {formula}")
     return {"tests": tests, "formulas": formulas, "forest": forest, "final": final,
-            "sampled": sampled, "best": best}
+            "sampled": sampled, "best": best, "actor": actor, "temperature": temperature}
 
 
 if __name__ == "__main__":

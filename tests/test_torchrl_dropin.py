@@ -19,10 +19,12 @@ from pathlib import Path
 import gymnasium as gym
 import pytest
 import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import Composite, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import GymEnv, SerialEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, EGreedyModule, QValueActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss, DQNLoss, HardUpdate
 from torchrl.objectives.value import GAE
@@ -460,6 +462,39 @@ def test_example_ppo_keep_best_restores_the_best_test_and_scores_fresh_episodes(
     assert torch.equal(kept_constants, kept["best"].state["constants"])  # restored at the end
     assert kept["final"] >= 8 and kept["sampled"] >= 8  # CartPole episodes last 8 steps at least
     assert plain["sampled"] is None
+
+
+def test_example_ppo_temperature_sharpens_the_samples_and_leaves_the_greedy_action():
+    script = runpy.run_path(str(ROOT / "scripts" / "example_ppo.py"), run_name="example")
+    env = _env()
+    forest = linear_forest(env, seed=0)
+    temperature = script["Temperature"]()
+    actor = script["make_actor"](forest, env, temperature)
+    plain = script["make_actor"](forest, env, None)
+    obs = torch.randn(64, 4)
+
+    def actions(policy, mode):
+        with set_exploration_type(mode), torch.no_grad():
+            return policy(TensorDict({"observation": obs}, [64]))["action"].argmax(-1)
+
+    temperature.value = 0.3
+    greedy = actions(plain, ExplorationType.DETERMINISTIC)
+    assert torch.equal(actions(actor, ExplorationType.DETERMINISTIC), greedy)
+    temperature.value = 1e-6  # nearly zero: every sample is the greedy action
+    assert torch.equal(actions(actor, ExplorationType.RANDOM), greedy)
+    temperature.value = 1.0  # the plain actor's distribution
+    torch.manual_seed(3)
+    hot = actions(actor, ExplorationType.RANDOM)
+    torch.manual_seed(3)
+    assert torch.equal(hot, actions(plain, ExplorationType.RANDOM))
+    result = script["main"](
+        ["--frames", "512", "--frames-per-batch", "256", "--num-envs", "2", "--mini-batch",
+         "128", "--epochs", "1", "--test-every", "512", "--test-episodes", "1",
+         "--temperature-end", "0.25"])
+    assert result["temperature"].value == pytest.approx(0.25)  # annealed to its end
+    for bad in ("0", "1.5", "-1"):
+        with pytest.raises(SystemExit, match="--temperature-end must be in"):
+            script["main"](["--temperature-end", bad])
 
 
 @pytest.mark.parametrize("options", [[], ["--anneal-lr", "--double-dqn"]])

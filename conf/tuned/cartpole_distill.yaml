@@ -21,3 +21,9 @@ algo:
 final_validation:
   candidates: 3           # the 3 fittest on 10 paired episodes (at most 15k frames)
   episodes: 10
+final_search:             # the 3 fittest final candidates: 5 paired steps of 5 episodes on their
+  top: 3                  # constants, or (half the time) a constant term put in, never past 6
+  steps: 5                # (at most 75k frames). Seeds 5-9: 494.6 (491.5 without it)
+  episodes: 5
+  insert_rate: 0.5
+  max_complexity: 6

@@ -33,18 +33,18 @@ final_validation:
   tolerance: 0.0
   min_return: null
 final_search:
-  top: 0
-  steps: 20
-  episodes: 50
+  top: 3
+  steps: 5
+  episodes: 5
   mutants: 1
   rate: 0.7
   log_sigma: 0.5
   sigma: 0.1
   mutation_rate: 0.0
-  insert_rate: 0.0
+  insert_rate: 0.5
   shrink_rate: 0.0
   ties: accept
-  max_complexity: null
+  max_complexity: 6
   insert_grid: 0
 teacher:
   kind: ppo
@@ -63,6 +63,7 @@ teacher:
   eval_episodes: 5
   stop_return: 500
   final_episodes: 20
+  attempts: 1
   minibatch: 256
   epochs: 20
   gae_lambda: 0.8
