@@ -62,6 +62,12 @@ class Temperature(torch.nn.Module):
         return logits / self.value
 
 
+def temperature_at(progress: float, end: float, start: float = 0.0) -> float:
+    """The sampling temperature at ``progress`` (the share of training done): 1 until
+    ``start``, then falling geometrically to ``end`` at the end of training."""
+    return end ** max(0.0, (progress - start) / (1.0 - start))
+
+
 def make_actor(forest, env, temperature: Temperature | None):
     """The tree logits' ``ProbabilisticActor``; with ``temperature``, the logits pass through
     it first (TorchRL's ``OneHotCategorical`` or ``Categorical``, as the env's spec says)."""
@@ -95,6 +101,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="the sampled policy's logits are divided by a temperature annealed geometrically "
              "from 1 to this over training (1: off); the greedy action does not depend on it, "
              "so a low end trains the policy that the greedy tests play")
+    add("--temperature-from", type=float, default=0.0,
+        help="the share of training before the temperature starts to fall (it is 1 until then)")
     add("--lr-actor", type=float, default=1e-2, help="Adam's lr of the tree constants")
     add("--lr-critic", type=float, default=1e-3, help="Adam's lr of the critic MLP")
     add("--critic-cells", type=int, nargs="+", default=[64, 64], help="critic hidden sizes")
@@ -133,6 +141,9 @@ def main(argv=None) -> dict:
     forest = linear_forest(train_env, seed=args.seed)  # [*batch, n_inputs] -> [*batch, A]
     if not 0 < args.temperature_end <= 1:
         raise SystemExit(f"error: --temperature-end must be in (0, 1], got {args.temperature_end}")
+    if not 0 <= args.temperature_from < 1:
+        raise SystemExit(f"error: --temperature-from must be in [0, 1), got "
+                         f"{args.temperature_from}")
     temperature = Temperature() if args.temperature_end < 1 else None
     actor = make_actor(forest, train_env, temperature)  # logits -> (OneHot)Categorical
     n_inputs = train_env.observation_spec["observation"].shape[-1]
@@ -180,7 +191,8 @@ def main(argv=None) -> dict:
             for batch in buffer:
                 loss = update(batch, frames / args.frames)
         if temperature is not None:  # for the next batch: its samples and their log-probs
-            temperature.value = args.temperature_end ** (frames / args.frames)
+            temperature.value = temperature_at(frames / args.frames, args.temperature_end,
+                                               args.temperature_from)
         line = (f"frames {frames:8d}  train/return "
                 f"{train_return.mean().item() if done.any() else float('nan'):7.1f}  "
                 f"train/loss_objective {loss['loss_objective'].item():7.4f}  "

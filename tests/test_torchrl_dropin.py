@@ -492,9 +492,18 @@ def test_example_ppo_temperature_sharpens_the_samples_and_leaves_the_greedy_acti
          "128", "--epochs", "1", "--test-every", "512", "--test-episodes", "1",
          "--temperature-end", "0.25"])
     assert result["temperature"].value == pytest.approx(0.25)  # annealed to its end
+    at = script["temperature_at"]
+    assert at(0.0, 0.1) == 1.0 and at(1.0, 0.1) == pytest.approx(0.1)
+    assert at(0.5, 0.01) == pytest.approx(0.1)  # geometric: half-way down in log
+    assert at(0.3, 0.1, start=0.5) == 1.0 and at(0.5, 0.1, start=0.5) == 1.0
+    assert at(0.75, 0.01, start=0.5) == pytest.approx(0.1)
+    assert at(1.0, 0.1, start=0.5) == pytest.approx(0.1)
     for bad in ("0", "1.5", "-1"):
         with pytest.raises(SystemExit, match="--temperature-end must be in"):
             script["main"](["--temperature-end", bad])
+    for bad in ("1", "-0.1"):
+        with pytest.raises(SystemExit, match="--temperature-from must be in"):
+            script["main"](["--temperature-end", "0.5", "--temperature-from", bad])
 
 
 @pytest.mark.parametrize("options", [[], ["--anneal-lr", "--double-dqn"]])
