@@ -11,7 +11,8 @@ are written back into the trees (``forest.write_back()``) and the formulas print
     python scripts/example_ppo.py                                   # CartPole-v1, 300k frames
     python scripts/example_ppo.py --env LunarLander-v3 --seed 1 --frames 2998272 --num-envs 16 \
         --frames-per-batch 16384 --mini-batch 1024 --gamma 0.999 --gae-lambda 0.98 \
-        --test-every 100000 --keep-best --final-episodes 100 --temperature-end 0.1
+        --test-every 100000 --keep-best --final-episodes 100 --temperature-end 0.1 \
+        --temperature-from 0.5
 
 ``--temperature-end`` anneals the sampling temperature of the logits, so that the policy PPO
 trains becomes the greedy one that the tests play (docs/torchrl.md).
