@@ -231,9 +231,10 @@ def train(run_dir: Path, overrides, timeout: float = 600):
 
 
 def without_teacher_wall(best_json: Path) -> dict:
-    """best.json without its wall times (the teacher's, the final validation's and pruning's)."""
+    """best.json without its wall times (the teacher's, the final search's, validation's and
+    pruning's: README's determinism guarantee)."""
     best = json.loads(best_json.read_text())
-    for record in ("teacher", "validated", "pruned"):
+    for record in ("teacher", "searched", "validated", "pruned"):
         if isinstance(best.get(record), dict):
             best[record].pop("wall_s", None)
     return best
