@@ -47,7 +47,6 @@ from gp_torchrl import (
     episode_returns,
     formula_strings,
     linear_forest,
-    make_logits_module,
     make_probabilistic_actor,
 )
 
@@ -75,9 +74,8 @@ def make_actor(forest, env, temperature: Temperature | None):
     plain = make_probabilistic_actor(forest, env=env)
     if temperature is None:
         return plain
-    logits = TensorDictSequential(
-        make_logits_module(forest),
-        TensorDictModule(temperature, in_keys=["logits"], out_keys=["logits"]))
+    logits = TensorDictSequential(  # the plain actor's logits module, then the temperature
+        plain.module[0], TensorDictModule(temperature, in_keys=["logits"], out_keys=["logits"]))
     return ProbabilisticActor(logits, in_keys=["logits"], out_keys=["action"],
                               spec=plain.spec["action"],
                               distribution_class=plain.module[1].distribution_class,
@@ -134,17 +132,17 @@ def make_env(env_id: str, num_envs: int, seed: int):
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    if not 0 < args.temperature_end <= 1:
+        raise SystemExit(f"error: --temperature-end must be in (0, 1], got {args.temperature_end}")
+    if not 0 <= args.temperature_from < 1:
+        raise SystemExit(f"error: --temperature-from must be in [0, 1), got "
+                         f"{args.temperature_from}")
     torch.manual_seed(args.seed)
     random.seed(args.seed)
     train_env = make_env(args.env, args.num_envs, args.seed)
     test_env = make_env(args.env, 1, args.seed + 10_000)  # seeds apart from training's
 
     forest = linear_forest(train_env, seed=args.seed)  # [*batch, n_inputs] -> [*batch, A]
-    if not 0 < args.temperature_end <= 1:
-        raise SystemExit(f"error: --temperature-end must be in (0, 1], got {args.temperature_end}")
-    if not 0 <= args.temperature_from < 1:
-        raise SystemExit(f"error: --temperature-from must be in [0, 1), got "
-                         f"{args.temperature_from}")
     temperature = Temperature() if args.temperature_end < 1 else None
     actor = make_actor(forest, train_env, temperature)  # logits -> (OneHot)Categorical
     n_inputs = train_env.observation_spec["observation"].shape[-1]
@@ -225,7 +223,7 @@ def main(argv=None) -> dict:
     for a, formula in enumerate(formulas):
         print(f"logit {a} = {formula}")
     return {"tests": tests, "formulas": formulas, "forest": forest, "final": final,
-            "sampled": sampled, "best": best, "actor": actor, "temperature": temperature}
+            "sampled": sampled, "best": best, "temperature": temperature}
 
 
 if __name__ == "__main__":
