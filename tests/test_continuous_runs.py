@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import TRAIN, run_script, start_train, train
+from conftest import TRAIN, compose_cfg, run_script, start_train, train
 from omegaconf import OmegaConf
 from torch import nn
 
 from gp_torchrl import Forest, make_pset, parse_tree
 from gp_torchrl.algorithms.distill import DAggerDataset, FitSettings, action_error, fit_constants
-from gp_torchrl.rl.teacher import Teacher, TeacherSpec
+from gp_torchrl.rl.teacher import Teacher, TeacherError, TeacherSpec
 from gp_torchrl.trees.evolution import Individual
 
 LOW, HIGH = (-2.0,), (2.0,)
@@ -70,6 +70,69 @@ def test_the_action_error_is_zero_where_both_are_past_the_same_bound_and_pulls_b
     error.sum().backward()
     assert error.tolist() == [[0.0, 4.0, 0.0, 0.25]]
     assert outputs.grad[0, :, 0].tolist() == [0.0, 4.0, 0.0, 1.0]  # 2 (3 - 1), 2 (1 - 0.5)
+
+
+class KnownCritic(nn.Module):
+    """A SAC-shaped network written by hand: the action x1 (in the bounds) and the critic
+    Q(s, a) = -|x0| (a - x1)^2, so that the action matters in proportion to |x0|."""
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return observation[..., 1:2]
+
+    def q_value(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return -observation[..., 0].abs() * (action[..., 0] - observation[..., 1]) ** 2
+
+
+def test_the_box_action_gap_is_the_critics_q_spread_and_weights_the_fit():
+    spec = TeacherSpec(kind="sac", env_id="Pendulum-v1", n_inputs=3, n_actions=1, hidden=[1],
+                       activation="relu", box=True, action_low=list(LOW), action_high=list(HIGH))
+    teacher = Teacher(KnownCritic(), spec)
+    gen = torch.Generator().manual_seed(0)
+    states = torch.stack([torch.randn(4000, generator=gen), torch.rand(4000, generator=gen) * 4
+                          - 2, torch.zeros(4000)], dim=-1)
+    gap = teacher.action_gap(states, LOW, HIGH)
+    # the worst grid action is the bound farthest from x1: |x0| (2 + |x1|)^2 below the best
+    expected = states[:, 0].abs() * (2 + states[:, 1].abs()) ** 2
+    torch.testing.assert_close(gap, expected)
+    other = Teacher(KnownCritic(), TeacherSpec(**{**spec.__dict__, "kind": "ppo"}))
+    with pytest.raises(TeacherError, match="needs teacher=sac"):
+        other.action_gap(states, LOW, HIGH)
+    # a constant student regresses the teacher's x1: its mean unweighted, and weighted by the
+    # gap the states where the action matters weigh in proportion (x1 = 1 where |x0| is large)
+    states[:, 1] = torch.where(states[:, 0].abs() > 1, 1.0, -1.0)
+    pset = make_pset(3, "gpdqn")
+    fitted = {}
+    for weight in ("none", "gap"):
+        dataset = DAggerDataset(teacher, capacity=10_000,
+                                gap_bounds=(LOW, HIGH) if weight == "gap" else None)
+        dataset.add(states)
+        student = Individual([parse_tree("0.0", pset)])
+        forest = Forest([student], pset)
+        torch.manual_seed(0)
+        fit_constants(forest, dataset, FitSettings(steps=300, batch_size=4000, lr=0.05,
+                                                   weight=weight), (LOW, HIGH))
+        forest.write_back()
+        fitted[weight] = float(student[0][0].value)
+    w = expected
+    target = states[:, 1]
+    assert fitted["none"] == pytest.approx(float(target.mean()), abs=0.02)
+    assert fitted["gap"] == pytest.approx(float((w * target).sum() / w.sum()), abs=0.02)
+    assert fitted["gap"] > fitted["none"] + 0.3
+
+
+@pytest.mark.parametrize("teacher", ["teacher=ppo", "teacher=auto"])
+def test_the_box_gap_weighting_without_a_critic_is_refused_in_one_line(teacher):
+    from gp_torchrl.algorithms import ALGORITHMS
+    from gp_torchrl.run.config import ConfigError, check_config
+    from gp_torchrl.run.hydra_conf import RunConfig
+
+    env = "env=lunar_continuous" if teacher == "teacher=auto" else "env=pendulum"
+    cfg = compose_cfg(["algo=distill", env, teacher, "algo.fit.weight=gap"])
+    with pytest.raises(ConfigError, match=r"^algo.fit.weight=gap on Box actions .*teacher=sac "
+                                          r"has one, teacher=ppo has not$"):
+        check_config(cfg, RunConfig, ALGORITHMS)
+    check_config(compose_cfg(["algo=distill", "env=pendulum", "teacher=sac",
+                              "algo.fit.weight=gap"]), RunConfig, ALGORITHMS)
 
 
 TINY = {

@@ -91,8 +91,9 @@ class FitSettings(Schema):
     loss: str = key("ce", "ce (teacher's greedy action; Box actions: the squared error of the "
                     "clipped action), kl (its softmax), advantage (regression)", "str",
                     choices=FIT_LOSSES)
-    weight: str = key("none", "none, or gap: states weighted by the teacher's max - min output",
-                      "str", choices=FIT_WEIGHTS)
+    weight: str = key("none", "none, or gap: states weighted by the teacher's max - min output "
+                      "(Box: its critic's, over an action grid; teacher=sac)", "str",
+                      choices=FIT_WEIGHTS)
     temperature: float = key(1.0, "kl: the teacher's outputs / temperature before the softmax",
                              "float", low=0, low_open=True)
     steps: int = key(100, "Adam steps per fit", "int", low=0)
@@ -178,10 +179,11 @@ class StateRecorder:
 class DAggerDataset:
     """Observations and the teacher's outputs on them, in a bounded TorchRL replay buffer
     (``TensorDictReplayBuffer`` over a ``LazyTensorStorage``; keys ``"observation"`` ``[n]``
-    and ``"teacher"`` ``[A]``)."""
+    and ``"teacher"`` ``[A]``; with ``gap_bounds`` (Box actions, ``fit.weight: gap``) also
+    ``"weight"``, the teacher's :meth:`~gp_torchrl.rl.teacher.Teacher.action_gap` there)."""
 
-    def __init__(self, teacher: Teacher | None, capacity: int):
-        self.teacher, self.capacity = teacher, capacity
+    def __init__(self, teacher: Teacher | None, capacity: int, gap_bounds: tuple | None = None):
+        self.teacher, self.capacity, self.gap_bounds = teacher, capacity, gap_bounds
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity))
 
     def __len__(self) -> int:
@@ -192,9 +194,10 @@ class DAggerDataset:
         observations = torch.as_tensor(observations, dtype=torch.float32)
         if len(observations) == 0:
             return
-        self.buffer.extend(TensorDict({
-            "observation": observations, "teacher": self.teacher.outputs(observations),
-        }, batch_size=[len(observations)]))
+        labels = {"observation": observations, "teacher": self.teacher.outputs(observations)}
+        if self.gap_bounds is not None:
+            labels["weight"] = self.teacher.action_gap(observations, *self.gap_bounds)
+        self.buffer.extend(TensorDict(labels, batch_size=[len(observations)]))
 
     def sample(self, batch_size: int) -> TensorDict:
         return self.buffer.sample(batch_size)
@@ -212,7 +215,8 @@ class DAggerDataset:
 
 # --- fitting --------------------------------------------------------------------------------------
 def imitation_loss(outputs: torch.Tensor, teacher: torch.Tensor, settings: FitSettings,
-                   bounds: tuple | None = None) -> torch.Tensor:
+                   bounds: tuple | None = None, weight: torch.Tensor | None = None
+                   ) -> torch.Tensor:
     """Per-state imitation loss ``[K, B]`` of student outputs ``[K, B, A]`` against teacher
     outputs ``[B, A]`` (see :class:`FitSettings`), weighted when ``weight`` is ``gap``.
 
@@ -220,9 +224,16 @@ def imitation_loss(outputs: torch.Tensor, teacher: torch.Tensor, settings: FitSe
     loss is the squared error of the student's clipped action, summed over the dimensions;
     where the student's output is past a bound that the teacher's action sits on, the error
     is 0, elsewhere its gradient is the unclipped output's (so an output past the bounds is
-    pulled back)."""
+    pulled back). With ``gap``, each state's error is weighted by ``weight`` ``[B]`` (the
+    dataset's: the teacher critic's :meth:`~gp_torchrl.rl.teacher.Teacher.action_gap`), over
+    its batch mean."""
     if bounds is not None:
-        return action_error(outputs, teacher, bounds)
+        per_state = action_error(outputs, teacher, bounds)
+        if settings.weight == "gap":
+            if weight is None:
+                raise ValueError("fit.weight=gap on Box actions needs the dataset's weights")
+            per_state = per_state * (weight / weight.mean().clamp(min=1e-8))
+        return per_state
     if settings.loss == "ce":
         per_state = F.cross_entropy(outputs.transpose(1, 2),
                                     teacher.argmax(-1).expand(outputs.shape[0], -1),
@@ -275,7 +286,7 @@ def fit_constants(forest: Forest, dataset: DAggerDataset, settings: FitSettings,
     for _ in range(settings.steps):
         batch = dataset.sample(settings.batch_size)
         per_individual = imitation_loss(forest(batch["observation"], shared=True), batch["teacher"],
-                                        settings, bounds).mean(1)
+                                        settings, bounds, batch.get("weight", None)).mean(1)
         bad = ~torch.isfinite(per_individual)
         if bad.any():
             diverged |= bad
@@ -343,7 +354,8 @@ class Distill(TreeLoop):
         self.bounds = None if ctx.spaces is None else ctx.spaces.bounds
         self.teacher = None  # (prepare: after the checkpoint is accepted)
         self.failed_attempts: list[dict] = []  # (teacher.attempts: those below target)
-        self.dataset = DAggerDataset(None, self.dagger.capacity)
+        gap = self.bounds is not None and self.fit.weight == "gap"  # (Box: the critic's gap)
+        self.dataset = DAggerDataset(None, self.dagger.capacity, self.bounds if gap else None)
         self.visited = StateRecorder()
 
     def prepare(self) -> None:
@@ -351,6 +363,10 @@ class Distill(TreeLoop):
         saved there (:func:`obtain_teacher`); only after a checkpoint was accepted."""
         self.teacher, self.failed_attempts = obtain_teacher(self.cfg, self.ctx, self.ctx.out_dir)
         self.dataset.teacher = self.teacher
+        if self.dataset.gap_bounds is not None and self.teacher.spec.kind != "sac":
+            raise ConfigError(f"algo.fit.weight=gap on Box actions weights states by the "
+                              f"teacher's critic: teacher=sac has one, this teacher is "
+                              f"{self.teacher.spec.kind}")
         # the streams from here on do not depend on whether the teacher was trained or loaded
         random.seed(self.cfg.seed)
         torch.manual_seed(self.cfg.seed)
@@ -362,10 +378,15 @@ class Distill(TreeLoop):
             box = probe(values["env"].id).continuous
         except ConfigError:
             box = False  # (the env's own error comes next)
-        if box and (algo.fit.loss != "ce" or algo.fit.weight != "none"):
+        if box and algo.fit.loss != "ce":
             raise ConfigError(f"{values['env'].id} has Box actions: the student regresses the "
-                              f"teacher's action (algo.fit.loss=ce, weight=none), got loss="
-                              f"{algo.fit.loss}, weight={algo.fit.weight}")
+                              f"teacher's action (algo.fit.loss=ce), got loss={algo.fit.loss}")
+        kind = values["teacher"].kind
+        if kind == "auto":
+            kind = concrete_teacher(OmegaConf.create({"kind": "auto"}), box).kind
+        if box and algo.fit.weight == "gap" and kind not in ("sac", "file"):
+            raise ConfigError(f"algo.fit.weight=gap on Box actions weights states by the "
+                              f"teacher's critic: teacher=sac has one, teacher={kind} has not")
         if box and values["teacher"].kind == "dqn":
             raise ConfigError(f"teacher=dqn needs discrete actions; {values['env'].id} has Box "
                               f"actions: teacher=sac or ppo")

@@ -364,6 +364,30 @@ class Teacher:
             return self.outputs(observation).gather(-1, action.long()[..., None])[..., 0]
         raise TeacherError(f"a {self.spec.kind} teacher has no Q-values (sac or dqn have)")
 
+    @torch.no_grad()
+    def action_gap(self, observation: torch.Tensor, low, high, points: int = 11) -> torch.Tensor:
+        """``[B]`` for ``[B, n]`` observations (a Box teacher with a critic: SAC): how much the
+        action matters in each state, the spread (max - min) of Q(s, a) over ``points`` evenly
+        spaced values of each action dimension in turn from ``low`` to ``high``, the others at
+        the teacher's action (and the teacher's action itself): the continuous form of
+        VIPER's Q-gap (``algo.fit.weight: gap``)."""
+        if self.spec.kind != "sac":
+            raise TeacherError(f"a {self.spec.kind} teacher has no critic of actions: the "
+                               "action gap needs teacher=sac")
+        flat = observation.reshape(-1, self.spec.n_inputs)
+        chunks = []
+        for chunk in flat.split(8192):
+            action = self.network(chunk)  # [B, A]
+            values = [self.q_value(chunk, action)]
+            for d in range(self.spec.n_actions):
+                for value in torch.linspace(float(low[d]), float(high[d]), points).tolist():
+                    probe = action.clone()
+                    probe[:, d] = value
+                    values.append(self.q_value(chunk, probe))
+            values = torch.stack(values, -1)
+            chunks.append(values.max(-1).values - values.min(-1).values)
+        return torch.cat(chunks) if chunks else flat.new_zeros(0)
+
     def policy(self) -> TensorDictSequential | TensorDictModule:
         """A greedy actor reading ``"observation"``: Discrete, the argmax of the outputs
         (``[K, N, n]``, :func:`~gp_torchrl.rl.actors.make_policy_actor`); Box, the
