@@ -129,7 +129,8 @@ def test_the_box_gap_weighting_without_a_critic_is_refused_in_one_line(teacher):
     env = "env=lunar_continuous" if teacher == "teacher=auto" else "env=pendulum"
     cfg = compose_cfg(["algo=distill", env, teacher, "algo.fit.weight=gap"])
     with pytest.raises(ConfigError, match=r"^algo.fit.weight=gap on Box actions .*teacher=sac "
-                                          r"has one, teacher=ppo has not$"):
+                                          r"has one, teacher=ppo has not \(with it: "
+                                          r"algo.fit.weight=none\)$"):
         check_config(cfg, RunConfig, ALGORITHMS)
     check_config(compose_cfg(["algo=distill", "env=pendulum", "teacher=sac",
                               "algo.fit.weight=gap"]), RunConfig, ALGORITHMS)

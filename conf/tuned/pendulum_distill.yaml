@@ -1,5 +1,26 @@
 # @package _global_
-# Pendulum-v1 distilled (teacher=sac: PPO is weak here): the issue's budget (5M frames a seed,
-# the teacher's included). Not yet tuned on held-out seeds: a first setting.
+# Pendulum-v1 distilled from its own SAC teacher (teacher=auto: SAC for Box actions), within the
+# issue's budget (5M frames a seed, the teacher's included). Plain action regression fits a weak
+# PD (docs/continuous.md); weighting each state by how much the action matters there (the
+# critic's Q spread, algo.fit.weight=gap) keeps the swing-up's catch. 40 + 40 within complexity
+# 30, the pick and 5 more of the first front on 100 paired episodes, then the return-driven
+# final search on the 3 fittest. Chosen on seeds 5 and 6: -237.7 @ 28 and -167.9 @ 14 (distill's
+# defaults: -1174.2 and -977.8; with the weighting alone -847.0 and -720.8)
 evolution:
-  max_frames: 5000000
+  mu: 40
+  lambda_: 40
+  generations: 200          # max_frames ends it first (about 37 generations)
+  max_frames: 4500000       # + the generation that crosses it (120k) + the final steps' 360k
+  complexity_limit: 30      # the issue's readable size
+algo:
+  fit:
+    weight: gap             # states weighted by the teacher critic's Q spread over the actions
+final_validation:           # the pick and 5 more of the first front on 100 paired episodes
+  candidates: 6
+  pool: front
+final_search:               # the 3 fittest: 10 paired steps of 20 episodes on their constants,
+  top: 3                    # or (30 %) a constant term put in, never past complexity 30
+  steps: 10
+  episodes: 20
+  insert_rate: 0.3
+  max_complexity: 30

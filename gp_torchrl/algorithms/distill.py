@@ -381,15 +381,16 @@ class Distill(TreeLoop):
         if box and algo.fit.loss != "ce":
             raise ConfigError(f"{values['env'].id} has Box actions: the student regresses the "
                               f"teacher's action (algo.fit.loss=ce), got loss={algo.fit.loss}")
+        if box and values["teacher"].kind == "dqn":
+            raise ConfigError(f"teacher=dqn needs discrete actions; {values['env'].id} has Box "
+                              f"actions: teacher=sac or ppo")
         kind = values["teacher"].kind
         if kind == "auto":
             kind = concrete_teacher(OmegaConf.create({"kind": "auto"}), box).kind
         if box and algo.fit.weight == "gap" and kind not in ("sac", "file"):
             raise ConfigError(f"algo.fit.weight=gap on Box actions weights states by the "
-                              f"teacher's critic: teacher=sac has one, teacher={kind} has not")
-        if box and values["teacher"].kind == "dqn":
-            raise ConfigError(f"teacher=dqn needs discrete actions; {values['env'].id} has Box "
-                              f"actions: teacher=sac or ppo")
+                              f"teacher's critic: teacher=sac has one, teacher={kind} has "
+                              f"not (with it: algo.fit.weight=none)")
         if algo.init == "linear":
             height = linear_height(algo.linear_terms[1])
             if height > evo.height_limit:

@@ -11,15 +11,15 @@ env:
   max_episode_steps: 200
   workers: 1
 evolution:
-  mu: 20
-  lambda_: 20
-  generations: 10
+  mu: 40
+  lambda_: 40
+  generations: 200
   max_episodes: null
-  max_frames: 5000000
+  max_frames: 4500000
   cxpb: 0.3
   mutpb: 0.6
   height_limit: 8
-  complexity_limit: null
+  complexity_limit: 30
   distinct_objectives: false
   init_min_depth: 1
   init_max_depth: 3
@@ -27,52 +27,27 @@ final_prune:
   episodes: 0
   max_steps: 20
 final_validation:
-  candidates: 0
+  candidates: 6
   episodes: 100
-  pool: fittest
+  pool: front
   tolerance: 0.0
   min_return: null
 final_search:
-  top: 0
-  steps: 20
-  episodes: 50
+  top: 3
+  steps: 10
+  episodes: 20
   mutants: 1
   rate: 0.7
   log_sigma: 0.5
   sigma: 0.1
   mutation_rate: 0.0
-  insert_rate: 0.0
+  insert_rate: 0.3
   shrink_rate: 0.0
   ties: accept
-  max_complexity: null
+  max_complexity: 30
   insert_grid: 0
 teacher:
-  target_return: null
-  hidden:
-  - 64
-  - 64
-  activation: relu
-  envs: 4
-  steps: 8
-  lr: 0.001
-  gamma: 0.99
-  grad_clip: 10.0
-  max_frames: 24000
-  eval_every: 100
-  eval_episodes: 10
-  stop_return: null
-  final_episodes: 100
-  kind: sac
-  updates: 8
-  batch_size: 256
-  buffer_size: 100000
-  learning_starts: 1000
-  loss: l2
-  tau: 0.005
-  alpha_init: 1.0
-  ou_sigma: 0.0
-  ou_theta: 0.15
-  ou_frames: 10000
+  kind: auto
 algo:
   name: distill
   primitives: gpdqn
@@ -110,7 +85,7 @@ algo:
   prescreen_states: 4096
   fit:
     loss: ce
-    weight: none
+    weight: gap
     temperature: 1.0
     steps: 100
     batch_size: 512

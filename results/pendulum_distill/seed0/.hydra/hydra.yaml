@@ -120,11 +120,10 @@ hydra:
     - algo=distill
     - seed=0
     - progress=False
-    - teacher=sac
   job:
     name: train
     chdir: false
-    override_dirname: teacher=sac
+    override_dirname: ''
     id: '0'
     num: 0
     config_name: config
@@ -158,9 +157,9 @@ hydra:
     output_dir: /work/main/results/pendulum_distill/seed0
     choices:
       algo: distill
-      teacher: sac
+      teacher: auto
       env: pendulum
-      teacher/tuned@teacher: sac_pendulum
+      teacher/tuned@teacher: auto_pendulum
       tuned: pendulum_distill
       target: distill
       buffer: distill_pendulum

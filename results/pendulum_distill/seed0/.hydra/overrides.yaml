@@ -2,4 +2,3 @@
 - algo=distill
 - seed=0
 - progress=False
-- teacher=sac

@@ -120,13 +120,12 @@ hydra:
     - algo=distill
     - seed=1
     - progress=False
-    - teacher=sac
   job:
     name: train
     chdir: false
-    override_dirname: teacher=sac
-    id: '1'
-    num: 1
+    override_dirname: ''
+    id: '0'
+    num: 0
     config_name: config
     env_set: {}
     env_copy: []
@@ -158,9 +157,9 @@ hydra:
     output_dir: /work/main/results/pendulum_distill/seed1
     choices:
       algo: distill
-      teacher: sac
+      teacher: auto
       env: pendulum
-      teacher/tuned@teacher: sac_pendulum
+      teacher/tuned@teacher: auto_pendulum
       tuned: pendulum_distill
       target: distill
       buffer: distill_pendulum

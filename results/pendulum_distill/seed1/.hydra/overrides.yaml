@@ -2,4 +2,3 @@
 - algo=distill
 - seed=1
 - progress=False
-- teacher=sac

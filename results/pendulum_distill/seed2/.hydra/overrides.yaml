@@ -2,4 +2,3 @@
 - algo=distill
 - seed=2
 - progress=False
-- teacher=sac

@@ -120,13 +120,12 @@ hydra:
     - algo=distill
     - seed=3
     - progress=False
-    - teacher=sac
   job:
     name: train
     chdir: false
-    override_dirname: teacher=sac
-    id: '3'
-    num: 3
+    override_dirname: ''
+    id: '1'
+    num: 1
     config_name: config
     env_set: {}
     env_copy: []
@@ -158,9 +157,9 @@ hydra:
     output_dir: /work/main/results/pendulum_distill/seed3
     choices:
       algo: distill
-      teacher: sac
+      teacher: auto
       env: pendulum
-      teacher/tuned@teacher: sac_pendulum
+      teacher/tuned@teacher: auto_pendulum
       tuned: pendulum_distill
       target: distill
       buffer: distill_pendulum

@@ -2,4 +2,3 @@
 - algo=distill
 - seed=3
 - progress=False
-- teacher=sac

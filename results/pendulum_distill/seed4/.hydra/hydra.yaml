@@ -120,13 +120,12 @@ hydra:
     - algo=distill
     - seed=4
     - progress=False
-    - teacher=sac
   job:
     name: train
     chdir: false
-    override_dirname: teacher=sac
-    id: '4'
-    num: 4
+    override_dirname: ''
+    id: '2'
+    num: 2
     config_name: config
     env_set: {}
     env_copy: []
@@ -158,9 +157,9 @@ hydra:
     output_dir: /work/main/results/pendulum_distill/seed4
     choices:
       algo: distill
-      teacher: sac
+      teacher: auto
       env: pendulum
-      teacher/tuned@teacher: sac_pendulum
+      teacher/tuned@teacher: auto_pendulum
       tuned: pendulum_distill
       target: distill
       buffer: distill_pendulum

@@ -2,4 +2,3 @@
 - algo=distill
 - seed=4
 - progress=False
-- teacher=sac
