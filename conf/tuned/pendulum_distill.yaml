@@ -3,9 +3,11 @@
 # issue's budget (5M frames a seed, the teacher's included). Plain action regression fits a weak
 # PD (docs/continuous.md); weighting each state by how much the action matters there (the
 # critic's Q spread, algo.fit.weight=gap) keeps the swing-up's catch. 40 + 40 within complexity
-# 30, the pick and 5 more of the first front on 100 paired episodes, then the return-driven
-# final search on the 3 fittest. Chosen on seeds 5 and 6: -237.7 @ 28 and -167.9 @ 14 (distill's
-# defaults: -1174.2 and -977.8; with the weighting alone -847.0 and -720.8)
+# 30, 5 fitted per one assessed (the prescreen: the best imitators run), the pick and 5 more of
+# the first front on 100 paired episodes, then the return-driven final search on the 3 fittest.
+# Chosen on seeds 5-8: -223.2, -181.5, -193.5, -174.1 (-193.1; without the prescreen -330.3,
+# prescreen 10 -319.8; distill's defaults on seeds 5 and 6 -1174.2 and -977.8, with the
+# weighting alone -847.0 and -720.8)
 evolution:
   mu: 40
   lambda_: 40
@@ -13,6 +15,7 @@ evolution:
   max_frames: 4500000       # + the generation that crosses it (120k) + the final steps' 360k
   complexity_limit: 30      # the issue's readable size
 algo:
+  prescreen: 5              # 200 fitted a generation, the 40 agreeing most with the teacher run
   fit:
     weight: gap             # states weighted by the teacher critic's Q spread over the actions
 final_validation:           # the pick and 5 more of the first front on 100 paired episodes

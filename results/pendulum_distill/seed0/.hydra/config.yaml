@@ -81,7 +81,7 @@ algo:
   - 1
   - 4
   term_mutation_rate: 0.0
-  prescreen: 1
+  prescreen: 5
   prescreen_states: 4096
   fit:
     loss: ce
