@@ -136,6 +136,23 @@ def test_the_box_gap_weighting_without_a_critic_is_refused_in_one_line(teacher):
                               "algo.fit.weight=gap"]), RunConfig, ALGORITHMS)
 
 
+@pytest.mark.slow
+def test_a_saved_ppo_box_teacher_with_the_gap_weighting_stops_in_one_line(tmp_path):
+    from conftest import assert_one_line_error
+
+    from gp_torchrl.rl.teacher import make_network, save_teacher
+
+    spec = TeacherSpec(kind="ppo", env_id="Pendulum-v1", n_inputs=3, n_actions=1, hidden=[8],
+                       activation="tanh", box=True, action_low=list(LOW), action_high=list(HIGH))
+    torch.manual_seed(0)
+    save_teacher(tmp_path / "teacher", Teacher(make_network(spec), spec))
+    done = train(tmp_path / "run", ["algo=distill", "env=pendulum", "teacher=file",
+                                    f"teacher.path={tmp_path / 'teacher'}", *COMMON], ok=False)
+    assert_one_line_error(done, "algo.fit.weight=gap", "this teacher is ppo",
+                          "algo.fit.weight=none")
+    assert not (tmp_path / "run" / "best.json").exists()
+
+
 TINY = {
     "treegp": ["algo=treegp", "evolution.mu=4", "evolution.lambda_=4", "evolution.generations=1",
                "algo.reevaluation.parallel_update=2"],

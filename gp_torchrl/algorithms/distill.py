@@ -366,7 +366,7 @@ class Distill(TreeLoop):
         if self.dataset.gap_bounds is not None and self.teacher.spec.kind != "sac":
             raise ConfigError(f"algo.fit.weight=gap on Box actions weights states by the "
                               f"teacher's critic: teacher=sac has one, this teacher is "
-                              f"{self.teacher.spec.kind}")
+                              f"{self.teacher.spec.kind} (with it: algo.fit.weight=none)")
         # the streams from here on do not depend on whether the teacher was trained or loaded
         random.seed(self.cfg.seed)
         torch.manual_seed(self.cfg.seed)
