@@ -7,6 +7,7 @@ import importlib.util
 import json
 import pstats
 
+import pytest
 from conftest import ROOT
 
 
@@ -83,6 +84,7 @@ def test_the_teacher_benchmark_trains_at_the_tuned_layout_by_default():
     assert config["kind"] == "dqn" and config["envs"] == 2 and "minibatch" not in config
 
 
+@pytest.mark.slow  # (trains two teachers: about 10 s)
 def test_the_teacher_benchmark_quick_run_trains_one_teacher_on_w_1_and_2():
     """``bench.py teacher --quick``: a row per W, both training the byte-identical teacher
     (exit 1 otherwise); lanes that do not split into W equal shards: one error line, exit 2."""

@@ -294,6 +294,7 @@ def test_one_attempt_is_the_teacher_of_train_teacher_and_writes_no_record(tmp_pa
     assert "attempts" not in teacher.spec.config
 
 
+@pytest.mark.slow  # (trains teachers: 5-15 s)
 def test_a_teacher_below_target_is_trained_again_from_other_seeds(tmp_path):
     settings = tiny("dqn", attempts=3, target_return=1e9)  # (never reached: 3 trainings)
     teacher, failed = attempts(settings, checkpoint_dir=tmp_path / "run")
@@ -314,6 +315,7 @@ def test_a_teacher_below_target_is_trained_again_from_other_seeds(tmp_path):
     assert failed == [] and files(teacher, tmp_path / "c")[0] == files(first, tmp_path / "d")[0]
 
 
+@pytest.mark.slow  # (trains teachers: 5-15 s)
 def test_a_run_stopped_in_its_second_attempt_resumes_to_the_same_teacher(tmp_path, monkeypatch):
     settings = tiny("dqn", attempts=2, target_return=1e9)
     reference, ref_failed = attempts(settings)  # (no folder: no checkpoints, no record)
@@ -355,6 +357,7 @@ def test_attempts_are_bounded_by_the_teachers_share_of_seeds():
 
 
 # --- env.workers: the training lanes in a TorchRL ParallelEnv ------------------------------------
+@pytest.mark.slow  # (trains teachers: 5-15 s)
 @pytest.mark.parametrize("kind", ["dqn", "ppo", "sac"])
 def test_two_env_workers_train_the_same_teacher_and_resume_its_checkpoints(kind, tmp_path,
                                                                            monkeypatch):
