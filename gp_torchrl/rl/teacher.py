@@ -375,16 +375,16 @@ class Teacher:
             raise TeacherError(f"a {self.spec.kind} teacher has no critic of actions: the "
                                "action gap needs teacher=sac")
         flat = observation.reshape(-1, self.spec.n_inputs)
+        a = self.spec.n_actions
+        grid = torch.stack([torch.linspace(float(lo), float(hi), points)
+                            for lo, hi in zip(low, high, strict=True)])  # [A, P]
+        along = torch.eye(a, dtype=torch.bool)[:, None, :]  # [A, 1, A]: dimension d varies
         chunks = []
-        for chunk in flat.split(8192):
+        for chunk in flat.split(4096):
             action = self.network(chunk)  # [B, A]
-            values = [self.q_value(chunk, action)]
-            for d in range(self.spec.n_actions):
-                for value in torch.linspace(float(low[d]), float(high[d]), points).tolist():
-                    probe = action.clone()
-                    probe[:, d] = value
-                    values.append(self.q_value(chunk, probe))
-            values = torch.stack(values, -1)
+            probes = torch.where(along, grid[:, :, None], action[:, None, None, :])  # [B,A,P,A]
+            probes = torch.cat([action[:, None], probes.reshape(len(chunk), a * points, a)], 1)
+            values = self.q_value(chunk[:, None].expand(-1, probes.shape[1], -1), probes)
             chunks.append(values.max(-1).values - values.min(-1).values)
         return torch.cat(chunks) if chunks else flat.new_zeros(0)
 
