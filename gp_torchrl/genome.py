@@ -84,6 +84,12 @@ class Genome(Protocol):
         ``n`` evenly spaced values (``NotImplementedError`` where the genome has no grid)."""
         ...
 
+    def scale_output(self, ind, factors) -> list:
+        """One output of ``ind`` times each of ``factors``: ``ind`` changed in place by the
+        first and a copy per factor, or ``[]`` when none can be scaled
+        (``NotImplementedError`` where the genome has no such change)."""
+        ...
+
     def shrink(self, ind) -> bool:
         """``ind`` made smaller by one random edit, in place; False when it cannot be."""
         ...

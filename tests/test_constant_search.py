@@ -21,7 +21,13 @@ from gp_torchrl.linear import (
 )
 from gp_torchrl.linear import perturb_constants as perturb_program_constants
 from gp_torchrl.rl.envs import lane_seeds, make_lanes, reseed
-from gp_torchrl.trees.evolution import Individual, insert_linear, perturb_constants, perturb_value
+from gp_torchrl.trees.evolution import (
+    Individual,
+    insert_linear,
+    perturb_constants,
+    perturb_value,
+    scale_output,
+)
 from gp_torchrl.trees.export import parse_tree, to_string
 from gp_torchrl.trees.primitives import make_pset
 
@@ -288,8 +294,10 @@ def test_insert_rate_makes_mutants_by_insertion():
 
 
 def test_insert_grid_gives_an_insertion_as_copies_at_evenly_spaced_constants():
+    """Linear GP: the new instruction's constant register over algo.constants; trees: the
+    new constant over algo.constant_range."""
     from gp_torchrl.algorithms.algorithm import RunContext
-    from gp_torchrl.run.experiment import ALGORITHMS, ConfigError, validate
+    from gp_torchrl.run.experiment import ALGORITHMS, validate
 
     cfg = compose_cfg(["algo=lineargp", "env=mountaincar",
                        "++algo.constant_search.insert_rate=1.0",
@@ -312,10 +320,86 @@ def test_insert_grid_gives_an_insertion_as_copies_at_evenly_spaced_constants():
             assert others == [c for i, c in enumerate(spec.constants) if i != register]
             assert not hasattr(copy, "grid")
     assert list(program) == [Instruction("add", 0, x0, x0 + 1)] and program.spec == spec
-    # trees have no constant register to lay on a grid: a config error before any work
-    for algo in ("gpdqn", "treegp"):
-        with pytest.raises(ConfigError, match="insert_grid is Linear GP's"):
-            validate(compose_cfg([f"algo={algo}", "++algo.constant_search.insert_grid=4"]))
+    # trees: the inserted constant (add(s, c) or mul(s, c)) over algo.constant_range
+    cfg = compose_cfg(["algo=gpdqn", "env=mountaincar", "algo.constant_search.insert_rate=1.0",
+                       "algo.constant_search.mutation_rate=0.0", "algo.constant_range=[-2.0,2.0]",
+                       "++algo.constant_search.insert_grid=5"])
+    validate(cfg)
+    algorithm = ALGORITHMS["gpdqn"](cfg, RunContext(cfg, n_inputs=2, n_actions=3))
+    ind = Individual([parse_tree(t, algorithm.pset) for t in ("x0", "mul(x1, x0)", "x1")])
+    for _ in range(5):
+        mutant = algorithm.perturbed(ind)
+        a, i = mutant.inserted_constant
+        assert len(mutant.grid) == 5
+        for copy, value in zip(mutant.grid, [-2.0, -1.0, 0.0, 1.0, 2.0], strict=True):
+            assert copy[a][i].value == value
+            assert [to_string([t]) for t in copy] == [to_string([t]) for t in mutant][:a] + [
+                to_string([copy[a]])] + [to_string([t]) for t in mutant][a + 1:]
+            assert copy[a][0].name in ("add", "mul") and not hasattr(copy, "grid")
+    assert to_string(ind) == ["x0", "mul(x1, x0)", "x1"]
+
+
+def test_scale_output_gives_one_output_tree_times_each_factor():
+    """scale_output: one output tree (a float root reading an input) times each factor, the
+    individual changed by the first; a root mul(c, s) has c scaled (no node added), any other
+    tree becomes mul(tree, c) (2 nodes more) within the height limit; [] where none can be."""
+    from gp_torchrl.trees.forest import Forest
+
+    pset = make_pset(3, ["add", "sub", "mul", "div", "dif"])
+    obs = torch.linspace(-2.0, 2.0, 30).reshape(10, 3)
+    for text, grows in (("mul(-0.98, add(x0, 0.25))", 0), ("mul(add(x1, x2), 3.0)", 0),
+                        ("add(x0, mul(x1, 2.0))", 2), ("dif(x0, 0.5, x2)", 2)):
+        # (a constant output is never scaled)
+        ind = Individual([parse_tree("0.5", pset), parse_tree(text, pset)])
+        before = Forest([ind], pset)(obs, shared=True)
+        random.seed(0)
+        copies = scale_output(ind, pset, [0.5, 2.0, 8.0], height_limit=8)
+        assert to_string(ind) == to_string(copies[0]) and len(copies) == 3
+        for copy, factor in zip(copies, [0.5, 2.0, 8.0], strict=True):
+            assert to_string(copy)[0] == "0.5"
+            assert copy.complexity == Individual([parse_tree("0.5", pset),
+                                                  parse_tree(text, pset)]).complexity + grows
+            after = Forest([copy], pset)(obs, shared=True)
+            assert torch.allclose(after[..., 1], factor * before[..., 1], atol=1e-5)
+            assert torch.equal(after[..., 0], before[..., 0])
+    # the height limit, and trees that read no input: nothing to scale
+    tall = Individual([parse_tree("add(x0, mul(x1, 2.0))", pset)])
+    assert scale_output(tall, pset, [2.0], height_limit=2) == []
+    assert to_string(tall) == ["add(x0, mul(x1, 2.0))"]
+    assert scale_output(Individual([parse_tree("0.5", pset)]), pset, [2.0], height_limit=8) == []
+
+
+def test_scale_rate_makes_a_family_of_scaled_mutants_searched_in_one_step():
+    """scale_rate 1: every mutant is a scaling, its family one copy per factor of
+    scale_grid, all of them assessed in the step (episodes_at_most counts the family), and
+    Linear GP refuses the key in one line."""
+    from gp_torchrl.algorithms.algorithm import RunContext
+    from gp_torchrl.run.experiment import ALGORITHMS, ConfigError, validate
+
+    cfg = compose_cfg(["algo=treegp", "env=mountaincar", "algo.constant_search.scale_rate=1.0",
+                       "algo.constant_search.mutation_rate=0.0",
+                       "algo.constant_search.scale_grid=[0.25,4.0,16.0]"])
+    validate(cfg)
+    algorithm = ALGORITHMS["treegp"](cfg, RunContext(cfg, n_inputs=2, n_actions=3))
+    ind = Individual([parse_tree(t, algorithm.pset) for t in ("x0", "mul(2.0, x1)", "0.1")])
+    random.seed(1)
+    for _ in range(5):
+        mutant = algorithm.perturbed(ind)
+        assert [to_string(m) for m in mutant.grid][0] == to_string(mutant)
+        scaled = [next(t for t, o in zip(to_string(m), to_string(ind), strict=True) if t != o)
+                  for m in mutant.grid]
+        assert scaled in (["mul(x0, 0.25)", "mul(x0, 4.0)", "mul(x0, 16.0)"],
+                          ["mul(0.5, x1)", "mul(8.0, x1)", "mul(32.0, x1)"])
+    assert to_string(ind) == ["x0", "mul(2.0, x1)", "0.1"]
+    settings = ConstantSearchSettings(top=2, steps=1, episodes=2, scale_rate=0.5,
+                                      scale_grid=[2.0, 4.0, 8.0])
+    assert settings.episodes_at_most(2) == (1 + 3) * 2 * 2
+    for bad in ("[]", "[2.0,0.0]", "[-1.0]"):
+        with pytest.raises(ConfigError, match="scale_grid must be "):
+            validate(compose_cfg(["algo=treegp", f"algo.constant_search.scale_grid={bad}"]))
+    for key in ("algo.constant_search.scale_rate=0.5", "++final_search.scale_rate=0.5"):
+        with pytest.raises(ConfigError, match="scale_rate is the trees'"):
+            validate(compose_cfg(["algo=lineargp", key]))
 
 
 def test_shrink_rate_makes_smaller_mutants():
@@ -628,11 +712,13 @@ def test_a_checkpoint_from_before_the_search_existed_resumes_only_with_it_off():
 @pytest.mark.parametrize(("key", "before", "other"),
                          [("insert_rate", 0.0, 0.5), ("shrink_rate", 0.0, 0.5),
                           ("mutants", 1, 4), ("ties", "accept", "simpler"),
-                          ("max_complexity", None, 30)])
+                          ("max_complexity", None, 30), ("scale_rate", 0.0, 0.5),
+                          ("scale_grid", [0.5, 2.0, 4.0, 8.0], [2.0, 16.0])])
 def test_a_search_from_before_a_later_key_resumes_only_with_its_old_behaviour(key, before, other):
-    """A checkpoint whose constant search had no insert_rate, shrink_rate, mutants, ties or
-    max_complexity (on or off) resumes under insert_rate 0, shrink_rate 0, mutants 1, ties
-    accept and no complexity limit, and only under them."""
+    """A checkpoint whose constant search had no insert_rate, shrink_rate, mutants, ties,
+    max_complexity, scale_rate or scale_grid (on or off) resumes under insert_rate 0,
+    shrink_rate 0, mutants 1, ties accept, no complexity limit and no scaling, and only under
+    them."""
     from omegaconf import OmegaConf
 
     from gp_torchrl.run.checkpoint import run_config as _run_config

@@ -169,6 +169,16 @@ def test_every_saved_teacher_under_results_loads_unchanged():
     assert {("dqn", False), ("ppo", False), ("ppo", True), ("sac", True)} <= kinds
 
 
+def test_a_teacher_loads_from_its_folder_its_json_or_its_weights_file():
+    """``teacher.path`` may name the folder, its teacher.json or its teacher.pt: the same
+    teacher (a path to the weights is not read as a spec)."""
+    folder = ROOT / "results" / "cartpole_distill" / "seed0"
+    obs = torch.linspace(-0.1, 0.1, 12).reshape(3, 4)
+    want = load_teacher(folder).outputs(obs)
+    for path in (folder / "teacher.json", folder / "teacher.pt"):
+        assert torch.equal(load_teacher(path).outputs(obs), want), path
+
+
 @pytest.mark.parametrize("kind", ["sac", "ppo_box"])
 def test_a_box_teacher_trains_on_pendulum_deterministically(kind, tmp_path):
     teacher = train(kind)

@@ -115,9 +115,6 @@ class TreeAlgoSettings(Schema):
                           else list(self.primitives))
         except ValueError as error:
             raise ConfigError(f"algo.primitives: {error}") from None
-        if self.constant_search.insert_grid:
-            raise ConfigError("algo.constant_search.insert_grid is Linear GP's (its inserted "
-                              "constant registers); trees have none: set it to 0")
 
 
 @dataclass
@@ -273,7 +270,8 @@ class Algorithm:
         individual, what was assessed of ``ind`` with its constants changed (or, with
         probability ``mutation_rate``, changed by the genome's mutation, or else, with
         probability ``insert_rate``, by its ``insert_term``, or else, with probability
-        ``shrink_rate``, by its ``shrink``), or None when that cannot change it."""
+        ``scale_rate``, by its ``scale_output`` (a family: ``mutant.grid``), or else, with
+        probability ``shrink_rate``, by its ``shrink``), or None when that cannot change it."""
         return self._perturb(self.genome.assessed_copy(ind),
                              settings or self.constant_search.settings)
 
@@ -287,6 +285,11 @@ class Algorithm:
             if search.insert_grid:
                 mutant.grid = genome.insert_grid(mutant, search.insert_grid)
             return mutant
+        if search.scale_rate > 0 and random.random() < search.scale_rate:
+            grid = genome.scale_output(mutant, search.scale_grid)
+            if grid:
+                mutant.grid = grid
+                return mutant
         if search.shrink_rate > 0 and random.random() < search.shrink_rate and genome.shrink(
                 mutant):
             return mutant
@@ -507,7 +510,8 @@ class TreeLoop(Algorithm):
             term_rate=algo.get("term_mutation_rate") or 0.0,
         )
         self.genome = TreeGenome(self.pset, self.toolbox, primitives=self.primitives,
-                                 n_trees=ctx.n_actions, height_limit=evo.height_limit)
+                                 n_trees=ctx.n_actions, height_limit=evo.height_limit,
+                                 constant_range=algo.constant_range)
 
     def _train_and_assess(self, individuals: list) -> None:
         """Train the constants of ``individuals`` and set their returns and fitness."""

@@ -11,6 +11,7 @@ It is an addition to the published algorithms, not part of them.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import ClassVar
@@ -49,18 +50,26 @@ class ConstantSearchSettings(Schema):
                     "str", choices=("accept", "simpler"))
     max_complexity: int | None = key(None, "no mutant grows past this complexity (or its "
                                      "parent's)", "int", low=1, null=True)
-    insert_grid: int = key(0, "Linear GP: >= 2, an inserted constant takes this many grid "
-                           "values at once (0: off)", "int", low=0)
+    insert_grid: int = key(0, ">= 2: an inserted constant takes this many grid values at once "
+                           "(0: off)", "int", low=0)
+    scale_rate: float = key(0.0, "trees: of the others, share made by scaling an output by "
+                            "each of scale_grid", "float", low=0, high=1)
+    scale_grid: list = key([0.5, 2.0, 4.0, 8.0], "the factors a scaling tries at once",
+                           "floats")
 
     def check(self) -> None:
         if self.insert_grid == 1:
             raise ConfigError(f"{self.section}.insert_grid must be 0 (off) or an integer >= 2, "
                               "got 1")
+        if not self.scale_grid or not all(math.isfinite(g) and g > 0 for g in self.scale_grid):
+            raise ConfigError(f"{self.section}.scale_grid must be a non-empty list of positive "
+                              f"factors, got {list(self.scale_grid)}")
 
     def episodes_at_most(self, pool: int) -> int:
         """Episodes of one generation's search over a pool of ``pool`` individuals, at most
         (fewer when fewer of the fittest have constants)."""
-        per_mutant = max(1, self.insert_grid)  # an insertion stands for its whole grid
+        per_mutant = max(1, self.insert_grid,  # an insertion or a scaling: its whole grid
+                         len(self.scale_grid) if self.scale_rate > 0 else 1)
         return (1 + self.mutants * per_mutant) * min(self.top, pool) * self.episodes * self.steps
 
 
@@ -81,7 +90,11 @@ class ConstantSearch:
     with a new constant term: for trees ``add(s, c)`` or ``mul(s, c)`` put in place of a random
     subtree ``s`` (:func:`~gp_torchrl.trees.evolution.insert_linear`), for Linear GP an instruction
     ``r = x + c`` or ``r = x * c`` (:func:`~gp_torchrl.linear.mutation.insert_input_term`), c a new
-    constant; or, a share ``shrink_rate`` of the remaining times, made smaller: for trees by
+    constant; or (trees), a share ``scale_rate`` of the remaining times, one output tree
+    scaled: the same tree times each factor of ``scale_grid`` at once, a family of mutants of
+    which the best stands for it (:meth:`~gp_torchrl.trees.trees.TreeGenome.scale_output`;
+    with clipped Box actions, how hard the policy pushes); or, a share ``shrink_rate`` of the
+    remaining times, made smaller: for trees by
     DEAP's ``gp.mutShrink``, for Linear GP by deleting an effective instruction, so that ties
     also let complexity fall.
 
@@ -97,11 +110,12 @@ class ConstantSearch:
     (one already above it, from evolution, may still have its constants tuned or be shrunk).
     Individuals give their complexity as ``ind.complexity``.
 
-    With ``insert_grid: G`` (Linear GP), an inserted constant is not one random value: the
-    insertion comes as G mutants, its constant at G evenly spaced values over the insertion's
-    range (``perturbed`` gives them as the mutant's ``grid``), all in the step's batch, and
-    the best of them stands for it, so that a narrow window of the new constant is found
-    in one step.
+    With ``insert_grid: G``, an inserted constant is not one random value: the insertion comes
+    as G mutants, its constant at G evenly spaced values over the insertion's range (Linear
+    GP: ``algo.constants``; trees: ``algo.constant_range``; ``perturbed`` gives them as the
+    mutant's ``grid``), all in the step's batch, and the best of them stands for it, so that
+    a narrow window of the new constant is found in one step. A scaling (``scale_rate``) is
+    such a family too, one member per factor of ``scale_grid``.
     """
 
     def __init__(self, settings: ConstantSearchSettings, perturbed: Callable,

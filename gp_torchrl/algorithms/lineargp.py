@@ -102,6 +102,11 @@ class LinearGP(ReevaluatedAlgorithm):
         if values["evolution"].complexity_limit is not None:
             raise ConfigError("evolution.complexity_limit is the trees' (Linear GP bounds its "
                               "programs by algo.max_length): set it to null")
+        for name, search in (("algo.constant_search", values["algo"].constant_search),
+                             ("final_search", values.get("final_search"))):
+            if search is not None and search.scale_rate > 0:
+                raise ConfigError(f"{name}.scale_rate is the trees' (Linear GP's outputs are "
+                                  "registers): set it to 0")
         if values["evolution"].distinct_objectives:
             raise ConfigError("evolution.distinct_objectives is for NSGA-II (gpdqn, treegp); "
                               "Linear GP chooses its survivors by tournaments")

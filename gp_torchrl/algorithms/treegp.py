@@ -77,7 +77,8 @@ class TreeGP(ReevaluatedAlgorithm):
             node_replacement_rate=algo.node_replacement_rate,
         )
         self.genome = TreeGenome(self.pset, self.toolbox, primitives=self.primitives,
-                                 n_trees=self.n_trees, height_limit=evo.height_limit)
+                                 n_trees=self.n_trees, height_limit=evo.height_limit,
+                                 constant_range=algo.constant_range)
         self.setup_reevaluation(self.genome.complexity)
 
     def new_individuals(self, n: int) -> list:

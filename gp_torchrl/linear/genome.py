@@ -93,6 +93,9 @@ class ProgramGenome:
                                                               constants=tuple(values))))
         return copies
 
+    def scale_output(self, mutant, factors) -> list:
+        raise NotImplementedError("Linear GP: scale_output is the trees' (set scale_rate=0)")
+
     def shrink(self, mutant) -> bool:
         """:func:`~gp_torchrl.linear.mutation.delete_effective`."""
         return delete_effective(mutant)

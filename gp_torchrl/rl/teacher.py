@@ -438,7 +438,11 @@ def save_teacher(folder: str | Path, teacher: Teacher) -> None:
 
 
 def _teacher_json(path: Path) -> Path:
-    return path / "teacher.json" if path.is_dir() else path
+    """The spec of the teacher at ``path``: the folder's ``teacher.json``, the JSON itself, or
+    (a path to the weights, ``teacher.pt``) the JSON beside them."""
+    if path.is_dir():
+        return path / "teacher.json"
+    return path.with_name("teacher.json") if path.name == "teacher.pt" else path
 
 
 def _is_int(value: Any, low: int) -> bool:

@@ -29,6 +29,8 @@ __all__ = [
     "max_height",
     "perturb_constants",
     "perturb_value",
+    "scale_output",
+    "set_constant",
     "select_nsga2",
     "term_mutation",
     "vary",
@@ -160,11 +162,11 @@ def gaussian_constant_mutation(
         for i, node in enumerate(tree):
             if isinstance(type(node), gp.MetaEphemeral) and random.random() < rate:
                 scale = sigma * abs(node.value) if relative else sigma
-                _set_constant(tree, i, node.value + random.gauss(0.0, scale))
+                set_constant(tree, i, node.value + random.gauss(0.0, scale))
     return (individual,)
 
 
-def _set_constant(tree: gp.PrimitiveTree, i: int, value: float) -> None:
+def set_constant(tree: gp.PrimitiveTree, i: int, value: float) -> None:
     """Give constant node ``i`` of ``tree`` a new value: a copy of the node, as DEAP's
     ephemerals are shared between trees by reference."""
     new = type(tree[i]).__new__(type(tree[i]))
@@ -192,14 +194,15 @@ def perturb_constants(
         return False
     chosen = [place for place in places if random.random() < rate] or [random.choice(places)]
     for tree, i in chosen:
-        _set_constant(tree, i, perturb_value(tree[i].value, log_sigma=log_sigma, sigma=sigma))
+        set_constant(tree, i, perturb_value(tree[i].value, log_sigma=log_sigma, sigma=sigma))
     return True
 
 
 def insert_linear(individual: Individual, pset, *, height_limit: int) -> bool:
     """Put ``add(s, c)`` or ``mul(s, c)`` (as often) in place of a random float-valued subtree
     ``s`` that reads an input (uniform over all such subtrees of the individual), ``c`` a new
-    constant drawn as an initial one; in place. A shift or a scale of an existing term: where
+    constant drawn as an initial one; in place (its place: ``individual.inserted_constant``,
+    a (tree, node) pair). A shift or a scale of an existing term: where
     ``s`` matters little to the argmax (a wide range of ``c``) the policy stays the same, and
     the constant search may then tune ``c``. False (nothing changed) when no subtree fits under
     ``height_limit`` or the primitive set lacks ``add``/``mul`` or constants."""
@@ -220,7 +223,58 @@ def insert_linear(individual: Individual, pset, *, height_limit: int) -> bool:
     tree = individual[a]
     where = tree.searchSubtree(i)
     tree[where] = [prim, *tree[where], random.choice(constants)()]
+    individual.inserted_constant = (a, where.stop + 1)  # (tree, node) of c, for a grid
     return True
+
+
+def scale_output(individual: Individual, pset, factors: Sequence[float], *,
+                 height_limit: int) -> list[Individual]:
+    """One output tree of ``individual`` times each of ``factors``: the individual changed in
+    place by the first factor, and a copy per factor (the first equal to it). The tree is
+    drawn at random among those with a float root that read an input. Where its root is
+    ``mul`` with a constant argument, that constant is scaled (no node added); elsewhere the
+    tree becomes ``mul(tree, c)``, ``c`` the factor, within ``height_limit``. With a clipped
+    Box action, how hard the policy pushes; for Q-trees, one action's values against the
+    others'. ``[]`` (nothing changed) when no tree can be scaled."""
+    prims = {p.name: p for p in pset.primitives.get(float, ())}
+    constants = [t for t in pset.terminals.get(float, ()) if isinstance(t, gp.MetaEphemeral)]
+    inputs = set(pset.arguments)
+    places = []
+    for a, tree in enumerate(individual):
+        if tree[0].ret is not float or not any(n.name in inputs for n in tree):
+            continue
+        folded = _root_constant(tree)
+        if folded is not None or ("mul" in prims and constants and tree.height < height_limit):
+            places.append((a, folded))
+    if not places or not factors:
+        return []
+    a, folded = random.choice(places)
+    tree = individual[a]
+    if folded is None:  # mul(tree, c), c the factor
+        where = tree.searchSubtree(0)
+        tree[where] = [prims["mul"], *tree[where], constants[0]()]
+        folded, base = len(tree) - 1, 1.0
+    else:
+        base = tree[folded].value
+    copies = []
+    for factor in factors:
+        copy = Individual(gp.PrimitiveTree(list(t)) for t in individual)
+        set_constant(copy[a], folded, base * float(factor))
+        copies.append(copy)
+    set_constant(tree, folded, base * float(factors[0]))
+    return copies
+
+
+def _root_constant(tree: gp.PrimitiveTree) -> int | None:
+    """The index of a constant argument of ``tree``'s root when the root is ``mul``, else
+    None."""
+    if tree[0].name != "mul" or tree[0].arity != 2:
+        return None
+    second = tree.searchSubtree(1).stop
+    for i, end in ((1, second), (second, len(tree))):
+        if end == i + 1 and isinstance(type(tree[i]), gp.MetaEphemeral):
+            return i
+    return None
 
 
 def _height(tree: gp.PrimitiveTree, i: int) -> int:

@@ -11,9 +11,17 @@ import math
 import random
 from collections.abc import Sequence
 
+import numpy as np
 from deap import base, gp
 
-from gp_torchrl.trees.evolution import Individual, insert_linear, perturb_constants, vary
+from gp_torchrl.trees.evolution import (
+    Individual,
+    insert_linear,
+    perturb_constants,
+    scale_output,
+    set_constant,
+    vary,
+)
 from gp_torchrl.trees.export import individual_to_dict, parse_tree, to_string
 from gp_torchrl.trees.forest import Forest
 
@@ -29,14 +37,18 @@ class TreeGenome:
         primitives: the primitive names written in each JSON entry.
         n_trees: trees per individual (one per action, or one bool tree).
         height_limit: the height :meth:`insert_term` keeps within (``evolution.height_limit``).
+        constant_range: the initial constants' range (``algo.constant_range``), over which
+            :meth:`insert_grid` lays an inserted constant.
     """
 
     state_keys: tuple[str, ...] = ("trees", "fitness", "returns", "phenotype")
     state_required: tuple[str, ...] = ("trees", "fitness", "returns")
 
     def __init__(self, pset: gp.PrimitiveSetTyped, toolbox: base.Toolbox, *,
-                 primitives: Sequence[str], n_trees: int, height_limit: int):
+                 primitives: Sequence[str], n_trees: int, height_limit: int,
+                 constant_range: Sequence[float] = (-1.0, 1.0)):
         self.pset, self.toolbox = pset, toolbox
+        self.constant_range = (float(constant_range[0]), float(constant_range[1]))
         self.primitives = list(primitives)
         self.n_trees, self.height_limit = n_trees, height_limit
 
@@ -71,7 +83,19 @@ class TreeGenome:
         return insert_linear(ind, self.pset, height_limit=self.height_limit)
 
     def insert_grid(self, ind, n: int) -> list:
-        raise NotImplementedError("trees: insert_grid is not implemented (Linear GP has it)")
+        """``n`` copies of ``ind`` (just changed by :meth:`insert_term`), its new constant at
+        ``n`` evenly spaced values over ``constant_range`` (the initial constants')."""
+        a, i = ind.inserted_constant
+        copies = []
+        for value in np.linspace(*self.constant_range, n).tolist():
+            copy = Individual(gp.PrimitiveTree(list(tree)) for tree in ind)
+            set_constant(copy[a], i, value)
+            copies.append(copy)
+        return copies
+
+    def scale_output(self, ind, factors) -> list:
+        """:func:`~gp_torchrl.trees.evolution.scale_output`, within the height limit."""
+        return scale_output(ind, self.pset, factors, height_limit=self.height_limit)
 
     def shrink(self, ind) -> bool:
         """DEAP's ``gp.mutShrink`` (a branch replaced by one of its arguments, never the root)
