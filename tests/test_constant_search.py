@@ -533,6 +533,20 @@ def test_several_mutants_per_place_compete_and_the_best_stands_for_them():
     assert pool[1].returns == [-2.0] * 4  # the mutant of step 1's, then its stay's
 
 
+def test_max_episodes_stops_the_search_before_a_step_that_would_pass_it():
+    """max_episodes: a step runs only when its episodes (parents, mutants and whole families)
+    keep the total within the cap; the first that would not ends the search, and
+    episodes_at_most is capped alike."""
+    for cap, runs in ((None, 3), (24, 3), (23, 2), (16, 2), (15, 1), (7, 0)):
+        log = []
+        pool = make_pool([0.0, 6.0], [5.0, 4.0])
+        settings = ConstantSearchSettings(top=2, steps=3, episodes=2, max_episodes=cap)
+        search = ConstantSearch(settings, scripted([0.5, -1.0] * 3), paired(log))
+        episodes = search.run(pool, set_mean)
+        assert len(log) == runs and episodes == runs * 4 * 2, cap  # 2 parents + 2 mutants
+        assert episodes <= settings.episodes_at_most(2) == min(24, cap or 24)
+
+
 def test_an_insertion_grid_runs_in_the_steps_batch_and_its_best_member_stands_for_it():
     """A drawn mutant with a ``grid`` stands for the grid's members: they all run in the step's
     batch beside the other mutants, and the best of the place's mutants is compared with the
@@ -713,12 +727,13 @@ def test_a_checkpoint_from_before_the_search_existed_resumes_only_with_it_off():
                          [("insert_rate", 0.0, 0.5), ("shrink_rate", 0.0, 0.5),
                           ("mutants", 1, 4), ("ties", "accept", "simpler"),
                           ("max_complexity", None, 30), ("scale_rate", 0.0, 0.5),
-                          ("scale_grid", [0.5, 2.0, 4.0, 8.0], [2.0, 16.0])])
+                          ("scale_grid", [0.5, 2.0, 4.0, 8.0], [2.0, 16.0]),
+                          ("max_episodes", None, 400)])
 def test_a_search_from_before_a_later_key_resumes_only_with_its_old_behaviour(key, before, other):
     """A checkpoint whose constant search had no insert_rate, shrink_rate, mutants, ties,
-    max_complexity, scale_rate or scale_grid (on or off) resumes under insert_rate 0,
-    shrink_rate 0, mutants 1, ties accept, no complexity limit and no scaling, and only under
-    them."""
+    max_complexity, scale_rate, scale_grid or max_episodes (on or off) resumes under
+    insert_rate 0, shrink_rate 0, mutants 1, ties accept, no complexity limit, no scaling and
+    no episode cap, and only under them."""
     from omegaconf import OmegaConf
 
     from gp_torchrl.run.checkpoint import run_config as _run_config

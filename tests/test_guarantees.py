@@ -97,6 +97,7 @@ BAD_VALUES: dict[str, tuple] = {
     "algo.constant_search.insert_grid": (True, 1),
     "algo.constant_search.scale_rate": ("0.5", 1.5),
     "algo.constant_search.scale_grid": (2.0, [2.0, -1.0]),
+    "algo.constant_search.max_episodes": (2.5, 0),
     "algo.train_episodes": (1.5, 0),
     "algo.eval_episodes": ("5", 0),
     "algo.lanes_per_individual": (2.0, 0),

@@ -56,6 +56,8 @@ class ConstantSearchSettings(Schema):
                             "each of scale_grid", "float", low=0, high=1)
     scale_grid: list = key([0.5, 2.0, 4.0, 8.0], "the factors a scaling tries at once",
                            "floats")
+    max_episodes: int | None = key(None, "a search stops before a step that would pass this "
+                                   "many episodes (null: no limit)", "int", low=1, null=True)
 
     def check(self) -> None:
         if self.insert_grid == 1:
@@ -70,7 +72,8 @@ class ConstantSearchSettings(Schema):
         (fewer when fewer of the fittest have constants)."""
         per_mutant = max(1, self.insert_grid,  # an insertion or a scaling: its whole grid
                          len(self.scale_grid) if self.scale_rate > 0 else 1)
-        return (1 + self.mutants * per_mutant) * min(self.top, pool) * self.episodes * self.steps
+        most = (1 + self.mutants * per_mutant) * min(self.top, pool) * self.episodes * self.steps
+        return most if self.max_episodes is None else min(most, self.max_episodes)
 
 
 def constant_search_settings(node) -> ConstantSearchSettings:
@@ -104,6 +107,10 @@ class ConstantSearch:
     replaces the parent when at least as good, with those returns (ties accepted, so that
     plateaus are crossed; with ``ties="simpler"`` only by a mutant not more complex, so that
     neutral growth is not). A parent that stays keeps its new returns.
+
+    With ``max_episodes``, the search stops before a step whose episodes (every parent's and
+    mutant's, families whole) would take its total past that many: a budget known before the
+    step runs (its frames at most ``max_episodes`` times the episode limit).
 
     With ``max_complexity``, a mutant more complex than both that limit and its parent is drawn
     again, as one that cannot be made: the search then never grows an individual past the limit
@@ -173,6 +180,9 @@ class ConstantSearch:
                       for i, mutant in zip(places, mutants, strict=True)]
             flat = [mutant for group in groups for mutant in group]
             parents = [pool[i] for i in places]
+            cost = (len(places) + len(flat)) * settings.episodes
+            if settings.max_episodes is not None and episodes + cost > settings.max_episodes:
+                break  # (a budget: the step would pass it)
             results = self._assess_paired(parents + flat, settings.episodes)
             offset = len(places)
             for j, i in enumerate(places):
@@ -192,5 +202,5 @@ class ConstantSearch:
                 else:
                     pool[i].returns.extend(mine)
                 set_fitness(pool[i])
-            episodes += (len(places) + len(flat)) * settings.episodes
+            episodes += cost
         return episodes

@@ -281,7 +281,7 @@ _NOT_GENERATIONS = ("progress", "resume", "final_eval_episodes", "logger", "algo
 
 # the constant search's keys added after the search itself
 _SEARCH_KEYS_ADDED_LATER = ("insert_rate", "shrink_rate", "mutants", "ties", "max_complexity",
-                            "insert_grid", "scale_rate", "scale_grid")
+                            "insert_grid", "scale_rate", "scale_grid", "max_episodes")
 
 
 # keys added to the config after runs were made, each with the value under which the code
@@ -290,7 +290,7 @@ _SEARCH_KEYS_ADDED_LATER = ("insert_rate", "shrink_rate", "mutants", "ties", "ma
 _ADDED_LATER = {
     "algo.dqn.train_freq": 1,
     "evolution.distinct_objectives": False,
-    # (before the whole search: the searches of older checkpoints lack these eight)
+    # (before the whole search: the searches of older checkpoints lack these nine)
     "algo.constant_search.insert_rate": 0.0,
     "algo.constant_search.shrink_rate": 0.0,
     "algo.constant_search.mutants": 1,
@@ -299,6 +299,7 @@ _ADDED_LATER = {
     "algo.constant_search.insert_grid": 0,
     "algo.constant_search.scale_rate": 0.0,
     "algo.constant_search.scale_grid": [0.5, 2.0, 4.0, 8.0],
+    "algo.constant_search.max_episodes": None,
     # (composed from the schema's defaults since conf/ holds only what differs: keys the YAML of
     # some options left out before, at the values the code then used)
     "buffer.capacity": 20000,
