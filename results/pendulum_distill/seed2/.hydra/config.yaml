@@ -15,7 +15,7 @@ evolution:
   lambda_: 40
   generations: 200
   max_episodes: null
-  max_frames: 4500000
+  max_frames: 3500000
   cxpb: 0.3
   mutpb: 0.6
   height_limit: 8
@@ -34,7 +34,7 @@ final_validation:
   min_return: null
 final_search:
   top: 3
-  steps: 10
+  steps: 20
   episodes: 20
   mutants: 1
   rate: 0.7
@@ -46,6 +46,13 @@ final_search:
   ties: accept
   max_complexity: 30
   insert_grid: 0
+  scale_rate: 0.5
+  scale_grid:
+  - 0.5
+  - 2.0
+  - 4.0
+  - 8.0
+  max_episodes: null
 teacher:
   kind: auto
 algo:
@@ -70,6 +77,13 @@ algo:
     ties: accept
     max_complexity: null
     insert_grid: 0
+    scale_rate: 0.0
+    scale_grid:
+    - 0.5
+    - 2.0
+    - 4.0
+    - 8.0
+    max_episodes: null
   eval_episodes: 10
   reassess_episodes: 5
   lanes_per_individual: 4
