@@ -24,10 +24,9 @@ algo:
 final_validation:           # the pick and 5 more of the first front on 100 paired episodes
   candidates: 6
   pool: front
-final_search:               # the 3 fittest: 20 paired steps of 20 episodes on their constants,
-  top: 3                    # or (30 %) a constant term put in, or (half the others) one output
-  steps: 20                 # times each of 0.5, 2, 4 and 8 at once; never past complexity 30
-  episodes: 20
+final_search:               # the 3 fittest: 20 paired steps (the default) of 20 episodes on
+  top: 3                    # their constants, or (30 %) a constant term put in, or (half the
+  episodes: 20              # others) one output times each of 0.5, 2, 4 and 8 at once; never
   insert_rate: 0.3
-  scale_rate: 0.5
+  scale_rate: 0.5           # past complexity 30
   max_complexity: 30
