@@ -124,8 +124,8 @@ hydra:
     name: train
     chdir: false
     override_dirname: ''
-    id: '2'
-    num: 2
+    id: '0'
+    num: 0
     config_name: config
     env_set: {}
     env_copy: []

@@ -15,7 +15,7 @@ evolution:
   lambda_: 40
   generations: 300
   max_episodes: null
-  max_frames: 4500000
+  max_frames: 3900000
   cxpb: 0.3
   mutpb: 0.6
   height_limit: 5
@@ -33,19 +33,26 @@ final_validation:
   tolerance: 10.0
   min_return: null
 final_search:
-  top: 0
-  steps: 20
-  episodes: 50
+  top: 3
+  steps: 10
+  episodes: 20
   mutants: 1
   rate: 0.7
   log_sigma: 0.5
   sigma: 0.1
   mutation_rate: 0.0
-  insert_rate: 0.0
+  insert_rate: 0.3
   shrink_rate: 0.0
   ties: accept
-  max_complexity: null
+  max_complexity: 60
   insert_grid: 0
+  scale_rate: 0.5
+  scale_grid:
+  - 0.5
+  - 2.0
+  - 4.0
+  - 8.0
+  max_episodes: 1200
 teacher:
   kind: ppo
   target_return: 150
@@ -63,6 +70,7 @@ teacher:
   eval_episodes: 20
   stop_return: 260
   final_episodes: 100
+  attempts: 1
   minibatch: 64
   epochs: 4
   gae_lambda: 0.98
@@ -91,6 +99,13 @@ algo:
     ties: accept
     max_complexity: null
     insert_grid: 0
+    scale_rate: 0.0
+    scale_grid:
+    - 0.5
+    - 2.0
+    - 4.0
+    - 8.0
+    max_episodes: null
   eval_episodes: 5
   reassess_episodes: 2
   lanes_per_individual: 4
